@@ -1,0 +1,32 @@
+# mbgen: the default run. `mbgen` runs every stage on the embedded (synthetic, seeded) data set.
+# Each group folder holds one file per choice; pick one with e.g. `mbgen data=cobble_20`.
+defaults:
+  - paths: default
+  - data: default
+  - segment: default
+  - serializer: default
+  - model: vae
+  - train: default
+  - generate: default
+  - evaluate: default
+  - prior_check: default
+  - tracking: default
+  - export: default
+  - experiment: null
+  - _self_
+
+# stages run in this order, in one run folder
+stages: [segment, serialize, train, generate, evaluate, prior_check]
+# null: Hydra's output folder for this run; a path: re-use an earlier run's artefacts
+run_dir: null
+seed: 0
+progress: true
+
+hydra:
+  run:
+    dir: ${paths.output_dir}/runs/${now:%Y-%m-%d_%H-%M-%S}
+  sweep:
+    dir: ${paths.output_dir}/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

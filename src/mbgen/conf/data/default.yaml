@@ -1,0 +1,21 @@
+# The embedded default data set: Ottawa-like synthetic grains made from a seed (nothing is downloaded).
+name: default
+# synthetic | meshes | clouds | volume | labels
+source: synthetic
+# synthetic population (mbgen.synth): ottawa | cobble
+population: ottawa
+count: 24
+# a file or folder of your own grains/scan (source meshes, clouds, volume or labels)
+path: null
+# length unit of every coordinate downstream
+units: um
+# voxel edge length in `units` (volumes and labelled volumes only)
+voxel_size: 7.3
+# raw binary volumes: shape (planes, rows, columns), numpy dtype and byte order
+raw:
+  shape: null
+  dtype: null
+  order: C
+# drop grains under this many voxels / surface points when loading labelled volumes
+min_voxels: 100
+seed: ${seed}

@@ -1,0 +1,3 @@
+format: stl
+resolution: 64
+overwrite: false

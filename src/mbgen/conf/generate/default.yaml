@@ -1,0 +1,2 @@
+count: 1000
+seed: ${seed}

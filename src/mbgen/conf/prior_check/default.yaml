@@ -1,0 +1,2 @@
+chains: 2
+seed: ${seed}

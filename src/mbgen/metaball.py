@@ -1,0 +1,470 @@
+"""The metaball descriptor: field, gradient, inside test, surface mesh, and the avatar file format.
+
+A metaball with n control points has weights k_i > 0 and centres x_i in R^3; its field is
+
+    f(x) = sum_i k_i / |x - x_i|^2
+
+and the solid is {x : f(x) >= 1} (SPEC §2, paper Eq. 7). A single control point is a sphere of
+radius sqrt(k).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import trimesh
+from skimage import measure
+
+__all__ = [
+    "AVATAR_FORMAT",
+    "AVATAR_FORMAT_VERSION",
+    "AvatarSet",
+    "Metaball",
+    "field",
+    "field_gradient",
+    "mesh_metaball",
+]
+
+AVATAR_FORMAT = "mbgen.avatars"
+AVATAR_FORMAT_VERSION = 1
+
+
+@jax.jit
+def field(k, centers, points):
+    """Metaball field f at points, vectorised over any leading batch axes.
+
+    Parameters
+    ----------
+    k : array of shape (..., n)
+        Control-point weights (length² units).
+    centers : array of shape (..., n, 3)
+        Control-point positions.
+    points : array of shape (..., m, 3)
+        Where to evaluate; leading axes broadcast against those of `k`.
+
+    Returns
+    -------
+    f : array of shape (..., m)
+
+    References
+    ----------
+    Paper Eq. 7 and Eq. 10 (the inner sum).
+    """
+    d = points[..., :, None, :] - centers[..., None, :, :]
+    r2 = jnp.sum(d * d, axis=-1)
+    # A point exactly on a control point has infinite field; clamping keeps gradients finite.
+    r2 = jnp.maximum(r2, jnp.finfo(r2.dtype).tiny)
+    return jnp.sum(k[..., None, :] / r2, axis=-1)
+
+
+@jax.jit
+def field_gradient(k, centers, points):
+    """Gradient of the field with respect to the points, shape (..., m, 3).
+
+    ∇f(x) = -2 Σ_i k_i (x - x_i) / |x - x_i|^4.
+    """
+    d = points[..., :, None, :] - centers[..., None, :, :]
+    r2 = jnp.maximum(jnp.sum(d * d, axis=-1), jnp.finfo(d.dtype).tiny)
+    w = -2.0 * k[..., None, :] / (r2 * r2)
+    return jnp.sum(w[..., None] * d, axis=-2)
+
+
+@jax.jit
+def _radius_field(k, centers, points):
+    """f^(-1/2): equals 1 on the surface and is exactly |x - c|/sqrt(k) for one control point.
+
+    Marching cubes interpolates linearly between grid nodes; f itself falls off as 1/r², so its
+    linear interpolation biases the surface inwards. f^(-1/2) is linear in r for a sphere and close
+    to linear near the surface of any metaball, which is what keeps volumes within 1 % at modest
+    resolutions.
+    """
+    return jax.lax.rsqrt(field(k, centers, points))
+
+
+def _grid_values(k, centers, origin, spacing, shape, chunk=1 << 17):
+    """Evaluate f^(-1/2) on a regular grid, in chunks so memory stays bounded."""
+    axes = [origin[i] + spacing * np.arange(shape[i]) for i in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    dtype = np.float32  # the f^(-1/2) level set needs no more precision than the grid spacing
+    out = np.empty(len(grid), dtype=dtype)
+    kj, cj = jnp.asarray(k, dtype), jnp.asarray(centers, dtype)
+    for s in range(0, len(grid), chunk):
+        part = grid[s : s + chunk]
+        # pad the last chunk to a fixed length so the jitted kernel compiles once per size
+        pad = chunk - len(part) if len(grid) > chunk else 0
+        if pad:
+            part = np.concatenate([part, np.repeat(part[-1:], pad, axis=0)])
+        vals = np.asarray(_radius_field(kj, cj, jnp.asarray(part, dtype)))
+        out[s : s + chunk] = vals[: len(vals) - pad] if pad else vals
+    return out.reshape(shape)
+
+
+def mesh_metaball(k, centers, *, resolution: int = 64, coarse: int = 24) -> trimesh.Trimesh:
+    """Triangle mesh of the f = 1 surface by marching cubes on an adaptive bounding box.
+
+    The box is found in two passes: any point of the solid lies within sqrt(Σk) of some control
+    point, which bounds a coarse grid; the coarse grid's occupied cells (plus one cell) bound the
+    fine grid of `resolution` cells along the longest side.
+
+    Parameters
+    ----------
+    k : ndarray of shape (n,)
+    centers : ndarray of shape (n, 3)
+    resolution : int
+        Grid cells along the longest side of the solid's bounding box.
+    coarse : int
+        Cells along the longest side of the first, bounding pass.
+
+    Returns
+    -------
+    trimesh.Trimesh
+        Closed, outward-oriented surface in the units of `centers`.
+    """
+    k = np.asarray(k)
+    centers = np.asarray(centers)
+    if resolution < 8:
+        raise ValueError(f"resolution={resolution} is too coarse to mesh a metaball (need >= 8)")
+    active = k > 0
+    if not np.any(active):
+        raise ValueError("metaball solid is empty: no control point has k > 0")
+    kk, cc = k[active], centers[active]
+    reach = float(np.sqrt(kk.sum()))
+    lo, hi = cc.min(axis=0) - reach, cc.max(axis=0) + reach
+    h = float((hi - lo).max()) / coarse
+    shape = tuple(int(np.ceil((hi[i] - lo[i]) / h)) + 1 for i in range(3))
+    vals = _grid_values(kk, cc, lo, h, shape)
+    inside = np.argwhere(vals <= 1.0)
+    if len(inside) == 0:
+        # the solid can be smaller than one coarse cell: fall back to the control points' extent
+        near = np.argwhere(vals <= np.min(vals) * 1.0001)
+        inside = near
+    lo2 = lo + (inside.min(axis=0) - 1) * h
+    hi2 = lo + (inside.max(axis=0) + 1) * h
+    h2 = float((hi2 - lo2).max()) / resolution
+    pad = 2
+    n = resolution + 1 + 2 * pad
+    # a cube grid of fixed size keeps one compiled kernel per resolution
+    center = 0.5 * (lo2 + hi2)
+    origin = center - h2 * (n - 1) / 2.0
+    vals = _grid_values(kk, cc, origin, h2, (n, n, n))
+    if not np.any(vals <= 1.0):
+        raise ValueError(
+            f"metaball solid is empty or thinner than the grid spacing {h2:.3g} at resolution {resolution}"
+        )
+    verts, faces, _, _ = measure.marching_cubes(vals, level=1.0, spacing=(h2, h2, h2))
+    mesh = trimesh.Trimesh(vertices=verts + origin, faces=faces, process=True)
+    if mesh.volume < 0:
+        mesh.invert()
+    return mesh
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class Metaball:
+    """A metaball avatar in physical units.
+
+    Parameters
+    ----------
+    k : ndarray of shape (n,)
+        Weights (length² units); k = 0 switches a control point off.
+    centers : ndarray of shape (n, 3)
+        Control-point positions.
+
+    Notes
+    -----
+    Registered as a JAX pytree, so a `Metaball` (or a batch of them, with leading axes on both
+    arrays) can be passed straight into jitted functions.
+    """
+
+    k: Any
+    centers: Any
+
+    def __post_init__(self):
+        k, c = np.shape(self.k), np.shape(self.centers)
+        if len(c) < 2 or c[-1] != 3 or c[:-1] != k:
+            raise ValueError(f"Metaball: k has shape {k} and centers {c}; need (..., n) and (..., n, 3)")
+
+    @property
+    def n(self) -> int:
+        return int(np.shape(self.k)[-1])
+
+    def field(self, points):
+        """Field f at `points` (ndarray of shape (..., m, 3)); returns shape (..., m)."""
+        return field(jnp.asarray(self.k), jnp.asarray(self.centers), jnp.asarray(points))
+
+    def gradient(self, points):
+        """∇f at `points`; returns shape (..., m, 3)."""
+        return field_gradient(jnp.asarray(self.k), jnp.asarray(self.centers), jnp.asarray(points))
+
+    def contains(self, points) -> np.ndarray:
+        """Boolean inside test f(x) >= 1, shape (..., m)."""
+        return np.asarray(self.field(points) >= 1.0)
+
+    def mesh(self, resolution: int = 64) -> trimesh.Trimesh:
+        """Mesh of the f = 1 surface (see `mesh_metaball`)."""
+        return mesh_metaball(np.asarray(self.k), np.asarray(self.centers), resolution=resolution)
+
+    def volume(self, resolution: int = 64) -> float:
+        """Volume of the solid, from its mesh at `resolution`."""
+        return float(self.mesh(resolution).volume)
+
+    def area(self, resolution: int = 64) -> float:
+        """Surface area, from its mesh at `resolution`."""
+        return float(self.mesh(resolution).area)
+
+    def to_vector(self) -> np.ndarray:
+        """Flatten to the VAE input layout: (n, 4) rows of (k, x, y, z), raveled to (4n,)."""
+        k = np.asarray(self.k)[..., None]
+        return np.concatenate([k, np.asarray(self.centers)], axis=-1).reshape(*k.shape[:-2], -1)
+
+    @classmethod
+    def from_vector(cls, v) -> "Metaball":
+        """Inverse of `to_vector`."""
+        v = np.asarray(v)
+        if v.shape[-1] % 4:
+            raise ValueError(f"descriptor length {v.shape[-1]} is not a multiple of 4")
+        v = v.reshape(*v.shape[:-1], -1, 4)
+        return cls(k=v[..., 0], centers=v[..., 1:])
+
+
+def _atomic_write(path: Path, write) -> None:
+    """Write through a temporary file in the same folder, then rename: no half-written files."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    os.close(fd)
+    try:
+        write(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+@dataclasses.dataclass
+class AvatarSet:
+    """A set of N metaball avatars with n control points each: one file per data set.
+
+    Parameters
+    ----------
+    k : ndarray of shape (N, n)
+    centers : ndarray of shape (N, n, 3)
+        In each grain's centred frame (scan coordinates = centers * scale + translation).
+    names : sequence of N str
+    translation : ndarray of shape (N, 3)
+        Where each grain's centroid sat in scan coordinates.
+    scale : ndarray of shape (N,)
+        Scale applied before fitting (1 when none).
+    units : str
+        Length unit of `centers`, `translation` (e.g. "m", "um").
+    source : str
+        Where the grains came from.
+    metrics : dict of str -> ndarray of shape (N,)
+        Per-avatar fit report (RMS, IoU, ...).
+    meta : dict
+        Anything JSON-serialisable (config, versions).
+    """
+
+    k: np.ndarray
+    centers: np.ndarray
+    names: Sequence[str] = ()
+    translation: np.ndarray | None = None
+    scale: np.ndarray | None = None
+    units: str = "m"
+    source: str = ""
+    metrics: dict = dataclasses.field(default_factory=dict)
+    meta: dict = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        self.k = np.asarray(self.k)
+        self.centers = np.asarray(self.centers)
+        N = len(self.k)
+        if not self.names:
+            self.names = [f"avatar_{i:05d}" for i in range(N)]
+        self.names = [str(x) for x in self.names]
+        if self.translation is None:
+            self.translation = np.zeros((N, 3), dtype=self.centers.dtype)
+        if self.scale is None:
+            self.scale = np.ones(N, dtype=self.centers.dtype)
+        self.translation = np.asarray(self.translation)
+        self.scale = np.asarray(self.scale)
+        self.metrics = {str(a): np.asarray(b) for a, b in self.metrics.items()}
+        self.validate()
+
+    def validate(self, where: str = "AvatarSet") -> None:
+        """Raise ValueError naming `where` for NaN, negative k, or inconsistent shapes."""
+        k, c = self.k, self.centers
+        if k.ndim != 2:
+            raise ValueError(f"{where}: k must have shape (N, n), got {k.shape}")
+        N, n = k.shape
+        if c.shape != (N, n, 3):
+            raise ValueError(f"{where}: centers must have shape ({N}, {n}, 3), got {c.shape}")
+        if len(self.names) != N:
+            raise ValueError(f"{where}: {len(self.names)} names for {N} avatars")
+        if self.translation.shape != (N, 3) or self.scale.shape != (N,):
+            raise ValueError(f"{where}: translation/scale shapes {self.translation.shape}/{self.scale.shape} do not match {N} avatars")
+        for name, arr in (("k", k), ("centers", c), ("translation", self.translation), ("scale", self.scale)):
+            if not np.all(np.isfinite(arr)):
+                bad = int(np.argwhere(~np.isfinite(arr.reshape(len(arr), -1)).any(axis=1))[0, 0]) if arr.ndim else 0
+                raise ValueError(f"{where}: {name} has NaN or infinite values (first at avatar {bad})")
+        if np.any(k < 0):
+            bad = int(np.argwhere((k < 0).any(axis=1))[0, 0])
+            raise ValueError(f"{where}: negative k (first at avatar {bad}, '{self.names[bad]}'); k must be >= 0")
+        if np.any(self.scale <= 0):
+            raise ValueError(f"{where}: scale must be > 0")
+        for key, val in self.metrics.items():
+            if val.shape[:1] != (N,):
+                raise ValueError(f"{where}: metric '{key}' has shape {val.shape}, need ({N},)")
+
+    def __len__(self) -> int:
+        return len(self.k)
+
+    @property
+    def n(self) -> int:
+        return int(self.k.shape[1])
+
+    def __getitem__(self, i: int) -> Metaball:
+        return Metaball(k=self.k[i], centers=self.centers[i])
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+    def vectors(self) -> np.ndarray:
+        """Descriptors flattened for the VAE, shape (N, 4n)."""
+        return Metaball(self.k, self.centers).to_vector()
+
+    def in_scan_frame(self, i: int) -> Metaball:
+        """Avatar i placed back in scan coordinates (undoing centring and scaling)."""
+        s = self.scale[i]
+        return Metaball(k=self.k[i] * s * s, centers=self.centers[i] * s + self.translation[i])
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write the set to one `.npz` file, atomically."""
+        path = Path(path)
+        header = {
+            "format": AVATAR_FORMAT,
+            "version": AVATAR_FORMAT_VERSION,
+            "units": self.units,
+            "source": self.source,
+            "meta": self.meta,
+            "metrics": sorted(self.metrics),
+        }
+        arrays = {
+            "header": np.array(json.dumps(header, sort_keys=True, default=_json_default)),
+            "k": self.k,
+            "centers": self.centers,
+            "names": np.array(self.names, dtype=str),
+            "translation": self.translation,
+            "scale": self.scale,
+        }
+        arrays.update({f"metric__{a}": b for a, b in self.metrics.items()})
+
+        def write(tmp):
+            with open(tmp, "wb") as fh:
+                np.savez(fh, **arrays)
+
+        _atomic_write(path, write)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "AvatarSet":
+        """Read a set written by `save`; every problem is a ValueError that names the file."""
+        path = Path(path)
+        if not path.exists():
+            raise FileNotFoundError(f"{path}: no such avatar file")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                data = {key: z[key] for key in z.files}
+        except Exception as exc:  # zipfile/pickle errors carry no file name
+            raise ValueError(f"{path}: not a readable avatar file ({exc})") from exc
+        if "header" not in data:
+            raise ValueError(f"{path}: not an mbgen avatar file (no header)")
+        try:
+            header = json.loads(str(data["header"]))
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"{path}: avatar header is not JSON ({exc})") from exc
+        if header.get("format") != AVATAR_FORMAT:
+            raise ValueError(f"{path}: format '{header.get('format')}' is not '{AVATAR_FORMAT}'")
+        if header.get("version", 0) > AVATAR_FORMAT_VERSION:
+            raise ValueError(
+                f"{path}: avatar format version {header['version']} is newer than this mbgen reads ({AVATAR_FORMAT_VERSION})"
+            )
+        missing = [key for key in ("k", "centers", "names", "translation", "scale") if key not in data]
+        if missing:
+            raise ValueError(f"{path}: avatar file lacks {missing}")
+        metrics = {key[len("metric__"):]: val for key, val in data.items() if key.startswith("metric__")}
+        obj = cls.__new__(cls)
+        obj.k, obj.centers = data["k"], data["centers"]
+        obj.names = [str(x) for x in data["names"]]
+        obj.translation, obj.scale = data["translation"], data["scale"]
+        obj.units, obj.source = header.get("units", ""), header.get("source", "")
+        obj.metrics, obj.meta = metrics, header.get("meta", {})
+        obj.validate(where=str(path))
+        return obj
+
+    def write_text(self, folder: str | os.PathLike) -> list[Path]:
+        """One JSON and one CSV per avatar, for people who read them by hand."""
+        folder = Path(folder)
+        out = []
+        for i, name in enumerate(self.names):
+            record = {
+                "name": name,
+                "units": self.units,
+                "source": self.source,
+                "translation": self.translation[i].tolist(),
+                "scale": float(self.scale[i]),
+                "metrics": {a: _json_default(b[i]) for a, b in self.metrics.items()},
+                "control_points": [
+                    {"k": float(kk), "x": float(x), "y": float(y), "z": float(z)}
+                    for kk, (x, y, z) in zip(self.k[i], self.centers[i])
+                ],
+            }
+            js = folder / f"{name}.json"
+            _atomic_write(js, lambda t, r=record: Path(t).write_text(json.dumps(r, indent=1)))
+            rows = "k,x,y,z\n" + "".join(
+                f"{kk!r},{x!r},{y!r},{z!r}\n" for kk, (x, y, z) in zip(self.k[i].tolist(), self.centers[i].tolist())
+            )
+            cs = folder / f"{name}.csv"
+            _atomic_write(cs, lambda t, s=rows: Path(t).write_text(s))
+            out += [js, cs]
+        return out
+
+    @classmethod
+    def concatenate(cls, sets: Sequence["AvatarSet"], **kwargs) -> "AvatarSet":
+        """Join sets with the same n (e.g. shards of one data set)."""
+        if not sets:
+            raise ValueError("no avatar sets to concatenate")
+        ns = {s.n for s in sets}
+        if len(ns) != 1:
+            raise ValueError(f"cannot join avatar sets with different n: {sorted(ns)}")
+        keys = set.intersection(*(set(s.metrics) for s in sets))
+        return cls(
+            k=np.concatenate([s.k for s in sets]),
+            centers=np.concatenate([s.centers for s in sets]),
+            names=[x for s in sets for x in s.names],
+            translation=np.concatenate([s.translation for s in sets]),
+            scale=np.concatenate([s.scale for s in sets]),
+            units=kwargs.get("units", sets[0].units),
+            source=kwargs.get("source", sets[0].source),
+            metrics={key: np.concatenate([s.metrics[key] for s in sets]) for key in sorted(keys)},
+            meta=kwargs.get("meta", sets[0].meta),
+        )
+
+
+def _json_default(x):
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, Mapping):
+        return dict(x)
+    raise TypeError(f"not JSON-serialisable: {type(x)}")
