@@ -3,7 +3,8 @@
 The public API is re-exported here by name; importing mbgen has no side effects.
 """
 
+from mbgen.io.grains import Grain, GrainSet, load_grains
 from mbgen.metaball import AvatarSet, Metaball, field, field_gradient, mesh_metaball
 
-__all__ = ["AvatarSet", "Metaball", "field", "field_gradient", "mesh_metaball"]
+__all__ = ["AvatarSet", "Grain", "GrainSet", "Metaball", "field", "field_gradient", "load_grains", "mesh_metaball"]
 __version__ = "0.1.0"

@@ -159,8 +159,12 @@ def mesh_metaball(k, centers, *, resolution: int = 64, coarse: int = 24) -> trim
         raise ValueError(
             f"metaball solid is empty or thinner than the grid spacing {h2:.3g} at resolution {resolution}"
         )
-    verts, faces, _, _ = measure.marching_cubes(vals, level=1.0, spacing=(h2, h2, h2))
-    mesh = trimesh.Trimesh(vertices=verts + origin, faces=faces, process=True)
+    verts, faces, _, _ = measure.marching_cubes(vals, level=1.0)
+    # build (and merge vertices) in grid units: trimesh's merge tolerance is absolute (1e-8), which
+    # would weld distinct vertices of a micrometre grain given in metres
+    mesh = trimesh.Trimesh(vertices=verts, faces=faces, process=True)
+    mesh.apply_scale(h2)
+    mesh.apply_translation(origin)
     if mesh.volume < 0:
         mesh.invert()
     return mesh
@@ -314,7 +318,7 @@ class AvatarSet:
             raise ValueError(f"{where}: translation/scale shapes {self.translation.shape}/{self.scale.shape} do not match {N} avatars")
         for name, arr in (("k", k), ("centers", c), ("translation", self.translation), ("scale", self.scale)):
             if not np.all(np.isfinite(arr)):
-                bad = int(np.argwhere(~np.isfinite(arr.reshape(len(arr), -1)).any(axis=1))[0, 0]) if arr.ndim else 0
+                bad = int(np.flatnonzero(~np.isfinite(arr.reshape(len(arr), -1)).all(axis=1))[0])
                 raise ValueError(f"{where}: {name} has NaN or infinite values (first at avatar {bad})")
         if np.any(k < 0):
             bad = int(np.argwhere((k < 0).any(axis=1))[0, 0])

@@ -1,0 +1,424 @@
+"""Grains as surface points (and, when known, the closed solid): reading user files and the hand-over file.
+
+`load_grains` reads a folder or a file of per-grain meshes (STL/OBJ/PLY/OFF), point clouds
+(PLY/XYZ/NPY) or a labelled volume (TIFF/NPY/.mat, integers, 0 = background) and gives each
+grain's surface points in physical units. `GrainSet` is what the segment stage hands to serialize.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import re
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import trimesh
+
+from mbgen.metaball import _atomic_write
+
+__all__ = ["Grain", "GrainSet", "load_grains", "grains_from_labels", "read_volume", "GRAINS_FORMAT"]
+
+GRAINS_FORMAT = "mbgen.grains"
+GRAINS_FORMAT_VERSION = 1
+MESH_EXT = {".stl", ".obj", ".off", ".glb", ".gltf"}
+CLOUD_EXT = {".xyz", ".txt", ".csv"}
+VOLUME_EXT = {".tif", ".tiff", ".mat"}
+# .ply and .npy can hold either kind; their content decides
+ALL_EXT = MESH_EXT | CLOUD_EXT | VOLUME_EXT | {".ply", ".npy"}
+
+
+@dataclasses.dataclass
+class Grain:
+    """One grain.
+
+    Parameters
+    ----------
+    name : str
+    points : ndarray of shape (m, 3)
+        Points on the grain's outer surface, physical units.
+    normals : ndarray of shape (m, 3) or None
+        Outward unit normals at `points`, when the source has them.
+    mesh : trimesh.Trimesh or None
+        The closed solid, when known (mesh inputs, labelled volumes, synthetic grains).
+    units : str
+    """
+
+    name: str
+    points: np.ndarray
+    normals: np.ndarray | None = None
+    mesh: trimesh.Trimesh | None = None
+    units: str = "m"
+
+    def __post_init__(self):
+        self.points = np.asarray(self.points, dtype=np.float64)
+        _check_points(self.points, self.name)
+        if self.normals is not None:
+            self.normals = np.asarray(self.normals, dtype=np.float64)
+            if self.normals.shape != self.points.shape:
+                raise ValueError(f"{self.name}: normals shape {self.normals.shape} != points shape {self.points.shape}")
+
+
+def _check_points(points: np.ndarray, where: str) -> None:
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"{where}: points must have shape (m, 3), got {points.shape}")
+    if len(points) == 0:
+        raise ValueError(f"{where}: no points (empty point cloud)")
+    if not np.all(np.isfinite(points)):
+        raise ValueError(f"{where}: {int((~np.isfinite(points)).any(axis=1).sum())} points have NaN or infinite coordinates")
+
+
+def _check_mesh(mesh: trimesh.Trimesh, where: str) -> None:
+    if len(mesh.vertices) == 0 or len(mesh.faces) == 0:
+        raise ValueError(f"{where}: mesh has no faces")
+    if not np.all(np.isfinite(mesh.vertices)):
+        raise ValueError(f"{where}: mesh has NaN or infinite vertex coordinates")
+    if not mesh.is_watertight:
+        raise ValueError(f"{where}: mesh is not closed (not watertight); a grain must be a closed surface")
+
+
+@dataclasses.dataclass
+class GrainSet:
+    """Grains of one data set, with the file format that hands them from segment to serialize."""
+
+    grains: list[Grain]
+    source: str = ""
+    units: str = "m"
+    meta: dict = dataclasses.field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.grains)
+
+    def __iter__(self):
+        return iter(self.grains)
+
+    def save(self, path: str | os.PathLike) -> Path:
+        """Write all grains to one `.npz`, atomically (ragged arrays as concatenation + offsets)."""
+        path = Path(path)
+        if not self.grains:
+            raise ValueError(f"{path}: refusing to write an empty grain set")
+        g = self.grains
+        pts = np.concatenate([x.points for x in g])
+        p_off = np.cumsum([0] + [len(x.points) for x in g])
+        has_n = np.array([x.normals is not None for x in g])
+        nrm = np.concatenate([x.normals if x.normals is not None else np.zeros_like(x.points) for x in g])
+        has_m = np.array([x.mesh is not None for x in g])
+        verts = [x.mesh.vertices if x.mesh is not None else np.zeros((0, 3)) for x in g]
+        faces = [x.mesh.faces if x.mesh is not None else np.zeros((0, 3), dtype=np.int64) for x in g]
+        header = {
+            "format": GRAINS_FORMAT,
+            "version": GRAINS_FORMAT_VERSION,
+            "source": self.source,
+            "units": self.units,
+            "meta": self.meta,
+        }
+        arrays = dict(
+            header=np.array(json.dumps(header, sort_keys=True, default=str)),
+            names=np.array([x.name for x in g], dtype=str),
+            points=pts,
+            point_offsets=p_off,
+            normals=nrm,
+            has_normals=has_n,
+            has_mesh=has_m,
+            vertices=np.concatenate(verts),
+            vertex_offsets=np.cumsum([0] + [len(v) for v in verts]),
+            faces=np.concatenate(faces).astype(np.int64),
+            face_offsets=np.cumsum([0] + [len(f) for f in faces]),
+        )
+
+        def write(tmp):
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, **arrays)
+
+        _atomic_write(path, write)
+        return path
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "GrainSet":
+        path = Path(path)
+        if not path.exists():
+            raise FileNotFoundError(f"{path}: no such grain file")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                d = {k: z[k] for k in z.files}
+            header = json.loads(str(d["header"]))
+        except Exception as exc:
+            raise ValueError(f"{path}: not a readable mbgen grain file ({exc})") from exc
+        if header.get("format") != GRAINS_FORMAT:
+            raise ValueError(f"{path}: format '{header.get('format')}' is not '{GRAINS_FORMAT}'")
+        grains = []
+        po, vo, fo = d["point_offsets"], d["vertex_offsets"], d["face_offsets"]
+        for i, name in enumerate(d["names"]):
+            mesh = None
+            if d["has_mesh"][i]:
+                mesh = trimesh.Trimesh(d["vertices"][vo[i] : vo[i + 1]], d["faces"][fo[i] : fo[i + 1]], process=False)
+            grains.append(
+                Grain(
+                    name=str(name),
+                    points=d["points"][po[i] : po[i + 1]],
+                    normals=d["normals"][po[i] : po[i + 1]] if d["has_normals"][i] else None,
+                    mesh=mesh,
+                    units=header.get("units", "m"),
+                )
+            )
+        return cls(grains=grains, source=header.get("source", ""), units=header.get("units", "m"), meta=header.get("meta", {}))
+
+
+def _natural_key(p: Path):
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", p.name)]
+
+
+def load_grains(
+    path: str | os.PathLike,
+    *,
+    voxel_size: float = 1.0,
+    units: str = "m",
+    scale: float = 1.0,
+    max_points: int = 20000,
+    min_voxels: int = 100,
+    seed: int = 0,
+) -> list[Grain]:
+    """Read grains from a file or a folder of files.
+
+    Parameters
+    ----------
+    path : path
+        A mesh (STL/OBJ/OFF/PLY with faces: one grain, must be closed), a point cloud
+        (PLY without faces, XYZ/TXT/CSV with x y z [nx ny nz] columns, NPY of shape (m, 3) or
+        (m, 6): one grain), a labelled volume (TIFF, NPY or .mat of integers, 0 = background:
+        one grain per label), or a folder of such files (sorted naturally: 1, 2, ..., 10).
+    voxel_size : float
+        Edge length of a voxel in `units` (labelled volumes only).
+    units : str
+        The length unit of the result (and of mesh / cloud coordinates after `scale`).
+    scale : float
+        Multiplies mesh / cloud coordinates (e.g. 1e6 to read metres as µm).
+    max_points : int
+        Surface points kept per grain (even sampling of meshes; clouds larger than this are
+        subsampled at random).
+    min_voxels : int
+        Labels with fewer voxels are dropped (labelled volumes only).
+    seed : int
+        For the subsampling.
+
+    Returns
+    -------
+    list of Grain
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such file or folder")
+    if scale <= 0 or voxel_size <= 0:
+        raise ValueError(f"{path}: scale ({scale}) and voxel_size ({voxel_size}) must be > 0")
+    rng = np.random.default_rng(seed)
+    if path.is_dir():
+        files = sorted((p for p in path.iterdir() if p.is_file() and p.suffix.lower() in ALL_EXT), key=_natural_key)
+        if not files:
+            raise ValueError(f"{path}: folder holds no grain files ({', '.join(sorted(ALL_EXT))})")
+        out = []
+        for f in files:
+            out += _load_one(f, voxel_size, units, scale, max_points, min_voxels, rng)
+        return out
+    if path.suffix.lower() not in ALL_EXT:
+        raise ValueError(f"{path}: unknown grain file type '{path.suffix}' (known: {', '.join(sorted(ALL_EXT))})")
+    return _load_one(path, voxel_size, units, scale, max_points, min_voxels, rng)
+
+
+def _load_one(path: Path, voxel_size, units, scale, max_points, min_voxels, rng) -> list[Grain]:
+    ext = path.suffix.lower()
+    if ext in VOLUME_EXT:
+        return grains_from_labels(_as_labels(read_volume(path), path), voxel_size, units=units, min_voxels=min_voxels, prefix=path.stem)
+    if ext == ".npy":
+        arr = _np_load(path)
+        if arr.ndim == 3:
+            return grains_from_labels(_as_labels(arr, path), voxel_size, units=units, min_voxels=min_voxels, prefix=path.stem)
+        if arr.ndim == 2 and arr.shape[1] in (3, 6):
+            return [_cloud(path, arr[:, :3] * scale, arr[:, 3:] if arr.shape[1] == 6 else None, units, max_points, rng)]
+        raise ValueError(f"{path}: .npy must be a point cloud (m, 3)/(m, 6) or a labelled volume (3-D); got shape {arr.shape}")
+    if ext in CLOUD_EXT:
+        try:
+            arr = np.loadtxt(path, delimiter="," if ext == ".csv" else None, ndmin=2)
+        except ValueError as exc:
+            raise ValueError(f"{path}: cannot read x y z columns ({exc})") from exc
+        if arr.size == 0:
+            raise ValueError(f"{path}: no points (empty point cloud)")
+        if arr.shape[1] not in (3, 6):
+            raise ValueError(f"{path}: need 3 (x y z) or 6 (x y z nx ny nz) columns, got {arr.shape[1]}")
+        return [_cloud(path, arr[:, :3] * scale, arr[:, 3:] if arr.shape[1] == 6 else None, units, max_points, rng)]
+    # meshes and PLY (either kind)
+    try:
+        obj = trimesh.load(path, process=False)
+    except Exception as exc:  # trimesh raises many types for truncated / corrupt files
+        raise ValueError(f"{path}: unreadable or truncated file ({type(exc).__name__}: {exc})") from exc
+    if isinstance(obj, trimesh.Scene):
+        geoms = list(obj.geometry.values())
+        if len(geoms) != 1:
+            raise ValueError(f"{path}: holds {len(geoms)} geometries; one grain per file")
+        obj = geoms[0]
+    if isinstance(obj, trimesh.Trimesh) and len(obj.faces):
+        mesh = obj.copy()
+        if not np.all(np.isfinite(mesh.vertices)):
+            raise ValueError(f"{path}: mesh has NaN or infinite vertex coordinates")
+        mesh.apply_scale(scale)
+        mesh.merge_vertices()
+        _check_mesh(mesh, str(path))
+        pts, fidx = trimesh.sample.sample_surface_even(mesh, max_points, seed=int(rng.integers(2**31)))
+        return [Grain(name=path.stem, points=pts, normals=mesh.face_normals[fidx], mesh=mesh, units=units)]
+    verts = np.asarray(getattr(obj, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    normals = _ply_normals(obj) if ext == ".ply" else None
+    return [_cloud(path, verts * scale, normals, units, max_points, rng)]
+
+
+def _np_load(path: Path) -> np.ndarray:
+    try:
+        return np.load(path, allow_pickle=False)
+    except Exception as exc:
+        raise ValueError(f"{path}: unreadable or truncated .npy ({exc})") from exc
+
+
+def _ply_normals(obj) -> np.ndarray | None:
+    raw = getattr(obj, "metadata", {}).get("_ply_raw", {}).get("vertex", {}).get("data")
+    if isinstance(raw, dict) and all(k in raw for k in ("nx", "ny", "nz")):
+        return np.stack([np.asarray(raw[k], dtype=np.float64).ravel() for k in ("nx", "ny", "nz")], axis=1)
+    return None
+
+
+def _cloud(path: Path, pts, normals, units, max_points, rng) -> Grain:
+    pts = np.asarray(pts, dtype=np.float64)
+    _check_points(pts, str(path))
+    if normals is not None:
+        normals = np.asarray(normals, dtype=np.float64)
+        if normals.shape != pts.shape or not np.all(np.isfinite(normals)):
+            raise ValueError(f"{path}: normals are malformed (shape {normals.shape} or non-finite)")
+        length = np.linalg.norm(normals, axis=1, keepdims=True)
+        normals = normals / np.where(length > 0, length, 1.0)
+    if len(pts) > max_points:
+        keep = np.sort(rng.choice(len(pts), max_points, replace=False))
+        pts = pts[keep]
+        normals = normals[keep] if normals is not None else None
+    return Grain(name=path.stem, points=pts, normals=normals, mesh=None, units=units)
+
+
+def read_volume(path: str | os.PathLike, *, raw_shape: Sequence[int] | None = None, raw_dtype: str | None = None, key: str | None = None) -> np.ndarray:
+    """Read a 3-D volume (multi-page TIFF, a folder of 2-D TIFF slices, .npy, .mat, or raw binary).
+
+    Axes are (plane, row, column). Raw binary needs `raw_shape` and `raw_dtype`.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such volume file or folder")
+    ext = path.suffix.lower()
+    try:
+        if path.is_dir():
+            import tifffile
+
+            slices = sorted((p for p in path.iterdir() if p.suffix.lower() in (".tif", ".tiff")), key=_natural_key)
+            if not slices:
+                raise ValueError(f"{path}: folder holds no .tif slices")
+            imgs = [tifffile.imread(p) for p in slices]
+            shapes = {im.shape for im in imgs}
+            if len(shapes) != 1:
+                bad = next(p for p, im in zip(slices, imgs) if im.shape != imgs[0].shape)
+                raise ValueError(f"{path}: slices differ in size ({sorted(shapes)}); first odd one: {bad.name}")
+            vol = np.stack(imgs)
+        elif ext in (".tif", ".tiff"):
+            import tifffile
+
+            vol = tifffile.imread(path)
+        elif ext == ".npy":
+            vol = _np_load(path)
+        elif ext == ".mat":
+            from scipy.io import loadmat
+
+            data = {k: v for k, v in loadmat(path).items() if not k.startswith("__")}
+            vols = {k: v for k, v in data.items() if isinstance(v, np.ndarray) and v.ndim == 3}
+            if key is not None:
+                if key not in data:
+                    raise ValueError(f"{path}: no variable '{key}' (has {sorted(data)})")
+                vol = data[key]
+            elif len(vols) == 1:
+                vol = next(iter(vols.values()))
+            else:
+                raise ValueError(f"{path}: need exactly one 3-D variable or a key; found {sorted(vols)}")
+        else:
+            if raw_shape is None or raw_dtype is None:
+                raise ValueError(f"{path}: raw volume needs a shape and a dtype (data.raw.shape, data.raw.dtype)")
+            dt = np.dtype(raw_dtype)
+            expected = int(np.prod(raw_shape)) * dt.itemsize
+            size = path.stat().st_size
+            if size != expected:
+                raise ValueError(
+                    f"{path}: raw file has {size} bytes but shape {tuple(raw_shape)} of {dt} needs {expected}"
+                )
+            vol = np.fromfile(path, dtype=dt).reshape(tuple(raw_shape))
+    except ValueError:
+        raise
+    except Exception as exc:
+        raise ValueError(f"{path}: unreadable or truncated volume ({type(exc).__name__}: {exc})") from exc
+    vol = np.asarray(vol)
+    if vol.ndim != 3:
+        raise ValueError(f"{path}: volume must be 3-D (plane, row, column), got shape {vol.shape}")
+    if vol.size == 0:
+        raise ValueError(f"{path}: volume is empty")
+    return vol
+
+
+def _as_labels(vol: np.ndarray, path: Path) -> np.ndarray:
+    if not np.issubdtype(vol.dtype, np.integer):
+        if np.issubdtype(vol.dtype, np.floating) and np.all(np.isfinite(vol)) and np.all(vol == np.round(vol)):
+            vol = vol.astype(np.int64)
+        else:
+            raise ValueError(f"{path}: a labelled volume must hold integers (0 = background), got {vol.dtype}; greyscale scans go through the segment stage")
+    if vol.min() < 0:
+        raise ValueError(f"{path}: labels must be >= 0")
+    if vol.max() == 0:
+        raise ValueError(f"{path}: labelled volume has no grains (all zero)")
+    return vol
+
+
+def grains_from_labels(
+    labels: np.ndarray,
+    voxel_size: float,
+    *,
+    units: str = "m",
+    min_voxels: int = 100,
+    prefix: str = "grain",
+    origin: Sequence[float] = (0.0, 0.0, 0.0),
+) -> list[Grain]:
+    """One grain per label: the closed marching-cubes surface of its mask, in physical units.
+
+    Parameters
+    ----------
+    labels : ndarray of int, shape (planes, rows, columns)
+        0 = background.
+    voxel_size : float
+        Voxel edge in `units`.
+    min_voxels : int
+        Labels with fewer voxels are skipped (too small to describe a shape).
+    origin : (3,) float
+        Physical position of voxel (0, 0, 0).
+    """
+    from scipy import ndimage
+    from skimage import measure
+
+    labels = np.asarray(labels)
+    counts = np.bincount(labels.ravel())
+    slices = ndimage.find_objects(labels)
+    grains = []
+    for lab, sl in enumerate(slices, start=1):
+        if sl is None or counts[lab] < min_voxels:
+            continue
+        mask = np.pad(labels[sl] == lab, 1)
+        verts, faces, _, _ = measure.marching_cubes(mask.astype(np.float32), level=0.5, spacing=(voxel_size,) * 3)
+        offset = np.array([s.start - 1 for s in sl], dtype=np.float64) * voxel_size + np.asarray(origin)
+        mesh = trimesh.Trimesh(verts + offset, faces, process=True)
+        if mesh.volume < 0:
+            mesh.invert()
+        grains.append(
+            Grain(name=f"{prefix}_{lab:05d}", points=mesh.vertices.copy(), normals=mesh.vertex_normals.copy(), mesh=mesh, units=units)
+        )
+    if not grains:
+        raise ValueError(f"{prefix}: no label has at least {min_voxels} voxels")
+    return grains
