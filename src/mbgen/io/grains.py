@@ -411,9 +411,11 @@ def grains_from_labels(
         if sl is None or counts[lab] < min_voxels:
             continue
         mask = np.pad(labels[sl] == lab, 1)
-        verts, faces, _, _ = measure.marching_cubes(mask.astype(np.float32), level=0.5, spacing=(voxel_size,) * 3)
-        offset = np.array([s.start - 1 for s in sl], dtype=np.float64) * voxel_size + np.asarray(origin)
-        mesh = trimesh.Trimesh(verts + offset, faces, process=True)
+        verts, faces, _, _ = measure.marching_cubes(mask.astype(np.float32), level=0.5)
+        # merge in voxel units (trimesh's merge tolerance is absolute), then go physical
+        mesh = trimesh.Trimesh(verts + [s.start - 1 for s in sl], faces, process=True)
+        mesh.apply_scale(voxel_size)
+        mesh.apply_translation(np.asarray(origin, dtype=np.float64))
         if mesh.volume < 0:
             mesh.invert()
         grains.append(
