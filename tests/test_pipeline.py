@@ -4,35 +4,15 @@ import sys
 
 import numpy as np
 import pytest
+import toy_stages
 
 from mbgen import pipeline
 from mbgen.pipeline import StageNotImplemented, run_pipeline, run_stage, stage_done
 
 
-def produce(cfg, ctx):
-    np.save(ctx.stage_dir / "numbers.npy", np.arange(cfg.seed + 3))
-    return {"count": cfg.seed + 3}
-
-
-def consume(cfg, ctx):
-    numbers = np.load(ctx.artefact("producer", "numbers.npy"))
-    (ctx.stage_dir / "sum.txt").write_text(str(numbers.sum()))
-    return {"sum": float(numbers.sum())}
-
-
-def explode(cfg, ctx):
-    (ctx.stage_dir / "half.txt").write_text("half")
-    raise RuntimeError("interrupted")
-
-
 @pytest.fixture
 def test_stages(monkeypatch):
-    stages = dict(pipeline.STAGES)
-    stages["producer"] = (f"{__name__}:produce", ())
-    stages["consumer"] = (f"{__name__}:consume", ("producer",))
-    stages["explode"] = (f"{__name__}:explode", ())
-    stages["missing"] = ("mbgen.not_a_module:run", ())
-    monkeypatch.setattr(pipeline, "STAGES", stages)
+    toy_stages.register(monkeypatch)
 
 
 def test_artefacts_pass_between_stages(test_stages, make_cfg, tmp_path):
@@ -67,7 +47,7 @@ def test_rerun_invalidates_old_manifest(test_stages, make_cfg, tmp_path):
     cfg = make_cfg("stages=[producer]")
     run_pipeline(cfg, tmp_path / "run")
     monkey = dict(pipeline.STAGES)
-    monkey["producer"] = (f"{__name__}:explode", ())
+    monkey["producer"] = ("toy_stages:explode", ())
     pipeline.STAGES.update(monkey)
     with pytest.raises(RuntimeError):
         run_stage(cfg, tmp_path / "run", "producer")
