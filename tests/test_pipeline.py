@@ -78,3 +78,16 @@ def test_unknown_key_fails_with_hydras_message(tmp_path):
     assert out.returncode != 0
     assert "no_such_key" in out.stderr and "not in struct" in out.stderr
     assert not (tmp_path / "outputs").exists() or not any((tmp_path / "outputs").rglob("DONE.json"))
+
+
+def test_stage_shorthand():
+    from mbgen.cli import stage_shorthand
+
+    stages = pipeline.STAGES
+    assert stage_shorthand(["export", "format=vtk", "run_dir=/r", "seed=3", "data=cobble_20"], stages) == [
+        "stages=[export]", "export.format=vtk", "run_dir=/r", "seed=3", "data=cobble_20"
+    ]
+    assert stage_shorthand(["serialize", "shard=1", "num_shards=4"], stages) == [
+        "stages=[serialize]", "serializer.shard=1", "serializer.num_shards=4"
+    ]
+    assert stage_shorthand(["-m", "seed=1,2"], stages) == ["-m", "seed=1,2"]

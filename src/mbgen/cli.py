@@ -29,12 +29,36 @@ def _main(cfg: DictConfig) -> None:
         print(summary.read_text())
 
 
+# the config group that holds each stage's options
+STAGE_GROUP = {"serialize": "serializer"}
+TOP_LEVEL = {"stages", "run_dir", "seed", "progress", "experiment", "paths", "data", "segment", "serializer",
+             "model", "train", "generate", "evaluate", "prior_check", "tracking", "export", "hydra"}
+
+
+def stage_shorthand(argv: list[str], stages) -> list[str]:
+    """`mbgen STAGE key=v ...` -> `mbgen stages=[STAGE] <group>.key=v ...`.
+
+    Bare keys that are not top-level keys or group names belong to the stage's own group, so
+    `mbgen export format=vtk run_dir=PATH` means `export.format=vtk`.
+    """
+    if not argv or argv[0] not in stages:
+        return argv
+    stage = argv[0]
+    group = STAGE_GROUP.get(stage, stage)
+    out = [f"stages=[{stage}]"]
+    for arg in argv[1:]:
+        key = arg.split("=", 1)[0]
+        if "=" in arg and not arg.startswith(("-", "+", "~")) and "." not in key and "/" not in key and key not in TOP_LEVEL:
+            arg = f"{group}.{arg}"
+        out.append(arg)
+    return out
+
+
 def main() -> None:
-    """Console entry point. `mbgen STAGE args...` is short for `mbgen stages=[STAGE] args...`."""
+    """Console entry point (see `stage_shorthand` for `mbgen STAGE args...`)."""
     from mbgen.pipeline import STAGES
 
-    if len(sys.argv) > 1 and sys.argv[1] in STAGES:
-        sys.argv[1:2] = [f"stages=[{sys.argv[1]}]"]
+    sys.argv[1:] = stage_shorthand(sys.argv[1:], STAGES)
     _main()
 
 
