@@ -143,3 +143,35 @@ def test_greyscale_is_not_a_label_volume(tmp_path):
     np.save(path, np.random.default_rng(0).random((10, 10, 10)))
     with pytest.raises(ValueError, match="grey.npy.*integers"):
         load_grains(path)
+
+
+def test_dataset_config_attaches_truth_meshes(shared_data):
+    from omegaconf import OmegaConf
+
+    from mbgen.io.datasets import load_dataset
+
+    data = OmegaConf.create(
+        dict(name="cobble_20", source="clouds", path=str(shared_data / "stones-eesd20"), units="m", voxel_size=1.0,
+             min_voxels=100, seed=0, truth_meshes=str(shared_data / "stones-eesd20" / "meshes"))
+    )
+    gs = load_dataset(data)
+    assert len(gs) == 20
+    with_truth = [g.name for g in gs if g.mesh is not None]
+    assert with_truth == ["2", "3", "9", "10", "15", "18", "19", "20"]
+    g = next(g for g in gs if g.name == "2")
+    # the cloud lies on the closed mesh's surface (same placement): 90 % of points within 1 mm
+    # of it (a few scanned points, up to ~1.2 cm off, lie where the closed mesh was filled in)
+    import trimesh
+
+    _, dist, _ = trimesh.proximity.closest_point(g.mesh, g.points[::20])
+    assert np.percentile(dist, 90) < 1e-3
+
+
+def test_dataset_without_path(tmp_path):
+    from omegaconf import OmegaConf
+
+    from mbgen.io.datasets import load_dataset
+
+    data = OmegaConf.create(dict(name="mine", source="meshes", path=None, units="m", voxel_size=1.0, min_voxels=1, seed=0))
+    with pytest.raises(ValueError, match="data.path is required"):
+        load_dataset(data)

@@ -19,7 +19,7 @@ import trimesh
 
 from mbgen.metaball import _atomic_write
 
-__all__ = ["Grain", "GrainSet", "load_grains", "grains_from_labels", "read_volume", "GRAINS_FORMAT"]
+__all__ = ["Grain", "GrainSet", "load_grains", "grains_from_labels", "read_mesh", "read_volume", "GRAINS_FORMAT"]
 
 GRAINS_FORMAT = "mbgen.grains"
 GRAINS_FORMAT_VERSION = 1
@@ -248,6 +248,17 @@ def _load_one(path: Path, voxel_size, units, scale, max_points, min_voxels, rng)
             raise ValueError(f"{path}: need 3 (x y z) or 6 (x y z nx ny nz) columns, got {arr.shape[1]}")
         return [_cloud(path, arr[:, :3] * scale, arr[:, 3:] if arr.shape[1] == 6 else None, units, max_points, rng)]
     # meshes and PLY (either kind)
+    obj = _read_geometry(path)
+    if isinstance(obj, trimesh.Trimesh) and len(obj.faces):
+        mesh = read_mesh(path, scale=scale, obj=obj)
+        pts, fidx = trimesh.sample.sample_surface_even(mesh, max_points, seed=int(rng.integers(2**31)))
+        return [Grain(name=path.stem, points=pts, normals=mesh.face_normals[fidx], mesh=mesh, units=units)]
+    verts = np.asarray(getattr(obj, "vertices", np.zeros((0, 3))), dtype=np.float64)
+    normals = _ply_normals(obj) if ext == ".ply" else None
+    return [_cloud(path, verts * scale, normals, units, max_points, rng)]
+
+
+def _read_geometry(path: Path):
     try:
         obj = trimesh.load(path, process=False)
     except Exception as exc:  # trimesh raises many types for truncated / corrupt files
@@ -257,18 +268,22 @@ def _load_one(path: Path, voxel_size, units, scale, max_points, min_voxels, rng)
         if len(geoms) != 1:
             raise ValueError(f"{path}: holds {len(geoms)} geometries; one grain per file")
         obj = geoms[0]
-    if isinstance(obj, trimesh.Trimesh) and len(obj.faces):
-        mesh = obj.copy()
-        if not np.all(np.isfinite(mesh.vertices)):
-            raise ValueError(f"{path}: mesh has NaN or infinite vertex coordinates")
-        mesh.apply_scale(scale)
-        mesh.merge_vertices()
-        _check_mesh(mesh, str(path))
-        pts, fidx = trimesh.sample.sample_surface_even(mesh, max_points, seed=int(rng.integers(2**31)))
-        return [Grain(name=path.stem, points=pts, normals=mesh.face_normals[fidx], mesh=mesh, units=units)]
-    verts = np.asarray(getattr(obj, "vertices", np.zeros((0, 3))), dtype=np.float64)
-    normals = _ply_normals(obj) if ext == ".ply" else None
-    return [_cloud(path, verts * scale, normals, units, max_points, rng)]
+    return obj
+
+
+def read_mesh(path: str | os.PathLike, *, scale: float = 1.0, obj=None) -> trimesh.Trimesh:
+    """A closed triangle mesh from a file, scaled; ValueError naming the file if it is not one."""
+    path = Path(path)
+    obj = _read_geometry(path) if obj is None else obj
+    if not isinstance(obj, trimesh.Trimesh) or not len(obj.faces):
+        raise ValueError(f"{path}: not a triangle mesh (no faces)")
+    mesh = obj.copy()
+    if not np.all(np.isfinite(mesh.vertices)):
+        raise ValueError(f"{path}: mesh has NaN or infinite vertex coordinates")
+    mesh.merge_vertices()
+    mesh.apply_scale(scale)
+    _check_mesh(mesh, str(path))
+    return mesh
 
 
 def _np_load(path: Path) -> np.ndarray:

@@ -1,0 +1,48 @@
+"""A data-set config (`conf/data/*.yaml`) -> the grains it names, for sources that need no segmentation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from mbgen.io.grains import Grain, GrainSet, load_grains, read_mesh
+
+__all__ = ["FILE_SOURCES", "load_dataset"]
+
+# sources read straight from files; `volume` (greyscale) is segmented and `synthetic` is generated
+FILE_SOURCES = ("meshes", "clouds", "labels")
+
+
+def load_dataset(data) -> GrainSet:
+    """Read the grains of a `meshes`, `clouds` or `labels` data-set config.
+
+    When the config names `truth_meshes` (a folder of closed meshes with the same file stems as
+    the grains), those meshes are attached as the grains' true solids, for fit IoU.
+    """
+    if data.source not in FILE_SOURCES:
+        raise ValueError(f"data.source={data.source!r} is not read from files (file sources: {', '.join(FILE_SOURCES)})")
+    if not data.path:
+        raise ValueError(f"data set '{data.name}': data.path is required for source '{data.source}'")
+    grains = load_grains(
+        Path(str(data.path)),
+        voxel_size=float(data.voxel_size),
+        units=str(data.units),
+        min_voxels=int(data.min_voxels),
+        seed=int(data.seed),
+        max_points=int(data.get("max_points", 20000)),
+    )
+    for g in grains:
+        if data.source == "meshes" and g.mesh is None:
+            raise ValueError(f"{data.path}: grain '{g.name}' is a point cloud, but data.source is 'meshes'")
+    truth = data.get("truth_meshes")
+    if truth:
+        _attach_truth(grains, Path(str(truth)))
+    return GrainSet(grains=grains, source=str(data.path), units=str(data.units), meta={"data": str(data.name)})
+
+
+def _attach_truth(grains: list[Grain], folder: Path) -> None:
+    if not folder.is_dir():
+        raise FileNotFoundError(f"{folder}: truth_meshes folder does not exist")
+    by_name = {g.name: g for g in grains}
+    for path in sorted(folder.iterdir()):
+        if path.stem in by_name and path.suffix.lower() in (".stl", ".obj", ".ply", ".off"):
+            by_name[path.stem].mesh = read_mesh(path)
