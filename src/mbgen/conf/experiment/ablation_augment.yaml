@@ -1,0 +1,13 @@
+# @package _global_
+# Augmentation ablation (paper §3.2): rotations (9 extra views, the paper's x10, or none) x shuffling on/off.
+#   mbgen -m experiment=ablation_augment
+defaults:
+  - override /data: cobble_20
+tracking:
+  tags:
+    study: ablation_augment
+hydra:
+  sweeper:
+    params:
+      train.augment.rotations: 0,9
+      train.augment.shuffle: true,false
