@@ -4,6 +4,15 @@ The public API is re-exported here by name; importing mbgen has no side effects.
 """
 
 from mbgen.metaball import AvatarSet, Metaball, field, field_gradient, mesh_metaball
+from mbgen.io.export import export_avatars, read_metaball_file
 
-__all__ = ["AvatarSet", "Metaball", "field", "field_gradient", "mesh_metaball"]
+__all__ = [
+    "AvatarSet",
+    "Metaball",
+    "export_avatars",
+    "field",
+    "field_gradient",
+    "mesh_metaball",
+    "read_metaball_file",
+]
 __version__ = "0.1.0"

@@ -1,0 +1,243 @@
+"""Every figure mbgen draws: matplotlib on the Agg backend, headless, written atomically.
+
+Each area keeps its functions together under its own header, so branches merge cleanly.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")  # headless: no display on servers and CI
+
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from mbgen.metaball import _atomic_write  # noqa: E402
+
+
+def _save(fig, path: str | os.PathLike, dpi: int) -> Path:
+    """Save `fig` atomically as PNG at exactly its figsize × dpi pixels, and close it."""
+    path = Path(path)
+    try:
+        _atomic_write(path, lambda tmp: fig.savefig(tmp, format="png", dpi=dpi))
+    finally:
+        plt.close(fig)
+    return path
+
+
+# --- galleries and meshes (export/pictures) -------------------------------------------------
+
+# light from the upper left front, as in the paper's renderings
+_LIGHT = np.array([-0.4, -0.5, 0.75]) / np.linalg.norm([-0.4, -0.5, 0.75])
+PARENT_COLOUR = (0.80, 0.62, 0.42)
+CLONE_COLOUR = (0.45, 0.62, 0.80)
+
+
+def draw_mesh(ax, mesh, *, colour=PARENT_COLOUR, ambient: float = 0.3) -> None:
+    """Draw a triangle mesh on a 3-D axis with Lambert shading, equal axes and no frame.
+
+    Parameters
+    ----------
+    ax : mpl_toolkits.mplot3d.axes3d.Axes3D
+    mesh : trimesh.Trimesh
+    colour : RGB tuple in [0, 1]
+    ambient : float
+        Brightness of faces turned away from the light.
+    """
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    tris = np.asarray(mesh.vertices)[np.asarray(mesh.faces)]
+    lambert = np.clip(np.asarray(mesh.face_normals) @ _LIGHT, 0.0, 1.0)
+    shade = ambient + (1.0 - ambient) * lambert
+    faces = np.clip(np.outer(shade, colour), 0.0, 1.0)
+    # edges in the face colour close the hairline gaps antialiasing leaves between faces
+    ax.add_collection3d(Poly3DCollection(tris, facecolors=faces, edgecolors=faces, linewidths=0.2))
+    lo, hi = mesh.bounds
+    centre, half = 0.5 * (lo + hi), 0.5 * float((hi - lo).max())
+    ax.set_xlim(centre[0] - half, centre[0] + half)
+    ax.set_ylim(centre[1] - half, centre[1] + half)
+    ax.set_zlim(centre[2] - half, centre[2] + half)
+    ax.set_box_aspect((1, 1, 1))
+    ax.view_init(elev=25, azim=-60)
+    ax.set_axis_off()
+
+
+def mesh_strip(
+    meshes: Sequence,
+    labels: Sequence[str],
+    path: str | os.PathLike,
+    *,
+    colour=CLONE_COLOUR,
+    panel: float = 2.0,
+    dpi: int = 100,
+    title: str | None = None,
+) -> Path:
+    """One row of shaded meshes with a label under each (latent-arithmetic strips, paper Figs. 4–6).
+
+    Parameters
+    ----------
+    meshes : sequence of trimesh.Trimesh
+    labels : sequence of str, same length
+    path : path of the PNG to write
+    colour : RGB tuple
+    panel : float
+        Width and height of one panel in inches.
+    dpi : int
+
+    Returns
+    -------
+    Path
+        The PNG, ``round(len(meshes) · panel · dpi)`` pixels wide and ``round(panel · dpi)`` high.
+    """
+    if len(meshes) == 0:
+        raise ValueError(f"{path}: no meshes to draw")
+    if len(labels) != len(meshes):
+        raise ValueError(f"{path}: {len(labels)} labels for {len(meshes)} meshes")
+    fig = plt.figure(figsize=(panel * len(meshes), panel))
+    for j, (mesh, label) in enumerate(zip(meshes, labels)):
+        ax = fig.add_subplot(1, len(meshes), j + 1, projection="3d")
+        draw_mesh(ax, mesh, colour=colour)
+        ax.set_title(str(label), y=-0.08, fontsize=9)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.subplots_adjust(left=0, right=1, bottom=0.05, top=0.92 if title else 1.0, wspace=0)
+    return _save(fig, path, dpi)
+
+
+def gallery(
+    parents: Sequence,
+    clones: Sequence,
+    path: str | os.PathLike,
+    *,
+    parent_labels: Sequence[str] | None = None,
+    clone_labels: Sequence[str] | None = None,
+    panel: float = 2.0,
+    dpi: int = 100,
+) -> Path:
+    """Parents (top row) and clones (bottom row) as shaded meshes, like the paper's Figs. 11–12.
+
+    Parameters
+    ----------
+    parents, clones : sequences of trimesh.Trimesh
+        Drawn in columns; the figure is as wide as the longer row.
+    path : path of the PNG to write
+    parent_labels, clone_labels : sequences of str, optional
+    panel : float
+        Inches per panel.
+    dpi : int
+
+    Returns
+    -------
+    Path
+        The PNG, ``round(max(len) · panel · dpi)`` × ``round(2 · panel · dpi)`` pixels.
+    """
+    cols = max(len(parents), len(clones))
+    if cols == 0:
+        raise ValueError(f"{path}: no parents and no clones to draw")
+    fig = plt.figure(figsize=(panel * cols, 2 * panel))
+    rows = [
+        (parents, parent_labels, PARENT_COLOUR, "parents"),
+        (clones, clone_labels, CLONE_COLOUR, "clones"),
+    ]
+    for r, (meshes, labels, colour, word) in enumerate(rows):
+        for j, mesh in enumerate(meshes):
+            ax = fig.add_subplot(2, cols, r * cols + j + 1, projection="3d")
+            draw_mesh(ax, mesh, colour=colour)
+            if labels is not None:
+                ax.set_title(str(labels[j]), y=-0.05, fontsize=8)
+        fig.text(0.005, 0.75 - 0.5 * r, word, rotation=90, va="center", fontsize=10)
+    fig.subplots_adjust(left=0.02, right=1, bottom=0.02, top=1, wspace=0, hspace=0.05)
+    return _save(fig, path, dpi)
+
+
+def loss_curves(history, path: str | os.PathLike, *, width: float = 7.0, height: float = 4.0, dpi: int = 100) -> Path:
+    """Training curves: reconstruction and KL terms (log scale) and the annealer's β.
+
+    Parameters
+    ----------
+    history : mapping of column -> sequence, a pandas DataFrame, or a sequence of row mappings
+        Columns ``step``, ``recon``, ``kl``, ``beta`` (paper Eq. 2's two terms and the weight).
+    path : path of the PNG to write
+    width, height : float
+        Inches.
+    dpi : int
+
+    Returns
+    -------
+    Path
+        The PNG, ``round(width · dpi)`` × ``round(height · dpi)`` pixels.
+    """
+    cols = _columns(history, ("step", "recon", "kl", "beta"), path)
+    fig, ax = plt.subplots(figsize=(width, height))
+    ax.plot(cols["step"], cols["recon"], label="reconstruction", color="tab:blue")
+    ax.plot(cols["step"], cols["kl"], label="KL", color="tab:red")
+    if np.all(cols["recon"] > 0) and np.all(cols["kl"] > 0):
+        ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_ylabel("loss term")
+    twin = ax.twinx()
+    twin.plot(cols["step"], cols["beta"], label="β", color="0.4", linestyle="--")
+    twin.set_ylabel("β")
+    twin.set_ylim(-0.05, max(1.05, float(np.max(cols["beta"])) * 1.05))
+    lines = ax.get_lines() + twin.get_lines()
+    ax.legend(lines, [ln.get_label() for ln in lines], loc="upper right")
+    fig.tight_layout()
+    return _save(fig, path, dpi)
+
+
+def _columns(history, names, path) -> dict[str, np.ndarray]:
+    """Columns of a history given as a mapping, a DataFrame or a list of rows, checked."""
+    if isinstance(history, Mapping) or hasattr(history, "columns"):
+        missing = [n for n in names if n not in history]
+        get = lambda n: history[n]  # noqa: E731
+    else:
+        rows = list(history)
+        missing = [n for n in names if not rows or n not in rows[0]]
+        get = lambda n: [row[n] for row in rows]  # noqa: E731
+    if missing:
+        raise ValueError(f"{path}: history lacks columns {missing} (need {list(names)})")
+    cols = {n: np.asarray(get(n), dtype=float) for n in names}
+    if len({len(v) for v in cols.values()}) != 1 or len(cols[names[0]]) == 0:
+        raise ValueError(f"{path}: history columns are empty or of different lengths")
+    return cols
+
+
+def make_gallery(
+    run_dir: str | os.PathLike,
+    *,
+    count: int = 8,
+    resolution: int = 32,
+    panel: float = 2.0,
+    dpi: int = 100,
+) -> Path:
+    """Write ``run_dir/gallery.png``: the first `count` parents over the first `count` clones.
+
+    Reads ``serialize/avatars.npz`` and ``generate/clones.npz`` (both must have finished); meshes
+    are drawn in physical units about each grain's centroid at `resolution`
+    (``export.gallery.count`` / ``export.gallery.resolution`` in the config).
+
+    Returns
+    -------
+    Path
+        ``run_dir/gallery.png``.
+    """
+    from mbgen.io.export import avatar_metaball, surface_mesh
+    from mbgen.metaball import AvatarSet
+    from mbgen.pipeline import StageContext
+
+    run_dir = Path(run_dir)
+    if count < 1:
+        raise ValueError(f"gallery count must be >= 1, got {count}")
+    ctx = StageContext(run_dir=run_dir, stage="gallery")
+    rows = []
+    for stage, name in (("serialize", "avatars.npz"), ("generate", "clones.npz")):
+        avatars = AvatarSet.load(ctx.artefact(stage, name))
+        idx = range(min(count, len(avatars)))
+        meshes = [surface_mesh(avatar_metaball(avatars, i), resolution=resolution, name=avatars.names[i]) for i in idx]
+        rows.append((meshes, [avatars.names[i] for i in idx]))
+    (parents, plabels), (clones, clabels) = rows
+    return gallery(parents, clones, run_dir / "gallery.png", parent_labels=plabels, clone_labels=clabels, panel=panel, dpi=dpi)
