@@ -202,7 +202,8 @@ def test_export_stage_reads_clones_and_parents(avatars, tmp_path):
     for w in ("clones", "parents"):
         assert (tmp_path / "export" / w / "stl" / "pair.stl").exists()
         assert metrics[f"{w}/clump/count"] == 3.0
-        assert -0.25 <= metrics[f"{w}/clump/clump_volume_error_mean"] <= 0
+        bound = cfg.export.clump.max_volume_error
+        assert -bound <= metrics[f"{w}/clump/clump_volume_error_mean"] <= 0
     # a second run into the same folders is refused unless overwrite
     with pytest.raises(FileExistsError):
         run_stage(cfg, tmp_path, "export")

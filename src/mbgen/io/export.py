@@ -54,7 +54,9 @@ Formats
     inside, exactly); the magnitude is the exact point-to-triangle distance to the f = 1 mesh at
     ``resolution``, with candidate triangles taken from the nearest mesh vertices (a KD-tree), which
     is what makes it fast enough for thousands of grains (trimesh's general closest-point query
-    was ~600 times slower per node on a 24 k-face mesh). The grid spans the solid's bounding box
+    took 13 s for 20,000 nodes on a 24 k-face mesh on the development machine; this takes 1-4 s for
+    166,000); nodes far from the surface take the closest point of the nearest near-surface node.
+    The grid spans the solid's bounding box
     plus ``sdf_padding`` nodes, with ``sdf_cells`` cells along its longest side.
 ``clump``
     A multi-sphere clump per avatar for codes that only take spheres: ``<name>.txt`` (``#`` comment
@@ -311,8 +313,8 @@ def clump_spheres(
     metaball: Metaball,
     *,
     cells: int = 40,
-    max_error: float = 0.25,
-    max_spheres: int = 100,
+    max_error: float = 0.15,
+    max_spheres: int = 300,
     resolution: int = 64,
     mesh: trimesh.Trimesh | None = None,
     name: str = "avatar",
@@ -395,8 +397,8 @@ def export_avatars(
     sdf_cells: int = 48,
     sdf_padding: int = 3,
     clump_cells: int = 40,
-    clump_max_error: float = 0.25,
-    clump_max_spheres: int = 100,
+    clump_max_error: float = 0.15,
+    clump_max_spheres: int = 300,
     progress: bool = False,
 ) -> dict:
     """Write every avatar of `avatars` to `folder` in one `format` (see the module docstring).

@@ -11,10 +11,10 @@ sdf:
   padding: 3             # extra grid nodes beyond the box on every side
 clump:
   cells: 40              # grid for sphere centres and volume measurement, cells along the longest side
-  # inscribed spheres leave a thin shell under the surface unfilled, which converges slowly
-  # (a 3-control-point blob: about -0.20 with 20 spheres, -0.12 with 150), hence a loose default
-  max_volume_error: 0.25 # stop adding spheres once |clump volume / solid volume - 1| is below this
-  max_spheres: 100       # refuse a grain that needs more spheres than this to meet the bound
+  # inscribed spheres leave a thin shell under the surface unfilled, which fills slowly (random
+  # 10-point blobs: -0.23 with 2 spheres, -0.15 with about 60), so the bound is not tight
+  max_volume_error: 0.15 # stop adding spheres once |clump volume / solid volume - 1| is below this
+  max_spheres: 300       # refuse a grain that needs more spheres than this to meet the bound
 gallery:
   count: 8               # parents and clones shown side by side in gallery.png
   resolution: 32         # mesh resolution of the pictures
