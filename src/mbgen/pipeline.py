@@ -35,7 +35,7 @@ STAGES: dict[str, tuple[str, tuple[str, ...]]] = {
     "generate": ("mbgen.generate:run_generate", ("train",)),
     "evaluate": ("mbgen.compare:run_evaluate", ("serialize", "generate")),
     "prior_check": ("mbgen.prior:run_prior_check", ("train", "serialize")),
-    "export": ("mbgen.io.export:run_export", ("generate",)),
+    "export": ("mbgen.io.export:run_export", ("generate", "serialize")),
 }
 
 MANIFEST = "DONE.json"
@@ -157,6 +157,11 @@ def run_pipeline(cfg: DictConfig, run_dir: Path) -> dict[str, dict]:
             with tracker.stage(s) as child:
                 results[s] = run_stage(cfg, run_dir, s, tracker=child)
                 child.log_metrics({f"{s}/{a}": b for a, b in results[s].items() if _is_number(b)})
+        if "generate" in stages and stage_done(run_dir, "serialize") and stage_done(run_dir, "generate"):
+            from mbgen.plots import make_gallery
+
+            g = cfg.export.gallery
+            tracker.log_artifact(make_gallery(run_dir, count=int(g.count), resolution=int(g.resolution)), None)
         summary = write_summary(run_dir, results)
         tracker.log_artifact(summary, None)
     return results
