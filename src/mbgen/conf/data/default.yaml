@@ -1,3 +1,8 @@
+# The generator knobs of the population (conf/data/synth/<population>.yaml) land in `synth`.
+defaults:
+  - synth: ottawa
+  - _self_
+
 # The embedded default data set: Ottawa-like synthetic grains made from a seed (nothing is downloaded).
 name: default
 # synthetic | meshes | clouds | volume | labels
