@@ -194,7 +194,7 @@ def make_grain(params: Mapping[str, Any], rng: np.random.Generator) -> trimesh.T
     if mesh.volume < 0:
         mesh.invert()
     # a lobe can come out as a separate piece when it barely touches; keep the largest body
-    bodies = mesh.split(only_watertight=False)
+    bodies = mesh.split(only_watertight=False) if features["lobe"] else [mesh]
     if len(bodies) > 1:
         mesh = max(bodies, key=lambda m: abs(m.volume))
     if not (mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0):

@@ -24,3 +24,15 @@ dent_radius: [0.3, 0.5]
 dent_depth: [0.04, 0.1]
 resolution: 56
 table_rows: 48
+volume:
+  shape: [128, 128, 128]
+  voxel_size: 0.003        # m: ~28 voxels per stone diameter
+  tries: 12
+  settle_steps: 50         # downhill lateral slides after landing (settling)
+  margin: 1
+  supersample: 3
+  background: 13800.0
+  grain: 31800.0
+  psf_sigma: 1.0
+  noise_sigma: 2000.0
+  dtype: uint16

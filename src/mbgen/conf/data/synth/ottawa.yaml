@@ -9,7 +9,7 @@ diameter_max: 700.0
 # base ellipsoid c/b (flatness) and b/a (elongation): normal, clipped to [ratio_min, 1]
 flatness_mean: 0.765
 flatness_std: 0.10
-elongation_mean: 0.80
+elongation_mean: 0.785
 elongation_std: 0.115
 ratio_min: 0.35
 # Gaussian random field on the sphere, log-radius = Σ a_lm Y_lm, l in [degree_min, degree_max],
@@ -32,3 +32,17 @@ dent_depth: [0.05, 0.15]    # of the mean radius
 resolution: 56
 # lat-long table the field is tabulated on before interpolation (polar rows; azimuth has twice)
 table_rows: 48
+# XRCT-like volumes of these grains (mbgen.synth.volume.make_volume)
+volume:
+  shape: [128, 128, 128]   # voxels, axes (plane, row, column); gravity towards plane 0
+  voxel_size: 16.0         # µm: ~31 voxels per grain diameter (the real table's scan used 7.3)
+  tries: 12                # lateral drop positions tried per grain; the lowest resting wins
+  settle_steps: 50         # downhill lateral slides after landing (settling)
+  margin: 1                # empty voxels between grains and the box faces
+  supersample: 3           # partial volume: 3³ sub-samples per voxel
+  # grey values like the real scan xrct/snow.tif (uint16): background, grain, noise std
+  background: 13800.0
+  grain: 31800.0
+  psf_sigma: 1.0           # Gaussian point-spread function, voxels
+  noise_sigma: 2000.0
+  dtype: uint16
