@@ -1,0 +1,143 @@
+"""Segmentation: recovery on a synthetic packed volume, the real snow scan, readers and bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import tifffile
+
+from mbgen.io.volumes import read_volume
+from mbgen.segment import match_labels, segment_volume
+from mbgen.synth.volume import make_volume
+
+VOXEL = 20.0  # µm: Ottawa grains ≈ 25 voxels across, so ~20 fit in 80³
+
+
+@pytest.fixture(scope="module")
+def packed():
+    return make_volume("ottawa", 30, seed=5, shape=[80, 80, 80], voxel_size=VOXEL, margin=3)
+
+
+def test_recovers_synthetic_grains(packed):
+    vol, truth, info = packed
+    assert info["count"] >= 12
+    res = segment_volume(vol, voxel_size=VOXEL, denoise="gaussian", markers="peak_local_max",
+                         min_distance=9 * VOXEL, min_voxels=100)
+    iou = match_labels(truth, res.labels)
+    # the issue's bar: >= 95 % of the grains at IoU >= 0.9 (grains stay 3 voxels off the faces, beyond the blur)
+    assert (iou >= 0.9).mean() >= 0.95, np.sort(iou)
+    assert res.report["grains"] == len(res.table) and res.table.voxels.min() >= 100
+    assert not res.table.touches_border.any()
+
+
+def test_border_and_small_grains_are_dropped_and_counted(packed):
+    vol, truth, _ = packed
+    cut = vol[:, :, 20:]  # a field of view that cuts grains
+    keep = segment_volume(cut, voxel_size=VOXEL, denoise="gaussian", markers="peak_local_max",
+                          min_distance=9 * VOXEL, drop_border=False, min_voxels=1)
+    drop = segment_volume(cut, voxel_size=VOXEL, denoise="gaussian", markers="peak_local_max",
+                          min_distance=9 * VOXEL, drop_border=True, min_voxels=1)
+    assert keep.table.touches_border.sum() == drop.report["dropped_border"] > 0
+    assert drop.report["grains"] == keep.report["grains"] - drop.report["dropped_border"]
+    big = segment_volume(cut, voxel_size=VOXEL, denoise="gaussian", markers="peak_local_max",
+                         min_distance=9 * VOXEL, drop_border=False, min_voxels=3000)
+    assert big.report["dropped_small"] == int((keep.table.voxels < 3000).sum())
+
+
+def test_snow_scan_gives_plausible_table(shared_data):
+    """The real 100³ snow scan (spam's test data): grains are ~10-20 voxels across by eye.
+
+    Bounds: ~57 % of the volume is ice after Otsu; with grains of 8-20 voxels in diameter
+    (270-4,200 voxels each) that is 130-2,000 grains, most of them cut by the faces of so
+    small a field of view, so the kept interior grains number tens to a few hundred.
+    """
+    vol = read_volume(shared_data / "xrct" / "snow.tif")
+    assert vol.shape == (100, 100, 100) and vol.dtype == np.uint16
+    res = segment_volume(vol, voxel_size=1.0, denoise="gaussian", markers="peak_local_max", min_distance=4)
+    t = res.table
+    assert 0.4 < res.report["solid_fraction"] < 0.75
+    assert 50 <= len(t) <= 400
+    assert res.report["dropped_border"] > 0 and not t.touches_border.any()
+    assert 8 <= t.equivalent_diameter.median() <= 20
+    # no giant under-segmented blob: the largest grain is a small part of the ice
+    assert t.voxels.max() < 0.05 * res.report["solid_fraction"] * vol.size
+
+
+def test_readers_round_trip(tmp_path, packed):
+    vol = packed[0][:8]
+    tifffile.imwrite(tmp_path / "stack.tif", vol)
+    np.testing.assert_array_equal(read_volume(tmp_path / "stack.tif"), vol)
+    (tmp_path / "slices").mkdir()
+    for i, s in enumerate(vol):
+        tifffile.imwrite(tmp_path / "slices" / f"s{i:03d}.tif", s)
+    np.testing.assert_array_equal(read_volume(tmp_path / "slices"), vol)
+    np.save(tmp_path / "v.npy", vol)
+    np.testing.assert_array_equal(read_volume(tmp_path / "v.npy"), vol)
+    vol.astype("<u2").tofile(tmp_path / "v.raw")
+    np.testing.assert_array_equal(read_volume(tmp_path / "v.raw", raw_shape=vol.shape, raw_dtype="<u2"), vol)
+    from scipy.io import savemat
+
+    savemat(tmp_path / "v.mat", {"scan": vol})
+    np.testing.assert_array_equal(read_volume(tmp_path / "v.mat"), vol)
+
+
+def test_bad_volumes_raise_naming_the_file(tmp_path):
+    z = np.zeros((10, 10, 10), np.uint16)
+    with pytest.raises(ValueError, match="const.npy: volume is constant"):
+        np.save(tmp_path / "const.npy", z)
+        segment_volume(read_volume(tmp_path / "const.npy"), name=str(tmp_path / "const.npy"))
+    with pytest.raises(ValueError, match="empty.npy: volume is empty"):
+        np.save(tmp_path / "empty.npy", np.zeros((0, 4, 4), np.uint16))
+        read_volume(tmp_path / "empty.npy")
+    f = np.random.default_rng(0).random((10, 10, 10)).astype(np.float32)
+    f[3, 4, 5] = np.nan
+    np.save(tmp_path / "nan.npy", f)
+    with pytest.raises(ValueError, match="nan.npy: volume has 1 NaN"):
+        read_volume(tmp_path / "nan.npy")
+    z.tofile(tmp_path / "v.raw")
+    with pytest.raises(ValueError, match=r"v.raw: file has 2000 bytes but shape \(10, 10, 20\)"):
+        read_volume(tmp_path / "v.raw", raw_shape=(10, 10, 20), raw_dtype="<u2")
+    with pytest.raises(ValueError, match=r"v.raw: file has 2000 bytes .* float64 needs 8000"):
+        read_volume(tmp_path / "v.raw", raw_shape=(10, 10, 10), raw_dtype="<f8")
+    with pytest.raises(ValueError, match="v.raw: a raw volume needs its shape and dtype"):
+        read_volume(tmp_path / "v.raw")
+    (tmp_path / "sl").mkdir()
+    tifffile.imwrite(tmp_path / "sl" / "a.tif", np.zeros((8, 8), np.uint16))
+    tifffile.imwrite(tmp_path / "sl" / "b.tif", np.zeros((8, 9), np.uint16))
+    with pytest.raises(ValueError, match=r"b.tif: slice has shape \(8, 9\)"):
+        read_volume(tmp_path / "sl")
+    g = np.zeros((20, 20, 20), np.uint16)
+    g[5:15, 5:15, 5:15] = 1000
+    with pytest.raises(ValueError, match="scan.tif: threshold 5000 leaves no grain voxels"):
+        segment_volume(g, threshold=5000, name="scan.tif")
+
+
+def test_stage_failure_leaves_no_output(make_cfg, tmp_path):
+    from mbgen.pipeline import run_stage
+
+    np.save(tmp_path / "flat.npy", np.full((12, 12, 12), 7, np.uint16))
+    cfg = make_cfg("data.source=volume", f"data.path={tmp_path / 'flat.npy'}")
+    with pytest.raises(ValueError, match="flat.npy: volume is constant"):
+        run_stage(cfg, tmp_path / "run", "segment")
+    assert not any((tmp_path / "run" / "segment").iterdir())
+
+
+def test_stage_synthetic_and_volume(make_cfg, tmp_path, packed):
+    from mbgen.io.grains import GrainSet
+    from mbgen.pipeline import run_stage
+
+    m = run_stage(make_cfg("data.count=3"), tmp_path / "a", "segment")
+    gs = GrainSet.load(tmp_path / "a" / "segment" / "grains.npz")
+    assert m["grains"] == 3 and len(gs) == 3 and gs.units == "um"
+    assert all(g.mesh.is_watertight and len(g.points) > 500 for g in gs)
+
+    np.save(tmp_path / "scan.npy", packed[0])
+    cfg = make_cfg("data.source=volume", f"data.path={tmp_path / 'scan.npy'}", f"data.voxel_size={VOXEL}",
+                   f"segment.min_distance={8 * VOXEL}")
+    m = run_stage(cfg, tmp_path / "b", "segment")
+    out = tmp_path / "b" / "segment"
+    labels = np.load(out / "labels.npy")
+    import pandas as pd
+
+    table = pd.read_csv(out / "grains.csv")
+    assert labels.max() == len(table) == m["grains"] == len(GrainSet.load(out / "grains.npz"))
