@@ -5,6 +5,8 @@ The public API is re-exported here by name; importing mbgen has no side effects.
 
 from mbgen.io.grains import Grain, GrainSet, load_grains
 from mbgen.metaball import AvatarSet, Metaball, field, field_gradient, mesh_metaball
+from mbgen.segment.steps import segment_volume
+from mbgen.synth.grains import make_grains
 
-__all__ = ["AvatarSet", "Grain", "GrainSet", "Metaball", "field", "field_gradient", "load_grains", "mesh_metaball"]
+__all__ = ["AvatarSet", "Grain", "GrainSet", "Metaball", "field", "field_gradient", "load_grains", "make_grains", "mesh_metaball", "segment_volume"]
 __version__ = "0.1.0"
