@@ -5,7 +5,8 @@ import trimesh
 from scipy.io import savemat
 
 from mbgen import GrainSet, load_grains
-from mbgen.io.grains import grains_from_labels, read_volume
+from mbgen.io.grains import grains_from_labels
+from mbgen.io.volumes import read_volume
 
 
 def _labels():

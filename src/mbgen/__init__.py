@@ -6,6 +6,8 @@ The public API is re-exported here by name; importing mbgen has no side effects.
 from mbgen.io.export import export_avatars, read_metaball_file
 from mbgen.io.grains import Grain, GrainSet, load_grains
 from mbgen.metaball import AvatarSet, Metaball, field, field_gradient, mesh_metaball
+from mbgen.segment.steps import segment_volume
+from mbgen.synth.grains import make_grains
 
 __all__ = [
     "AvatarSet",
@@ -16,7 +18,9 @@ __all__ = [
     "field",
     "field_gradient",
     "load_grains",
+    "make_grains",
     "mesh_metaball",
     "read_metaball_file",
+    "segment_volume",
 ]
 __version__ = "0.1.0"

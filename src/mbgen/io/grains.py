@@ -19,7 +19,7 @@ import trimesh
 
 from mbgen.metaball import _atomic_write
 
-__all__ = ["Grain", "GrainSet", "load_grains", "grains_from_labels", "read_mesh", "read_volume", "GRAINS_FORMAT"]
+__all__ = ["Grain", "GrainSet", "load_grains", "grains_from_labels", "read_mesh", "GRAINS_FORMAT"]
 
 GRAINS_FORMAT = "mbgen.grains"
 GRAINS_FORMAT_VERSION = 1
@@ -229,7 +229,9 @@ def load_grains(
 def _load_one(path: Path, voxel_size, units, scale, max_points, min_voxels, rng) -> list[Grain]:
     ext = path.suffix.lower()
     if ext in VOLUME_EXT:
-        return grains_from_labels(_as_labels(read_volume(path), path), voxel_size, units=units, min_voxels=min_voxels, prefix=path.stem)
+        from mbgen.io.volumes import read_volume
+
+        return grains_from_labels(_as_labels(read_volume(path, mmap=False), path), voxel_size, units=units, min_voxels=min_voxels, prefix=path.stem)
     if ext == ".npy":
         arr = _np_load(path)
         if arr.ndim == 3:
@@ -314,70 +316,6 @@ def _cloud(path: Path, pts, normals, units, max_points, rng) -> Grain:
         pts = pts[keep]
         normals = normals[keep] if normals is not None else None
     return Grain(name=path.stem, points=pts, normals=normals, mesh=None, units=units)
-
-
-def read_volume(path: str | os.PathLike, *, raw_shape: Sequence[int] | None = None, raw_dtype: str | None = None, key: str | None = None) -> np.ndarray:
-    """Read a 3-D volume (multi-page TIFF, a folder of 2-D TIFF slices, .npy, .mat, or raw binary).
-
-    Axes are (plane, row, column). Raw binary needs `raw_shape` and `raw_dtype`.
-    """
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such volume file or folder")
-    ext = path.suffix.lower()
-    try:
-        if path.is_dir():
-            import tifffile
-
-            slices = sorted((p for p in path.iterdir() if p.suffix.lower() in (".tif", ".tiff")), key=_natural_key)
-            if not slices:
-                raise ValueError(f"{path}: folder holds no .tif slices")
-            imgs = [tifffile.imread(p) for p in slices]
-            shapes = {im.shape for im in imgs}
-            if len(shapes) != 1:
-                bad = next(p for p, im in zip(slices, imgs) if im.shape != imgs[0].shape)
-                raise ValueError(f"{path}: slices differ in size ({sorted(shapes)}); first odd one: {bad.name}")
-            vol = np.stack(imgs)
-        elif ext in (".tif", ".tiff"):
-            import tifffile
-
-            vol = tifffile.imread(path)
-        elif ext == ".npy":
-            vol = _np_load(path)
-        elif ext == ".mat":
-            from scipy.io import loadmat
-
-            data = {k: v for k, v in loadmat(path).items() if not k.startswith("__")}
-            vols = {k: v for k, v in data.items() if isinstance(v, np.ndarray) and v.ndim == 3}
-            if key is not None:
-                if key not in data:
-                    raise ValueError(f"{path}: no variable '{key}' (has {sorted(data)})")
-                vol = data[key]
-            elif len(vols) == 1:
-                vol = next(iter(vols.values()))
-            else:
-                raise ValueError(f"{path}: need exactly one 3-D variable or a key; found {sorted(vols)}")
-        else:
-            if raw_shape is None or raw_dtype is None:
-                raise ValueError(f"{path}: raw volume needs a shape and a dtype (data.raw.shape, data.raw.dtype)")
-            dt = np.dtype(raw_dtype)
-            expected = int(np.prod(raw_shape)) * dt.itemsize
-            size = path.stat().st_size
-            if size != expected:
-                raise ValueError(
-                    f"{path}: raw file has {size} bytes but shape {tuple(raw_shape)} of {dt} needs {expected}"
-                )
-            vol = np.fromfile(path, dtype=dt).reshape(tuple(raw_shape))
-    except ValueError:
-        raise
-    except Exception as exc:
-        raise ValueError(f"{path}: unreadable or truncated volume ({type(exc).__name__}: {exc})") from exc
-    vol = np.asarray(vol)
-    if vol.ndim != 3:
-        raise ValueError(f"{path}: volume must be 3-D (plane, row, column), got shape {vol.shape}")
-    if vol.size == 0:
-        raise ValueError(f"{path}: volume is empty")
-    return vol
 
 
 def _as_labels(vol: np.ndarray, path: Path) -> np.ndarray:
