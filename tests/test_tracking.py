@@ -128,3 +128,19 @@ def test_tracking_off_writes_no_store(monkeypatch, tmp_path):
 def test_flatten_and_reachability():
     assert flatten({"a": {"b": 1, "c": {"d": [1, 2]}}, "e": "x"}) == {"a.b": "1", "a.c.d": "[1, 2]", "e": "x"}
     check_reachable("sqlite:///nowhere.db", 1.0)  # local stores need no check
+
+
+def test_parallel_multirun_makes_two_tracked_runs(tmp_path):
+    """A 2-point sweep through the joblib launcher, as a user types it, gives two parent runs."""
+    out = subprocess.run(
+        [sys.executable, "-m", "mbgen.cli", "-m", "hydra/launcher=local_parallel", "stages=[segment]",
+         "data.count=2", "seed=1,2", "progress=false"],
+        capture_output=True, text=True, cwd=tmp_path, timeout=600,
+    )
+    assert out.returncode == 0, out.stderr[-3000:]
+    client, parents, children = _read_back(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    assert sorted(p.data.params["seed"] for p in parents) == ["1", "2"]
+    assert len({p.data.tags["sweep_id"] for p in parents}) == 1
+    assert sorted(p.data.tags["sweep_job"] for p in parents) == ["0", "1"]
+    runs = client.search_runs([parents[0].info.experiment_id], filter_string="tags.stage = 'segment'")
+    assert len(runs) == 2 and all(r.data.metrics["segment/grains"] == 2.0 for r in runs)

@@ -182,15 +182,16 @@ def pipeline_run(cfg: DictConfig, run_dir: Path) -> Iterator[Tracker | NullTrack
         log.warning("%s -- falling back to the local store %s", exc, uri)
     # MLflow logs noisy alembic migrations on first use of a SQLite store
     logging.getLogger("alembic").setLevel(logging.WARNING)
-    client = MlflowClient(tracking_uri=uri)
-    exp = client.get_experiment_by_name(str(tcfg.experiment))
-    if exp is None:
-        location = None
-        if not uri.startswith(("http://", "https://")) and tcfg.get("artifact_location"):
-            location = Path(str(tcfg.artifact_location)).resolve().as_uri()
-        exp_id = client.create_experiment(str(tcfg.experiment), artifact_location=location)
-    else:
-        exp_id = exp.experiment_id
+    with _store_lock(uri):
+        client = MlflowClient(tracking_uri=uri)
+        exp = client.get_experiment_by_name(str(tcfg.experiment))
+        if exp is None:
+            location = None
+            if not uri.startswith(("http://", "https://")) and tcfg.get("artifact_location"):
+                location = Path(str(tcfg.artifact_location)).resolve().as_uri()
+            exp_id = client.create_experiment(str(tcfg.experiment), artifact_location=location)
+        else:
+            exp_id = exp.experiment_id
     resolved = OmegaConf.to_container(cfg, resolve=True)
     tags = {
         "data": str(cfg.data.name),
@@ -215,6 +216,28 @@ def pipeline_run(cfg: DictConfig, run_dir: Path) -> Iterator[Tracker | NullTrack
         status = "FINISHED"
     finally:
         client.set_terminated(tracker.run_id, status)
+
+
+@contextlib.contextmanager
+def _store_lock(uri: str):
+    """Serialise the first use of a SQLite store across processes.
+
+    The jobs of a parallel sweep start together; each would create the tables (and the
+    experiment) of a new store at once, and SQLite migrations are not safe to race.
+    """
+    if not uri.startswith("sqlite:///"):
+        yield
+        return
+    import fcntl
+
+    db = Path(uri[len("sqlite:///"):])
+    db.parent.mkdir(parents=True, exist_ok=True)
+    with open(db.with_name(db.name + ".lock"), "w") as fh:
+        fcntl.flock(fh, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
 
 
 def _sweep_id() -> dict[str, str]:

@@ -22,11 +22,13 @@ run_dir: null
 seed: 0
 progress: true
 
+# run folders go under outputs/ in the folder mbgen starts in (relative: the sweep's parent process
+# resolves these before any job's runtime paths exist)
 hydra:
   run:
-    dir: ${paths.output_dir}/runs/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/runs/${now:%Y-%m-%d_%H-%M-%S}
   sweep:
-    dir: ${paths.output_dir}/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
     subdir: ${hydra.job.num}
   job:
     chdir: false
