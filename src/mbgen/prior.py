@@ -291,3 +291,234 @@ def check_prior(mu, sigma=None, *, chains: int = 4, warmup: int = 500, samples: 
         "not_converged": bool((chains > 1 and rhat_max > max_rhat) or ess_min < min_ess),
     }
     return PriorCheck(table=table, flags=flags, counts=counts, samples=draws, seconds=seconds)
+
+
+# ----------------------------------------------------------------------------------------------
+# the trained model: the two places that know the VAE's API
+# ----------------------------------------------------------------------------------------------
+def encode_parents(model_dir, avatars) -> tuple[np.ndarray, np.ndarray]:
+    """Encode parent descriptors with the trained VAE.
+
+    Parameters
+    ----------
+    model_dir : path
+        ``train/model`` of a run.
+    avatars : ndarray of shape (N, 4n)
+        Parent descriptors (`AvatarSet.vectors`), physical units.
+
+    Returns
+    -------
+    mu, sigma : ndarray of shape (N, D)
+        Encoder means and standard deviations σ = exp(½ log σ²).
+
+    Notes
+    -----
+    ASSUMED interface of `mbgen.vae` (the one function to adapt when it lands):
+    ``model, standardiser = mbgen.vae.train.load_model(model_dir)``;
+    ``mu, logvar = model.encode(standardiser.transform(x))``.
+    """
+    from mbgen.vae.train import load_model
+
+    x = np.asarray(avatars, dtype=np.float32)
+    if x.ndim != 2 or not np.all(np.isfinite(x)):
+        raise ValueError(f"encode_parents: descriptors must be a finite (N, 4n) array; got shape {x.shape}")
+    vae, standardiser = load_model(model_dir)
+    mu, logvar = vae.encode(standardiser.transform(x))
+    return np.asarray(mu, dtype=np.float64), np.exp(0.5 * np.asarray(logvar, dtype=np.float64))
+
+
+def load_decoder(model_dir) -> Callable[[np.ndarray], np.ndarray]:
+    """A callable z (c, D) -> descriptors (c, 4n) in physical units, with k < 0 set to 0 (SPEC §4).
+
+    ASSUMED interface, as in `encode_parents`: ``model.decode(z)`` gives standardised descriptors
+    and ``standardiser.inverse_transform`` undoes the standardisation.
+    """
+    from mbgen.vae.train import load_model
+
+    vae, standardiser = load_model(model_dir)
+
+    def decode(z):
+        v = np.array(standardiser.inverse_transform(np.asarray(vae.decode(np.asarray(z, np.float32)))), dtype=np.float64)
+        k = v[:, 0::4]
+        k[k < 0] = 0.0  # anomaly cleaning as in generation
+        v[:, 0::4] = k
+        return v
+
+    return decode
+
+
+# ----------------------------------------------------------------------------------------------
+# posterior-predictive check
+# ----------------------------------------------------------------------------------------------
+def posterior_predictive(decode: Callable[[np.ndarray], np.ndarray], samples: dict, *, clones: int,
+                         rng: np.random.Generator | int) -> dict[str, np.ndarray]:
+    """Latents from the prior and from the fitted aggregate posterior, decoded.
+
+    Parameters
+    ----------
+    decode : callable
+        z of shape (c, D) -> descriptors of shape (c, 4n).
+    samples : dict
+        ``loc``, ``scale`` posterior draws of shape (chains, samples, D) (`PriorCheck.samples`).
+    clones : int
+        Latents per source.
+    rng : numpy Generator or int seed
+
+    Returns
+    -------
+    dict with ``z_prior``, ``z_aggregate`` (clones, D) and ``prior``, ``aggregate`` (clones, 4n).
+    Each aggregate latent uses its own posterior draw of (loc, scale), so parameter uncertainty
+    is carried into the predictive.
+    """
+    rng = np.random.default_rng(rng)
+    loc = np.asarray(samples["loc"]).reshape(-1, np.shape(samples["loc"])[-1])
+    scale = np.asarray(samples["scale"]).reshape(loc.shape)
+    pick = rng.integers(0, len(loc), size=clones)
+    z_prior = rng.standard_normal((clones, loc.shape[1]))
+    z_agg = loc[pick] + scale[pick] * rng.standard_normal((clones, loc.shape[1]))
+    return {"z_prior": z_prior, "z_aggregate": z_agg, "prior": decode(z_prior), "aggregate": decode(z_agg)}
+
+
+def clone_features(vectors, *, resolution: int, progress: bool = False):
+    """Shape features of decoded descriptors; avatars that do not mesh are counted, not featured.
+
+    Uses `mbgen.features.shape_features` (A, V, CSF, Dn, Ds, Dns, phi, C) when that module exists,
+    else volume V and area A of the f = 1 mesh.
+
+    Returns
+    -------
+    features : pandas.DataFrame, one row per avatar that meshed
+    rejected : int
+    """
+    import pandas as pd
+
+    from mbgen.metaball import Metaball
+    from mbgen.pipeline import progress as bar
+
+    try:
+        from mbgen.features import shape_features
+    except ImportError:
+        shape_features = None
+    rows, rejected = [], 0
+    for v in bar(np.asarray(vectors), desc="ppc features", enabled=progress):
+        try:
+            mesh = Metaball.from_vector(v).mesh(resolution)
+        except ValueError:  # empty or sub-voxel solid: a rejected clone, as generation would reject it
+            rejected += 1
+            continue
+        rows.append(dict(shape_features(mesh)) if shape_features else {"V": float(mesh.volume), "A": float(mesh.area)})
+    return pd.DataFrame(rows), rejected
+
+
+def compare_features(prior, aggregate):
+    """Per feature: mean and std of each source, relative mean difference, two-sample KS."""
+    import pandas as pd
+    from scipy.stats import ks_2samp
+
+    out = []
+    for name in prior.columns:
+        a, b = prior[name].to_numpy(float), aggregate[name].to_numpy(float)
+        ks = ks_2samp(a, b) if len(a) and len(b) else None
+        out.append({
+            "feature": name,
+            "prior_mean": a.mean() if len(a) else np.nan, "prior_std": a.std(ddof=1) if len(a) > 1 else np.nan,
+            "aggregate_mean": b.mean() if len(b) else np.nan,
+            "aggregate_std": b.std(ddof=1) if len(b) > 1 else np.nan,
+            "rel_mean_diff": (a.mean() - b.mean()) / abs(b.mean()) if len(a) and len(b) and b.mean() else np.nan,
+            "ks": ks.statistic if ks else np.nan, "ks_p": ks.pvalue if ks else np.nan,
+        })
+    return pd.DataFrame(out)
+
+
+# ----------------------------------------------------------------------------------------------
+# the stage
+# ----------------------------------------------------------------------------------------------
+def verdict_markdown(result: PriorCheck, *, interval_mass: float, active_threshold: float, chains: int,
+                     samples: int, ppc=None, ppc_note: str = "") -> str:
+    """The short Markdown verdict shown in the run summary."""
+    c, f = result.counts, result.flags
+    yes = lambda b: "**yes**" if b else "no"
+    pct = f"{100 * interval_mass:g} %"
+    lines = [
+        f"**Verdict: {result.verdict}** ({c['dims']} latent dims, {c['grains']} grains; NUTS {chains} chains × "
+        f"{samples} draws, R-hat max {c['rhat_max']:.3f}, ESS min {c['ess_min']:.0f}"
+        + ("; **not converged**" if f["not_converged"] else "") + ")",
+        "",
+        "| check | count | flag |",
+        "|---|---|---|",
+        f"| active units (Var μ > {active_threshold:g}) | {c['active_units']} / {c['dims']} | collapse: {yes(f['collapse'])} |",
+        f"| 0 outside loc {pct} interval | {c['loc_outside']} (chance allows {c['outside_allowed_by_chance']}) "
+        f"| location mismatch: {yes(f['location_mismatch'])} |",
+        f"| 1 outside scale {pct} interval | {c['scale_outside']} (chance allows {c['outside_allowed_by_chance']}) "
+        f"| scale mismatch: {yes(f['scale_mismatch'])} |",
+        f"| KL(q_agg ‖ N(0,1)), sum over dims | {c['kl_agg_total']:.3g} nats | |",
+        f"| mean per-grain KL, sum over dims | {c['kl_grain_total']:.3g} nats | |",
+    ]
+    if ppc is not None:
+        lines += ["", "Posterior predictive: clones decoded from z ~ N(0, I) vs z ~ fitted aggregate"
+                  + (f" ({ppc_note})" if ppc_note else ""), "",
+                  "| feature | prior mean | aggregate mean | rel. diff | KS |", "|---|---|---|---|---|"]
+        for _, r in ppc.iterrows():
+            lines.append(f"| {r.feature} | {r.prior_mean:.4g} | {r.aggregate_mean:.4g} | {r.rel_mean_diff:+.3f} | {r.ks:.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def run_prior_check(cfg, ctx) -> dict[str, float]:
+    """Pipeline stage: encode the parents, fit the aggregate posterior, write the verdict.
+
+    Reads ``serialize/avatars.npz`` and ``train/model``; writes ``prior_check/summary.csv`` (one row
+    per latent dimension), ``verdict.md``, ``intervals.png``, ``kl.png`` and, when
+    ``prior_check.ppc.clones > 0``, ``ppc.csv`` and ``ppc_features.csv``.
+    """
+    from mbgen import plots
+    from mbgen.metaball import AvatarSet, _atomic_write
+
+    pc = cfg.prior_check
+    avatars = AvatarSet.load(ctx.artefact("serialize", "avatars.npz"))
+    model_dir = ctx.artefact("train", "model")
+    mu, sigma = encode_parents(model_dir, avatars.vectors())
+    result = check_prior(
+        mu, sigma, chains=pc.chains, warmup=pc.warmup, samples=pc.samples, seed=pc.seed,
+        chain_method=pc.chain_method, likelihood=pc.likelihood, loc_prior_scale=pc.loc_prior_scale,
+        scale_prior_scale=pc.scale_prior_scale, interval_mass=pc.interval_mass,
+        familywise_alpha=pc.familywise_alpha, active_threshold=pc.active_threshold,
+        collapse_fraction=pc.collapse_fraction, collapse_kl=pc.collapse_kl, max_rhat=pc.max_rhat,
+        min_ess=pc.min_ess, progress=cfg.progress,
+    )
+    out = ctx.stage_dir
+    ppc = None
+    ppc_note = ""
+    metrics = {k: float(v) for k, v in result.flags.items()}
+    metrics.update({k: float(v) for k, v in result.counts.items()})
+    metrics["nuts_seconds"] = result.seconds
+    if pc.ppc.clones > 0:
+        decode = load_decoder(model_dir)
+        draws = posterior_predictive(decode, result.samples, clones=pc.ppc.clones, rng=np.random.default_rng([pc.seed, 7]))
+        f_prior, rej_prior = clone_features(draws["prior"], resolution=pc.ppc.resolution, progress=cfg.progress)
+        f_agg, rej_agg = clone_features(draws["aggregate"], resolution=pc.ppc.resolution, progress=cfg.progress)
+        ppc = compare_features(f_prior, f_agg)
+        try:
+            import mbgen.features  # noqa: F401
+
+            ppc_note = f"{pc.ppc.clones} each"
+        except ImportError:
+            ppc_note = f"{pc.ppc.clones} each; volume and area only: mbgen.features not available"
+        ppc_note += f"; rejected {rej_prior} prior / {rej_agg} aggregate"
+        import pandas as pd
+
+        feats = pd.concat([f_prior.assign(source="prior"), f_agg.assign(source="aggregate")], ignore_index=True)
+        _atomic_write(out / "ppc.csv", lambda t: ppc.to_csv(t, index=False))
+        _atomic_write(out / "ppc_features.csv", lambda t: feats.to_csv(t, index=False))
+        metrics.update({"ppc_rejected_prior": rej_prior, "ppc_rejected_aggregate": rej_agg})
+        metrics.update({f"ppc_ks_{r.feature}": float(r.ks) for _, r in ppc.iterrows()})
+    _atomic_write(out / "summary.csv", lambda t: result.table.to_csv(t, index=False))
+    plots.prior_intervals(result.table, out / "intervals.png", interval_mass=pc.interval_mass)
+    plots.prior_kl(result.table, out / "kl.png")
+    text = verdict_markdown(result, interval_mass=pc.interval_mass, active_threshold=pc.active_threshold,
+                            chains=pc.chains, samples=pc.samples, ppc=ppc, ppc_note=ppc_note)
+    _atomic_write(out / "verdict.md", lambda t: Path(t).write_text(text))
+    log.info("prior check: %s", result.verdict)
+    ctx.log_metrics(metrics)
+    for name in ("summary.csv", "verdict.md", "intervals.png", "kl.png"):
+        ctx.log_artifact(out / name)
+    return metrics
