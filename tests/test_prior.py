@@ -102,3 +102,116 @@ def test_closed_forms():
 def test_bad_input(mu, sigma, match):
     with pytest.raises(ValueError, match=match):
         check_prior(mu, sigma, **FAST)
+
+
+def test_too_few_draws_rejected():
+    with pytest.raises(ValueError, match="samples >= 4"):
+        check_prior(np.zeros((5, 2)), np.ones((5, 2)), chains=2, warmup=0, samples=2)
+
+
+# ----------------------------------------------------------------------------------------------
+# posterior predictive and the stage (the VAE is faked behind encode_parents / load_decoder)
+# ----------------------------------------------------------------------------------------------
+def _radius(z):
+    return 1.0 + 0.3 * np.tanh(z[:, 0])
+
+
+def _sphere_decoder(z):
+    """One-control-point metaballs: k = r² gives a sphere of radius r(z)."""
+    z = np.asarray(z)
+    v = np.zeros((len(z), 4))
+    v[:, 0] = _radius(z) ** 2
+    return v
+
+
+def test_posterior_predictive_sphere_volumes():
+    from mbgen.prior import clone_features, posterior_predictive
+
+    samples = {"loc": np.full((2, 5, 3), 0.5), "scale": np.full((2, 5, 3), 2.0)}
+    out = posterior_predictive(_sphere_decoder, samples, clones=6, rng=0)
+    assert out["z_prior"].shape == (6, 3) and out["aggregate"].shape == (6, 4)
+    # with loc = 0.5, scale = 2 fixed the aggregate latents are 0.5 + 2 ε
+    again = posterior_predictive(_sphere_decoder, samples, clones=6, rng=0)
+    np.testing.assert_array_equal(out["z_aggregate"], again["z_aggregate"])
+    feats, rejected = clone_features(out["aggregate"], resolution=32)
+    assert rejected == 0 and len(feats) == 6
+    r = _radius(out["z_aggregate"])
+    np.testing.assert_allclose(feats["V"], 4 / 3 * np.pi * r**3, rtol=0.03)
+    if "A" in feats:
+        np.testing.assert_allclose(feats["A"], 4 * np.pi * r**2, rtol=0.03)
+
+
+def test_clone_features_counts_empty_avatars():
+    from mbgen.prior import clone_features
+
+    v = np.zeros((2, 4))
+    v[0, 0] = 1.0  # unit sphere; v[1] has k = 0: no solid
+    feats, rejected = clone_features(v, resolution=24)
+    assert rejected == 1 and len(feats) == 1
+
+
+def _cfg(overrides):
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+
+    conf = Path(__file__).resolve().parents[1] / "src" / "mbgen" / "conf"
+    with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
+        return compose("config", overrides=overrides)
+
+
+def test_stage_writes_verdict_table_and_plots(tmp_path, monkeypatch):
+    import json
+
+    import pandas as pd
+
+    import mbgen.prior as prior
+    from mbgen.metaball import AvatarSet
+    from mbgen.pipeline import read_manifest, run_stage, write_summary
+
+    # a mismatched latent space, so the flags must reach the metrics (the pass case is covered above)
+    loc, std, verdict = 0.5, 2.0, "location mismatch, scale mismatch"
+    grains, dims = 200, 6
+    rng = np.random.default_rng(5)
+    for stage in ("serialize", "train"):
+        (tmp_path / stage).mkdir()
+        (tmp_path / stage / "DONE.json").write_text(json.dumps({"stage": stage}))
+    (tmp_path / "train" / "model").mkdir()
+    AvatarSet(k=rng.uniform(0.5, 1.5, (grains, 1)), centers=np.zeros((grains, 1, 3))).save(
+        tmp_path / "serialize" / "avatars.npz")
+    seen = {}
+
+    def fake_encode(model_dir, x):
+        seen["dir"], seen["shape"] = model_dir, x.shape
+        sigma = rng.uniform(0.2, 0.5, (len(x), dims))
+        return rng.normal(loc, np.sqrt(std**2 - sigma**2)), sigma
+
+    monkeypatch.setattr(prior, "encode_parents", fake_encode)
+    monkeypatch.setattr(prior, "load_decoder", lambda model_dir: _sphere_decoder)
+    cfg = _cfg(["prior_check.chains=2", "prior_check.warmup=150", "prior_check.samples=150",
+                "prior_check.ppc.clones=8", "prior_check.ppc.resolution=24", "progress=false"])
+    metrics = run_stage(cfg, tmp_path, "prior_check")
+
+    assert seen["dir"] == tmp_path / "train" / "model" and seen["shape"] == (grains, 4)
+    out = tmp_path / "prior_check"
+    table = pd.read_csv(out / "summary.csv")
+    assert len(table) == dims and {"loc_lo", "scale_hi", "kl_agg", "kl_grain", "active", "loc_rhat"} <= set(table)
+    text = (out / "verdict.md").read_text()
+    assert f"**Verdict: {verdict}**" in text and "Posterior predictive" in text
+    assert metrics["location_mismatch"] == 1.0 and metrics["scale_mismatch"] == 1.0 and metrics["collapse"] == 0.0
+    assert metrics["active_units"] == dims
+    ppc = pd.read_csv(out / "ppc.csv")
+    assert "V" in set(ppc["feature"]) and ppc["ks"].between(0, 1).all()
+    for png in ("intervals.png", "kl.png"):
+        assert (out / png).read_bytes()[:4] == b"\x89PNG"
+    assert "verdict.md" in read_manifest(tmp_path, "prior_check")["files"]
+    assert f"**Verdict: {verdict}**" in write_summary(tmp_path, {"prior_check": metrics}).read_text()
+
+
+def test_stage_needs_finished_train(tmp_path):
+    from mbgen.pipeline import run_stage
+
+    cfg = _cfg(["progress=false"])
+    with pytest.raises(FileNotFoundError, match="has not finished"):
+        run_stage(cfg, tmp_path, "prior_check")
+    assert not (tmp_path / "prior_check" / "verdict.md").exists()

@@ -233,6 +233,9 @@ def check_prior(mu, sigma=None, *, chains: int = 4, warmup: int = 500, samples: 
     mu, sig = _validate(mu, sigma)
     if not 0 < interval_mass < 1:
         raise ValueError(f"prior check: interval_mass must be in (0, 1); got {interval_mass}")
+    if chains < 1 or warmup < 0 or samples < 4:
+        # split R-hat and ESS need at least 4 draws per chain
+        raise ValueError(f"prior check: need chains >= 1, warmup >= 0, samples >= 4; got {chains}, {warmup}, {samples}")
     n, d = mu.shape
     kernel = NUTS(model)
     mcmc = MCMC(kernel, num_warmup=warmup, num_samples=samples, num_chains=chains, chain_method=chain_method,

@@ -1,0 +1,82 @@
+"""Benchmarks: each prints our figure beside a baseline measured in the same run.
+
+Run one with ``python -m mbgen.bench NAME [key=value ...]``; ``python -m mbgen.bench`` lists them.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+CONF = Path(__file__).parent / "conf"
+
+
+# ----------------------------------------------------------------------------------------------
+# prior check (mbgen.prior)
+# ----------------------------------------------------------------------------------------------
+def bench_prior(*, dims: int = 128, grains: int = 290, loop_dims: int = 4, seed: int = 0) -> dict:
+    """Seconds for the vectorised NUTS prior check vs a per-dimension loop and the closed form.
+
+    NUTS settings (chains, warmup, samples, chain_method) are those of
+    ``conf/prior_check/default.yaml``, so the figure is the stage's cost. Latents: σ_i uniform in
+    [0.2, 0.5], μ_i ~ N(0, √(1 − σ_i²)) (aggregate N(0, 1)).
+
+    Baselines, same run: one NUTS model per dimension in a Python loop, timed on `loop_dims`
+    dimensions and scaled to `dims` (printed as an extrapolation); the closed-form moment estimate
+    (no intervals, no diagnostics), with the largest gap between it and the posterior means.
+    """
+    from omegaconf import OmegaConf
+
+    from mbgen.prior import check_prior, moment_estimate
+
+    pc = OmegaConf.load(CONF / "prior_check" / "default.yaml")
+    nuts = dict(chains=int(pc.chains), warmup=int(pc.warmup), samples=int(pc.samples),
+                chain_method=str(pc.chain_method), likelihood=str(pc.likelihood))
+    rng = np.random.default_rng(seed)
+    sigma = rng.uniform(0.2, 0.5, (grains, dims))
+    mu = rng.normal(0.0, np.sqrt(1.0 - sigma**2))
+
+    # CPU seconds beside wall seconds: on a shared machine the wall figure depends on the load
+    t0, c0 = time.perf_counter(), time.process_time()
+    ours = check_prior(mu, sigma, seed=seed, **nuts)
+    t_ours, c_ours = time.perf_counter() - t0, time.process_time() - c0
+
+    t0 = time.perf_counter()
+    m_loc, m_scale = moment_estimate(mu, sigma)
+    t_moment = time.perf_counter() - t0
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    for d in range(min(loop_dims, dims)):
+        check_prior(mu[:, [d]], sigma[:, [d]], seed=seed, **nuts)
+    scale = dims / min(loop_dims, dims)
+    t_loop, c_loop = (time.perf_counter() - t0) * scale, (time.process_time() - c0) * scale
+
+    gap = max(np.abs(ours.table["loc_mean"] - m_loc).max(), np.abs(ours.table["scale_mean"] - m_scale).max())
+    print(f"prior check, {dims} dims x {grains} grains, NUTS {nuts['chains']} chains x "
+          f"({nuts['warmup']} warmup + {nuts['samples']} draws), {nuts['chain_method']}")
+    print(f"  vectorised over dims (ours)      {t_ours:8.2f} s wall {c_ours:8.2f} s CPU   verdict {ours.verdict!r}, "
+          f"R-hat max {ours.counts['rhat_max']:.4f}, ESS min {ours.counts['ess_min']:.0f}")
+    print(f"  per-dimension loop (baseline)    {t_loop:8.2f} s wall {c_loop:8.2f} s CPU   (timed on {min(loop_dims, dims)} dims, scaled to {dims})")
+    print(f"  closed-form moments (baseline)   {t_moment:8.4f} s wall                 max |posterior mean - moment| = {gap:.4f}")
+    print(f"  load average (1 min) {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    return {"seconds": t_ours, "cpu_seconds": c_ours, "loop_seconds": t_loop, "loop_cpu_seconds": c_loop, "moment_seconds": t_moment, "max_gap": float(gap)}
+
+
+BENCHMARKS = {"prior": bench_prior}
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] not in BENCHMARKS:
+        print("benchmarks:", ", ".join(BENCHMARKS), "\nusage: python -m mbgen.bench NAME [key=int ...]")
+        return
+    kwargs = dict(a.split("=", 1) for a in argv[1:])
+    BENCHMARKS[argv[0]](**{k: int(v) for k, v in kwargs.items()})
+
+
+if __name__ == "__main__":
+    main()
