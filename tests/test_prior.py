@@ -215,3 +215,29 @@ def test_stage_needs_finished_train(tmp_path):
     with pytest.raises(FileNotFoundError, match="has not finished"):
         run_stage(cfg, tmp_path, "prior_check")
     assert not (tmp_path / "prior_check" / "verdict.md").exists()
+
+
+def test_encode_and_decode_through_a_saved_vae(tmp_path):
+    """The two functions that know the VAE's API, against a real (untrained) saved model."""
+    train = pytest.importorskip("mbgen.vae.train", reason="mbgen.vae is not on this branch yet")
+    pytest.importorskip("mbgen.generate", reason="mbgen.generate is not on this branch yet")
+    from flax import nnx
+
+    from mbgen.prior import encode_parents, load_decoder
+    from mbgen.vae.data import Standardizer
+    from mbgen.vae.models import VAE, VAEConfig
+
+    rng = np.random.default_rng(0)
+    desc = rng.normal(0.0, 1.0, (12, 3, 4))
+    vcfg = VAEConfig(n_control=3, encoder=(16,), latent=5, decoder=(16,))
+    vae = VAE(vcfg, rngs=nnx.Rngs(0))
+    standardizer = Standardizer.fit(desc)
+    train.save_model(tmp_path / "model", vae, standardizer, {})
+    mu, sigma = encode_parents(tmp_path / "model", desc.reshape(12, -1))
+    ref_mu, ref_logvar = train.encode(vae, standardizer, desc)
+    np.testing.assert_allclose(mu, ref_mu, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(sigma, np.exp(0.5 * ref_logvar), rtol=1e-5)
+    out = load_decoder(tmp_path / "model")(mu)
+    assert out.shape == (12, 12) and (out[:, 0::4] >= 0).all()
+    with pytest.raises(ValueError, match="finite"):
+        encode_parents(tmp_path / "model", np.full((2, 12), np.nan))

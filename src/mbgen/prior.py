@@ -316,36 +316,35 @@ def encode_parents(model_dir, avatars) -> tuple[np.ndarray, np.ndarray]:
 
     Notes
     -----
-    ASSUMED interface of `mbgen.vae` (the one function to adapt when it lands):
-    ``model, standardiser = mbgen.vae.train.load_model(model_dir)``;
-    ``mu, logvar = model.encode(standardiser.transform(x))``.
+    Written against the interface on the ``vae`` branch (commit e1a13a8), not yet on main:
+    ``model, standardizer, config = mbgen.vae.train.load_model(dir)`` and
+    ``mu, logvar = mbgen.vae.train.encode(model, standardizer, desc)`` with desc (N, n, 4).
+    This and `load_decoder` are the only places that know the VAE's API.
     """
-    from mbgen.vae.train import load_model
+    from mbgen.vae.train import encode, load_model
 
     x = np.asarray(avatars, dtype=np.float32)
-    if x.ndim != 2 or not np.all(np.isfinite(x)):
+    if x.ndim != 2 or x.shape[1] % 4 or not np.all(np.isfinite(x)):
         raise ValueError(f"encode_parents: descriptors must be a finite (N, 4n) array; got shape {x.shape}")
-    vae, standardiser = load_model(model_dir)
-    mu, logvar = vae.encode(standardiser.transform(x))
+    vae, standardizer, _ = load_model(Path(model_dir))
+    mu, logvar = encode(vae, standardizer, x.reshape(len(x), -1, 4))
     return np.asarray(mu, dtype=np.float64), np.exp(0.5 * np.asarray(logvar, dtype=np.float64))
 
 
 def load_decoder(model_dir) -> Callable[[np.ndarray], np.ndarray]:
-    """A callable z (c, D) -> descriptors (c, 4n) in physical units, with k < 0 set to 0 (SPEC §4).
+    """A callable z (c, D) -> descriptors (c, 4n) in physical units, anomaly-cleaned (k < 0 -> 0).
 
-    ASSUMED interface, as in `encode_parents`: ``model.decode(z)`` gives standardised descriptors
-    and ``standardiser.inverse_transform`` undoes the standardisation.
+    Uses generation's own decoding (``mbgen.generate.decode_latents``: decode, undo the
+    standardisation, clean anomalies) so the check sees exactly what generation would produce.
     """
+    from mbgen.generate import decode_latents
     from mbgen.vae.train import load_model
 
-    vae, standardiser = load_model(model_dir)
+    vae, standardizer, _ = load_model(Path(model_dir))
 
     def decode(z):
-        v = np.array(standardiser.inverse_transform(np.asarray(vae.decode(np.asarray(z, np.float32)))), dtype=np.float64)
-        k = v[:, 0::4]
-        k[k < 0] = 0.0  # anomaly cleaning as in generation
-        v[:, 0::4] = k
-        return v
+        z = np.asarray(z, dtype=np.float32)
+        return np.asarray(decode_latents(vae, standardizer, z), dtype=np.float64).reshape(len(z), -1)
 
     return decode
 
