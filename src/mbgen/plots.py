@@ -1,29 +1,21 @@
-"""Every figure mbgen draws (matplotlib, Agg backend, headless). One block per area."""
+"""Every figure of mbgen (matplotlib, headless Agg backend)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from mbgen.metaball import _atomic_write  # noqa: E402
 
 
-def _figure(*args, **kwargs):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt.subplots(*args, **kwargs)
-
-
-def _save(fig, path) -> Path:
-    """Save atomically (no half-written PNG) and close."""
-    import matplotlib.pyplot as plt
-
-    from mbgen.metaball import _atomic_write
-
+def _save(fig, path: Path) -> Path:
     path = Path(path)
-    _atomic_write(path, lambda t: fig.savefig(t, format=path.suffix.lstrip(".") or "png", dpi=120, bbox_inches="tight"))
+    _atomic_write(path, lambda t: fig.savefig(t, dpi=120, bbox_inches="tight", format=path.suffix.lstrip(".") or "png"))
     plt.close(fig)
     return path
 
@@ -40,7 +32,7 @@ def prior_intervals(table, path, *, interval_mass: float = 0.95) -> Path:
         `PriorCheck.table` (dim, loc_mean/lo/hi, scale_mean/lo/hi, loc_outside, scale_outside, active).
     path : path of the PNG to write
     """
-    fig, axes = _figure(2, 1, figsize=(max(6.0, 0.06 * len(table) + 4), 6), sharex=True)
+    fig, axes = plt.subplots(2, 1, figsize=(max(6.0, 0.06 * len(table) + 4), 6), sharex=True)
     dim = table["dim"].to_numpy()
     for ax, key, target in ((axes[0], "loc", 0.0), (axes[1], "scale", 1.0)):
         mean, lo, hi = (table[f"{key}_{s}"].to_numpy() for s in ("mean", "lo", "hi"))
@@ -63,7 +55,7 @@ def prior_intervals(table, path, *, interval_mass: float = 0.95) -> Path:
 
 def prior_kl(table, path) -> Path:
     """KL to N(0, 1) per latent dimension: mean per-grain KL (encoder) and KL of the fitted aggregate."""
-    fig, ax = _figure(figsize=(max(6.0, 0.06 * len(table) + 4), 3.5))
+    fig, ax = plt.subplots(figsize=(max(6.0, 0.06 * len(table) + 4), 3.5))
     dim = table["dim"].to_numpy()
     ax.bar(dim, table["kl_grain"].to_numpy(), width=0.8, color="tab:blue", alpha=0.6,
            label="mean per-grain KL(q(z|x) ‖ N(0,1))")
