@@ -43,11 +43,12 @@ def prior_intervals(table, path, *, interval_mass: float = 0.95) -> Path:
                             lw=0.8, color=colour, label=label)
         ax.axhline(target, color="k", lw=0.8, ls="--")
         ax.set_ylabel(f"aggregate {key}")
-        ax.legend(loc="upper right", fontsize=7)
     inactive = ~table["active"].to_numpy(bool)
     if inactive.any():
         axes[1].scatter(dim[inactive], np.full(inactive.sum(), axes[1].get_ylim()[0]), marker="|", color="grey",
                         label="inactive unit")
+    for ax in axes:
+        ax.legend(loc="upper right", fontsize=7)
     axes[0].set_title(f"prior check: {100 * interval_mass:g} % posterior intervals per latent dimension")
     axes[1].set_xlabel("latent dimension")
     return _save(fig, path)
