@@ -241,3 +241,36 @@ def test_encode_and_decode_through_a_saved_vae(tmp_path):
     assert out.shape == (12, 12) and (out[:, 0::4] >= 0).all()
     with pytest.raises(ValueError, match="finite"):
         encode_parents(tmp_path / "model", np.full((2, 12), np.nan))
+
+
+@pytest.mark.slow
+def test_stage_on_a_trained_vae(tmp_path):
+    """serialize (toy avatars) -> the real train stage -> prior_check; the two active-unit counts agree."""
+    pytest.importorskip("mbgen.vae.train", reason="mbgen.vae is not on this branch yet")
+    pytest.importorskip("mbgen.generate", reason="mbgen.generate is not on this branch yet")
+    import json
+
+    from mbgen.metaball import AvatarSet
+    from mbgen.pipeline import run_stage
+
+    rng = np.random.default_rng(0)
+    N, n = 120, 8
+    base = rng.normal(0, 1, (n, 3))
+    base /= np.linalg.norm(base, axis=1, keepdims=True)
+    size = rng.uniform(0.5, 1.5, (N, 1, 1))
+    centers = base[None] * rng.uniform(0.3, 1.0, (N, 1, 3)) * size * 0.5
+    (tmp_path / "serialize").mkdir()
+    AvatarSet(k=np.broadcast_to(0.12 * size[..., 0] ** 2, (N, n)).copy(), centers=centers).save(
+        tmp_path / "serialize" / "avatars.npz")
+    (tmp_path / "serialize" / "DONE.json").write_text(json.dumps({"stage": "serialize"}))
+    cfg = _cfg(["model.n_control=8", "model.encoder=[64,32]", "model.latent=8", "model.decoder=[32,64]",
+                "train.steps=600", "train.batch_size=32", "train.learning_rate=1e-3", "train.annealer.steps=200",
+                "train.augment.rotations=1", "prior_check.chains=2", "prior_check.warmup=200",
+                "prior_check.samples=200", "prior_check.ppc.clones=8", "prior_check.ppc.resolution=24",
+                "progress=false"])
+    trained = run_stage(cfg, tmp_path, "train")
+    checked = run_stage(cfg, tmp_path, "prior_check")
+    assert checked["active_units"] == trained["active_units"]
+    text = (tmp_path / "prior_check" / "verdict.md").read_text()
+    assert ("collapse: **yes**" in text) == bool(checked["collapse"])
+    assert ("location mismatch: **yes**" in text) == bool(checked["location_mismatch"])
