@@ -6,6 +6,7 @@ The public API is re-exported here by name; importing mbgen has no side effects.
 from mbgen.io.export import export_avatars, read_metaball_file
 from mbgen.io.grains import Grain, GrainSet, load_grains
 from mbgen.metaball import AvatarSet, Metaball, field, field_gradient, mesh_metaball
+from mbgen.prior import PriorCheck, check_prior
 from mbgen.segment.steps import segment_volume
 from mbgen.synth.grains import make_grains
 
@@ -14,6 +15,8 @@ __all__ = [
     "Grain",
     "GrainSet",
     "Metaball",
+    "PriorCheck",
+    "check_prior",
     "export_avatars",
     "field",
     "field_gradient",
