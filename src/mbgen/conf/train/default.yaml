@@ -1,4 +1,28 @@
+# Training the style-learner (paper §2.2, §3.1). The model sizes are in conf/model/vae.yaml.
+# Adam steps; 3000 at the paper's sizes keeps the default pipeline (24 grains) near a minute on 2 cores
 steps: 3000
 batch_size: 64
 learning_rate: 1.0e-4
 seed: ${seed}
+# input standardisation fitted on the (augmented) training set: channel (one mean/std per k, x, y, z;
+# the same under any permutation of control points, so it suits shuffling) | feature (one per input)
+standardize: channel
+# weight of the reconstruction term; 1 is exactly the paper's Eq. 2 (see mbgen.vae.train.vae_loss)
+recon_weight: 1.0
+# steps folded into one compiled call (lax.scan); checkpoints fall on multiples of it
+scan_steps: 100
+# write train/checkpoint.npz every this many steps (0: only at the end); an interrupted run resumes from it
+checkpoint_every: 1000
+# distribution annealer: beta on the KL term rises 0 -> 1 over `steps`; enabled=false keeps beta = 1
+annealer:
+  enabled: true
+  steps: 1000
+  # linear | cyclical (cycles ramps within `steps`, each rising over the first `ratio` of its cycle)
+  schedule: linear
+  cycles: 4
+  ratio: 0.5
+augment:
+  # random rotations per grain of the control-point coordinates (9: the paper's x10 data); 0 turns it off
+  rotations: 9
+  # a fresh random permutation of the control points each time a sample is drawn
+  shuffle: true

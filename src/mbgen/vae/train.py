@@ -1,0 +1,539 @@
+"""Loss, training step, loop, checkpoints and the `train` stage of the style-learner (SPEC §3).
+
+The step is a pure function ``train_step(state, batch, key) -> (state, metrics)`` of a
+`TrainState` (the NNX parameters split from their graph definition, the Optax state and the step
+count). For speed, `Trainer.run_chunk` folds many steps into one compiled call with
+``jax.lax.scan``: batches are drawn on the device from the augmented training set, so the host
+only sees one call per chunk. Step t always uses the key ``fold_in(train_key, t)``, which makes a
+run resumed from a checkpoint give the same result as an uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import nnx
+
+from mbgen.metaball import AvatarSet, _atomic_write
+from mbgen.vae.data import Standardizer, as_descriptors, augment_rotations, sample_batch
+from mbgen.vae.models import VAE, VAEConfig
+
+log = logging.getLogger(__name__)
+
+__all__ = [
+    "AnnealerConfig",
+    "TrainConfig",
+    "TrainState",
+    "Trainer",
+    "beta_schedule",
+    "vae_loss",
+    "fit",
+    "encode",
+    "decode",
+    "save_model",
+    "load_model",
+    "active_units",
+    "run_train",
+]
+
+CHECKPOINT_FORMAT = "mbgen.vae.checkpoint"
+MODEL_FORMAT = "mbgen.vae.model"
+FORMAT_VERSION = 1
+
+
+@dataclasses.dataclass(frozen=True)
+class AnnealerConfig:
+    """Distribution annealer: the weight β of the KL term (paper §2.2).
+
+    enabled=False keeps β = 1 from the first step (the ablation). `schedule` "linear" rises from 0
+    to 1 over `steps`; "cyclical" repeats `cycles` ramps within `steps`, each rising over the first
+    `ratio` of its cycle and then holding 1 (Fu et al. 2019); after `steps`, β = 1.
+    """
+
+    enabled: bool = True
+    steps: int = 1000
+    schedule: str = "linear"
+    cycles: int = 4
+    ratio: float = 0.5
+
+    def __post_init__(self):
+        if self.schedule not in ("linear", "cyclical"):
+            raise ValueError(f"train.annealer.schedule must be 'linear' or 'cyclical', got '{self.schedule}'")
+        if self.enabled and self.steps < 1:
+            raise ValueError(f"train.annealer.steps must be >= 1, got {self.steps}")
+        if self.schedule == "cyclical" and (self.cycles < 1 or not 0 < self.ratio <= 1):
+            raise ValueError(f"train.annealer: cycles must be >= 1 and 0 < ratio <= 1, got {self.cycles}, {self.ratio}")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    """Optimisation settings (conf/train/default.yaml)."""
+
+    steps: int = 3000
+    batch_size: int = 64
+    learning_rate: float = 1e-4
+    seed: int = 0
+    standardize: str = "channel"
+    scan_steps: int = 100
+    rotations: int = 9
+    shuffle: bool = True
+    checkpoint_every: int = 1000
+    recon_weight: float = 1.0
+    annealer: AnnealerConfig = AnnealerConfig()
+
+    def __post_init__(self):
+        for name in ("steps", "batch_size", "scan_steps"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"train.{name} must be >= 1, got {getattr(self, name)}")
+        if self.learning_rate <= 0:
+            raise ValueError(f"train.learning_rate must be > 0, got {self.learning_rate}")
+
+    @classmethod
+    def from_cfg(cls, cfg) -> "TrainConfig":
+        a = cfg.annealer
+        return cls(
+            steps=int(cfg.steps),
+            batch_size=int(cfg.batch_size),
+            learning_rate=float(cfg.learning_rate),
+            seed=int(cfg.seed),
+            standardize=str(cfg.standardize),
+            scan_steps=int(cfg.scan_steps),
+            rotations=int(cfg.augment.rotations),
+            shuffle=bool(cfg.augment.shuffle),
+            checkpoint_every=int(cfg.checkpoint_every),
+            recon_weight=float(cfg.recon_weight),
+            annealer=AnnealerConfig(
+                enabled=bool(a.enabled), steps=int(a.steps), schedule=str(a.schedule), cycles=int(a.cycles), ratio=float(a.ratio)
+            ),
+        )
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+def beta_schedule(step, annealer: AnnealerConfig):
+    """β at (0-based) `step` for the annealer; works on ints and traced arrays.
+
+    References
+    ----------
+    Paper §2.2 (distribution annealer), Fig. 3.
+    """
+    if not annealer.enabled:
+        return jnp.ones_like(jnp.asarray(step, jnp.float32))
+    t = jnp.asarray(step, jnp.float32)
+    if annealer.schedule == "linear":
+        beta = t / annealer.steps
+    else:
+        period = annealer.steps / annealer.cycles
+        beta = jnp.mod(t, period) / (period * annealer.ratio)
+        beta = jnp.where(t >= annealer.steps, 1.0, beta)
+    return jnp.clip(beta, 0.0, 1.0)
+
+
+def vae_loss(x, x_hat, mu, logvar, beta, recon_weight: float = 1.0):
+    """Paper Eq. 2, averaged over the batch: returns (loss, reconstruction, KL).
+
+    reconstruction = (1/d) Σ_k (x_k − x̂_k)²; KL = ½ Σ_j (μ_j² + σ_j² − ln σ_j² − 1) over the
+    latent dimensions; loss = w · reconstruction + β · KL with w = `recon_weight` (1: exactly
+    Eq. 2). On standardised inputs Eq. 2 prices one unit of reconstruction error like one nat of
+    KL, which leaves most latent dimensions unused; w > 1 is the knob that studies this (it is the
+    same as standardising to a spread of 1/√w).
+    """
+    recon = jnp.mean(jnp.mean((x - x_hat) ** 2, axis=-1))
+    kl = jnp.mean(0.5 * jnp.sum(mu**2 + jnp.exp(logvar) - logvar - 1.0, axis=-1))
+    return recon_weight * recon + beta * kl, recon, kl
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass
+class TrainState:
+    """Everything a step changes: NNX parameters (split from the graph), Optax state, step count."""
+
+    params: Any
+    opt_state: Any
+    step: jax.Array
+
+
+class Trainer:
+    """Builds the jitted step and the scanned multi-step call for one model and training set.
+
+    Parameters
+    ----------
+    vcfg : VAEConfig
+    tcfg : TrainConfig
+    data : ndarray of shape (M, n, 4)
+        The (already augmented) training descriptors, unstandardised.
+    standardizer : Standardizer
+    """
+
+    def __init__(self, vcfg: VAEConfig, tcfg: TrainConfig, data: np.ndarray, standardizer: Standardizer):
+        self.vcfg, self.tcfg = vcfg, tcfg
+        self.standardizer = standardizer
+        self.data = jnp.asarray(data, jnp.float32)
+        self.mean = jnp.asarray(standardizer.mean)
+        self.std = jnp.asarray(standardizer.std)
+        self.tx = optax.adam(tcfg.learning_rate)
+        model = VAE(vcfg, rngs=nnx.Rngs(params=tcfg.seed))
+        self.graphdef, params = nnx.split(model)
+        self._init_params = params
+        self.train_key = jax.random.fold_in(jax.random.key(tcfg.seed), 2)
+        self.train_step = jax.jit(self._train_step, donate_argnums=0)
+        self._chunks: dict[int, Callable] = {}
+
+    def init_state(self) -> TrainState:
+        params = jax.tree_util.tree_map(jnp.copy, self._init_params)
+        return TrainState(params=params, opt_state=self.tx.init(params), step=jnp.zeros((), jnp.int32))
+
+    def model(self, state: TrainState) -> VAE:
+        return nnx.merge(self.graphdef, state.params)
+
+    def _train_step(self, state: TrainState, batch, key):
+        """One Adam step on `batch` (B, d) with reparameterisation noise from `key`."""
+        beta = beta_schedule(state.step, self.tcfg.annealer)
+
+        def loss_fn(params):
+            model = nnx.merge(self.graphdef, params)
+            x_hat, mu, logvar = model(batch, key)
+            loss, recon, kl = vae_loss(batch, x_hat, mu, logvar, beta, self.tcfg.recon_weight)
+            return loss, (recon, kl)
+
+        (loss, (recon, kl)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
+        updates, opt_state = self.tx.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        metrics = {"loss": loss, "recon": recon, "kl": kl, "beta": beta}
+        return TrainState(params, opt_state, state.step + 1), metrics
+
+    def batch_and_key(self, step):
+        """The batch and noise key of step `step` (deterministic in the seed and the step)."""
+        k_batch, k_eps = jax.random.split(jax.random.fold_in(self.train_key, step))
+        batch = sample_batch(k_batch, self.data, self.tcfg.batch_size, shuffle=self.tcfg.shuffle, mean=self.mean, std=self.std)
+        return batch, k_eps
+
+    def _chunk_fn(self, length: int) -> Callable:
+        if length not in self._chunks:
+
+            def chunk(state):
+                def body(s, _):
+                    batch, key = self.batch_and_key(s.step)
+                    return self._train_step(s, batch, key)
+
+                return jax.lax.scan(body, state, None, length=length)
+
+            self._chunks[length] = jax.jit(chunk, donate_argnums=0)
+        return self._chunks[length]
+
+    def run_chunk(self, state: TrainState, length: int):
+        """`length` steps in one compiled call; returns (state, metrics of shape (length,))."""
+        return self._chunk_fn(int(length))(state)
+
+    def plain_step(self, state: TrainState):
+        """One step as its own compiled call (the baseline the scanned chunk is measured against)."""
+        if not hasattr(self, "_plain"):
+            self._plain = jax.jit(lambda s: self._train_step(s, *self.batch_and_key(s.step)), donate_argnums=0)
+        return self._plain(state)
+
+
+# ---------------------------------------------------------------------------------------------
+# checkpoints and the saved model
+
+
+def _flat(tree) -> dict[str, np.ndarray]:
+    leaves, _ = jax.tree_util.tree_flatten_with_path(tree)
+    return {jax.tree_util.keystr(path): np.asarray(leaf) for path, leaf in leaves}
+
+
+def _unflat(template, arrays: dict[str, np.ndarray], where: str, prefix: str):
+    leaves, treedef = jax.tree_util.tree_flatten_with_path(template)
+    out = []
+    for path, leaf in leaves:
+        name = prefix + jax.tree_util.keystr(path)
+        if name not in arrays:
+            raise ValueError(f"{where}: lacks array '{name}'; it was written by a different model or optimiser")
+        arr = arrays[name]
+        if arr.shape != np.shape(leaf):
+            raise ValueError(
+                f"{where}: array '{name}' has shape {arr.shape} but this model needs {np.shape(leaf)}; "
+                "the file comes from another model size (check model.* in the config)"
+            )
+        out.append(jnp.asarray(arr, dtype=jnp.asarray(leaf).dtype))
+    return jax.tree_util.tree_unflatten(treedef, out)
+
+
+def _save_npz(path: Path, arrays: dict, header: dict) -> None:
+    def write(tmp):
+        with open(tmp, "wb") as fh:
+            np.savez(fh, header=np.array(json.dumps(header, sort_keys=True)), **arrays)
+
+    _atomic_write(path, write)
+
+
+def _load_npz(path: Path, fmt: str) -> tuple[dict, dict]:
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such file")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {key: z[key] for key in z.files}
+    except Exception as exc:
+        raise ValueError(f"{path}: not a readable .npz file ({exc})") from exc
+    if "header" not in arrays:
+        raise ValueError(f"{path}: not an mbgen file (no header)")
+    header = json.loads(str(arrays.pop("header")))
+    if header.get("format") != fmt:
+        raise ValueError(f"{path}: format '{header.get('format')}' is not '{fmt}'")
+    if header.get("version", 0) > FORMAT_VERSION:
+        raise ValueError(f"{path}: format version {header['version']} is newer than this mbgen reads ({FORMAT_VERSION})")
+    return arrays, header
+
+
+def save_checkpoint(path: Path, trainer: Trainer, state: TrainState, history: dict[str, np.ndarray]) -> Path:
+    """Parameters, Optax state, step, training key and the history so far, in one atomic .npz."""
+    arrays = {f"params{key}": val for key, val in _flat(state.params).items()}
+    arrays.update({f"opt{key}": val for key, val in _flat(state.opt_state).items()})
+    arrays.update({f"history/{key}": np.asarray(val) for key, val in history.items()})
+    arrays["train_key"] = np.asarray(jax.random.key_data(trainer.train_key))
+    header = {
+        "format": CHECKPOINT_FORMAT,
+        "version": FORMAT_VERSION,
+        "step": int(state.step),
+        "model": trainer.vcfg.to_dict(),
+        "train": trainer.tcfg.to_dict(),
+    }
+    _save_npz(Path(path), arrays, header)
+    return Path(path)
+
+
+def load_checkpoint(path: Path, trainer: Trainer) -> tuple[TrainState, dict[str, np.ndarray]]:
+    """Restore a `save_checkpoint` file into `trainer`'s state layout; clear errors on any mismatch."""
+    path = Path(path)
+    arrays, header = _load_npz(path, CHECKPOINT_FORMAT)
+    if header.get("model") != trainer.vcfg.to_dict():
+        raise ValueError(f"{path}: checkpoint is for model {header.get('model')}, not the configured {trainer.vcfg.to_dict()}")
+    ours, theirs = trainer.tcfg.to_dict(), dict(header.get("train", {}))
+    # the step count may grow on resume; anything else that changes the result must match
+    diff = sorted(key for key in ours if key != "steps" and ours[key] != theirs.get(key))
+    if diff:
+        raise ValueError(f"{path}: checkpoint was trained with different settings {diff}; delete it or restore them")
+    template = trainer.init_state()
+    params = _unflat(template.params, arrays, str(path), "params")
+    opt_state = _unflat(template.opt_state, arrays, str(path), "opt")
+    history = {key[len("history/"):]: val for key, val in arrays.items() if key.startswith("history/")}
+    return TrainState(params, opt_state, jnp.asarray(header["step"], jnp.int32)), history
+
+
+def active_units(mu, threshold: float = 0.01) -> int:
+    """Latent dimensions whose posterior mean varies across the data: Var_x(μ_j) > threshold (Burda et al. 2016)."""
+    return int(np.sum(np.var(np.asarray(mu), axis=0) > threshold))
+
+
+def fit(
+    desc,
+    vcfg: VAEConfig,
+    tcfg: TrainConfig,
+    *,
+    checkpoint: Path | None = None,
+    stop_at: int | None = None,
+    progress_enabled: bool = False,
+) -> tuple[Trainer, TrainState, dict[str, np.ndarray]]:
+    """Train the style-learner on descriptors; resumes from `checkpoint` when that file exists.
+
+    Parameters
+    ----------
+    desc : ndarray of shape (N, n, 4) or anything `as_descriptors` takes
+        The parents, in their centred frames.
+    vcfg, tcfg : VAEConfig, TrainConfig
+    checkpoint : Path, optional
+        Written every `tcfg.checkpoint_every` steps and at the end; read first if present.
+    stop_at : int, optional
+        Stop after this many steps in total (an interruption, for tests and time budgets).
+    progress_enabled : bool
+
+    Returns
+    -------
+    trainer, state, history
+        history maps "step", "loss", "recon", "kl", "beta" to arrays of shape (steps,).
+    """
+    from mbgen.pipeline import progress
+
+    desc = as_descriptors(desc, n_control=vcfg.n_control)
+    aug_key = jax.random.fold_in(jax.random.key(tcfg.seed), 1)
+    data = augment_rotations(desc, aug_key, tcfg.rotations)
+    standardizer = Standardizer.fit(data, mode=tcfg.standardize)
+    trainer = Trainer(vcfg, tcfg, data, standardizer)
+    state, history = trainer.init_state(), {}
+    if checkpoint is not None and Path(checkpoint).exists():
+        state, history = load_checkpoint(Path(checkpoint), trainer)
+        log.info("resuming from %s at step %d", checkpoint, int(state.step))
+    total = tcfg.steps if stop_at is None else min(tcfg.steps, int(stop_at))
+    start = int(state.step)
+    # chunk boundaries fall on multiples of scan_steps and of checkpoint_every, so an interrupted
+    # and resumed run compiles and runs the same chunks as an uninterrupted one
+    bounds = sorted(
+        {s for s in range(0, tcfg.steps, tcfg.scan_steps)}
+        | ({s for s in range(0, tcfg.steps, tcfg.checkpoint_every)} if tcfg.checkpoint_every > 0 else set())
+        | {tcfg.steps, total}
+    )
+    chunks = [(a, b) for a, b in zip(bounds[:-1], bounds[1:]) if a >= start and b <= total]
+    parts = {key: [np.asarray(val)] for key, val in history.items()}
+    for a, b in progress(chunks, desc="train", total=len(chunks), enabled=progress_enabled):
+        state, metrics = trainer.run_chunk(state, b - a)
+        parts.setdefault("step", []).append(np.arange(a, b))
+        for key, val in metrics.items():
+            parts.setdefault(key, []).append(np.asarray(val))
+        if checkpoint is not None and tcfg.checkpoint_every > 0 and (b % tcfg.checkpoint_every == 0 or b == total):
+            save_checkpoint(Path(checkpoint), trainer, state, {key: np.concatenate(v) for key, v in parts.items()})
+    history = {key: np.concatenate(v) for key, v in parts.items()}
+    return trainer, state, history
+
+
+def encode(model: VAE, standardizer: Standardizer, desc) -> tuple[np.ndarray, np.ndarray]:
+    """Posterior (μ, log σ²) of descriptors (N, n, 4), each of shape (N, latent)."""
+    x = standardizer.transform(np.asarray(desc, np.float32).reshape(len(desc), -1))
+    mu, logvar = _encode_jit(model, jnp.asarray(x))
+    return np.asarray(mu), np.asarray(logvar)
+
+
+def decode(model: VAE, standardizer: Standardizer, z) -> np.ndarray:
+    """Latents (N, latent) → descriptors (N, n, 4) in physical units (standardisation undone)."""
+    x = np.asarray(_decode_jit(model, jnp.asarray(z, jnp.float32)))
+    return standardizer.inverse(x).reshape(len(x), -1, 4)
+
+
+@nnx.jit
+def _encode_jit(model, x):
+    return model.encode(x)
+
+
+@nnx.jit
+def _decode_jit(model, z):
+    return model.decode(z)
+
+
+def save_model(folder: Path, model: VAE, standardizer: Standardizer, meta: dict, latents: dict | None = None) -> Path:
+    """Write what `generate` needs and nothing of the training data but the parents' latents.
+
+    Files: ``weights.npz`` (parameters by name), ``standardizer.npz``, ``config.json`` (model sizes,
+    units, training summary) and, when given, ``latents.npz`` (the parents' names, μ and log σ²,
+    used for latent arithmetic and attribute directions).
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    _, params = nnx.split(model)
+    _save_npz(folder / "weights.npz", {f"params{k}": v for k, v in _flat(params).items()},
+              {"format": MODEL_FORMAT, "version": FORMAT_VERSION, "model": model.cfg.to_dict()})
+    standardizer.save(folder / "standardizer.npz")
+    if latents is not None:
+        _save_npz(folder / "latents.npz", dict(latents), {"format": "mbgen.vae.latents", "version": FORMAT_VERSION})
+    config = {"format": MODEL_FORMAT, "version": FORMAT_VERSION, "model": model.cfg.to_dict(), **meta}
+    _atomic_write(folder / "config.json", lambda t: Path(t).write_text(json.dumps(config, indent=1, default=str)))
+    return folder
+
+
+def load_model(folder: Path, expect: VAEConfig | None = None) -> tuple[VAE, Standardizer, dict]:
+    """Read a `save_model` folder: (model, standardizer, config dict).
+
+    `expect`, when given, must equal the saved model's sizes (a clear error otherwise).
+    """
+    folder = Path(folder)
+    cfg_path = folder / "config.json"
+    if not cfg_path.exists():
+        raise FileNotFoundError(f"{cfg_path}: no saved model here (expected config.json, weights.npz, standardizer.npz)")
+    config = json.loads(cfg_path.read_text())
+    if config.get("format") != MODEL_FORMAT:
+        raise ValueError(f"{cfg_path}: format '{config.get('format')}' is not '{MODEL_FORMAT}'")
+    vcfg = VAEConfig(**config["model"])
+    if expect is not None and expect != vcfg:
+        raise ValueError(f"{folder}: saved model has sizes {vcfg.to_dict()}, the config asks for {expect.to_dict()}")
+    arrays, header = _load_npz(folder / "weights.npz", MODEL_FORMAT)
+    model = VAE(vcfg, rngs=nnx.Rngs(0))
+    graphdef, template = nnx.split(model)
+    params = _unflat(template, arrays, str(folder / "weights.npz"), "params")
+    model = nnx.merge(graphdef, params)
+    standardizer = Standardizer.load(folder / "standardizer.npz")
+    if standardizer.mean.shape != (vcfg.d,):
+        raise ValueError(f"{folder / 'standardizer.npz'}: has size {standardizer.mean.shape}, model input is {vcfg.d}")
+    return model, standardizer, config
+
+
+def write_history_csv(path: Path, history: dict[str, np.ndarray]) -> Path:
+    cols = ["step", "loss", "recon", "kl", "beta"]
+    rows = np.stack([np.asarray(history[c], np.float64) for c in cols], axis=1)
+    text = ",".join(cols) + "\n" + "".join(f"{int(r[0])},{r[1]:.7g},{r[2]:.7g},{r[3]:.7g},{r[4]:.7g}\n" for r in rows)
+    _atomic_write(Path(path), lambda t: Path(t).write_text(text))
+    return Path(path)
+
+
+def run_train(cfg, ctx) -> dict[str, float]:
+    """The `train` stage: serialize/avatars.npz → train/model/ (+ history.csv, training.png, checkpoint).
+
+    An interrupted stage resumes from ``train/checkpoint.npz``.
+    """
+    from mbgen import plots
+
+    src = ctx.artefact("serialize", "avatars.npz")
+    avatars = AvatarSet.load(src)
+    vcfg = VAEConfig.from_cfg(cfg.model)
+    tcfg = TrainConfig.from_cfg(cfg.train)
+    desc = as_descriptors(avatars, n_control=vcfg.n_control, where=str(src))
+    out = ctx.stage_dir
+    t0 = time.time()
+    trainer, state, history = fit(
+        desc, vcfg, tcfg, checkpoint=out / "checkpoint.npz", progress_enabled=bool(cfg.progress)
+    )
+    seconds = time.time() - t0
+    model = trainer.model(state)
+    mu, logvar = encode(model, trainer.standardizer, desc)
+    x_hat = decode(model, trainer.standardizer, mu)
+    recon_phys = float(np.mean((x_hat - desc) ** 2))
+    au = active_units(mu)
+    meta = {
+        "units": avatars.units,
+        "source": str(src),
+        "parents": len(avatars),
+        "train": tcfg.to_dict(),
+        "steps_done": int(state.step),
+        "final": {key: float(history[key][-1]) for key in ("loss", "recon", "kl", "beta")},
+        "active_units": au,
+    }
+    latents = {"names": np.array(avatars.names, dtype=str), "mu": mu, "logvar": logvar}
+    # the model goes to a temporary folder first, then is renamed: no half-written model
+    tmp = out / ".model.tmp"
+    if tmp.exists():
+        import shutil
+
+        shutil.rmtree(tmp)
+    save_model(tmp, model, trainer.standardizer, meta, latents)
+    final = out / "model"
+    if final.exists():
+        import shutil
+
+        shutil.rmtree(final)
+    tmp.rename(final)
+    write_history_csv(out / "history.csv", history)
+    plots.plot_training_history(history, out / "training.png", annealer=tcfg.annealer.enabled)
+    if ctx.tracker is not None and hasattr(ctx.tracker, "log_curve"):
+        for key in ("recon", "kl", "beta", "loss"):
+            ctx.tracker.log_curve(f"train/{key}", history[key], history["step"])
+    for p in (out / "history.csv", out / "training.png"):
+        ctx.log_artifact(p)
+    metrics = {
+        "recon": meta["final"]["recon"],
+        "kl": meta["final"]["kl"],
+        "beta": meta["final"]["beta"],
+        "recon_parents_physical": recon_phys,
+        "active_units": float(au),
+        "steps": float(state.step),
+        "steps_per_s": float(len(history["step"]) and (state.step - 0) / max(seconds, 1e-9)),
+    }
+    ctx.log_metrics(metrics)
+    return metrics

@@ -1,0 +1,121 @@
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mbgen.pipeline import StageContext
+from mbgen.vae import train as T
+from mbgen.vae.models import VAEConfig
+
+from vae_helpers import fake_stage, small_cfg, toy_avatars
+
+SMALL_V = VAEConfig(n_control=8, encoder=(64, 32), latent=8, decoder=(32, 64))
+
+
+def test_beta_schedules():
+    lin = T.AnnealerConfig(steps=100)
+    np.testing.assert_allclose(T.beta_schedule(np.array([0, 25, 50, 100, 500]), lin), [0, 0.25, 0.5, 1, 1])
+    cyc = T.AnnealerConfig(steps=100, schedule="cyclical", cycles=2, ratio=0.5)
+    # cycle length 50, ramp over its first 25 steps, then 1; after 100 steps 1 for good
+    np.testing.assert_allclose(T.beta_schedule(np.array([0, 10, 25, 40, 50, 60, 99, 100, 300]), cyc),
+                               [0, 0.4, 1, 1, 0, 0.4, 1, 1, 1], atol=1e-6)
+    off = T.AnnealerConfig(enabled=False)
+    np.testing.assert_allclose(T.beta_schedule(np.array([0, 7]), off), [1, 1])
+    with pytest.raises(ValueError, match="schedule"):
+        T.AnnealerConfig(schedule="cosine")
+
+
+def test_vae_loss_closed_form():
+    x = jnp.ones((2, 4))
+    mu, logvar = jnp.zeros((2, 3)), jnp.zeros((2, 3))
+    loss, recon, kl = T.vae_loss(x, x, mu, logvar, 1.0)
+    assert float(loss) == 0 and float(kl) == 0
+    # x̂ off by 2 in one of d = 4 entries: (1/d) Σ = 1; μ = 1 in one dim, σ = e in another
+    x_hat = x.at[:, 0].add(2.0)
+    mu = mu.at[:, 0].set(1.0)
+    logvar = logvar.at[:, 1].set(2.0)
+    loss, recon, kl = T.vae_loss(x, x_hat, mu, logvar, 0.5)
+    expect_kl = 0.5 * (1.0 + (np.exp(2.0) - 2.0 - 1.0))
+    np.testing.assert_allclose([recon, kl, loss], [1.0, expect_kl, 1.0 + 0.5 * expect_kl], rtol=1e-6)
+
+
+def _tcfg(**kw):
+    base = dict(steps=600, batch_size=32, learning_rate=1e-3, scan_steps=100, checkpoint_every=200,
+                rotations=1, shuffle=True, annealer=T.AnnealerConfig(steps=200))
+    base.update(kw)
+    return T.TrainConfig(**base)
+
+
+def test_toy_vae_beats_mean_predictor_and_keeps_kl():
+    av = toy_avatars()
+    desc = av.vectors().reshape(len(av), -1, 4)
+    tcfg = _tcfg(steps=1500, scan_steps=250, checkpoint_every=0, rotations=0, shuffle=False, standardize="feature",
+                 annealer=T.AnnealerConfig(steps=500))
+    trainer, state, hist = T.fit(desc, SMALL_V, tcfg)
+    assert hist["step"].tolist() == list(range(1500))
+    model = trainer.model(state)
+    mu, _ = T.encode(model, trainer.standardizer, desc)
+    x_hat = T.decode(model, trainer.standardizer, mu)
+    x = desc.reshape(len(desc), -1)
+    mse_model = np.mean((x_hat.reshape(len(x), -1) - x) ** 2)
+    mse_mean = np.mean((x - x.mean(axis=0)) ** 2)
+    assert mse_model < 0.95 * mse_mean
+    # not collapsed: the KL term stays away from 0 and some latent units carry information
+    assert hist["kl"][-100:].mean() > 0.01
+    assert T.active_units(mu) >= 1
+    assert hist["beta"][-1] == 1.0
+
+
+def test_resume_gives_the_same_result(tmp_path):
+    desc = toy_avatars(N=12).vectors().reshape(12, -1, 4)
+    tcfg = _tcfg()
+    _, full, h_full = T.fit(desc, SMALL_V, tcfg, checkpoint=tmp_path / "a.npz")
+    _, part, _ = T.fit(desc, SMALL_V, tcfg, checkpoint=tmp_path / "b.npz", stop_at=400)
+    assert int(part.step) == 400
+    trainer, resumed, h_res = T.fit(desc, SMALL_V, tcfg, checkpoint=tmp_path / "b.npz")
+    assert int(resumed.step) == 600
+    for a, b in zip(jax.tree_util.tree_leaves(full.params), jax.tree_util.tree_leaves(resumed.params)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
+    for key in ("step", "recon", "kl", "beta"):
+        np.testing.assert_allclose(h_full[key], h_res[key], rtol=1e-6)
+    # a checkpoint written for another model size is refused with a clear message
+    other = VAEConfig(n_control=8, encoder=(48, 32), latent=8, decoder=(32, 48))
+    with pytest.raises(ValueError, match="model"):
+        T.fit(desc, other, tcfg, checkpoint=tmp_path / "b.npz")
+    with pytest.raises(ValueError, match="different settings"):
+        T.fit(desc, SMALL_V, _tcfg(learning_rate=3e-4), checkpoint=tmp_path / "b.npz")
+
+
+def test_bad_training_sets():
+    desc = toy_avatars(N=4).vectors().reshape(4, -1, 4)
+    with pytest.raises(ValueError, match="at least 2"):
+        T.fit(desc[:1], SMALL_V, _tcfg())
+    with pytest.raises(ValueError, match="expects n = 8"):
+        T.fit(desc[:, :6], SMALL_V, _tcfg())
+    bad = desc.copy()
+    bad[1, 2, 0] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        T.fit(bad, SMALL_V, _tcfg())
+
+
+def test_train_stage_writes_a_self_sufficient_model(tmp_path):
+    cfg = small_cfg("train.steps=300")
+    av = toy_avatars(N=10)
+    fake_stage(tmp_path, "serialize", {"avatars.npz": av.save})
+    ctx = StageContext(run_dir=tmp_path, stage="train")
+    metrics = T.run_train(cfg, ctx)
+    assert metrics["steps"] == 300 and np.isfinite(metrics["recon"])
+    out = tmp_path / "train"
+    assert (out / "training.png").stat().st_size > 1000
+    lines = (out / "history.csv").read_text().splitlines()
+    assert lines[0] == "step,loss,recon,kl,beta" and len(lines) == 301
+    model, st, config = T.load_model(out / "model", expect=T.VAEConfig.from_cfg(cfg.model))
+    assert config["parents"] == 10 and config["units"] == "mm"
+    # the saved model alone reproduces the parents' latents
+    mu, _ = T.encode(model, st, av.vectors().reshape(10, -1, 4))
+    with np.load(out / "model" / "latents.npz") as z:
+        np.testing.assert_allclose(mu, z["mu"], rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="sizes"):
+        T.load_model(out / "model", expect=VAEConfig(n_control=8, encoder=(64,), latent=8, decoder=(64,)))
