@@ -1,2 +1,37 @@
+# Generating clones from the trained style-learner (paper §2.3, §3.4; SPEC §4).
 count: 1000
 seed: ${seed}
+# validity check on a grid fitted to each solid: reject empty solids and, when max_pieces is set,
+# solids of more than max_pieces connected pieces (null: do not check connectedness)
+validate:
+  resolution: 32
+  coarse: 16
+  max_pieces: 1
+# marching-cubes resolution of the STL meshes and picture strips
+mesh_resolution: 48
+# latent arithmetic (paper Figs. 4-6); parents are indices into train/model/latents.npz
+arithmetic:
+  enabled: true
+  noise_parent: 0
+  noise_sigmas: [0.0, 0.25, 0.5, 1.0, 2.0]
+  pair: [0, 1]
+  alphas: [0.0, 0.25, 0.5, 0.75, 1.0]
+  # z3 + w (z1 - z2) with [z1, z2, z3]
+  triple: [0, 1, 2]
+  weights: [-1.0, -0.5, 0.0, 0.5, 1.0]
+# targeted generation: clones whose features lie in the ranges (feature names of mbgen.features, or
+# sphericity / volume / area / circularity / corey), along attribute directions plus rejection
+targeted:
+  enabled: true
+  ranges:
+    sphericity: [0.9, 1.0]
+  count: 20
+  max_candidates: 400
+  # candidates decoded per round
+  batch: 100
+  # how far along the attribute direction candidates are drawn (0: plain rejection from the prior)
+  strength: 1.0
+  # parents in the top / bottom quantile of a feature define its direction
+  quantile: 0.25
+  # clones drawn in the picture strip
+  strip: 6

@@ -1,0 +1,93 @@
+import numpy as np
+import pytest
+
+from mbgen import generate as G
+from mbgen.metaball import AvatarSet
+from mbgen.pipeline import StageContext
+from mbgen.vae import train as T
+
+from vae_helpers import fake_stage, small_cfg, toy_avatars
+
+
+def _sphere(n, k0=0.25, at=(0.0, 0.0, 0.0)):
+    d = np.zeros((n, 4), np.float32)
+    d[0, 0] = k0
+    d[:, 1:] = at
+    return d
+
+
+def test_check_solids_counts_empty_and_split_avatars():
+    n = 4
+    sphere = _sphere(n)
+    empty = np.zeros((n, 4), np.float32)
+    two = _sphere(n)
+    two[1] = [0.25, 3.0, 0.0, 0.0]  # a second sphere of radius 0.5 far away: two pieces
+    blob = _sphere(n)
+    blob[1] = [0.25, 0.6, 0.0, 0.0]  # overlapping spheres: one piece
+    desc = np.stack([sphere, empty, two, blob])
+    valid, reasons, _ = G.check_solids(desc, resolution=24, max_pieces=1)
+    assert valid.tolist() == [True, False, False, True]
+    assert reasons == {"empty": 1, "pieces": 1}
+    valid, reasons, _ = G.check_solids(desc, resolution=24, max_pieces=None)
+    assert valid.tolist() == [True, False, True, True] and reasons["pieces"] == 0
+
+
+def test_grid_mesh_of_a_sphere_matches_closed_form():
+    desc = _sphere(3, k0=0.49)[None]  # radius 0.7
+    _, _, (vals, org, sp) = G.check_solids(desc, resolution=32)
+    mesh = G.grid_mesh(vals[0], org[0], sp[0])
+    assert mesh.is_watertight
+    np.testing.assert_allclose(mesh.volume, 4 / 3 * np.pi * 0.7**3, rtol=0.02)
+    f = G.grain_features(mesh, ["phi", "V"])
+    assert 0.95 < f["phi"] <= 1.01
+
+
+def test_clean_anomalies_and_arithmetic_closed_forms():
+    d = np.array([[[-0.1, 1, 2, 3], [0.2, 0, 0, 0]]], np.float32)
+    c = G.clean_anomalies(d)
+    assert c[0, 0, 0] == 0 and c[0, 1, 0] == np.float32(0.2) and d[0, 0, 0] < 0
+    z1, z2, z3 = np.zeros(3), np.ones(3), np.full(3, 5.0)
+    np.testing.assert_allclose(G.interpolate_latents(z1, z2, [0, 0.5, 1]), [[0] * 3, [0.5] * 3, [1] * 3])
+    np.testing.assert_allclose(G.add_latents(z1, z2, z3, [0, 2]), [[5] * 3, [3] * 3])
+    import jax
+
+    nz = G.noise_latents(z3, [0.0, 1.0], jax.random.key(0))
+    np.testing.assert_allclose(nz[0], z3)
+    assert np.abs(nz[1] - z3).max() > 0
+    mu = np.array([[1.0, 0], [2, 0], [3, 0], [4, 0]])
+    np.testing.assert_allclose(G.attribute_direction(mu, np.array([0.1, 0.2, 0.3, 0.4]), 0.25), [3.0, 0])  # top {4} minus bottom {1}
+
+
+def test_generate_stage_end_to_end(tmp_path):
+    cfg = small_cfg(
+        "train.steps=200", "generate.count=60", "generate.targeted.count=3", "generate.targeted.max_candidates=60",
+        "generate.targeted.batch=30", "generate.targeted.ranges={sphericity:[0.5,1.0]}", "generate.mesh_resolution=24",
+        "generate.validate.resolution=20",
+    )
+    av = toy_avatars(N=10)
+    fake_stage(tmp_path, "serialize", {"avatars.npz": av.save})
+    T.run_train(cfg, StageContext(run_dir=tmp_path, stage="train"))
+    (tmp_path / "train" / "DONE.json").write_text("{}")
+    m = G.run_generate(cfg, StageContext(run_dir=tmp_path, stage="generate"))
+    clones = AvatarSet.load(tmp_path / "generate" / "clones.npz")
+    assert len(clones) == m["clones"] and m["clones"] + m["rejected"] == 60
+    assert m["rejected"] == m["rejected_empty"] + m["rejected_pieces"]
+    assert np.all(clones.k >= 0) and clones.units == "mm"
+    for op in ("noise", "interpolation", "addition"):
+        folder = tmp_path / "generate" / "arithmetic" / op
+        ops = AvatarSet.load(folder / "avatars.npz")
+        assert len(ops) == 5
+        assert (folder / "strip.png").stat().st_size > 1000
+        # one STL per valid avatar (fewer only if one is thinner than the mesh grid)
+        assert 0 < len(list(folder.glob("*.stl"))) <= int(ops.metrics["valid"].sum())
+    assert 0 <= m["targeted_acceptance_rate"] <= 1
+    assert m["targeted_candidates"] <= 60
+
+
+def test_generate_refuses_a_model_of_another_size(tmp_path):
+    cfg = small_cfg("train.steps=100")
+    fake_stage(tmp_path, "serialize", {"avatars.npz": toy_avatars(N=6).save})
+    T.run_train(cfg, StageContext(run_dir=tmp_path, stage="train"))
+    (tmp_path / "train" / "DONE.json").write_text("{}")
+    with pytest.raises(ValueError, match="sizes"):
+        G.run_generate(small_cfg("model.latent=4"), StageContext(run_dir=tmp_path, stage="generate"))
