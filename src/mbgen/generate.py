@@ -89,12 +89,25 @@ def add_latents(z1, z2, z3, weights: Sequence[float]) -> np.ndarray:
 
 @jax.jit
 def _box_values(k, centers, lo, h, idx):
-    """f^(-1/2) of one avatar on the grid lo + h * idx (idx (m, 3) integer nodes)."""
-    pts = lo[None, :] + h * idx
-    return jax.lax.rsqrt(field(k, centers, pts))
+    """f^(-1/2) of a batch of avatars on the grids lo + h * idx.
+
+    k (B, n), centers (B, n, 3), lo (B, 3), h (B,), idx (m, 3) integer nodes → (B, m).
+    Same formula as `mbgen.metaball.field`, summed one control point at a time so the (B, m, n, 3)
+    difference array is never materialised (it is memory traffic, not arithmetic, that limits this).
+    """
+    pts = lo[:, None, :] + h[:, None, None] * idx[None]
+    tiny = jnp.finfo(pts.dtype).tiny
+
+    def add(f, kc):
+        kk, cc = kc
+        r2 = jnp.sum((pts - cc[:, None, :]) ** 2, axis=-1)
+        return f + kk[:, None] / jnp.maximum(r2, tiny), None
+
+    f, _ = jax.lax.scan(add, jnp.zeros(pts.shape[:2], pts.dtype), (k.T, jnp.swapaxes(centers, 0, 1)))
+    return jax.lax.rsqrt(f)
 
 
-_box_values_batch = jax.jit(jax.vmap(_box_values, in_axes=(0, 0, 0, 0, None)))
+_box_values_batch = _box_values
 
 
 def _nodes(count: int) -> jnp.ndarray:

@@ -393,6 +393,7 @@ def fit(
         if checkpoint is not None and tcfg.checkpoint_every > 0 and (b % tcfg.checkpoint_every == 0 or b == total):
             save_checkpoint(Path(checkpoint), trainer, state, {key: np.concatenate(v) for key, v in parts.items()})
     history = {key: np.concatenate(v) for key, v in parts.items()}
+    trainer.steps_run = int(state.step) - start
     return trainer, state, history
 
 
@@ -533,7 +534,9 @@ def run_train(cfg, ctx) -> dict[str, float]:
         "recon_parents_physical": recon_phys,
         "active_units": float(au),
         "steps": float(state.step),
-        "steps_per_s": float(len(history["step"]) and (state.step - 0) / max(seconds, 1e-9)),
+        "seconds": seconds,
+        # steps run in this call (fewer than `steps` after a resume), compile time included
+        "steps_per_s": trainer.steps_run / max(seconds, 1e-9),
     }
     ctx.log_metrics(metrics)
     return metrics

@@ -4,7 +4,7 @@ seed: ${seed}
 # validity check on a grid fitted to each solid: reject empty solids and, when max_pieces is set,
 # solids of more than max_pieces connected pieces (null: do not check connectedness)
 validate:
-  resolution: 32
+  resolution: 24
   coarse: 16
   max_pieces: 1
 # marching-cubes resolution of the STL meshes and picture strips
