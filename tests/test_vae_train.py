@@ -84,6 +84,8 @@ def test_resume_gives_the_same_result(tmp_path):
     other = VAEConfig(n_control=8, encoder=(48, 32), latent=8, decoder=(32, 48))
     with pytest.raises(ValueError, match="model"):
         T.fit(desc, other, tcfg, checkpoint=tmp_path / "b.npz")
+    with pytest.raises(ValueError, match="different training set"):
+        T.fit(desc[::-1].copy(), SMALL_V, tcfg, checkpoint=tmp_path / "b.npz")
     with pytest.raises(ValueError, match="different settings"):
         T.fit(desc, SMALL_V, _tcfg(learning_rate=3e-4), checkpoint=tmp_path / "b.npz")
 

@@ -5,5 +5,29 @@ The public API is re-exported here by name; importing mbgen has no side effects.
 
 from mbgen.metaball import AvatarSet, Metaball, field, field_gradient, mesh_metaball
 
-__all__ = ["AvatarSet", "Metaball", "field", "field_gradient", "mesh_metaball"]
+# VAE and generation (issue 6): imported on first use, so `import mbgen` does not pull in Flax/Optax
+_LAZY = {
+    "VAE": "mbgen.vae.models",
+    "VAEConfig": "mbgen.vae.models",
+    "TrainConfig": "mbgen.vae.train",
+    "fit_vae": ("mbgen.vae.train", "fit"),
+    "load_model": "mbgen.vae.train",
+    "save_model": "mbgen.vae.train",
+    "Standardizer": "mbgen.vae.data",
+    "check_solids": "mbgen.generate",
+    "targeted_generation": "mbgen.generate",
+}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        target = _LAZY[name]
+        mod, attr = target if isinstance(target, tuple) else (target, name)
+        return getattr(importlib.import_module(mod), attr)
+    raise AttributeError(f"module 'mbgen' has no attribute '{name}'")
+
+
+__all__ = ["AvatarSet", "Metaball", "field", "field_gradient", "mesh_metaball", *_LAZY]
 __version__ = "0.1.0"

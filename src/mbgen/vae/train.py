@@ -11,7 +11,7 @@ run resumed from a checkpoint give the same result as an uninterrupted one.
 from __future__ import annotations
 
 import dataclasses
-import functools
+import hashlib
 import json
 import logging
 import time
@@ -187,6 +187,8 @@ class Trainer:
         self.graphdef, params = nnx.split(model)
         self._init_params = params
         self.train_key = jax.random.fold_in(jax.random.key(tcfg.seed), 2)
+        # identifies the training set in checkpoints, so a resume never mixes two data sets
+        self.data_hash = hashlib.sha256(np.ascontiguousarray(data, np.float32).tobytes()).hexdigest()[:16]
         self.train_step = jax.jit(self._train_step, donate_argnums=0)
         self._chunks: dict[int, Callable] = {}
 
@@ -308,6 +310,7 @@ def save_checkpoint(path: Path, trainer: Trainer, state: TrainState, history: di
         "step": int(state.step),
         "model": trainer.vcfg.to_dict(),
         "train": trainer.tcfg.to_dict(),
+        "data": trainer.data_hash,
     }
     _save_npz(Path(path), arrays, header)
     return Path(path)
@@ -319,6 +322,8 @@ def load_checkpoint(path: Path, trainer: Trainer) -> tuple[TrainState, dict[str,
     arrays, header = _load_npz(path, CHECKPOINT_FORMAT)
     if header.get("model") != trainer.vcfg.to_dict():
         raise ValueError(f"{path}: checkpoint is for model {header.get('model')}, not the configured {trainer.vcfg.to_dict()}")
+    if header.get("data") != trainer.data_hash:
+        raise ValueError(f"{path}: checkpoint was trained on a different training set; delete it to start afresh")
     ours, theirs = trainer.tcfg.to_dict(), dict(header.get("train", {}))
     # the step count may grow on resume; anything else that changes the result must match
     diff = sorted(key for key in ours if key != "steps" and ours[key] != theirs.get(key))
