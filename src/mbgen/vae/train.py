@@ -395,7 +395,7 @@ def fit(
         parts.setdefault("step", []).append(np.arange(a, b))
         for key, val in metrics.items():
             parts.setdefault(key, []).append(np.asarray(val))
-        if checkpoint is not None and tcfg.checkpoint_every > 0 and (b % tcfg.checkpoint_every == 0 or b == total):
+        if checkpoint is not None and ((tcfg.checkpoint_every > 0 and b % tcfg.checkpoint_every == 0) or b == total):
             save_checkpoint(Path(checkpoint), trainer, state, {key: np.concatenate(v) for key, v in parts.items()})
     history = {key: np.concatenate(v) for key, v in parts.items()}
     trainer.steps_run = int(state.step) - start
