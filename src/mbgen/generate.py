@@ -115,7 +115,7 @@ def _nodes(count: int) -> jnp.ndarray:
     return jnp.asarray(np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3))
 
 
-def solid_grids(desc, *, resolution: int = 32, coarse: int = 16, chunk: int = 16):
+def solid_grids(desc, *, resolution: int = 24, coarse: int = 16, chunk: int = 16):
     """f^(-1/2) of each avatar on a cube grid fitted to its solid, in two fixed-size passes.
 
     Any point of the solid lies within √(Σk) of some control point, which bounds the coarse pass;
@@ -177,7 +177,7 @@ def solid_grids(desc, *, resolution: int = 32, coarse: int = 16, chunk: int = 16
     return values, origin, spacing
 
 
-def check_solids(desc, *, resolution: int = 32, coarse: int = 16, max_pieces: int | None = 1):
+def check_solids(desc, *, resolution: int = 24, coarse: int = 16, max_pieces: int | None = 1):
     """Which avatars are valid solids; desc (N, n, 4).
 
     Returns
