@@ -23,7 +23,7 @@ import trimesh
 from scipy import ndimage
 from skimage import measure
 
-from mbgen.metaball import AvatarSet, Metaball, _atomic_write, field
+from mbgen.metaball import AvatarSet, Metaball, _atomic_write
 
 log = logging.getLogger(__name__)
 
@@ -107,7 +107,6 @@ def _box_values(k, centers, lo, h, idx):
     return jax.lax.rsqrt(f)
 
 
-_box_values_batch = _box_values
 
 
 def _nodes(count: int) -> jnp.ndarray:
@@ -157,7 +156,7 @@ def solid_grids(desc, *, resolution: int = 24, coarse: int = 16, chunk: int = 16
         pad = chunk - (e - s)
         sl = lambda a: np.concatenate([a[s:e], np.repeat(a[e - 1 : e], pad, axis=0)]) if pad else a[s:e]
         kk, cc = sl(k), sl(c)
-        cv = np.asarray(_box_values_batch(kk, cc, sl(lo), sl(h), cn)).reshape(chunk, coarse, coarse, coarse)[: e - s]
+        cv = np.asarray(_box_values(kk, cc, sl(lo), sl(h), cn)).reshape(chunk, coarse, coarse, coarse)[: e - s]
         for j, vol in enumerate(cv):
             i = s + j
             occ = np.argwhere(vol <= 1.0)
@@ -171,7 +170,7 @@ def solid_grids(desc, *, resolution: int = 24, coarse: int = 16, chunk: int = 16
             # marching cubes would emit degenerate triangles and leave holes after cleaning
             origin[i] = centre - step * ((r - 1) / 2.0 - 0.371)
             spacing[i] = step
-        fv = _box_values_batch(kk, cc, sl(origin), sl(spacing), fn)
+        fv = _box_values(kk, cc, sl(origin), sl(spacing), fn)
         values[s:e] = np.asarray(fv).reshape(chunk, r, r, r)[: e - s]
     values[none] = np.inf
     return values, origin, spacing
