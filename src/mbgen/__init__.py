@@ -10,6 +10,30 @@ from mbgen.prior import PriorCheck, check_prior
 from mbgen.segment.steps import segment_volume
 from mbgen.synth.grains import make_grains
 
+# VAE and generation (issue 6): imported on first use, so `import mbgen` does not pull in Flax/Optax
+_LAZY = {
+    "VAE": "mbgen.vae.models",
+    "VAEConfig": "mbgen.vae.models",
+    "TrainConfig": "mbgen.vae.train",
+    "fit_vae": ("mbgen.vae.train", "fit"),
+    "load_model": "mbgen.vae.train",
+    "save_model": "mbgen.vae.train",
+    "Standardizer": "mbgen.vae.data",
+    "check_solids": "mbgen.generate",
+    "targeted_generation": "mbgen.generate",
+}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        target = _LAZY[name]
+        mod, attr = target if isinstance(target, tuple) else (target, name)
+        return getattr(importlib.import_module(mod), attr)
+    raise AttributeError(f"module 'mbgen' has no attribute '{name}'")
+
+
 __all__ = [
     "AvatarSet",
     "Grain",
@@ -25,5 +49,6 @@ __all__ = [
     "mesh_metaball",
     "read_metaball_file",
     "segment_volume",
+    *_LAZY,
 ]
 __version__ = "0.1.0"

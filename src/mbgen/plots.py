@@ -42,7 +42,7 @@ PARENT_COLOUR = (0.80, 0.62, 0.42)
 CLONE_COLOUR = (0.45, 0.62, 0.80)
 
 
-def draw_mesh(ax, mesh, *, colour=PARENT_COLOUR, ambient: float = 0.3) -> None:
+def draw_mesh(ax, mesh, *, colour=PARENT_COLOUR, ambient: float = 0.3, half: float | None = None) -> None:
     """Draw a triangle mesh on a 3-D axis with Lambert shading, equal axes and no frame.
 
     Parameters
@@ -52,6 +52,8 @@ def draw_mesh(ax, mesh, *, colour=PARENT_COLOUR, ambient: float = 0.3) -> None:
     colour : RGB tuple in [0, 1]
     ambient : float
         Brightness of faces turned away from the light.
+    half : float, optional
+        Half-width of the view box; give one value to several panels to draw them at one scale.
     """
     from mpl_toolkits.mplot3d.art3d import Poly3DCollection
 
@@ -62,7 +64,8 @@ def draw_mesh(ax, mesh, *, colour=PARENT_COLOUR, ambient: float = 0.3) -> None:
     # edges in the face colour close the hairline gaps antialiasing leaves between faces
     ax.add_collection3d(Poly3DCollection(tris, facecolors=faces, edgecolors=faces, linewidths=0.2))
     lo, hi = mesh.bounds
-    centre, half = 0.5 * (lo + hi), 0.5 * float((hi - lo).max())
+    centre = 0.5 * (lo + hi)
+    half = 0.5 * float((hi - lo).max()) if half is None else half
     ax.set_xlim(centre[0] - half, centre[0] + half)
     ax.set_ylim(centre[1] - half, centre[1] + half)
     ax.set_zlim(centre[2] - half, centre[2] + half)
@@ -80,12 +83,14 @@ def mesh_strip(
     panel: float = 2.0,
     dpi: int = 100,
     title: str | None = None,
+    same_scale: bool = True,
 ) -> Path:
     """One row of shaded meshes with a label under each (latent-arithmetic strips, paper Figs. 4–6).
 
     Parameters
     ----------
-    meshes : sequence of trimesh.Trimesh
+    meshes : sequence of trimesh.Trimesh or None
+        None draws an empty panel marked "(rejected)".
     labels : sequence of str, same length
     path : path of the PNG to write
     colour : RGB tuple
@@ -102,10 +107,17 @@ def mesh_strip(
         raise ValueError(f"{path}: no meshes to draw")
     if len(labels) != len(meshes):
         raise ValueError(f"{path}: {len(labels)} labels for {len(meshes)} meshes")
+    drawn = [m for m in meshes if m is not None]
+    # one scale for the whole strip, so that size changes along it show
+    half = max((0.5 * float(np.ptp(m.bounds, axis=0).max()) for m in drawn), default=1.0) if same_scale else None
     fig = plt.figure(figsize=(panel * len(meshes), panel))
     for j, (mesh, label) in enumerate(zip(meshes, labels)):
         ax = fig.add_subplot(1, len(meshes), j + 1, projection="3d")
-        draw_mesh(ax, mesh, colour=colour)
+        if mesh is None:
+            ax.set_axis_off()
+            label = f"{label}\n(rejected)"
+        else:
+            draw_mesh(ax, mesh, colour=colour, half=half)
         ax.set_title(str(label), y=-0.08, fontsize=9)
     if title:
         fig.suptitle(title, fontsize=10)
@@ -159,7 +171,9 @@ def gallery(
     return _save(fig, path, dpi)
 
 
-def loss_curves(history, path: str | os.PathLike, *, width: float = 7.0, height: float = 4.0, dpi: int = 100) -> Path:
+def loss_curves(
+    history, path: str | os.PathLike, *, width: float = 7.0, height: float = 4.0, dpi: int = 100, title: str | None = None
+) -> Path:
     """Training curves: reconstruction and KL terms (log scale) and the annealer's β.
 
     Parameters
@@ -190,6 +204,8 @@ def loss_curves(history, path: str | os.PathLike, *, width: float = 7.0, height:
     twin.set_ylim(-0.05, max(1.05, float(np.max(cols["beta"])) * 1.05))
     lines = ax.get_lines() + twin.get_lines()
     ax.legend(lines, [ln.get_label() for ln in lines], loc="upper right")
+    if title:
+        ax.set_title(title)
     fig.tight_layout()
     return _save(fig, path, dpi)
 
