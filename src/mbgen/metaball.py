@@ -108,11 +108,12 @@ def _grid_values(k, centers, origin, spacing, shape):
     f = np.zeros(shape, dtype=dtype)
     r2 = np.empty(shape, dtype=dtype)
     tiny = np.finfo(dtype).tiny  # a node exactly on a control point: finite, huge field
-    for i in range(len(k)):
+    for i in range(len(k)):  # k/tiny may overflow to inf: f^(-1/2) is then 0, inside, as it should be
         np.add(d2[0][i][:, None, None], d2[1][i][None, :, None], out=r2)
         r2 += d2[2][i][None, None, :]
         np.maximum(r2, tiny, out=r2)
-        np.divide(dtype(k[i]), r2, out=r2)
+        with np.errstate(over="ignore"):
+            np.divide(dtype(k[i]), r2, out=r2)
         f += r2
     with np.errstate(divide="ignore"):
         return 1.0 / np.sqrt(f)

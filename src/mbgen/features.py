@@ -1,0 +1,619 @@
+"""The seven shape features of a grain (SPEC §5, paper §3.2 Eqs. 3-6), for any closed triangle mesh.
+
+For a closed, outward-oriented triangle mesh (or a metaball avatar, meshed first):
+
+========  =========================================================  ==========
+key       definition                                                 units
+========  =========================================================  ==========
+``A``     surface area                                               length²
+``V``     volume (divergence theorem)                                length³
+``CSF``   Corey shape factor L_s / sqrt(L_i L_l) (Eq. 3)             1
+``Dn``    nominal diameter (6 V / π)^(1/3)                           length
+``Ds``    projected-area diameter sqrt(4 A_p / π) (Eq. 4)            length
+``Dns``   D_n / D_s                                                  1
+``phi``   sphericity π^(1/3) (6 V)^(2/3) / A (Eq. 5)                 1
+``C``     circularity π D_s / P_p (Eq. 6)                            1
+========  =========================================================  ==========
+
+L_s ≤ L_i ≤ L_l are the extents of the mesh along its principal axes of inertia. A_p is the
+largest area of the particle's shadow (orthographic projection) over all viewing directions and
+P_p the perimeter of that shadow's outline.
+
+How the shadow is measured
+--------------------------
+Along a direction u, the faces whose outward normals point towards +u ("front faces") cover the
+shadow; their union is the set of points with winding number w > 0 with respect to the
+*contour edges* (edges between a front and a back face, oriented with the front face on the
+left). So the shadow needs only the few hundred contour edges, not the thousands of faces:
+
+* area: exact along each of `scanlines` rows (the rows' intervals with w > 0), midpoint rule
+  across rows (relative error ~1e-4 at 512 rows for a circle);
+* perimeter: each contour edge is split where other contour edges cross it (w is constant
+  between crossings) and the pieces whose outer side has w = 0 (the outline) are summed, so the
+  hidden parts of folded contours of non-convex grains are left out exactly.
+
+The perimeter is exact for the mesh's polygonal shadow and the area is exact up to the rows;
+no raster image, no staircase perimeter. (No polygon-union library such as shapely is installed, and
+rasterising every triangle would cost ~100x more.)
+
+How the direction of maximum projection is found
+------------------------------------------------
+Cauchy's formula, A(u) = ½ Σ_f |a_f n_f · u| over the faces, is the shadow area of a convex
+body and an upper bound otherwise (overlapping layers count twice); it is one matrix product
+for many directions. It ranks a Fibonacci lattice of `directions` viewing axes on the half
+sphere (u and −u cast the same shadow); from the `candidates` best separate lattice directions,
+Nelder–Mead in the tangent plane maximises the *true* shadow area (`refine_evals` evaluations
+each). Near the maximum the area is flat, so a direction off by δ radians costs only ~δ².
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+import trimesh
+
+__all__ = ["FEATURES", "FEATURE_UNITS", "projected_outline", "shape_features", "shape_features_many"]
+
+FEATURES: tuple[str, ...] = ("A", "V", "CSF", "Dn", "Ds", "Dns", "phi", "C")
+# power of the length unit of each feature (0: dimensionless)
+FEATURE_UNITS: dict[str, int] = {"A": 2, "V": 3, "CSF": 0, "Dn": 1, "Ds": 1, "Dns": 0, "phi": 0, "C": 0}
+DETAILS: tuple[str, ...] = ("L_s", "L_i", "L_l", "A_p", "P_p", "u_x", "u_y", "u_z")
+
+
+@dataclasses.dataclass(frozen=True)
+class _Surface:
+    """A validated closed mesh with the half-edge pairing the shadow needs."""
+
+    vertices: np.ndarray  # (V, 3) float64
+    faces: np.ndarray  # (F, 3) int, outward oriented
+    area_normals: np.ndarray  # (F, 3): unit normal times face area
+    edge_faces: np.ndarray  # (E, 2): the two faces of each edge
+    edge_verts: np.ndarray  # (E, 2): the edge's vertices in the order of the first face's winding
+
+
+def _closed_surface(vertices, faces, where: str) -> _Surface:
+    """Validate a triangle mesh (closed, 2-manifold, consistently wound, not flat) and orient it outward."""
+    v = np.asarray(vertices, dtype=np.float64)
+    f = np.asarray(faces)
+    if v.ndim != 2 or v.shape[1] != 3 or len(v) < 4:
+        raise ValueError(f"{where}: vertices must have shape (V >= 4, 3), got {v.shape}")
+    if f.ndim != 2 or f.shape[1] != 3 or len(f) < 4 or not np.issubdtype(f.dtype, np.integer):
+        raise ValueError(f"{where}: faces must be an integer array of shape (F >= 4, 3), got {f.shape} {f.dtype}")
+    if not np.all(np.isfinite(v)):
+        raise ValueError(f"{where}: vertices contain NaN or infinite values")
+    if f.min() < 0 or f.max() >= len(v):
+        raise ValueError(f"{where}: faces index vertices outside 0..{len(v) - 1}")
+    f = f.astype(np.int64)
+    # faces collapsed onto an edge (two equal indices, left by vertex merging) carry no area and
+    # would pair their edge a third time; their neighbours meet directly across that edge
+    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])]
+    if len(f) < 4:
+        raise ValueError(f"{where}: fewer than 4 non-degenerate faces")
+    tri = v[f]
+    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    scale = float(np.ptp(v, axis=0).max())
+    if scale <= 0:
+        raise ValueError(f"{where}: all vertices coincide; the mesh is degenerate")
+    # half-edges a->b of each face; a closed 2-manifold has each undirected edge exactly twice,
+    # once in each direction
+    a = f.reshape(-1)
+    b = f[:, [1, 2, 0]].reshape(-1)
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    key = lo * len(v) + hi
+    order = np.argsort(key, kind="stable")
+    sk = key[order]
+    paired = len(sk) % 2 == 0 and np.all(sk[0::2] == sk[1::2]) and np.all(sk[1:-1:2] != sk[2::2])
+    counts = np.array([2]) if paired else np.unique(key, return_counts=True)[1]
+    if np.any(counts == 1):
+        raise ValueError(
+            f"{where}: mesh is not closed ({int(np.sum(counts == 1))} boundary edges); features need a watertight solid"
+        )
+    if np.any(counts > 2):
+        raise ValueError(f"{where}: mesh is not 2-manifold ({int(np.sum(counts > 2))} edges shared by more than two faces)")
+    pairs = order.reshape(-1, 2)
+    h0, h1 = pairs[:, 0], pairs[:, 1]
+    if not np.all((a[h0] == b[h1]) & (b[h0] == a[h1])):
+        raise ValueError(f"{where}: faces are not consistently wound (an edge is traversed twice in the same direction)")
+    volume = float(np.einsum("ij,ij->", tri[:, 0], cross)) / 6.0
+    if abs(volume) <= 1e-9 * scale**3:
+        raise ValueError(f"{where}: mesh encloses no volume ({volume:.3g}); it is flat or degenerate")
+    if volume < 0:  # inward-wound: flip every face so normals point out
+        f = f[:, ::-1].copy()
+        return _closed_surface(v, f, where)
+    return _Surface(
+        vertices=v,
+        faces=f,
+        area_normals=0.5 * cross,
+        edge_faces=np.stack([h0 // 3, h1 // 3], axis=1),
+        edge_verts=np.stack([a[h0], b[h0]], axis=1),
+    )
+
+
+def _basis(u: np.ndarray) -> np.ndarray:
+    """(3, 2) orthonormal e1, e2 with e1 × e2 = u, so front faces (n · u > 0) project counter-clockwise."""
+    # written out: np.cross costs ~20 µs per call and this runs once per shadow evaluation
+    x, y, z = u
+    if abs(x) <= abs(y) and abs(x) <= abs(z):  # e1 = u × x̂
+        e1 = np.array([0.0, z, -y])
+    elif abs(y) <= abs(z):  # e1 = u × ŷ
+        e1 = np.array([-z, 0.0, x])
+    else:  # e1 = u × ẑ
+        e1 = np.array([y, -x, 0.0])
+    e1 /= math.sqrt(e1 @ e1)
+    e2 = np.array([y * e1[2] - z * e1[1], z * e1[0] - x * e1[2], x * e1[1] - y * e1[0]])
+    return np.stack([e1, e2], axis=1)
+
+
+def _contour(surface: _Surface, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Projected contour edges along u, oriented with the front face on the left: (E, 2) start and end points."""
+    front = surface.area_normals @ u > 0
+    f0 = front[surface.edge_faces[:, 0]]
+    sel = np.flatnonzero(f0 != front[surface.edge_faces[:, 1]])
+    ev = surface.edge_verts[sel]
+    # edge_verts follows face 0's winding; reverse the edges whose front face is face 1
+    flip = ~f0[sel]
+    ev[flip] = ev[flip, ::-1]
+    p = surface.vertices[ev] @ _basis(u)  # (E, 2 ends, 2 coordinates)
+    return p[:, 0], p[:, 1]
+
+
+def _winding(points: np.ndarray, p0: np.ndarray, p1: np.ndarray, chunk: int = 1 << 22) -> np.ndarray:
+    """Winding number of each point (m, 2) w.r.t. the oriented edges p0 -> p1 (sum over edges left of it)."""
+    out = np.empty(len(points), dtype=np.int64)
+    y0, y1 = p0[:, 1], p1[:, 1]
+    lo, hi = np.minimum(y0, y1), np.maximum(y0, y1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        slope = (p1[:, 0] - p0[:, 0]) / (y1 - y0)
+    # same convention as the scan lines: a downward edge left of the point adds one
+    sign = np.where(y1 < y0, 1, -1)
+    step = max(1, chunk // max(len(p0), 1))
+    for s in range(0, len(points), step):
+        q = points[s : s + step]
+        py, px = q[:, 1:2], q[:, 0:1]
+        crosses = (lo <= py) & (py < hi)  # half-open, so a ray through a vertex counts once
+        with np.errstate(invalid="ignore"):
+            x = p0[:, 0] + (py - y0) * slope
+        out[s : s + step] = np.sum(np.where(crosses & (x < px), sign, 0), axis=1)
+    return out
+
+
+def _scanline_area(p0: np.ndarray, p1: np.ndarray, rows: int) -> float:
+    """Area of {w > 0} for closed oriented edge loops: exact along `rows` horizontal lines, midpoint rule across."""
+    y0, y1 = p0[:, 1], p1[:, 1]
+    lo, hi = np.minimum(y0, y1), np.maximum(y0, y1)
+    ymin, ymax = float(lo.min()), float(hi.max())
+    dy = (ymax - ymin) / rows
+    if not dy > 0:
+        return 0.0
+    # rows j with lo <= y_j < hi, y_j = ymin + (j + 1/2) dy (half-open: a vertex is crossed once)
+    j0 = np.ceil((lo - ymin) / dy - 0.5).astype(np.int64)
+    n = np.ceil((hi - ymin) / dy - 0.5).astype(np.int64) - j0
+    keep = n > 0
+    j0, n = j0[keep], n[keep]
+    x0, yy0 = p0[keep, 0], y0[keep]
+    slope = (p1[keep, 0] - x0) / (y1[keep] - yy0)
+    sign = np.where(y1[keep] < yy0, 1, -1)
+    total = int(n.sum())
+    edge = np.repeat(np.arange(len(n)), n)
+    j = np.arange(total) - np.repeat(np.cumsum(n) - n - j0, n)
+    x = x0[edge] + (ymin + (j + 0.5) * dy - yy0[edge]) * slope[edge]
+    # sort by row, then x, in one float key (x - xmin lies in [0, span) and rows are span apart)
+    span = float(x.max() - x.min()) * 2.0 + 1.0
+    order = np.argsort(j * span + (x - x.min()))
+    x, j = x[order], j[order]
+    # every row's signs sum to zero, so one running sum is each row's winding number
+    w = np.cumsum(sign[edge][order])
+    inside = (w[:-1] > 0) & (j[:-1] == j[1:])
+    return float(np.sum((x[1:] - x[:-1])[inside]) * dy)
+
+
+def _cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
+
+
+def _outline_perimeter(p0: np.ndarray, p1: np.ndarray) -> float:
+    """Length of the parts of the contour edges on the shadow's outline (outer side has w = 0).
+
+    Along an edge the winding number just outside it changes only where another contour edge
+    crosses it, so each edge is split at those crossings and one point per piece decides.
+    """
+    d = p1 - p0
+    length = np.hypot(d[:, 0], d[:, 1])
+    keep = length > 0
+    p0, d, length = p0[keep], d[keep], length[keep]
+    if len(p0) == 0:
+        return 0.0
+    cuts_i, cuts_t = [], []
+    step = max(1, (1 << 22) // len(p0))
+    for s in range(0, len(p0), step):
+        a, da = p0[s : s + step, None, :], d[s : s + step, None, :]
+        q = p0[None, :, :] - a
+        den = _cross2(da, d[None, :, :])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = _cross2(q, d[None, :, :]) / den
+            r = _cross2(q, da) / den
+        hit = (den != 0) & (t > 0) & (t < 1) & (r >= 0) & (r <= 1)
+        i, _ = np.nonzero(hit)
+        cuts_i.append(i + s)
+        cuts_t.append(t[hit])
+    m = len(p0)
+    ii = np.concatenate([np.arange(m), np.arange(m), *cuts_i])
+    tt = np.concatenate([np.zeros(m), np.ones(m), *cuts_t])
+    order = np.lexsort((tt, ii))
+    ii, tt = ii[order], tt[order]
+    piece = (ii[:-1] == ii[1:]) & (tt[1:] > tt[:-1])
+    e, ta, tb = ii[:-1][piece], tt[:-1][piece], tt[1:][piece]
+    span = float(np.ptp(np.concatenate([p0, p0 + d]), axis=0).max())
+    right = np.stack([d[e, 1], -d[e, 0]], axis=1) / length[e, None]
+    probe = p0[e] + (0.5 * (ta + tb))[:, None] * d[e] + 1e-9 * span * right
+    outside = _winding(probe, p0, p0 + d) == 0
+    return float(np.sum((length[e] * (tb - ta))[outside]))
+
+
+def projected_outline(mesh, direction, *, scanlines: int = 512) -> tuple[float, float]:
+    """Area and outline perimeter of a closed mesh's shadow along a viewing direction.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh or tuple (vertices (V, 3), faces (F, 3))
+        Closed, consistently wound triangle mesh.
+    direction : array_like of shape (3,)
+        Viewing direction (any length; u and −u give the same shadow).
+    scanlines : int
+        Rows across the shadow for the area integral.
+
+    Returns
+    -------
+    area : float
+        Shadow area, length².
+    perimeter : float
+        Perimeter of the shadow's outline (outer boundary and the boundary of any holes), length.
+    """
+    surface = _as_surface(mesh, "mesh")
+    p0, p1 = _contour(surface, _unit(direction))
+    return _scanline_area(p0, p1, scanlines), _outline_perimeter(p0, p1)
+
+
+def _unit(u) -> np.ndarray:
+    u = np.asarray(u, dtype=np.float64).reshape(3)
+    nrm = np.linalg.norm(u)
+    if not np.isfinite(nrm) or nrm == 0:
+        raise ValueError(f"viewing direction {u} has no length")
+    return u / nrm
+
+
+def _fibonacci_hemisphere(count: int) -> np.ndarray:
+    """`count` nearly uniform unit vectors with z >= 0 (a Fibonacci lattice), shape (count, 3)."""
+    i = np.arange(count) + 0.5
+    z = 1.0 - i / count  # uniform in z on (0, 1]: equal-area bands of the half sphere
+    r = np.sqrt(1.0 - z * z)
+    theta = math.pi * (3.0 - math.sqrt(5.0)) * i
+    return np.stack([r * np.cos(theta), r * np.sin(theta), z], axis=1)
+
+
+def _tangent_map(u0: np.ndarray):
+    b = _basis(u0)
+    return lambda ab: _unit(u0 + b @ ab)
+
+
+def _maximise(fun, u0: np.ndarray, step: float, maxfev: int, fatol: float) -> tuple[np.ndarray, float]:
+    """Nelder–Mead on the half sphere around u0 in tangent-plane coordinates; returns (u, fun(u))."""
+    from scipy import optimize
+
+    to_u = _tangent_map(u0)
+    res = optimize.minimize(
+        lambda ab: -fun(to_u(ab)),
+        x0=np.zeros(2),
+        method="Nelder-Mead",
+        options={
+            "initial_simplex": np.array([[0.0, 0.0], [step, 0.0], [0.0, step]]),
+            "xatol": 3e-3,
+            "fatol": fatol,
+            "maxfev": maxfev,
+        },
+    )
+    best = to_u(res.x)
+    value = -float(res.fun)
+    start = fun(u0)
+    return (best, value) if value >= start else (u0, start)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Options:
+    directions: int = 128
+    candidates: int = 2
+    refine_evals: int = 40
+    scanlines: int = 512
+
+
+def _distinct_best(values: np.ndarray, grid: np.ndarray, count: int, min_angle: float) -> list[int]:
+    """Indices of the `count` best lattice directions at least `min_angle` apart (separate maxima)."""
+    chosen: list[int] = []
+    for i in np.argsort(values)[::-1]:
+        # |cos| because u and -u are one viewing axis
+        if all(abs(float(grid[i] @ grid[j])) < math.cos(min_angle) for j in chosen):
+            chosen.append(int(i))
+            if len(chosen) == count:
+                break
+    return chosen
+
+
+def _binned_normals(area_normals: np.ndarray, bins: int = 12) -> np.ndarray:
+    """Area normals summed over cube-map bins of their direction (6 bins² cells), shape (K, 3).
+
+    Cauchy's sum is linear in the faces, and faces in one cell (normals within ~90°/bins of each
+    other) add almost without cancelling, so ranking the lattice costs K ≤ 6 bins² rows instead of
+    one per face.
+    """
+    a = np.abs(area_normals)
+    major = np.argmax(a, axis=1)
+    rows = np.arange(len(a))
+    m = a[rows, major]
+    keep = m > 0
+    rows, major, m = rows[keep], major[keep], m[keep]
+    n = area_normals[rows]
+    idx = np.arange(len(rows))
+    side = major * 2 + (n[idx, major] > 0)
+    # the two minor coordinates over the major one lie in [-1, 1]
+    minor = np.stack([n[idx, (major + 1) % 3], n[idx, (major + 2) % 3]], axis=1) / m[:, None]
+    cell = np.minimum(((minor + 1.0) * 0.5 * bins).astype(np.int64), bins - 1)
+    key = (side * bins + cell[:, 0]) * bins + cell[:, 1]
+    out = np.zeros((6 * bins * bins, 3))
+    for c in range(3):
+        out[:, c] = np.bincount(key, weights=n[:, c], minlength=len(out))
+    return out[np.any(out != 0, axis=1)]
+
+
+def _max_projection(surface: _Surface, opt: _Options) -> tuple[float, float, np.ndarray]:
+    """(A_p, P_p, u): the largest shadow over all directions, its outline perimeter and direction."""
+
+    def shadow(u):
+        p0, p1 = _contour(surface, u)
+        return _scanline_area(p0, p1, opt.scanlines)
+
+    grid = _fibonacci_hemisphere(opt.directions)
+    # Cauchy's formula on the mesh's faces: the shadow area for a convex grain, an upper bound
+    # (overlapping layers counted twice) otherwise. It only ranks the lattice directions; the
+    # refinement below maximises the true shadow area.
+    normals = _binned_normals(surface.area_normals)
+    values = 0.5 * np.abs(normals @ grid.T).sum(axis=0)
+    step = math.sqrt(2.0 * math.pi / opt.directions)  # the lattice spacing, radians
+    best_u, best_area = grid[0], -1.0
+    for i in _distinct_best(values, grid, opt.candidates, 2.0 * step):
+        start = grid[i]
+        area0 = shadow(start)
+        if opt.refine_evals > 0:
+            # near the maximum the area is flat (an error of δ rad costs ~δ² of it), and it moves
+            # in steps of ~1e-5 as scan lines cross vertices: stop just above that noise
+            u, area = _maximise(shadow, start, step / 2, opt.refine_evals, 1e-5 * area0)
+        else:
+            u, area = start, area0
+        if area > best_area:
+            best_u, best_area = u, area
+    p0, p1 = _contour(surface, best_u)
+    return best_area, _outline_perimeter(p0, p1), best_u
+
+
+def _as_surface(obj, where: str, resolution: int = 48) -> _Surface:
+    from mbgen.metaball import Metaball, mesh_metaball
+
+    if isinstance(obj, _Surface):
+        return obj
+    if isinstance(obj, Metaball):
+        if np.ndim(obj.k) != 1:
+            raise ValueError(f"{where}: a batch of metaballs; use shape_features_many")
+        obj = mesh_metaball(np.asarray(obj.k), np.asarray(obj.centers), resolution=resolution)
+    if isinstance(obj, trimesh.Trimesh):
+        return _closed_surface(obj.vertices, obj.faces, where)
+    if isinstance(obj, (tuple, list)) and len(obj) == 2:
+        v, f = obj
+        if not np.all(np.isfinite(np.asarray(v, dtype=np.float64))):
+            raise ValueError(f"{where}: vertices contain NaN or infinite values")
+        # merge duplicated vertices (triangle soups from STL files) before checking the topology
+        m = trimesh.Trimesh(vertices=np.asarray(v, dtype=np.float64), faces=np.asarray(f), process=True, validate=False)
+        return _closed_surface(m.vertices, m.faces, where)
+    raise ValueError(f"{where}: expected a trimesh.Trimesh, (vertices, faces) or mbgen.Metaball, got {type(obj).__name__}")
+
+
+def shape_features(
+    mesh,
+    *,
+    resolution: int = 48,
+    directions: int = 128,
+    candidates: int = 2,
+    refine_evals: int = 40,
+    scanlines: int = 512,
+    details: bool = False,
+) -> dict[str, float]:
+    """The seven shape features of one particle (SPEC §5; paper §3.2, Eqs. 3-6).
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh, tuple (vertices (V, 3), faces (F, 3)) or mbgen.Metaball
+        A closed, 2-manifold, consistently wound triangle mesh (inward winding is flipped), or a
+        metaball avatar, meshed at `resolution` by `mbgen.mesh_metaball`.
+    resolution : int
+        Marching-cubes cells along the longest side when `mesh` is a metaball.
+    directions : int
+        Viewing directions on the half sphere for the search of the largest projection.
+    candidates : int
+        Separate best lattice directions refined locally.
+    refine_evals : int
+        Evaluations of the true shadow area per candidate in the Nelder–Mead refinement.
+    scanlines : int
+        Rows across the shadow when integrating its area.
+    details : bool
+        Also return L_s, L_i, L_l, A_p, P_p and the viewing direction u of the largest shadow.
+
+    Returns
+    -------
+    dict
+        ``A`` (length²), ``V`` (length³), ``CSF``, ``Dn`` (length), ``Ds`` (length), ``Dns``,
+        ``phi``, ``C``, in the length unit of the mesh; see the module docstring for formulas.
+
+    Raises
+    ------
+    ValueError
+        For a mesh that is open, non-manifold, inconsistently wound, flat, or has bad values.
+
+    References
+    ----------
+    Paper Eq. 3 (CSF), Eq. 4 (D_s), Eq. 5 (φ), Eq. 6 (C); SPEC §5.
+    """
+    opt = _Options(directions, candidates, refine_evals, scanlines)
+    _check_options(opt)
+    return _features(_as_surface(mesh, "mesh", resolution), opt, details)
+
+
+def _check_options(opt: _Options) -> None:
+    if opt.directions < 8 or opt.candidates < 1 or opt.scanlines < 16 or opt.refine_evals < 0:
+        raise ValueError(
+            f"shape_features: need directions >= 8, candidates >= 1, scanlines >= 16 and "
+            f"refine_evals >= 0; got {dataclasses.asdict(opt)}"
+        )
+
+
+def _features(surface: _Surface, opt: _Options, details: bool) -> dict[str, float]:
+    m = trimesh.Trimesh(vertices=surface.vertices, faces=surface.faces, process=False, validate=False)
+    area = float(m.area)
+    volume = float(m.volume)
+    axes = m.principal_inertia_vectors  # rows: unit principal axes
+    lengths = np.sort(np.ptp(surface.vertices @ axes.T, axis=0))
+    if lengths[0] <= 1e-6 * lengths[2]:
+        raise ValueError(f"mesh is flat: principal extents {lengths.tolist()}")
+    a_p, p_p, u = _max_projection(surface, opt)
+    dn = (6.0 * volume / math.pi) ** (1.0 / 3.0)
+    ds = math.sqrt(4.0 * a_p / math.pi)
+    out = {
+        "A": area,
+        "V": volume,
+        "CSF": float(lengths[0] / math.sqrt(lengths[1] * lengths[2])),
+        "Dn": dn,
+        "Ds": ds,
+        "Dns": dn / ds,
+        "phi": math.pi ** (1.0 / 3.0) * (6.0 * volume) ** (2.0 / 3.0) / area,
+        "C": math.pi * ds / p_p,
+    }
+    if details:
+        u = u if u[np.argmax(np.abs(u))] > 0 else -u  # one sign per axis of view
+        out.update(dict(zip(DETAILS, [*lengths.tolist(), a_p, p_p, *u.tolist()])))
+    return out
+
+
+def _one(item, index: int, resolution: int, opt: _Options, details: bool, errors: str) -> dict[str, float]:
+    try:
+        return _features(_as_surface(item, f"particle {index}", resolution), opt, details)
+    except ValueError as exc:
+        if errors == "raise":
+            raise ValueError(f"particle {index}: {exc}") from exc
+        keys = FEATURES + (DETAILS if details else ())
+        return {**{key: math.nan for key in keys}, "error": str(exc)}
+
+
+def _chunk(args):
+    items, start, resolution, opt, details, errors = args
+    return [_one(it, start + i, resolution, opt, details, errors) for i, it in enumerate(items)]
+
+
+def _items(particles) -> list:
+    from mbgen.metaball import AvatarSet, Metaball
+
+    if isinstance(particles, AvatarSet):
+        # physical size: undo the fit's scaling (translation does not change any feature)
+        s = particles.scale
+        return [Metaball(k=particles.k[i] * s[i] ** 2, centers=particles.centers[i] * s[i]) for i in range(len(particles))]
+    if isinstance(particles, Metaball) and np.ndim(particles.k) == 2:
+        return [Metaball(k=particles.k[i], centers=particles.centers[i]) for i in range(len(particles.k))]
+    return list(particles)
+
+
+def shape_features_many(
+    particles,
+    *,
+    resolution: int = 48,
+    directions: int = 128,
+    candidates: int = 2,
+    refine_evals: int = 40,
+    scanlines: int = 512,
+    details: bool = False,
+    workers: int = 1,
+    errors: str = "raise",
+    names: Sequence[str] | None = None,
+    progress: bool = False,
+):
+    """Shape features of many particles as a table, in parallel worker processes.
+
+    Parameters
+    ----------
+    particles : mbgen.AvatarSet, batched mbgen.Metaball, or iterable of meshes / metaballs
+        An AvatarSet is measured in physical size (k·scale², centers·scale).
+    resolution, directions, candidates, refine_evals, scanlines, details
+        As in `shape_features`.
+    workers : int
+        Processes (spawned, because JAX is not fork-safe); 1 measures in this process.
+    errors : {"raise", "nan"}
+        What a particle that cannot be measured (open mesh, empty metaball) gives: an error, or a
+        row of NaN with the reason in an ``error`` column.
+    names : sequence of str, optional
+        Row index; an AvatarSet's names by default.
+    progress : bool
+        Show the pipeline's progress bar.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per particle, columns `FEATURES` (then the details, then ``error`` when
+        `errors="nan"`), index `names`.
+
+    Raises
+    ------
+    ValueError
+        For an empty population, bad options, or (with errors="raise") a particle that cannot be
+        measured; the message names the particle.
+    """
+    import pandas as pd
+
+    from mbgen.metaball import AvatarSet
+
+    if errors not in ("raise", "nan"):
+        raise ValueError(f"errors must be 'raise' or 'nan', got {errors!r}")
+    if names is None and isinstance(particles, AvatarSet):
+        names = particles.names
+    items = _items(particles)
+    if not items:
+        raise ValueError("shape_features_many: the population is empty; nothing to measure")
+    if names is not None and len(names) != len(items):
+        raise ValueError(f"shape_features_many: {len(names)} names for {len(items)} particles")
+    opt = _Options(directions, candidates, refine_evals, scanlines)
+    _check_options(opt)
+    rows = _run_chunks(items, resolution, opt, details, errors, workers, progress)
+    columns = list(FEATURES) + (list(DETAILS) if details else [])
+    df = pd.DataFrame(rows)
+    if errors == "nan":
+        if "error" not in df:
+            df["error"] = None
+        columns.append("error")
+    df = df.reindex(columns=columns)
+    df.index = pd.Index(list(names) if names is not None else range(len(items)), name="name")
+    return df
+
+
+def _run_chunks(items, resolution, opt, details, errors, workers, progress) -> list[dict]:
+    from mbgen.pipeline import progress as bar
+
+    size = 16  # particles per task: large enough to hide the pickling, small enough to balance
+    tasks = [(items[s : s + size], s, resolution, opt, details, errors) for s in range(0, len(items), size)]
+    if workers <= 1 or len(tasks) == 1:
+        rows = []
+        for t in bar(tasks, desc="shape features", enabled=progress):
+            rows += _chunk(t)
+        return rows
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+        results = list(bar(pool.map(_chunk, tasks), desc="shape features", total=len(tasks), enabled=progress))
+    return [row for chunk in results for row in chunk]

@@ -1,0 +1,196 @@
+"""Shape features against closed forms, invariances, and bad input (SPEC §5)."""
+
+import math
+
+import numpy as np
+import pytest
+import trimesh
+from scipy import integrate
+from scipy.spatial.transform import Rotation
+from skimage import measure
+
+from mbgen import AvatarSet, Metaball
+from mbgen.features import FEATURES, projected_outline, shape_features, shape_features_many
+
+RES = 48  # conf/evaluate/default.yaml resolution
+
+
+def ramanujan(a, b):
+    h = ((a - b) / (a + b)) ** 2
+    return math.pi * (a + b) * (1 + 3 * h / (10 + math.sqrt(4 - 3 * h)))
+
+
+def ellipsoid_area(a, b, c):
+    def element(theta, phi):
+        st, ct = math.sin(theta), math.cos(theta)
+        return st * math.sqrt(
+            (b * c * st * math.cos(phi)) ** 2 + (a * c * st * math.sin(phi)) ** 2 + (a * b * ct) ** 2
+        )
+
+    return integrate.dblquad(element, 0, 2 * math.pi, 0, math.pi, epsabs=1e-10)[0]
+
+
+def ellipsoid_mesh(a, b, c, resolution=RES):
+    """Marching cubes of the ellipsoid at `resolution` cells along its longest side (as mesh_metaball)."""
+    h = 2 * max(a, b, c) / resolution
+    axes = [np.arange(-s - 2 * h, s + 2 * h, h) for s in (a, b, c)]
+    x, y, z = np.meshgrid(*axes, indexing="ij")
+    r = np.sqrt((x / a) ** 2 + (y / b) ** 2 + (z / c) ** 2)  # linear in distance along rays
+    v, f, _, _ = measure.marching_cubes(r, level=1.0, spacing=(h, h, h))
+    m = trimesh.Trimesh(v + [ax[0] for ax in axes], f)
+    if m.volume < 0:
+        m.invert()
+    return m
+
+
+def sphere_metaball(radius=1.0):
+    return Metaball(k=np.array([radius**2]), centers=np.zeros((1, 3)))
+
+
+def test_metaball_sphere_is_a_sphere():
+    f = shape_features(sphere_metaball(1.5), resolution=RES, details=True)
+    for key in ("phi", "C", "CSF", "Dns"):
+        assert f[key] == pytest.approx(1.0, rel=0.01), key
+    assert f["V"] == pytest.approx(4 / 3 * math.pi * 1.5**3, rel=0.01)
+    assert f["A"] == pytest.approx(4 * math.pi * 1.5**2, rel=0.01)
+    assert f["Dn"] == pytest.approx(3.0, rel=0.01) and f["Ds"] == pytest.approx(3.0, rel=0.01)
+    assert f["A_p"] == pytest.approx(math.pi * 1.5**2, rel=0.01)
+    assert f["P_p"] == pytest.approx(2 * math.pi * 1.5, rel=0.01)
+
+
+@pytest.mark.parametrize("abc", [(3.0, 2.0, 1.0), (2.0, 2.0, 1.0)])
+def test_ellipsoid_closed_forms(abc):
+    a, b, c = abc
+    rot = Rotation.from_euler("xyz", [0.3, -0.7, 1.1]).as_matrix()
+    mesh = ellipsoid_mesh(a, b, c)
+    mesh.apply_transform(np.block([[rot, np.array([[5.0], [-2.0], [1.0]])], [np.zeros((1, 3)), 1.0]]))
+    f = shape_features(mesh, details=True)
+    assert f["V"] == pytest.approx(4 / 3 * math.pi * a * b * c, rel=0.01)
+    assert f["A"] == pytest.approx(ellipsoid_area(a, b, c), rel=0.01)
+    assert f["A_p"] == pytest.approx(math.pi * a * b, rel=0.01)
+    assert f["P_p"] == pytest.approx(ramanujan(a, b), rel=0.01)
+    assert f["CSF"] == pytest.approx(c / math.sqrt(a * b), rel=0.01)
+    assert [f["L_s"], f["L_i"], f["L_l"]] == pytest.approx([2 * c, 2 * b, 2 * a], rel=0.01)
+    # the largest shadow is seen along the shortest axis (the rotated z axis)
+    assert abs(np.dot([f["u_x"], f["u_y"], f["u_z"]], rot[:, 2])) > 0.999
+    assert f["C"] == pytest.approx(math.pi * math.sqrt(4 * a * b) / ramanujan(a, b), rel=0.01)
+
+
+def test_cube_closed_forms():
+    a = 2.0
+    f = shape_features(trimesh.creation.box((a, a, a)), details=True)
+    assert f["V"] == pytest.approx(a**3, rel=1e-9)
+    assert f["A"] == pytest.approx(6 * a**2, rel=1e-9)
+    assert f["CSF"] == pytest.approx(1.0, rel=1e-9)
+    # seen along a body diagonal the cube's shadow is a regular hexagon of side a·sqrt(2/3)
+    assert f["A_p"] == pytest.approx(math.sqrt(3) * a**2, rel=1e-4)
+    assert f["P_p"] == pytest.approx(6 * a * math.sqrt(2 / 3), rel=1e-3)
+    assert np.abs([f["u_x"], f["u_y"], f["u_z"]]) == pytest.approx(np.full(3, 1 / math.sqrt(3)), abs=1e-2)
+
+
+def test_shadow_of_non_convex_body_counts_overlap_once():
+    # two unit cubes far apart along x, offset by 1/2 in y and z: seen along x their squares
+    # overlap in a 1/2 x 1/2 square, which Cauchy's formula and the contour length count twice
+    c1 = trimesh.creation.box((1, 1, 1))
+    c2 = trimesh.creation.box((1, 1, 1))
+    c2.apply_translation([3.0, 0.5, 0.5])
+    two = trimesh.util.concatenate([c1, c2])
+    area, perimeter = projected_outline(two, [1.0, 0.0, 0.0])
+    assert area == pytest.approx(1.75, rel=1e-3)
+    assert perimeter == pytest.approx(6.0, rel=1e-9)
+
+
+def grain():
+    """A non-convex three-lobed metaball, fixed."""
+    return Metaball(
+        k=np.array([0.30, 0.18, 0.12]),
+        centers=np.array([[0.0, 0.0, 0.0], [0.75, 0.15, 0.0], [-0.2, 0.65, 0.3]]),
+    )
+
+
+def test_rotation_translation_invariance():
+    rng = np.random.default_rng(3)
+    mesh = grain().mesh(RES)
+    ref = shape_features(mesh)
+    for _ in range(3):
+        moved = mesh.copy()
+        moved.apply_transform(np.block([[Rotation.random(random_state=rng).as_matrix(), rng.normal(size=(3, 1)) * 10], [np.zeros((1, 3)), 1.0]]))
+        f = shape_features(moved)
+        for key in FEATURES:
+            assert f[key] == pytest.approx(ref[key], rel=2e-3), key
+
+
+def test_scaling():
+    s = 2.5
+    mesh = grain().mesh(RES)
+    ref = shape_features(mesh)
+    big = mesh.copy()
+    big.apply_scale(s)
+    f = shape_features(big)
+    power = {"A": 2, "V": 3, "Dn": 1, "Ds": 1}
+    for key in FEATURES:
+        assert f[key] == pytest.approx(ref[key] * s ** power.get(key, 0), rel=2e-3), key
+
+
+def test_vertices_faces_input_and_inward_winding():
+    box = trimesh.creation.box((1.0, 2.0, 3.0))
+    soup_v = box.vertices[box.faces].reshape(-1, 3)  # an STL-like triangle soup
+    soup_f = np.arange(len(soup_v)).reshape(-1, 3)[:, ::-1]  # wound inward
+    f = shape_features((soup_v, soup_f))
+    assert f["V"] == pytest.approx(6.0) and f["A"] == pytest.approx(22.0)
+
+
+def test_bad_meshes_are_refused():
+    tet_v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], float)
+    tet_f = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])
+    assert shape_features((tet_v, tet_f))["V"] == pytest.approx(1 / 6)
+    box = trimesh.creation.box()
+    with pytest.raises(ValueError, match="not closed"):
+        shape_features(trimesh.Trimesh(box.vertices, box.faces[1:], process=False))
+    flipped = tet_f.copy()
+    flipped[0] = flipped[0, ::-1]
+    with pytest.raises(ValueError, match="consistently wound"):
+        shape_features((tet_v, flipped))
+    # two tetrahedra glued along one edge: that edge has four faces
+    v2 = np.vstack([tet_v, tet_v * [-1, -1, 1] + [0, 0, 0]])
+    f2 = np.vstack([tet_f, tet_f[:, ::-1] + 4])
+    v2[4], v2[7] = tet_v[0], tet_v[3]  # share vertices 0 and 3 (the z edge)
+    f2[f2 == 4], f2[f2 == 7] = 0, 3
+    with pytest.raises(ValueError, match="2-manifold"):
+        shape_features(trimesh.Trimesh(v2, f2, process=False))
+    flat = tet_v.copy()
+    flat[3] = [0.3, 0.3, 0.0]
+    with pytest.raises(ValueError, match="no volume|flat"):
+        shape_features(trimesh.Trimesh(flat, tet_f, process=False))
+    with pytest.raises(ValueError, match="NaN"):
+        shape_features((np.where(tet_v == 1, np.nan, tet_v), tet_f))
+
+
+def test_many_matches_one_at_a_time_and_reports_failures():
+    ball = sphere_metaball(1.0)
+    g = grain()
+    avatars = AvatarSet(
+        k=np.stack([np.r_[1.0, 0.0, 0.0], g.k, np.zeros(3)]),
+        centers=np.stack([np.zeros((3, 3)), g.centers, np.zeros((3, 3))]),
+        names=["ball", "grain", "empty"],
+        scale=np.array([2.0, 1.0, 1.0]),
+    )
+    df = shape_features_many(avatars, resolution=RES, errors="nan")
+    assert list(df.index) == ["ball", "grain", "empty"]
+    assert list(df.columns) == [*FEATURES, "error"]
+    # scale 2: the avatar is measured in physical size
+    assert df.loc["ball", "V"] == pytest.approx(shape_features(ball, resolution=RES)["V"] * 8, rel=1e-3)
+    assert df.loc["grain", "phi"] == pytest.approx(shape_features(g, resolution=RES)["phi"], rel=1e-9)
+    assert np.isnan(df.loc["empty", "V"]) and "empty" in df.loc["empty", "error"]
+    with pytest.raises(ValueError, match="particle 2"):
+        shape_features_many(avatars, resolution=RES)
+    with pytest.raises(ValueError, match="empty"):
+        shape_features_many([])
+
+
+@pytest.mark.slow
+def test_many_in_worker_processes_matches_serial():
+    items = [grain(), sphere_metaball(0.5)] * 20
+    serial = shape_features_many(items, resolution=24)
+    parallel = shape_features_many(items, resolution=24, workers=2)
+    np.testing.assert_allclose(parallel.to_numpy(), serial.to_numpy(), rtol=1e-12)
