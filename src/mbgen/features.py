@@ -601,6 +601,14 @@ def shape_features_many(
     return df
 
 
+def _init_worker() -> None:
+    # one BLAS thread per worker: the workers already fill the cores, and oversubscribed BLAS
+    # threads made the small matrix products here several times slower
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+
+
 def _run_chunks(items, resolution, opt, details, errors, workers, progress) -> list[dict]:
     from mbgen.pipeline import progress as bar
 
@@ -614,6 +622,7 @@ def _run_chunks(items, resolution, opt, details, errors, workers, progress) -> l
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
-    with ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn")) as pool:
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker) as pool:
         results = list(bar(pool.map(_chunk, tasks), desc="shape features", total=len(tasks), enabled=progress))
     return [row for chunk in results for row in chunk]

@@ -1,1 +1,33 @@
+# evaluate: shape features of parents, clones and baselines, and their comparison (SPEC §5).
+# Mesh of each avatar's f = 1 surface: marching-cubes cells along its longest side.
 resolution: 48
+# search for the largest projection (A_p, P_p): lattice axes on the half sphere, separate best
+# ones refined, true-shadow evaluations per refinement, scan lines across the shadow
+directions: 128
+candidates: 2
+refine_evals: 40
+scanlines: 512
+# feature worker processes (1: in the stage's own process)
+workers: 1
+seed: ${seed}
+novelty:
+  # compare control-point sets in their principal-axis frames (ignores rotations)
+  canonical: true
+  # a generated avatar is a copy when nearer a parent than copy_factor x the median
+  # parent-to-nearest-other-parent distance; the population is flagged above max_copy_rate
+  copy_factor: 0.25
+  max_copy_rate: 0.05
+baselines:
+  # avatars per baseline; null: as many as clones
+  count: null
+  gaussian:
+    enabled: true
+    # fraction of the descriptors' variance kept by the PCA model
+    variance: 0.999
+  jitter:
+    enabled: true
+    # centre noise as a fraction of each parent's reach sqrt(sum k); log-normal k noise alike
+    scale: 0.05
+plots:
+  formats: [png, pdf]
+  bins: 30

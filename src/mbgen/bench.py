@@ -1,0 +1,116 @@
+"""Benchmarks: each prints our figure beside a baseline measured in the same run.
+
+Run one with ``python -m mbgen.bench NAME [count]``; ``python -m mbgen.bench`` lists them.
+"""
+
+from __future__ import annotations
+
+import os
+import resource
+import sys
+import time
+
+import numpy as np
+
+BENCHMARKS: dict = {}
+
+
+def _register(fn):
+    BENCHMARKS[fn.__name__.removeprefix("bench_")] = fn
+    return fn
+
+
+def _cpu() -> float:
+    """CPU seconds of this process and its finished children (worker pools end before it is read)."""
+    own, kids = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + kids.ru_utime + kids.ru_stime
+
+
+# ---------------------------------------------------------------------------------------------
+# evaluate: shape features and metaball meshing (issue 5)
+# ---------------------------------------------------------------------------------------------
+
+
+def bench_avatars(count: int, n: int = 40, rng: np.random.Generator | int = 0):
+    """Seeded grain-like avatars: n control points inside a random ellipsoid, one connected blob.
+
+    Stand-ins for fitted avatars (same n and size spread) so the benchmark needs no earlier stage.
+    """
+    from mbgen.metaball import AvatarSet
+
+    rng = np.random.default_rng(rng)
+    axes = rng.uniform(0.5, 1.0, (count, 1, 3))
+    c = rng.normal(size=(count, n, 3))
+    c /= np.linalg.norm(c, axis=-1, keepdims=True)
+    c *= rng.uniform(0.0, 1.0, (count, n, 1)) ** (1 / 3) * 0.8 * axes
+    k = rng.uniform(0.005, 0.02, (count, n))
+    return AvatarSet(k=k, centers=c, units="mm", source="mbgen.bench.bench_avatars")
+
+
+@_register
+def bench_features(count: int = 1000, resolution: int = 48, workers: int = 2, baseline_count: int = 50) -> dict:
+    """Shape features of `count` avatars, meshing included: batched workers vs one at a time.
+
+    The baseline (a plain loop of `shape_features` in this process) is timed on `baseline_count`
+    avatars and scaled to `count`; the line says so.
+    """
+    from mbgen.features import shape_features, shape_features_many
+
+    avatars = bench_avatars(count)
+    c0, t0 = _cpu(), time.perf_counter()
+    df = shape_features_many(avatars, resolution=resolution, workers=workers)
+    ours, ours_cpu = time.perf_counter() - t0, _cpu() - c0
+    nb = min(baseline_count, count)
+    c0, t0 = _cpu(), time.perf_counter()
+    for i in range(nb):
+        shape_features(avatars[i], resolution=resolution)
+    base, base_cpu = (time.perf_counter() - t0) / nb * count, (_cpu() - c0) / nb * count
+    print(f"shape features of {count} avatars (n={avatars.n}, resolution {resolution}, meshing included)")
+    print(f"  load average at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared machines make wall time noisy)")
+    print(f"  ours: shape_features_many, {workers} workers   wall {ours:7.1f} s   CPU {ours_cpu:7.1f} s (workers included)")
+    print(f"  baseline: one at a time, 1 process  wall {base:7.1f} s   CPU {base_cpu:7.1f} s (timed on {nb}, x{count / nb:g})")
+    print(f"  phi {df['phi'].mean():.3f} ± {df['phi'].std():.3f}, C {df['C'].mean():.3f} ± {df['C'].std():.3f}")
+    return {"seconds": ours, "cpu_seconds": ours_cpu, "baseline_seconds": base, "baseline_cpu_seconds": base_cpu}
+
+
+@_register
+def bench_mesh_grid(count: int = 20, resolution: int = 48) -> dict:
+    """Field grid of mesh_metaball: separable NumPy pass vs the jitted kernel on the flattened grid."""
+    import jax.numpy as jnp
+
+    from mbgen import metaball as mb
+
+    avatars = bench_avatars(count)
+    n = resolution + 5
+    origin, h = np.full(3, -1.0), 2.0 / (n - 1)
+    axes = [origin[i] + h * np.arange(n) for i in range(3)]
+    grid = jnp.asarray(np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3), jnp.float32)
+    args = [(jnp.asarray(a.k, jnp.float32), jnp.asarray(a.centers, jnp.float32)) for a in avatars]
+    mb._radius_field(*args[0], grid).block_until_ready()  # compile outside the clock
+    t0 = time.perf_counter()
+    for k, c in args:
+        mb._radius_field(k, c, grid).block_until_ready()
+    base = (time.perf_counter() - t0) / count
+    t0 = time.perf_counter()
+    for a in avatars:
+        mb._grid_values(a.k, a.centers, origin, h, (n, n, n))
+    ours = (time.perf_counter() - t0) / count
+    print(f"metaball field on a {n}^3 grid, n={avatars.n} control points")
+    print(f"  ours: separable NumPy        {1e3 * ours:7.1f} ms/grid")
+    print(f"  baseline: jitted, flattened  {1e3 * base:7.1f} ms/grid")
+    return {"seconds": ours, "baseline_seconds": base}
+
+
+# ---------------------------------------------------------------------------------------------
+
+
+def main(argv: list[str] | None = None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    if not argv or argv[0] not in BENCHMARKS:
+        print("benchmarks:", ", ".join(sorted(BENCHMARKS)))
+        return
+    BENCHMARKS[argv[0]](*(int(x) for x in argv[1:]))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,470 @@
+"""Parents vs clones: distribution comparison, novelty (copy detection), baselines, the evaluate stage.
+
+Per shape feature (SPEC §5, paper Appendix B) two populations are compared by
+
+* ``mean_err`` = |mean_g − mean_p| / |mean_p| and ``std_err`` = |std_g − std_p| / std_p, the
+  relative errors of the paper's Appendix B (std with ddof = 1);
+* ``ks``, the two-sample Kolmogorov–Smirnov statistic (and its p-value ``ks_p``);
+* ``w1``, the Wasserstein-1 distance between the two samples divided by std_p, so it reads as
+  "how many parent standard deviations the distributions are apart".
+
+Matching distributions is not enough: returning the parents themselves would match perfectly.
+`novelty` compares each generated avatar's distance to its nearest parent with the parents'
+leave-one-out nearest-neighbour distances, in standardised feature space and in descriptor space
+(a permutation- and rotation-invariant Chamfer distance between control-point sets), and flags
+copying. Two baselines are evaluated the same way: a Gaussian (PCA) model of the flattened
+descriptors, and resampling the parents with jitter.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from mbgen.features import FEATURES
+from mbgen.metaball import AvatarSet, _atomic_write
+
+__all__ = [
+    "STATISTICS",
+    "compare_populations",
+    "comparison_markdown",
+    "descriptor_distances",
+    "gaussian_baseline",
+    "jitter_baseline",
+    "novelty",
+    "physical",
+    "run_evaluate",
+]
+
+STATISTICS: tuple[str, ...] = ("mean_err", "std_err", "ks", "w1")
+# the features in the paper's figures and Appendix B (D_n and D_s enter through D_ns)
+PLOTTED: tuple[str, ...] = ("phi", "C", "Dns", "CSF", "V", "A")
+
+
+def _column(df: pd.DataFrame, key: str, where: str) -> np.ndarray:
+    if key not in df:
+        raise ValueError(f"{where}: no column '{key}' (columns: {list(df.columns)})")
+    x = pd.to_numeric(df[key], errors="coerce").to_numpy(dtype=float)
+    return x[np.isfinite(x)]
+
+
+def compare_populations(
+    parents: pd.DataFrame, generated: pd.DataFrame, features: Sequence[str] = FEATURES
+) -> pd.DataFrame:
+    """Per-feature distribution comparison of a generated population against the parents.
+
+    Parameters
+    ----------
+    parents, generated : pandas.DataFrame
+        Feature tables (e.g. from `shape_features_many`), one row per particle. NaN rows (particles
+        that could not be measured) are left out per feature.
+    features : sequence of str
+        Columns to compare.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Index `features`; columns ``parent_mean``, ``parent_std``, ``mean``, ``std``, ``n_parents``,
+        ``n``, ``mean_err``, ``std_err``, ``ks``, ``ks_p``, ``w1`` (see the module docstring).
+
+    Raises
+    ------
+    ValueError
+        If either population has fewer than 2 finite values of a feature.
+
+    References
+    ----------
+    Paper Appendix B (relative errors of means and standard deviations).
+    """
+    from scipy import stats
+
+    rows = {}
+    for key in features:
+        p = _column(parents, key, "parents")
+        g = _column(generated, key, "generated")
+        for name, x in (("parents", p), ("generated", g)):
+            if len(x) < 2:
+                raise ValueError(f"{name}: feature '{key}' has {len(x)} finite values; need at least 2 to compare")
+        mp, sp, mg, sg = p.mean(), p.std(ddof=1), g.mean(), g.std(ddof=1)
+        ks = stats.ks_2samp(p, g)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rows[key] = {
+                "parent_mean": mp,
+                "parent_std": sp,
+                "mean": mg,
+                "std": sg,
+                "n_parents": len(p),
+                "n": len(g),
+                "mean_err": abs(mg - mp) / abs(mp) if mp != 0 else math.inf * abs(mg - mp),
+                "std_err": abs(sg - sp) / sp if sp > 0 else (0.0 if sg == 0 else math.inf),
+                "ks": float(ks.statistic),
+                "ks_p": float(ks.pvalue),
+                "w1": stats.wasserstein_distance(p, g) / sp if sp > 0 else math.nan,
+            }
+    return pd.DataFrame.from_dict(rows, orient="index").rename_axis("feature")
+
+
+# --- descriptors ------------------------------------------------------------------------------
+
+
+def physical(avatars: AvatarSet) -> AvatarSet:
+    """The set at physical size (k·scale², centers·scale, scale 1), still centred."""
+    s = avatars.scale
+    return AvatarSet(
+        k=avatars.k * s[:, None] ** 2,
+        centers=avatars.centers * s[:, None, None],
+        names=avatars.names,
+        units=avatars.units,
+        source=avatars.source,
+    )
+
+
+# the four proper rotations that keep a set of principal axes (up to their signs)
+_FLIPS = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=float)
+
+
+def _point_sets(avatars: AvatarSet, canonical: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Control points as (x, y, z, sqrt(k)) (all lengths), shape (N, n, 4), and their mask (k > 0).
+
+    With `canonical`, each set is moved to its k^(3/2)-weighted centroid and rotated onto its
+    weighted principal axes (sqrt(k) is a control sphere's radius, k^(3/2) its volume), so a
+    rotated copy lands on its original up to one of the `_FLIPS`.
+    """
+    k, c = avatars.k.astype(float), avatars.centers.astype(float)
+    mask = k > 0
+    if canonical:
+        w = np.where(mask, k, 0.0) ** 1.5
+        w = w / np.maximum(w.sum(axis=1, keepdims=True), np.finfo(float).tiny)
+        c = c - np.einsum("ij,ijk->ik", w, c)[:, None, :]
+        cov = np.einsum("ij,ijk,ijl->ikl", w, c, c)
+        _, vec = np.linalg.eigh(cov)  # ascending eigenvalues; columns are axes
+        vec = vec[:, :, ::-1]
+        vec[:, :, 2] *= np.sign(np.linalg.det(vec))[:, None]  # a proper rotation
+        c = np.einsum("ijk,ikl->ijl", c, vec)
+    pts = np.concatenate([c, np.sqrt(np.maximum(k, 0.0))[..., None]], axis=-1)
+    return pts, mask
+
+
+def descriptor_distances(a: AvatarSet, b: AvatarSet, *, canonical: bool = True, exclude_self: bool = False) -> np.ndarray:
+    """Symmetric Chamfer distance between the control-point sets of every pair, shape (len(a), len(b)).
+
+    d(A, B) = ½ (mean_{p∈A} min_{q∈B} |p − q| + mean_{q∈B} min_{p∈A} |p − q|) over the active
+    control points (k > 0) as (x, y, z, √k), in the avatars' length unit. It ignores the order of
+    the control points (which does not change the solid); with `canonical` it also ignores
+    rotations (minimum over the principal-axis sign flips). `exclude_self` sets the diagonal to
+    inf (for a set against itself).
+    """
+    pa, ma = _point_sets(a, canonical)
+    pb, mb = _point_sets(b, canonical)
+    flips = _FLIPS if canonical else _FLIPS[:1]
+    na, nb = ma.sum(axis=1), mb.sum(axis=1)
+    out = np.empty((len(pa), len(pb)))
+    qb = np.sum(pb * pb, axis=-1)  # (Nb, n)
+    for i in range(len(pa)):
+        ai = pa[i][ma[i]]  # active points of a_i, (m, 4)
+        if len(ai) == 0:
+            out[i] = np.inf
+            continue
+        # the rotated variants of a_i, (flips, m, 4); sqrt(k) does not rotate
+        var = np.concatenate([ai[None, :, :3] * flips[:, None, :], np.broadcast_to(ai[None, :, 3:], (len(flips), len(ai), 1))], axis=-1)
+        # squared distances by |p|² + |q|² - 2 p·q: no (…, 4) difference array
+        d2 = np.sum(ai * ai, axis=-1)[None, None, :, None] + qb[None, :, None, :] - 2.0 * np.einsum("fmc,bnc->fbmn", var, pb)
+        d = np.sqrt(np.maximum(d2, 0.0))  # (flips, Nb, m, n)
+        a_to_b = np.where(mb[None, :, None, :], d, np.inf).min(axis=3).mean(axis=2)
+        b_to_a = np.where(mb[None, :, :], d.min(axis=2), 0.0).sum(axis=2) / np.maximum(nb[None, :], 1)
+        out[i] = (0.5 * (a_to_b + b_to_a)).min(axis=0)
+    bad = (na == 0)[:, None] | (nb == 0)[None, :]
+    out[bad] = np.inf
+    if exclude_self:
+        np.fill_diagonal(out, np.inf)
+    return out
+
+
+def _standardised(df: pd.DataFrame, ref: pd.DataFrame, features: Sequence[str]) -> np.ndarray:
+    x = df[list(features)].to_numpy(dtype=float)
+    r = ref[list(features)].to_numpy(dtype=float)
+    mu, sd = np.nanmean(r, axis=0), np.nanstd(r, axis=0, ddof=1)
+    sd = np.where(sd > 0, sd, 1.0)
+    return (x - mu) / sd
+
+
+def novelty(
+    parent_features: pd.DataFrame,
+    features: pd.DataFrame,
+    parents: AvatarSet,
+    generated: AvatarSet,
+    *,
+    canonical: bool = True,
+    copy_factor: float = 0.25,
+    max_copy_rate: float = 0.05,
+    columns: Sequence[str] = FEATURES,
+) -> tuple[dict[str, float], pd.DataFrame]:
+    """Are the generated avatars new, or copies of parents?
+
+    For each generated avatar: the distance to its nearest parent, in standardised feature space
+    (z-scores by the parents' mean and std) and in descriptor space (`descriptor_distances`).
+    The reference is each parent's distance to its nearest *other* parent: genuinely new draws
+    from the parents' distribution sit about that far from the parents. A generated avatar is a
+    copy when its nearest-parent descriptor distance is below `copy_factor` times the median
+    parent-to-parent distance; the population is flagged when more than `max_copy_rate` are.
+
+    Parameters
+    ----------
+    parent_features, features : pandas.DataFrame
+        Feature tables, rows aligned with `parents` and `generated`.
+    parents, generated : AvatarSet
+        Descriptors, at physical size (see `physical`).
+
+    Returns
+    -------
+    summary : dict
+        ``feature_nn_ratio`` and ``descriptor_nn_ratio`` (median nearest-parent distance of the
+        generated over the parents' median leave-one-out distance: ≈ 1 for new draws, ≪ 1 for
+        copies), ``feature_copy_rate`` and ``descriptor_copy_rate`` (fraction under the
+        threshold), ``copying`` (1.0 when descriptor_copy_rate > max_copy_rate, else 0.0).
+    per_avatar : pandas.DataFrame
+        Per generated avatar: nearest parent (name) and both distances, and the ``copy`` flag.
+    """
+    from scipy.spatial import cKDTree
+
+    if len(parents) < 2:
+        raise ValueError(f"novelty needs at least 2 parents, got {len(parents)}")
+    if len(generated) == 0:
+        raise ValueError("novelty: the generated population is empty")
+    if len(parent_features) != len(parents) or len(features) != len(generated):
+        raise ValueError("novelty: feature tables and avatar sets have different lengths")
+    zp = _standardised(parent_features, parent_features, columns)
+    zg = _standardised(features, parent_features, columns)
+    okp, okg = np.all(np.isfinite(zp), axis=1), np.all(np.isfinite(zg), axis=1)
+    tree = cKDTree(zp[okp])
+    ref_f = tree.query(zp[okp], k=2)[0][:, 1]
+    dg_f = np.full(len(zg), np.nan)
+    dg_f[okg] = tree.query(zg[okg], k=1)[0]
+    ref_d = descriptor_distances(parents, parents, canonical=canonical, exclude_self=True).min(axis=1)
+    dd = descriptor_distances(generated, parents, canonical=canonical)
+    nearest = dd.argmin(axis=1)
+    dg_d = dd[np.arange(len(dd)), nearest]
+    med_f, med_d = float(np.median(ref_f)), float(np.median(ref_d[np.isfinite(ref_d)]))
+    copy = dg_d < copy_factor * med_d
+    summary = {
+        "feature_nn_ratio": float(np.nanmedian(dg_f) / med_f) if med_f > 0 else math.nan,
+        "descriptor_nn_ratio": float(np.median(dg_d) / med_d) if med_d > 0 else math.nan,
+        "feature_copy_rate": float(np.nanmean(dg_f[okg] < copy_factor * med_f)) if okg.any() else math.nan,
+        "descriptor_copy_rate": float(np.mean(copy)),
+    }
+    summary["copying"] = float(summary["descriptor_copy_rate"] > max_copy_rate)
+    per = pd.DataFrame(
+        {
+            "nearest_parent": [parents.names[j] for j in nearest],
+            "descriptor_distance": dg_d,
+            "feature_distance": dg_f,
+            "copy": copy,
+        },
+        index=pd.Index(generated.names, name="name"),
+    )
+    return summary, per
+
+
+# --- baselines --------------------------------------------------------------------------------
+
+
+def gaussian_baseline(parents: AvatarSet, count: int, rng: np.random.Generator | int, *, variance: float = 0.999) -> AvatarSet:
+    """A Gaussian model of the flattened descriptors (PCA), sampled `count` times.
+
+    The parents' vectors (N, 4n) at physical size get their mean and the principal components
+    that explain `variance` of the total variance; samples are mean + Σ_j z_j σ_j v_j with
+    z ~ N(0, 1). Negative weights are cleaned to 0 as in generation; samples with no positive
+    weight are redrawn.
+    """
+    rng = np.random.default_rng(rng)
+    p = physical(parents)
+    if len(p) < 2:
+        raise ValueError(f"gaussian baseline needs at least 2 parents, got {len(p)}")
+    if not 0 < variance <= 1:
+        raise ValueError(f"gaussian baseline: variance must be in (0, 1], got {variance}")
+    x = p.vectors()
+    mean = x.mean(axis=0)
+    _, s, vt = np.linalg.svd(x - mean, full_matrices=False)
+    sd = s / math.sqrt(len(x) - 1)
+    frac = np.cumsum(sd**2) / max(np.sum(sd**2), np.finfo(float).tiny)
+    q = int(np.searchsorted(frac, variance - 1e-12) + 1)
+    out, drawn = [], 0
+    while sum(len(o) for o in out) < count:
+        z = rng.standard_normal((count, q))
+        v = (mean + (z * sd[:q]) @ vt[:q]).reshape(count, -1, 4)
+        v[..., 0] = np.maximum(v[..., 0], 0.0)
+        out.append(v[np.any(v[..., 0] > 0, axis=1)])
+        drawn += count
+        if drawn > 100 * count:
+            raise ValueError("gaussian baseline: samples keep having no positive weight")
+    v = np.concatenate(out)[:count]
+    return AvatarSet(
+        k=v[..., 0], centers=v[..., 1:], names=[f"gaussian_{i:05d}" for i in range(count)],
+        units=parents.units, source="baseline:gaussian", meta={"components": q, "variance": variance},
+    )
+
+
+def jitter_baseline(parents: AvatarSet, count: int, rng: np.random.Generator | int, *, jitter: float = 0.05) -> AvatarSet:
+    """Parents drawn with replacement and perturbed: centres by N(0, (jitter·R)²), weights by exp(jitter·N(0, 1)).
+
+    R = sqrt(Σ k) is the parent's reach (every point of the solid lies within R of a control
+    point), so `jitter` is relative to the grain's size.
+    """
+    rng = np.random.default_rng(rng)
+    p = physical(parents)
+    if len(p) == 0:
+        raise ValueError("jitter baseline: no parents")
+    if jitter < 0:
+        raise ValueError(f"jitter baseline: jitter must be >= 0, got {jitter}")
+    pick = rng.integers(0, len(p), count)
+    k = p.k[pick]
+    reach = np.sqrt(k.sum(axis=1))
+    c = p.centers[pick] + rng.standard_normal(p.centers[pick].shape) * (jitter * reach)[:, None, None]
+    k = k * np.exp(jitter * rng.standard_normal(k.shape))
+    return AvatarSet(
+        k=k, centers=c, names=[f"jitter_{i:05d}" for i in range(count)],
+        units=parents.units, source="baseline:jitter", meta={"jitter": jitter},
+    )
+
+
+# --- report -----------------------------------------------------------------------------------
+
+
+def comparison_markdown(tables: Mapping[str, pd.DataFrame], novel: Mapping[str, Mapping[str, float]], units: str = "") -> str:
+    """The Markdown table: per feature the parents' mean ± std, then each generator's errors."""
+    names = list(tables)
+    first = tables[names[0]]
+    unit = {"A": f"{units}²", "V": f"{units}³", "Dn": units, "Ds": units} if units else {}
+    head = ["feature", "parents mean ± std"]
+    for g in names:
+        head += [f"{g} mean err %", f"{g} std err %", f"{g} KS", f"{g} W1/σ"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for key in first.index:
+        r = first.loc[key]
+        label = f"{key} ({unit[key]})" if key in unit else key
+        cells = [label, f"{r.parent_mean:.4g} ± {r.parent_std:.3g}"]
+        for g in names:
+            t = tables[g].loc[key]
+            cells += [f"{100 * t.mean_err:.2f}", f"{100 * t.std_err:.2f}", f"{t.ks:.3f}", f"{t.w1:.3f}"]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "| generator | n | descriptor NN ratio | descriptor copy rate | feature NN ratio | copying? |", "|---|---|---|---|---|---|"]
+    for g in names:
+        s = novel.get(g, {})
+        n = int(tables[g]["n"].max())
+        lines.append(
+            f"| {g} | {n} | {s.get('descriptor_nn_ratio', math.nan):.3f} | {s.get('descriptor_copy_rate', math.nan):.3f} | "
+            f"{s.get('feature_nn_ratio', math.nan):.3f} | {'**yes**' if s.get('copying') else 'no'} |"
+        )
+    lines += [
+        "",
+        "Errors are |generated − parents| / parents of the mean and std (paper Appendix B); KS is the two-sample "
+        "Kolmogorov–Smirnov statistic; W1/σ the Wasserstein-1 distance over the parents' std. NN ratio: median "
+        "nearest-parent distance of the generated over the parents' median nearest-other-parent distance (≈ 1 for "
+        "new grains, ≪ 1 for copies).",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def _write_csv(df: pd.DataFrame, path: Path) -> Path:
+    _atomic_write(path, lambda t: df.to_csv(t))
+    return path
+
+
+def run_evaluate(cfg, ctx) -> dict[str, float]:
+    """The evaluate stage: features of parents and clones (and baselines), comparison, novelty, plots.
+
+    Reads ``serialize/avatars.npz`` and ``generate/clones.npz``; writes into ``evaluate/``:
+    ``features_<population>.csv``, ``comparison.csv`` and ``comparison.md``, ``novelty_<generator>.csv``,
+    ``novelty.json`` and ``densities_<generator>.png/.pdf``. Logs ``<feature>/<statistic>`` for
+    the clones, ``<baseline>/<feature>/<statistic>`` for the baselines and ``novelty/...``.
+    """
+    from mbgen import plots
+    from mbgen.features import shape_features_many
+
+    ev = cfg.evaluate
+    parents = AvatarSet.load(ctx.artefact("serialize", "avatars.npz"))
+    clones = AvatarSet.load(ctx.artefact("generate", "clones.npz"))
+    if len(parents) < 2:
+        raise ValueError(f"{ctx.artefact('serialize', 'avatars.npz')}: {len(parents)} parents; the comparison needs at least 2")
+    if len(clones) == 0:
+        raise ValueError(f"{ctx.artefact('generate', 'clones.npz')}: no clones to evaluate")
+    rng = np.random.default_rng(int(ev.seed))
+    count = int(ev.baselines.count) if ev.baselines.count is not None else len(clones)
+    populations = {"clones": clones}
+    if ev.baselines.gaussian.enabled:
+        populations["gaussian"] = gaussian_baseline(parents, count, rng, variance=float(ev.baselines.gaussian.variance))
+    if ev.baselines.jitter.enabled:
+        populations["jitter"] = jitter_baseline(parents, count, rng, jitter=float(ev.baselines.jitter.scale))
+    options = dict(
+        resolution=int(ev.resolution),
+        directions=int(ev.directions),
+        candidates=int(ev.candidates),
+        refine_evals=int(ev.refine_evals),
+        scanlines=int(ev.scanlines),
+        workers=int(ev.workers),
+        progress=bool(cfg.progress),
+    )
+    out = ctx.stage_dir
+    files: list[Path] = []
+    # parents must all be measurable: a parent that cannot be meshed is a broken serialize result
+    pf = shape_features_many(parents, errors="raise", **options)
+    files.append(_write_csv(pf, out / "features_parents.csv"))
+    tables, novel, feats, metrics = {}, {}, {}, {}
+    metrics["n_parents"] = float(len(parents))
+    for name, pop in populations.items():
+        df = shape_features_many(pop, errors="nan", **options)
+        files.append(_write_csv(df, out / f"features_{name}.csv"))
+        ok = df[list(FEATURES)].notna().all(axis=1).to_numpy()
+        prefix = "" if name == "clones" else f"{name}/"
+        metrics[f"{prefix}n"] = float(len(pop))
+        metrics[f"{prefix}unmeasurable"] = float((~ok).sum())
+        if ok.sum() < 2:
+            raise ValueError(f"{name}: only {int(ok.sum())} of {len(pop)} avatars could be meshed; nothing to compare")
+        kept = _subset(pop, ok)
+        tables[name] = compare_populations(pf, df[ok])
+        feats[name] = df[ok]
+        novel[name], per = novelty(
+            pf, df[ok], physical(parents), physical(kept),
+            canonical=bool(ev.novelty.canonical),
+            copy_factor=float(ev.novelty.copy_factor),
+            max_copy_rate=float(ev.novelty.max_copy_rate),
+        )
+        files.append(_write_csv(per, out / f"novelty_{name}.csv"))
+        for key, row in tables[name].iterrows():
+            for stat in STATISTICS:
+                metrics[f"{prefix}{key}/{stat}"] = float(row[stat])
+        for stat, val in novel[name].items():
+            metrics[f"{prefix}novelty/{stat}"] = float(val)
+    long = pd.concat({g: t for g, t in tables.items()}, names=["generator"])
+    files.append(_write_csv(long, out / "comparison.csv"))
+    md = comparison_markdown(tables, novel, units=parents.units)
+    _atomic_write(out / "comparison.md", lambda t: Path(t).write_text(md))
+    files.append(out / "comparison.md")
+    _atomic_write(out / "novelty.json", lambda t: Path(t).write_text(json.dumps(novel, indent=1)))
+    files.append(out / "novelty.json")
+    for name, df in feats.items():
+        files += plots.feature_densities(
+            pf, df, out / f"densities_{name}", label=name, units=parents.units,
+            formats=tuple(ev.plots.formats), bins=int(ev.plots.bins),
+        )
+    ctx.log_metrics(metrics)
+    for path in files:
+        ctx.log_artifact(path)
+    # the manifest keeps the headline numbers; the full set is in comparison.csv and the tracker
+    head = {k: v for k, v in metrics.items() if "/" not in k or k.startswith("novelty/")}
+    for stat in ("mean_err", "std_err", "ks"):
+        head[f"mean_{stat}"] = float(tables["clones"][stat].mean())
+    return head
+
+
+def _subset(avatars: AvatarSet, keep: np.ndarray) -> AvatarSet:
+    idx = np.flatnonzero(keep)
+    return AvatarSet(
+        k=avatars.k[idx], centers=avatars.centers[idx], names=[avatars.names[i] for i in idx],
+        translation=avatars.translation[idx], scale=avatars.scale[idx], units=avatars.units, source=avatars.source,
+    )
