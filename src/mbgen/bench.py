@@ -43,7 +43,7 @@ def bench_avatars(count: int, n: int = 40, rng: np.random.Generator | int = 0):
     c = rng.normal(size=(count, n, 3))
     c /= np.linalg.norm(c, axis=-1, keepdims=True)
     c *= rng.uniform(0.0, 1.0, (count, n, 1)) ** (1 / 3) * 0.8 * axes
-    k = rng.uniform(0.005, 0.02, (count, n))
+    k = rng.uniform(0.005, 0.02, (count, n)) * (40 / n)  # the same total weight for any n: one blob
     return AvatarSet(k=k, centers=c, units="mm", source="mbgen.bench.bench_avatars")
 
 

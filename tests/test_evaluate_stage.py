@@ -1,0 +1,112 @@
+"""The evaluate stage on a hand-built run folder (earlier stages faked through the real manifest)."""
+
+import json
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+from hydra import compose, initialize_config_dir
+
+from mbgen import pipeline
+from mbgen.bench import bench_avatars
+from mbgen.features import FEATURES
+from mbgen.metaball import AvatarSet
+
+CONF = Path(__file__).resolve().parents[1] / "src" / "mbgen" / "conf"
+
+
+def fake_serialize(cfg, ctx):
+    parents = bench_avatars(12, n=8, rng=0)
+    parents.units = "mm"
+    parents.save(ctx.stage_dir / "avatars.npz")
+    return {"grains": 12.0}
+
+
+def fake_generate(cfg, ctx):
+    bench_avatars(16, n=8, rng=1).save(ctx.stage_dir / "clones.npz")
+    return {"clones": 16.0}
+
+
+class Recorder:
+    def __init__(self):
+        self.metrics, self.artifacts = {}, []
+
+    def log_metrics(self, metrics, step=None):
+        self.metrics.update(metrics)
+
+    def log_artifact(self, path, subdir=None):
+        self.artifacts.append(Path(path))
+
+
+@pytest.fixture
+def cfg():
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        return compose(
+            "config",
+            overrides=[
+                "progress=false",
+                "evaluate.resolution=24",
+                "evaluate.directions=32",
+                "evaluate.refine_evals=12",
+                "evaluate.baselines.count=16",
+                "evaluate.plots.formats=[png]",
+            ],
+        )
+
+
+def test_evaluate_stage_writes_table_features_plots_and_metrics(cfg, tmp_path, monkeypatch):
+    me = sys.modules[__name__].__name__
+    monkeypatch.setitem(pipeline.STAGES, "serialize", (f"{me}:fake_serialize", ()))
+    monkeypatch.setitem(pipeline.STAGES, "generate", (f"{me}:fake_generate", ()))
+    with pytest.raises(FileNotFoundError, match="stage 'serialize' has not finished"):
+        pipeline.run_stage(cfg, tmp_path, "evaluate")
+    pipeline.run_stage(cfg, tmp_path, "serialize")
+    pipeline.run_stage(cfg, tmp_path, "generate")
+    rec = Recorder()
+    head = pipeline.run_stage(cfg, tmp_path, "evaluate", tracker=rec)
+
+    out = tmp_path / "evaluate"
+    manifest = json.loads((out / "DONE.json").read_text())
+    for name in ("comparison.md", "comparison.csv", "features_parents.csv", "features_clones.csv",
+                 "features_gaussian.csv", "features_jitter.csv", "novelty.json", "densities_clones.png"):
+        assert name in manifest["files"], name
+    parents = pd.read_csv(out / "features_parents.csv", index_col=0)
+    assert list(parents.columns) == list(FEATURES) and len(parents) == 12
+    assert parents["phi"].between(0.5, 1.0).all()
+    table = pd.read_csv(out / "comparison.csv", index_col=[0, 1])
+    assert set(table.index.get_level_values(0)) == {"clones", "gaussian", "jitter"}
+    md = (out / "comparison.md").read_text()
+    assert "clones mean err %" in md and "jitter KS" in md and "| V (mm³) |" in md
+
+    # metric names: the tracker sees them prefixed with the stage, e.g. evaluate/phi/mean_err
+    for feat in FEATURES:
+        for stat in ("mean_err", "std_err", "ks", "w1"):
+            assert f"evaluate/{feat}/{stat}" in rec.metrics
+            assert f"evaluate/gaussian/{feat}/{stat}" in rec.metrics
+    assert rec.metrics["evaluate/phi/mean_err"] == pytest.approx(table.loc[("clones", "phi"), "mean_err"])
+    assert "evaluate/jitter/novelty/descriptor_copy_rate" in rec.metrics
+    assert out / "comparison.md" in rec.artifacts
+    assert head["n_parents"] == 12 and 0.0 <= head["novelty/descriptor_copy_rate"] <= 1.0
+    # the summary shows the table
+    summary = pipeline.write_summary(tmp_path, {"evaluate": head}).read_text()
+    assert "Parents vs clones" in summary and "clones mean err %" in summary
+
+
+def test_evaluate_refuses_empty_clone_file(cfg, tmp_path, monkeypatch):
+    me = sys.modules[__name__].__name__
+    monkeypatch.setitem(pipeline.STAGES, "serialize", (f"{me}:fake_serialize", ()))
+    monkeypatch.setitem(pipeline.STAGES, "generate", (f"{me}:fake_empty", ()))
+    pipeline.run_stage(cfg, tmp_path, "serialize")
+    pipeline.run_stage(cfg, tmp_path, "generate")
+    with pytest.raises(ValueError, match="clones.npz: no clones"):
+        pipeline.run_stage(cfg, tmp_path, "evaluate")
+    assert not (tmp_path / "evaluate" / "DONE.json").exists()
+    assert not (tmp_path / "evaluate" / "comparison.md").exists()
+
+
+def fake_empty(cfg, ctx):
+    import numpy as np
+
+    AvatarSet(k=np.zeros((0, 8)), centers=np.zeros((0, 8, 3))).save(ctx.stage_dir / "clones.npz")
+    return {}
