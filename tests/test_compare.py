@@ -12,6 +12,7 @@ from mbgen.compare import (
     descriptor_distances,
     gaussian_baseline,
     jitter_baseline,
+    nearest_descriptors,
     novelty,
 )
 from mbgen.features import FEATURES
@@ -77,6 +78,19 @@ def test_descriptor_distance_ignores_order_and_rotation():
     raw = descriptor_distances(b, a, canonical=False)
     assert np.all(np.diag(raw) > 0.05)
     assert descriptor_distances(AvatarSet(k=a.k[:, perm], centers=a.centers[:, perm]), a, canonical=False)[0, 0] < 1e-6
+
+
+def test_nearest_descriptors_matches_all_pairs():
+    rng = np.random.default_rng(9)
+    a, b = avatars(rng, 15), avatars(rng, 25)
+    d = descriptor_distances(a, b)
+    j, dist = nearest_descriptors(a, b, refine=2)
+    np.testing.assert_array_equal(j, d.argmin(axis=1))
+    np.testing.assert_allclose(dist, d.min(axis=1), rtol=1e-12)
+    self_d = descriptor_distances(b, b, exclude_self=True)
+    j, dist = nearest_descriptors(b, b, exclude_self=True)
+    assert np.all(j != np.arange(len(b)))
+    np.testing.assert_allclose(dist, self_d.min(axis=1), rtol=1e-12)
 
 
 def test_novelty_flags_copies_and_passes_new_draws():

@@ -36,6 +36,7 @@ __all__ = [
     "descriptor_distances",
     "gaussian_baseline",
     "jitter_baseline",
+    "nearest_descriptors",
     "novelty",
     "physical",
     "run_evaluate",
@@ -150,6 +151,28 @@ def _point_sets(avatars: AvatarSet, canonical: bool) -> tuple[np.ndarray, np.nda
     return pts, mask
 
 
+def _chamfer_one(ai: np.ndarray, pb: np.ndarray, wb: np.ndarray, flips: np.ndarray) -> np.ndarray:
+    """Chamfer distance of one active point set ai (m, 4) to each padded set pb (K, n, 4), shape (K,).
+
+    Inactive points of pb sit far away (never a nearest point) and have weight 0 in wb (K, n).
+    """
+    # the rotated variants of a_i, (flips, m, 4); sqrt(k) does not rotate
+    var = np.concatenate([ai[None, :, :3] * flips[:, None, :], np.broadcast_to(ai[None, :, 3:], (len(flips), len(ai), 1))], axis=-1)
+    d = np.sqrt(np.sum((var[:, None, :, None, :] - pb[None, :, None, :, :]) ** 2, axis=-1))  # (flips, K, m, n)
+    a_to_b = d.min(axis=3).mean(axis=2)
+    b_to_a = np.sum(d.min(axis=2) * wb[None], axis=2)
+    return (0.5 * (a_to_b + b_to_a)).min(axis=0)
+
+
+def _padded(avatars: AvatarSet, canonical: bool):
+    pts, mask = _point_sets(avatars, canonical)
+    span = float(np.abs(pts[mask]).max()) if mask.any() else 1.0
+    # inactive points far away: never anyone's nearest point, so no masks in the big arrays
+    pts = np.where(mask[..., None], pts, 1e3 * (span + 1.0))
+    weights = mask / np.maximum(mask.sum(axis=1), 1)[:, None]
+    return pts, mask, weights
+
+
 def descriptor_distances(a: AvatarSet, b: AvatarSet, *, canonical: bool = True, exclude_self: bool = False) -> np.ndarray:
     """Symmetric Chamfer distance between the control-point sets of every pair, shape (len(a), len(b)).
 
@@ -157,32 +180,73 @@ def descriptor_distances(a: AvatarSet, b: AvatarSet, *, canonical: bool = True, 
     control points (k > 0) as (x, y, z, √k), in the avatars' length unit. It ignores the order of
     the control points (which does not change the solid); with `canonical` it also ignores
     rotations (minimum over the principal-axis sign flips). `exclude_self` sets the diagonal to
-    inf (for a set against itself).
+    inf (for a set against itself). For the nearest set only, `nearest_descriptors` is faster.
     """
-    pa, ma = _point_sets(a, canonical)
-    pb, mb = _point_sets(b, canonical)
+    pa, ma, _ = _padded(a, canonical)
+    pb, mb, wb = _padded(b, canonical)
     flips = _FLIPS if canonical else _FLIPS[:1]
-    na, nb = ma.sum(axis=1), mb.sum(axis=1)
-    out = np.empty((len(pa), len(pb)))
-    qb = np.sum(pb * pb, axis=-1)  # (Nb, n)
+    out = np.full((len(pa), len(pb)), np.inf)
+    has_b = mb.any(axis=1)
     for i in range(len(pa)):
-        ai = pa[i][ma[i]]  # active points of a_i, (m, 4)
-        if len(ai) == 0:
-            out[i] = np.inf
-            continue
-        # the rotated variants of a_i, (flips, m, 4); sqrt(k) does not rotate
-        var = np.concatenate([ai[None, :, :3] * flips[:, None, :], np.broadcast_to(ai[None, :, 3:], (len(flips), len(ai), 1))], axis=-1)
-        # squared distances by |p|² + |q|² - 2 p·q: no (…, 4) difference array
-        d2 = np.sum(ai * ai, axis=-1)[None, None, :, None] + qb[None, :, None, :] - 2.0 * np.einsum("fmc,bnc->fbmn", var, pb)
-        d = np.sqrt(np.maximum(d2, 0.0))  # (flips, Nb, m, n)
-        a_to_b = np.where(mb[None, :, None, :], d, np.inf).min(axis=3).mean(axis=2)
-        b_to_a = np.where(mb[None, :, :], d.min(axis=2), 0.0).sum(axis=2) / np.maximum(nb[None, :], 1)
-        out[i] = (0.5 * (a_to_b + b_to_a)).min(axis=0)
-    bad = (na == 0)[:, None] | (nb == 0)[None, :]
-    out[bad] = np.inf
+        if ma[i].any():
+            out[i, has_b] = _chamfer_one(pa[i][ma[i]], pb[has_b], wb[has_b], flips)
     if exclude_self:
         np.fill_diagonal(out, np.inf)
     return out
+
+
+def _chamfer_fast(var: np.ndarray, pb: np.ndarray, qb: np.ndarray, wb: np.ndarray) -> np.ndarray:
+    """`_chamfer_one` in float32 by |p|² + |q|² − 2 p·q (one BLAS product), for ranking only.
+
+    var (flips, m, 4), pb (K, n, 4) and qb = |pb|² (K, n) in float32. The rounding of the
+    expansion (~3e-4 of the grain size) is far below the distances between different grains.
+    """
+    d2 = np.einsum("fmc,bnc->fbmn", var, pb, optimize=True)
+    d2 *= -2.0
+    d2 += np.sum(var * var, axis=-1)[:, None, :, None]
+    d2 += qb[None, :, None, :]
+    np.maximum(d2, 0.0, out=d2)
+    a_to_b = np.sqrt(d2.min(axis=3)).mean(axis=2)
+    b_to_a = np.sum(np.sqrt(d2.min(axis=2)) * wb[None], axis=2)
+    return (0.5 * (a_to_b + b_to_a)).min(axis=0)
+
+
+def nearest_descriptors(
+    a: AvatarSet, b: AvatarSet, *, canonical: bool = True, exclude_self: bool = False, refine: int = 4, chunk: int = 512
+) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest set of `b` to each set of `a` by `descriptor_distances`: (index (len(a),), distance (len(a),)).
+
+    Every pair is ranked with a float32 Chamfer distance (`_chamfer_fast`, ~4x cheaper than the
+    exact one), then the `refine` best of each row get the exact float64 distance.
+    """
+    pa, ma, _ = _padded(a, canonical)
+    pb, mb, wb = _padded(b, canonical)
+    flips = _FLIPS if canonical else _FLIPS[:1]
+    pb32 = pb.astype(np.float32)
+    qb = np.sum(pb32 * pb32, axis=-1)
+    wb32 = wb.astype(np.float32)
+    dead = ~mb.any(axis=1)
+    idx, dist = np.zeros(len(pa), dtype=np.int64), np.full(len(pa), np.inf)
+    for i in range(len(pa)):
+        ai = pa[i][ma[i]]
+        if len(ai) == 0:
+            continue
+        var = np.concatenate([ai[None, :, :3] * flips[:, None, :], np.broadcast_to(ai[None, :, 3:], (len(flips), len(ai), 1))], axis=-1)
+        var = var.astype(np.float32)
+        approx = np.concatenate(
+            [_chamfer_fast(var, pb32[s : s + chunk], qb[s : s + chunk], wb32[s : s + chunk]) for s in range(0, len(pb), chunk)]
+        ).astype(np.float64)
+        approx[dead] = np.inf
+        if exclude_self:
+            approx[i] = np.inf
+        r = min(refine, len(approx))
+        cand = np.argpartition(approx, r - 1)[:r]
+        cand = cand[np.isfinite(approx[cand])]
+        if len(cand) == 0:
+            continue
+        d = _chamfer_one(ai, pb[cand], wb[cand], flips)
+        idx[i], dist[i] = cand[d.argmin()], d.min()
+    return idx, dist
 
 
 def _standardised(df: pd.DataFrame, ref: pd.DataFrame, features: Sequence[str]) -> np.ndarray:
@@ -245,10 +309,8 @@ def novelty(
     ref_f = tree.query(zp[okp], k=2)[0][:, 1]
     dg_f = np.full(len(zg), np.nan)
     dg_f[okg] = tree.query(zg[okg], k=1)[0]
-    ref_d = descriptor_distances(parents, parents, canonical=canonical, exclude_self=True).min(axis=1)
-    dd = descriptor_distances(generated, parents, canonical=canonical)
-    nearest = dd.argmin(axis=1)
-    dg_d = dd[np.arange(len(dd)), nearest]
+    ref_d = nearest_descriptors(parents, parents, canonical=canonical, exclude_self=True)[1]
+    nearest, dg_d = nearest_descriptors(generated, parents, canonical=canonical)
     med_f, med_d = float(np.median(ref_f)), float(np.median(ref_d[np.isfinite(ref_d)]))
     copy = dg_d < copy_factor * med_d
     summary = {
