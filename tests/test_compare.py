@@ -105,6 +105,10 @@ def test_novelty_flags_copies_and_passes_new_draws():
     s, per = novelty(pf, table(rng, 40), parents, new)
     assert s["copying"] == 0.0 and s["descriptor_copy_rate"] == 0.0
     assert 0.6 < s["descriptor_nn_ratio"] < 1.6 and 0.6 < s["feature_nn_ratio"] < 1.6
+    # parents with a little jitter match the distributions well but are near-copies
+    near = jitter_baseline(parents, 40, 0, jitter=0.03)
+    s, _ = novelty(pf, table(rng, 40), parents, near)
+    assert s["copying"] == 1.0 and s["descriptor_nn_ratio"] < 0.5
 
 
 def test_baselines_are_seeded_and_valid():

@@ -1,16 +1,18 @@
 """Shape features against closed forms, invariances, and bad input (SPEC §5)."""
 
 import math
+import os
+from pathlib import Path
 
 import numpy as np
 import pytest
 import trimesh
 from scipy import integrate
 from scipy.spatial.transform import Rotation
-from skimage import measure
+from skimage import draw, measure
 
 from mbgen import AvatarSet, Metaball
-from mbgen.features import FEATURES, projected_outline, shape_features, shape_features_many
+from mbgen.features import FEATURES, projected_area, projected_outline, shape_features, shape_features_many
 
 RES = 48  # conf/evaluate/default.yaml resolution
 
@@ -194,3 +196,36 @@ def test_many_in_worker_processes_matches_serial():
     serial = shape_features_many(items, resolution=24)
     parallel = shape_features_many(items, resolution=24, workers=2)
     np.testing.assert_allclose(parallel.to_numpy(), serial.to_numpy(), rtol=1e-12)
+
+
+DATA = Path(os.environ.get("MBGEN_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
+STONE = DATA / "stones-eesd20" / "meshes" / "18.stl"
+
+
+@pytest.mark.skipif(not STONE.exists(), reason=f"real stone mesh not found at {STONE} (set MBGEN_DATA)")
+def test_real_stone_shadow_against_raster_and_random_views():
+    mesh = trimesh.load(STONE)
+    f = shape_features(mesh, details=True)
+    u = np.array([f["u_x"], f["u_y"], f["u_z"]])
+    # independent reference: rasterise every projected triangle, 4x supersampled over 600 px,
+    # and trace the coverage image's 0.5 contour (sub-pixel; a binary mask's perimeter would
+    # overstate the length by ~5 % with its staircase)
+    e1 = np.cross(u, [1.0, 0.0, 0.0] if abs(u[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(u, e1)
+    p = mesh.vertices @ np.stack([e1, e2], axis=1)
+    ss, n = 4, 600
+    px = n * ss / np.ptp(p, axis=0).max()
+    q = (p - p.min(axis=0)) * px + 2 * ss
+    mask = np.zeros(((n + 5) * ss, (n + 5) * ss), bool)
+    for tri in q[mesh.faces]:
+        rr, cc = draw.polygon(tri[:, 1], tri[:, 0], mask.shape)
+        mask[rr, cc] = True
+    coverage = mask.reshape(n + 5, ss, n + 5, ss).mean(axis=(1, 3))
+    outline = sum(np.hypot(*np.diff(c, axis=0).T).sum() for c in measure.find_contours(coverage, 0.5))
+    assert f["A_p"] == pytest.approx(mask.sum() / px**2, rel=1e-3)
+    assert f["P_p"] == pytest.approx(outline * ss / px, rel=1e-2)
+    # no other view casts a larger shadow
+    views = Rotation.random(40, random_state=0).apply([0.0, 0.0, 1.0])
+    assert projected_area(mesh, views).max() <= f["A_p"] * (1 + 1e-4)
+    assert 0.5 < f["phi"] < 1 and 0.5 < f["C"] < 1 and 0.3 < f["CSF"] < 1

@@ -266,6 +266,7 @@ def novelty(
     canonical: bool = True,
     copy_factor: float = 0.25,
     max_copy_rate: float = 0.05,
+    min_nn_ratio: float = 0.5,
     columns: Sequence[str] = FEATURES,
 ) -> tuple[dict[str, float], pd.DataFrame]:
     """Are the generated avatars new, or copies of parents?
@@ -275,7 +276,10 @@ def novelty(
     The reference is each parent's distance to its nearest *other* parent: genuinely new draws
     from the parents' distribution sit about that far from the parents. A generated avatar is a
     copy when its nearest-parent descriptor distance is below `copy_factor` times the median
-    parent-to-parent distance; the population is flagged when more than `max_copy_rate` are.
+    parent-to-parent distance. The population is flagged (``copying``) when more than
+    `max_copy_rate` are copies, or when its median nearest-parent distance is below
+    `min_nn_ratio` of the parents' median (new draws give ≈ 1; a generator that only jitters
+    its parents or collapses onto them gives ≪ 1).
 
     Parameters
     ----------
@@ -290,7 +294,7 @@ def novelty(
         ``feature_nn_ratio`` and ``descriptor_nn_ratio`` (median nearest-parent distance of the
         generated over the parents' median leave-one-out distance: ≈ 1 for new draws, ≪ 1 for
         copies), ``feature_copy_rate`` and ``descriptor_copy_rate`` (fraction under the
-        threshold), ``copying`` (1.0 when descriptor_copy_rate > max_copy_rate, else 0.0).
+        threshold), ``copying`` (1.0 when flagged, else 0.0).
     per_avatar : pandas.DataFrame
         Per generated avatar: nearest parent (name) and both distances, and the ``copy`` flag.
     """
@@ -319,7 +323,9 @@ def novelty(
         "feature_copy_rate": float(np.nanmean(dg_f[okg] < copy_factor * med_f)) if okg.any() else math.nan,
         "descriptor_copy_rate": float(np.mean(copy)),
     }
-    summary["copying"] = float(summary["descriptor_copy_rate"] > max_copy_rate)
+    summary["copying"] = float(
+        summary["descriptor_copy_rate"] > max_copy_rate or summary["descriptor_nn_ratio"] < min_nn_ratio
+    )
     per = pd.DataFrame(
         {
             "nearest_parent": [parents.names[j] for j in nearest],
@@ -495,6 +501,7 @@ def run_evaluate(cfg, ctx) -> dict[str, float]:
             canonical=bool(ev.novelty.canonical),
             copy_factor=float(ev.novelty.copy_factor),
             max_copy_rate=float(ev.novelty.max_copy_rate),
+            min_nn_ratio=float(ev.novelty.min_nn_ratio),
         )
         files.append(_write_csv(per, out / f"novelty_{name}.csv"))
         for key, row in tables[name].iterrows():

@@ -55,7 +55,7 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 import trimesh
 
-__all__ = ["FEATURES", "FEATURE_UNITS", "projected_outline", "shape_features", "shape_features_many"]
+__all__ = ["FEATURES", "FEATURE_UNITS", "projected_area", "projected_outline", "shape_features", "shape_features_many"]
 
 FEATURES: tuple[str, ...] = ("A", "V", "CSF", "Dn", "Ds", "Dns", "phi", "C")
 # power of the length unit of each feature (0: dimensionless)
@@ -227,7 +227,7 @@ def _outline_perimeter(p0: np.ndarray, p1: np.ndarray) -> float:
     if len(p0) == 0:
         return 0.0
     cuts_i, cuts_t = [], []
-    step = max(1, (1 << 22) // len(p0))
+    step = max(1, (1 << 20) // len(p0))  # ~50 MB of temporaries per block of edge pairs
     for s in range(0, len(p0), step):
         a, da = p0[s : s + step, None, :], d[s : s + step, None, :]
         q = p0[None, :, :] - a
@@ -253,28 +253,44 @@ def _outline_perimeter(p0: np.ndarray, p1: np.ndarray) -> float:
     return float(np.sum((length[e] * (tb - ta))[outside]))
 
 
-def projected_outline(mesh, direction, *, scanlines: int = 512) -> tuple[float, float]:
-    """Area and outline perimeter of a closed mesh's shadow along a viewing direction.
+def projected_outline(mesh, direction, *, scanlines: int = 512):
+    """Area and outline perimeter of a closed mesh's shadow along one or many viewing directions.
 
     Parameters
     ----------
     mesh : trimesh.Trimesh or tuple (vertices (V, 3), faces (F, 3))
-        Closed, consistently wound triangle mesh.
-    direction : array_like of shape (3,)
-        Viewing direction (any length; u and −u give the same shadow).
+        Closed, consistently wound triangle mesh (validated once for all directions).
+    direction : array_like of shape (3,) or (m, 3)
+        Viewing direction(s), any length; u and −u give the same shadow.
     scanlines : int
         Rows across the shadow for the area integral.
 
     Returns
     -------
-    area : float
+    area : float or ndarray of shape (m,)
         Shadow area, length².
-    perimeter : float
+    perimeter : float or ndarray of shape (m,)
         Perimeter of the shadow's outline (outer boundary and the boundary of any holes), length.
     """
     surface = _as_surface(mesh, "mesh")
-    p0, p1 = _contour(surface, _unit(direction))
-    return _scanline_area(p0, p1, scanlines), _outline_perimeter(p0, p1)
+    dirs = np.asarray(direction, dtype=np.float64)
+    one = dirs.ndim == 1
+    out = []
+    for u in np.atleast_2d(dirs):
+        p0, p1 = _contour(surface, _unit(u))
+        out.append((_scanline_area(p0, p1, scanlines), _outline_perimeter(p0, p1)))
+    area, perimeter = (np.array(x) for x in zip(*out))
+    return (float(area[0]), float(perimeter[0])) if one else (area, perimeter)
+
+
+def projected_area(mesh, directions, *, scanlines: int = 512) -> np.ndarray:
+    """Shadow areas of a closed mesh along many viewing directions (m, 3); returns shape (m,), length².
+
+    The area part of `projected_outline`, without the perimeter (which costs more on big meshes).
+    """
+    surface = _as_surface(mesh, "mesh")
+    dirs = np.atleast_2d(np.asarray(directions, dtype=np.float64))
+    return np.array([_scanline_area(*_contour(surface, _unit(u)), scanlines) for u in dirs])
 
 
 def _unit(u) -> np.ndarray:

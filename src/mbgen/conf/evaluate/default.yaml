@@ -15,8 +15,10 @@ novelty:
   canonical: true
   # a generated avatar is a copy when nearer a parent than copy_factor x the median
   # parent-to-nearest-other-parent distance; the population is flagged above max_copy_rate
+  # copies, or when its median nearest-parent distance is under min_nn_ratio of the parents'
   copy_factor: 0.25
   max_copy_rate: 0.05
+  min_nn_ratio: 0.5
 baselines:
   # avatars per baseline; null: as many as clones
   count: null
