@@ -46,6 +46,7 @@ def cfg():
             "config",
             overrides=[
                 "progress=false",
+                "evaluate.workers=1",
                 "evaluate.resolution=24",
                 "evaluate.directions=32",
                 "evaluate.refine_evals=12",
@@ -91,6 +92,24 @@ def test_evaluate_stage_writes_table_features_plots_and_metrics(cfg, tmp_path, m
     # the summary shows the table
     summary = pipeline.write_summary(tmp_path, {"evaluate": head}).read_text()
     assert "Parents vs clones" in summary and "clones mean err %" in summary
+
+
+def test_evaluate_refuses_a_parent_that_cannot_be_measured(cfg, tmp_path, monkeypatch):
+    me = sys.modules[__name__].__name__
+    monkeypatch.setitem(pipeline.STAGES, "serialize", (f"{me}:fake_broken_parent", ()))
+    monkeypatch.setitem(pipeline.STAGES, "generate", (f"{me}:fake_generate", ()))
+    pipeline.run_stage(cfg, tmp_path, "serialize")
+    pipeline.run_stage(cfg, tmp_path, "generate")
+    with pytest.raises(ValueError, match="parent 'avatar_00003' cannot be measured"):
+        pipeline.run_stage(cfg, tmp_path, "evaluate")
+    assert not (tmp_path / "evaluate" / "DONE.json").exists()
+
+
+def fake_broken_parent(cfg, ctx):
+    parents = bench_avatars(6, n=8, rng=0)
+    parents.k[3] = 0.0  # an empty solid
+    parents.save(ctx.stage_dir / "avatars.npz")
+    return {}
 
 
 def test_evaluate_refuses_empty_clone_file(cfg, tmp_path, monkeypatch):

@@ -26,7 +26,7 @@ from typing import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from mbgen.features import FEATURES
+from mbgen.features import FEATURE_UNITS, FEATURES
 from mbgen.metaball import AvatarSet, _atomic_write
 
 __all__ = [
@@ -101,7 +101,7 @@ def compare_populations(
                 "std": sg,
                 "n_parents": len(p),
                 "n": len(g),
-                "mean_err": abs(mg - mp) / abs(mp) if mp != 0 else math.inf * abs(mg - mp),
+                "mean_err": abs(mg - mp) / abs(mp) if mp != 0 else (0.0 if mg == mp else math.inf),
                 "std_err": abs(sg - sp) / sp if sp > 0 else (0.0 if sg == 0 else math.inf),
                 "ks": float(ks.statistic),
                 "ks_p": float(ks.pvalue),
@@ -407,7 +407,8 @@ def comparison_markdown(tables: Mapping[str, pd.DataFrame], novel: Mapping[str, 
     """The Markdown table: per feature the parents' mean ± std, then each generator's errors."""
     names = list(tables)
     first = tables[names[0]]
-    unit = {"A": f"{units}²", "V": f"{units}³", "Dn": units, "Ds": units} if units else {}
+    sup = {1: "", 2: "²", 3: "³"}
+    unit = {key: f"{units}{sup[p]}" for key, p in FEATURE_UNITS.items() if p} if units else {}
     head = ["feature", "parents mean ± std"]
     for g in names:
         head += [f"{g} mean err %", f"{g} std err %", f"{g} KS", f"{g} W1/σ"]
@@ -452,7 +453,7 @@ def run_evaluate(cfg, ctx) -> dict[str, float]:
     the clones, ``<baseline>/<feature>/<statistic>`` for the baselines and ``novelty/...``.
     """
     from mbgen import plots
-    from mbgen.features import shape_features_many
+    from mbgen.features import _items, shape_features_many
 
     ev = cfg.evaluate
     parents = AvatarSet.load(ctx.artefact("serialize", "avatars.npz"))
@@ -479,13 +480,32 @@ def run_evaluate(cfg, ctx) -> dict[str, float]:
     )
     out = ctx.stage_dir
     files: list[Path] = []
-    # parents must all be measurable: a parent that cannot be meshed is a broken serialize result
-    pf = shape_features_many(parents, errors="raise", **options)
+    # one table (one worker pool) for every population: spawning workers costs seconds each
+    everyone = {"parents": parents, **populations}
+    items, spans = [], {}
+    for name, pop in everyone.items():
+        spans[name] = slice(len(items), len(items) + len(pop))
+        items += _items(pop)
+    table = shape_features_many(items, errors="nan", **options)
+    tables_of = {}
+    for name, pop in everyone.items():
+        df = table.iloc[spans[name]].copy()
+        df.index = pd.Index(pop.names, name="name")
+        tables_of[name] = df
+    pf = tables_of["parents"].drop(columns="error")
+    bad = tables_of["parents"]["error"].notna().to_numpy()
+    if bad.any():
+        # a parent that cannot be meshed is a broken serialize result, not something to skip
+        i = int(np.flatnonzero(bad)[0])
+        raise ValueError(
+            f"{ctx.artefact('serialize', 'avatars.npz')}: parent '{parents.names[i]}' cannot be measured "
+            f"({tables_of['parents']['error'].iloc[i]}); {int(bad.sum())} such parents"
+        )
     files.append(_write_csv(pf, out / "features_parents.csv"))
     tables, novel, feats, metrics = {}, {}, {}, {}
     metrics["n_parents"] = float(len(parents))
     for name, pop in populations.items():
-        df = shape_features_many(pop, errors="nan", **options)
+        df = tables_of[name]
         files.append(_write_csv(df, out / f"features_{name}.csv"))
         ok = df[list(FEATURES)].notna().all(axis=1).to_numpy()
         prefix = "" if name == "clones" else f"{name}/"

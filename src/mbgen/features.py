@@ -33,8 +33,9 @@ left). So the shadow needs only the few hundred contour edges, not the thousands
   hidden parts of folded contours of non-convex grains are left out exactly.
 
 The perimeter is exact for the mesh's polygonal shadow and the area is exact up to the rows;
-no raster image, no staircase perimeter. (No polygon-union library such as shapely is installed, and
-rasterising every triangle would cost ~100x more.)
+no raster image, no staircase perimeter. (No polygon-union library such as shapely is
+installed; rasterising every triangle finely enough for 1 % took ~3 s for one view of a
+48k-face scanned stone in the tests, against ~0.4 s for all features here.)
 
 How the direction of maximum projection is found
 ------------------------------------------------
@@ -50,7 +51,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Sequence
 
 import numpy as np
 import trimesh

@@ -7,8 +7,8 @@ directions: 128
 candidates: 2
 refine_evals: 40
 scanlines: 512
-# feature worker processes (1: in the stage's own process)
-workers: 1
+# feature worker processes (spawned; 1: in the stage's own process)
+workers: 2
 seed: ${seed}
 novelty:
   # compare control-point sets in their principal-axis frames (ignores rotations)
