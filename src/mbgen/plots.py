@@ -106,7 +106,8 @@ def feature_densities(
         for x, name, colour in ((p, "parents", "tab:blue"), (g, label, "tab:orange")):
             if len(x) == 0:
                 continue
-            ax.hist(x, bins=edges, density=True, alpha=0.35, color=colour, label=f"{name} (n={len(x)})")
+            # one filled step outline per histogram: bars would be hundreds of patches per figure
+            ax.hist(x, bins=edges, density=True, histtype="stepfilled", alpha=0.35, color=colour, label=f"{name} (n={len(x)})")
             if len(x) > 2 and np.std(x) > 0:
                 ax.plot(grid, stats.gaussian_kde(x)(grid), color=colour, lw=1.8)
         unit = f" ({units}{_POWER[key]})" if units and key in _POWER else ""
