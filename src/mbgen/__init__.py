@@ -13,7 +13,22 @@ __all__ = [
     "field",
     "field_gradient",
     "mesh_metaball",
+    "compare_populations",
+    "gaussian_baseline",
+    "jitter_baseline",
+    "novelty",
     "shape_features",
     "shape_features_many",
 ]
+
+# names whose modules import pandas/scipy: loaded on first use, so `import mbgen` stays light
+_LAZY = {name: "mbgen.compare" for name in ("compare_populations", "gaussian_baseline", "jitter_baseline", "novelty")}
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module 'mbgen' has no attribute {name!r}")
 __version__ = "0.1.0"

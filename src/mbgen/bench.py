@@ -101,6 +101,26 @@ def bench_mesh_grid(count: int = 20, resolution: int = 48) -> dict:
     return {"seconds": ours, "baseline_seconds": base}
 
 
+@_register
+def bench_novelty(count: int = 200, parents: int = 290) -> dict:
+    """Nearest-parent descriptor distances: float32 ranking + exact refine vs exact all pairs."""
+    from mbgen.compare import descriptor_distances, nearest_descriptors
+
+    p, c = bench_avatars(parents, rng=0), bench_avatars(count, rng=1)
+    t0 = time.perf_counter()
+    j, d = nearest_descriptors(c, p)
+    ours = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    full = descriptor_distances(c, p)
+    base = time.perf_counter() - t0
+    same = float(np.mean(full.argmin(axis=1) == j))
+    print(f"nearest parent (rotation-invariant Chamfer) of {count} avatars among {parents}, n={p.n}")
+    print(f"  ours: float32 ranking + exact best 4   {1e3 * ours / count:7.1f} ms/avatar")
+    print(f"  baseline: exact all pairs            {1e3 * base / count:7.1f} ms/avatar")
+    print(f"  same nearest parent: {100 * same:.0f} %, largest distance difference {np.max(np.abs(d - full.min(axis=1))):.2e}")
+    return {"seconds": ours, "baseline_seconds": base}
+
+
 # ---------------------------------------------------------------------------------------------
 
 
