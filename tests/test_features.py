@@ -229,3 +229,14 @@ def test_real_stone_shadow_against_raster_and_random_views():
     views = Rotation.random(40, random_state=0).apply([0.0, 0.0, 1.0])
     assert projected_area(mesh, views).max() <= f["A_p"] * (1 + 1e-4)
     assert 0.5 < f["phi"] < 1 and 0.5 < f["C"] < 1 and 0.3 < f["CSF"] < 1
+
+
+def test_torus_shadow_has_a_hole():
+    # seen along its axis a torus casts an annulus: area 4πRr, outline 2π(R+r) + 2π(R-r) = 4πR
+    big, small = 2.0, 0.5
+    torus = trimesh.creation.torus(major_radius=big, minor_radius=small, major_sections=128, minor_sections=64)
+    f = shape_features(torus, details=True)
+    assert f["A_p"] == pytest.approx(4 * math.pi * big * small, rel=0.01)
+    assert f["P_p"] == pytest.approx(4 * math.pi * big, rel=0.01)
+    assert abs(f["u_z"]) > 0.999
+    assert f["V"] == pytest.approx(2 * math.pi**2 * big * small**2, rel=0.01)
