@@ -121,6 +121,66 @@ def bench_novelty(count: int = 200, parents: int = 290) -> dict:
     return {"seconds": ours, "baseline_seconds": base}
 
 
+_BENCH_SETS: dict = {}
+
+
+def _bench_stage(cfg, ctx) -> dict:
+    """Stands in for serialize / generate: writes the benchmark's avatar set as that stage's file."""
+    name, data = _BENCH_SETS[ctx.stage]
+    data.save(ctx.stage_dir / name)
+    return {}
+
+
+@_register
+def bench_evaluate(clones: int = 1000, parents: int = 100, workers: int = 2) -> dict:
+    """The whole evaluate stage (clones + both baselines) on a synthetic run folder.
+
+    Baseline: the same work done naively, i.e. features one particle at a time (timed on 50)
+    and novelty by exact all pairs (timed on 20 queries), scaled to the stage's counts.
+    """
+    import tempfile
+    from pathlib import Path
+
+    from hydra import compose, initialize_config_dir
+
+    from mbgen import pipeline
+    from mbgen.compare import descriptor_distances
+    from mbgen.features import shape_features
+
+    conf = Path(__file__).resolve().parent / "conf"
+    with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
+        cfg = compose("config", overrides=["progress=false", f"evaluate.workers={workers}"])
+    p, c = bench_avatars(parents, rng=0), bench_avatars(clones, rng=1)
+    _BENCH_SETS.update(serialize=("avatars.npz", p), generate=("clones.npz", c))
+    saved = {s: pipeline.STAGES[s] for s in _BENCH_SETS}
+    try:
+        # the earlier stages hand over through the real manifests, run by the pipeline
+        for s in _BENCH_SETS:
+            pipeline.STAGES[s] = (f"{__name__}:_bench_stage", ())
+        with tempfile.TemporaryDirectory() as tmp:
+            run = Path(tmp)
+            for s in _BENCH_SETS:
+                pipeline.run_stage(cfg, run, s)
+            t0 = time.perf_counter()
+            pipeline.run_stage(cfg, run, "evaluate")
+            ours = time.perf_counter() - t0
+    finally:
+        pipeline.STAGES.update(saved)
+    total = parents + 3 * clones  # parents, clones and two baselines of as many
+    t0 = time.perf_counter()
+    for i in range(50):
+        shape_features(c[i], resolution=int(cfg.evaluate.resolution))
+    feats = (time.perf_counter() - t0) / 50 * total
+    t0 = time.perf_counter()
+    descriptor_distances(bench_avatars(20, rng=2), p)
+    nov = (time.perf_counter() - t0) / 20 * 3 * clones
+    print(f"evaluate stage: {parents} parents, {clones} clones, 2 baselines of {clones}, {workers} workers")
+    print(f"  load average at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    print(f"  ours: the stage                         {ours:7.1f} s")
+    print(f"  baseline: one at a time + exact pairs   {feats + nov:7.1f} s (features {feats:.0f} s, novelty {nov:.0f} s; scaled from samples)")
+    return {"seconds": ours, "baseline_seconds": feats + nov}
+
+
 # ---------------------------------------------------------------------------------------------
 
 
