@@ -135,7 +135,7 @@ def _bench_stage(cfg, ctx) -> dict:
 def bench_evaluate(clones: int = 1000, parents: int = 100, workers: int = 2) -> dict:
     """The whole evaluate stage (clones + both baselines) on a synthetic run folder.
 
-    Baseline: the same work done naively, i.e. features one particle at a time (timed on 50)
+    Baseline: the same work done naively, i.e. features one particle at a time (timed on ≤ 50)
     and novelty by exact all pairs (timed on 20 queries), scaled to the stage's counts.
     """
     import tempfile
@@ -167,10 +167,11 @@ def bench_evaluate(clones: int = 1000, parents: int = 100, workers: int = 2) -> 
     finally:
         pipeline.STAGES.update(saved)
     total = parents + 3 * clones  # parents, clones and two baselines of as many
+    nb = min(50, clones)
     t0 = time.perf_counter()
-    for i in range(50):
+    for i in range(nb):
         shape_features(c[i], resolution=int(cfg.evaluate.resolution))
-    feats = (time.perf_counter() - t0) / 50 * total
+    feats = (time.perf_counter() - t0) / nb * total
     t0 = time.perf_counter()
     descriptor_distances(bench_avatars(20, rng=2), p)
     nov = (time.perf_counter() - t0) / 20 * 3 * clones
