@@ -89,6 +89,8 @@ def test_evaluate_stage_writes_table_features_plots_and_metrics(cfg, tmp_path, m
     assert "evaluate/jitter/novelty/descriptor_copy_rate" in rec.metrics
     assert out / "comparison.md" in rec.artifacts
     assert head["n_parents"] == 12 and 0.0 <= head["novelty/descriptor_copy_rate"] <= 1.0
+    # headline numbers are returned (the pipeline logs them), not logged twice
+    assert "evaluate/novelty/descriptor_copy_rate" not in rec.metrics
     # the summary shows the table
     summary = pipeline.write_summary(tmp_path, {"evaluate": head}).read_text()
     assert "Parents vs clones" in summary and "clones mean err %" in summary

@@ -541,13 +541,14 @@ def run_evaluate(cfg, ctx) -> dict[str, float]:
             pf, df, out / f"densities_{name}", label=name, units=parents.units,
             formats=tuple(ev.plots.formats), bins=int(ev.plots.bins),
         )
-    ctx.log_metrics(metrics)
-    for path in files:
-        ctx.log_artifact(path)
-    # the manifest keeps the headline numbers; the full set is in comparison.csv and the tracker
+    # the returned headline numbers go into the manifest and the pipeline logs them; the rest is
+    # logged here (each key once) and kept in comparison.csv
     head = {k: v for k, v in metrics.items() if "/" not in k or k.startswith("novelty/")}
     for stat in ("mean_err", "std_err", "ks"):
         head[f"mean_{stat}"] = float(tables["clones"][stat].mean())
+    ctx.log_metrics({k: v for k, v in metrics.items() if k not in head})
+    for path in files:
+        ctx.log_artifact(path)
     return head
 
 
