@@ -3,6 +3,7 @@
 The public API is re-exported here by name; importing mbgen has no side effects.
 """
 
+from mbgen.features import FEATURES, shape_features, shape_features_many
 from mbgen.io.export import export_avatars, read_metaball_file
 from mbgen.io.grains import Grain, GrainSet, load_grains
 from mbgen.metaball import AvatarSet, Metaball, field, field_gradient, mesh_metaball
@@ -10,7 +11,7 @@ from mbgen.prior import PriorCheck, check_prior
 from mbgen.segment.steps import segment_volume
 from mbgen.synth.grains import make_grains
 
-# VAE and generation (issue 6): imported on first use, so `import mbgen` does not pull in Flax/Optax
+# imported on first use, so `import mbgen` does not pull in Flax/Optax, pandas or NLopt
 _LAZY = {
     "VAE": "mbgen.vae.models",
     "VAEConfig": "mbgen.vae.models",
@@ -21,6 +22,10 @@ _LAZY = {
     "Standardizer": "mbgen.vae.data",
     "check_solids": "mbgen.generate",
     "targeted_generation": "mbgen.generate",
+    "compare_populations": "mbgen.compare",
+    "gaussian_baseline": "mbgen.compare",
+    "jitter_baseline": "mbgen.compare",
+    "novelty": "mbgen.compare",
 }
 
 
@@ -36,6 +41,7 @@ def __getattr__(name):
 
 __all__ = [
     "AvatarSet",
+    "FEATURES",
     "Grain",
     "GrainSet",
     "Metaball",
@@ -49,6 +55,8 @@ __all__ = [
     "mesh_metaball",
     "read_metaball_file",
     "segment_volume",
+    "shape_features",
+    "shape_features_many",
     *_LAZY,
 ]
 __version__ = "0.1.0"

@@ -23,7 +23,7 @@ import trimesh
 from scipy import ndimage
 from skimage import measure
 
-from mbgen.metaball import AvatarSet, Metaball, _atomic_write
+from mbgen.metaball import AvatarSet, Metaball, _atomic_write, grid_mesh
 
 log = logging.getLogger(__name__)
 
@@ -199,30 +199,11 @@ def check_solids(desc, *, resolution: int = 24, coarse: int = 16, max_pieces: in
     return valid, {"empty": int(empty.sum()), "pieces": int(pieces.sum())}, (values, origin, spacing)
 
 
-def grid_mesh(values, origin, spacing) -> trimesh.Trimesh:
-    """Marching cubes of one `solid_grids` grid at f^(-1/2) = 1 → closed mesh."""
-    h = float(spacing)
-    verts, faces, _, _ = measure.marching_cubes(values, level=1.0, spacing=(h, h, h))
-    mesh = trimesh.Trimesh(vertices=verts + origin, faces=faces, process=True)
-    if mesh.volume < 0:
-        mesh.invert()
-    return mesh
-
-
-def _local_features(mesh: trimesh.Trimesh) -> dict[str, float]:
-    """Stand-in until mbgen.features lands on this branch: A, V, D_n and sphericity φ = π^(1/3)(6V)^(2/3)/A."""
-    V, A = float(mesh.volume), float(mesh.area)
-    return {"A": A, "V": V, "Dn": (6 * V / np.pi) ** (1 / 3), "phi": np.pi ** (1 / 3) * (6 * V) ** (2 / 3) / A}
-
-
 def grain_features(mesh: trimesh.Trimesh, names: Sequence[str]) -> dict[str, float]:
-    """The requested shape features of a mesh, by mbgen.features when present (else A, V, Dn, φ)."""
-    try:
-        from mbgen.features import shape_features
-    except ImportError:
-        feats = _local_features(mesh)
-    else:
-        feats = shape_features(mesh)
+    """The requested shape features of a mesh (mbgen.features)."""
+    from mbgen.features import shape_features
+
+    feats = shape_features(mesh)
     missing = [n for n in names if n not in feats]
     if missing:
         raise ValueError(f"generate.targeted.ranges: features {missing} are not available (have {sorted(feats)})")

@@ -384,8 +384,7 @@ def posterior_predictive(decode: Callable[[np.ndarray], np.ndarray], samples: di
 def clone_features(vectors, *, resolution: int, progress: bool = False):
     """Shape features of decoded descriptors; avatars that do not mesh are counted, not featured.
 
-    Uses `mbgen.features.shape_features` (A, V, CSF, Dn, Ds, Dns, phi, C) when that module exists,
-    else volume V and area A of the f = 1 mesh.
+    The features are `mbgen.features.shape_features` (A, V, CSF, Dn, Ds, Dns, phi, C).
 
     Returns
     -------
@@ -397,10 +396,8 @@ def clone_features(vectors, *, resolution: int, progress: bool = False):
     from mbgen.metaball import Metaball
     from mbgen.pipeline import progress as bar
 
-    try:
-        from mbgen.features import shape_features
-    except ImportError:
-        shape_features = None
+    from mbgen.features import shape_features
+
     rows, rejected = [], 0
     for v in bar(np.asarray(vectors), desc="ppc features", enabled=progress):
         try:
@@ -408,7 +405,7 @@ def clone_features(vectors, *, resolution: int, progress: bool = False):
         except ValueError:  # empty or sub-voxel solid: a rejected clone, as generation would reject it
             rejected += 1
             continue
-        rows.append(dict(shape_features(mesh)) if shape_features else {"V": float(mesh.volume), "A": float(mesh.area)})
+        rows.append(dict(shape_features(mesh)))
     return pd.DataFrame(rows), rejected
 
 
@@ -499,13 +496,7 @@ def run_prior_check(cfg, ctx) -> dict[str, float]:
         f_prior, rej_prior = clone_features(draws["prior"], resolution=pc.ppc.resolution, progress=cfg.progress)
         f_agg, rej_agg = clone_features(draws["aggregate"], resolution=pc.ppc.resolution, progress=cfg.progress)
         ppc = compare_features(f_prior, f_agg)
-        try:
-            import mbgen.features  # noqa: F401
-
-            ppc_note = f"{pc.ppc.clones} each"
-        except ImportError:
-            ppc_note = f"{pc.ppc.clones} each; volume and area only: mbgen.features not available"
-        ppc_note += f"; rejected {rej_prior} prior / {rej_agg} aggregate"
+        ppc_note = f"{pc.ppc.clones} each; rejected {rej_prior} prior / {rej_agg} aggregate"
         import pandas as pd
 
         feats = pd.concat([f_prior.assign(source="prior"), f_agg.assign(source="aggregate")], ignore_index=True)
