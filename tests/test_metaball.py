@@ -151,3 +151,12 @@ def test_truncated_avatar_file(tmp_path, rng):
 def test_missing_avatar_file(tmp_path):
     with pytest.raises(FileNotFoundError, match="nope.npz"):
         AvatarSet.load(tmp_path / "nope.npz")
+
+
+def test_canonical_order_keeps_the_solids(rng):
+    a = _avatar_set(rng)
+    c = a.canonical()
+    assert np.all(np.diff(c.k, axis=1) <= 0)
+    p = rng.normal(size=(4, 20, 3))
+    np.testing.assert_allclose(np.asarray(field(c.k, c.centers, p)), np.asarray(field(a.k, a.centers, p)), rtol=1e-5)
+    assert c.names == a.names and c.metrics["iou"] is a.metrics["iou"]

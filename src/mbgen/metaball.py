@@ -373,6 +373,20 @@ class AvatarSet:
         """Descriptors flattened for the VAE, shape (N, 4n)."""
         return Metaball(self.k, self.centers).to_vector()
 
+    def canonical(self) -> "AvatarSet":
+        """The same avatars with each one's control points sorted by k, largest first.
+
+        The order of control points does not change a solid, but the VAE reads a descriptor as a
+        vector: a shared order (slot 0 = the largest sphere, switched-off points last) lets
+        one slot mean the same thing across grains.
+        """
+        order = np.argsort(-self.k, axis=1, kind="stable")
+        return dataclasses.replace(
+            self,
+            k=np.take_along_axis(self.k, order, axis=1),
+            centers=np.take_along_axis(self.centers, order[..., None], axis=1),
+        )
+
     def in_scan_frame(self, i: int) -> Metaball:
         """Avatar i placed back in scan coordinates (undoing centring and scaling)."""
         s = self.scale[i]
