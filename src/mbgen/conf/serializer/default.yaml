@@ -1,4 +1,57 @@
-# grain -> metaball avatar (paper Appendix A). Refined by the serialize stage issue.
+# grain -> metaball avatar (paper Appendix A; SPEC §2). The best configuration measured
+# (experiments/serialize_ga_vs_nlopt): interior seed + short GA + Adam on the piecewise loss.
 n: 40
+# most hull points per grain (farthest-point subsampling)
 m: 2000
 seed: ${seed}
+# scale k after the fit so the median of f over H is 1 (removes the piecewise loss's outward bias)
+calibrate: true
+# divide the centred points by their RMS radius so the optimiser sees O(1) numbers
+normalise: true
+# statistical outlier removal before subsampling (std <= 0: off); scans carry stray table points
+outlier_neighbours: 8
+outlier_std: 2.0
+# random: the paper's start (uniform inside the convex hull); interior: k-means of interior points
+init: interior
+# candidate grid points per axis for the interior seed
+init_grid: 24
+optimizer:
+  # ga: GA (+ gradient search); nlopt: an NLopt global algorithm (+ gradient search)
+  name: ga
+  # NLopt global algorithm when name=nlopt: GN_CRS2_LM | GN_ISRES | GN_ESCH | G_MLSL_LDS
+  algorithm: GN_CRS2_LM
+  # local optimiser of G_MLSL_LDS and of the polish
+  local: LD_LBFGS
+  # objective evaluations of the NLopt global stage
+  maxeval: 4000
+  # wall-clock limit of one NLopt run (0: none)
+  maxtime: 0
+  # local NLopt polish (LD_LBFGS on the GS loss) after the gradient search
+  polish: false
+  polish_maxeval: 200
+  # upper bound of k: k_max_factor * (RMS radius)^2
+  k_max_factor: 0.5
+ga:
+  population: 16
+  generations: 20
+  c_m: 0.1
+  c_c: 0.5
+  sigma_x: 0.05
+  sigma_k: 0.003
+  k_init_max: 0.05
+  chunk: 8
+gs:
+  steps: 400
+  lr: 0.003
+  optimizer: adam
+  loss: piecewise
+  reduction: mean
+  rounds: 2
+metrics:
+  resolution: 48
+  iou_grid: 64
+# grains fitted at once (vectorised) and worker processes
+batch: 8
+workers: 1
+shard: 0
+num_shards: 1

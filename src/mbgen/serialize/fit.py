@@ -1,0 +1,264 @@
+"""Metaball-Imaging fit of one grain or a batch of grains (paper Appendix A, SPEC §2).
+
+hull preparation -> start (paper: random inside the hull; or interior seed) -> global stage (GA,
+or an NLopt global algorithm) -> gradient search with anomaly cleaning -> optional NLopt polish.
+Every constant comes from conf/serializer/<name>.yaml; `fit_metaball` is the one-grain API.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from mbgen.metaball import Metaball
+from mbgen.serialize.ga import GAParams, init_population, run_ga
+from mbgen.serialize.gradient import GSParams, gradient_search
+from mbgen.serialize.hull import Hull, prepare_hull
+from mbgen.serialize.init import interior_seed
+from mbgen.serialize.kernel import field_at, population_fitness
+from mbgen.serialize.metrics import fit_metrics
+
+__all__ = ["FitResult", "load_serializer_config", "fit_hulls", "fit_metaball"]
+
+CONF_DIR = Path(__file__).resolve().parents[1] / "conf" / "serializer"
+
+
+@dataclasses.dataclass
+class FitResult:
+    """Result of `fit_metaball`.
+
+    Attributes
+    ----------
+    metaball : Metaball
+        The avatar in the input points' coordinates and units.
+    metrics : dict of str -> float
+        Fit report (see `mbgen.serialize.metrics.fit_metrics`) plus seconds and objective values.
+    hull : Hull
+        The prepared hull (fitting frame, translation, scale).
+    history : dict of str -> ndarray
+        Best GA fitness per generation ('ga') and GS loss per step ('gs').
+    """
+
+    metaball: Metaball
+    metrics: dict
+    hull: Hull
+    history: dict
+
+
+def load_serializer_config(name: str = "default", overrides: dict | None = None) -> DictConfig:
+    """conf/serializer/<name>.yaml merged with `overrides` (nested dicts); unknown keys are errors."""
+    path = CONF_DIR / f"{name}.yaml"
+    if not path.exists():
+        known = sorted(p.stem for p in CONF_DIR.glob("*.yaml"))
+        raise ValueError(f"unknown serializer config '{name}'; known: {known}")
+    raw = OmegaConf.load(path)
+    raw.pop("defaults", None)
+    if "seed" in raw:
+        raw.seed = 0  # the top-level ${seed} interpolation only resolves inside the Hydra app
+    OmegaConf.set_struct(raw, True)
+    if overrides:
+        try:
+            raw = OmegaConf.merge(raw, OmegaConf.create(overrides))
+        except Exception as exc:  # omegaconf raises ConfigKeyError for unknown keys
+            raise ValueError(f"serializer config '{name}': bad override ({exc})") from exc
+    return raw
+
+
+def _params(cfg) -> tuple[GAParams, GSParams]:
+    g, s = cfg.ga, cfg.gs
+    ga = GAParams(int(g.population), int(g.generations), float(g.c_m), float(g.c_c), float(g.sigma_x),
+                  float(g.sigma_k), float(g.k_init_max), int(g.chunk))
+    gs = GSParams(int(s.steps), float(s.lr), str(s.optimizer), str(s.loss), str(s.reduction), int(s.rounds))
+    if gs.loss not in ("piecewise", "mse", "radial"):
+        raise ValueError(f"serializer.gs.loss must be piecewise, mse or radial; got '{gs.loss}'")
+    if gs.optimizer not in ("sgd", "adam"):
+        raise ValueError(f"serializer.gs.optimizer must be sgd or adam; got '{gs.optimizer}'")
+    return ga, gs
+
+
+def _bucket(x: int, base: int = 64) -> int:
+    """Round up to base·2^j so that the jitted kernels compile for few distinct shapes."""
+    b = base
+    while b < x:
+        b *= 2
+    return b
+
+
+def _stack(hulls: Sequence[Hull], m: int | None = None):
+    """Pad hulls to a common m (zero-weight repeats) and facet count (always-true facets)."""
+    m = max(max(h.m for h in hulls), m or 0)
+    F = _bucket(max(len(h.equations) for h in hulls))
+    H = np.zeros((len(hulls), m, 3), np.float32)
+    w = np.zeros((len(hulls), m), np.float32)
+    eq = np.tile(np.array([0, 0, 0, -1.0], np.float32), (len(hulls), F, 1))
+    for i, h in enumerate(hulls):
+        H[i, : h.m], w[i, : h.m] = h.points, 1.0
+        H[i, h.m :] = h.points[0]
+        eq[i, : len(h.equations)] = h.equations
+    lo = np.stack([h.lo for h in hulls]).astype(np.float32)
+    hi = np.stack([h.hi for h in hulls]).astype(np.float32)
+    return jnp.asarray(H), jnp.asarray(w), jnp.asarray(eq), jnp.asarray(lo), jnp.asarray(hi)
+
+
+def _level_factor(f, w):
+    """Per grain 1 / (weighted median of f over H): scaling k by it puts half the hull points
+    on each side of the surface. f is linear in k, so this is exact, and it removes the outward
+    bias of the piecewise loss (Eq. 12 charges points outside the avatar more than points inside,
+    so its optimum sits at median f ≈ 1.08 on the real stones, an avatar ~1.5 % of D too fat)."""
+    f, w = np.asarray(f), np.asarray(w)
+    out = np.empty(len(f), np.float32)
+    for i in range(len(f)):
+        sel = w[i] > 0
+        out[i] = 1.0 / max(float(np.median(f[i, sel])), 1e-12)
+    return jnp.asarray(out)
+
+
+def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0) -> list[dict]:
+    """Fit G prepared hulls at once; returns per grain k (n,), centers (n, 3) in the fitting frame.
+
+    Parameters
+    ----------
+    hulls : sequence of Hull
+    cfg : the serializer config
+    seed : int
+        Root of the JAX key and the NumPy generator of the interior seed.
+
+    Returns
+    -------
+    list of dict with k, centers, F_init, F_ga, loss_gs, history_ga (E_ga+1,), history_gs (steps,).
+    """
+    ga, gs = _params(cfg)
+    n = int(cfg.n)
+    H, w, eq, lo, hi = _stack(hulls, int(cfg.m))
+    key = jax.random.PRNGKey(seed)
+    k_init, k_ga = jax.random.split(key)
+    G = len(hulls)
+    keys = jax.random.split(k_init, G)
+    pops = []
+    for i, h in enumerate(hulls):
+        sk = sc = None
+        if cfg.init == "interior":
+            sk, sc = interior_seed(h, n, grid=int(cfg.init_grid), rng=seed + i)
+            sk, sc = jnp.asarray(sk, jnp.float32), jnp.asarray(sc, jnp.float32)
+        elif cfg.init != "random":
+            raise ValueError(f"serializer.init must be 'random' or 'interior', got '{cfg.init}'")
+        pops.append(init_population(keys[i], eq[i], lo[i], hi[i], n, ga, sk, sc))
+    k0 = jnp.stack([p[0] for p in pops])
+    c0 = jnp.stack([p[1] for p in pops])
+    name = str(cfg.optimizer.name)
+    if name == "ga":
+        if ga.generations > 0:
+            kb, cb, hist = run_ga(k_ga, H, w, eq, lo, hi, k0, c0, ga)
+        else:
+            F = population_fitness(k0, c0, H, w, chunk=ga.chunk)
+            i0 = jnp.argmin(F, axis=1)
+            kb = jnp.take_along_axis(k0, i0[:, None, None], axis=1)[:, 0]
+            cb = jnp.take_along_axis(c0, i0[:, None, None, None], axis=1)[:, 0]
+            hist = jnp.min(F, axis=1)[None]
+        hist = np.asarray(hist)
+    elif name == "nlopt":
+        from mbgen.serialize.nlopt_fit import nlopt_global
+
+        ks, cs, hs = [], [], []
+        for i, h in enumerate(hulls):
+            kk, cc, info = nlopt_global(h, cfg, k0=np.asarray(k0[i, 0]), c0=np.asarray(c0[i, 0]), seed=seed + i)
+            ks.append(kk), cs.append(cc), hs.append(info["history"])
+        kb, cb = jnp.asarray(np.stack(ks), jnp.float32), jnp.asarray(np.stack(cs), jnp.float32)
+        L = max(len(x) for x in hs)
+        hist = np.stack([np.pad(x, (0, L - len(x)), mode="edge") for x in hs], axis=1)
+    else:
+        raise ValueError(f"serializer.optimizer.name must be 'ga' or 'nlopt', got '{name}'")
+    F_ga = np.asarray(jnp.sum(w * (field_at(kb, cb, H) - 1.0) ** 2, axis=-1))
+    if gs.steps > 0 and gs.rounds > 0:
+        kg, cg, hist_gs = gradient_search(kb, cb, H, w, eq, gs)
+    else:
+        from mbgen.serialize.gradient import clean_anomalies
+
+        kg, cg, hist_gs = clean_anomalies(kb, cb, eq), cb, jnp.zeros((0, G))
+    if bool(cfg.calibrate):
+        kg = kg * _level_factor(field_at(kg, cg, H), w)[:, None]
+    F_gs = np.asarray(jnp.sum(w * (field_at(kg, cg, H) - 1.0) ** 2, axis=-1))
+    kg, cg, hist_gs = np.asarray(kg, np.float64), np.asarray(cg, np.float64), np.asarray(hist_gs)
+    out = []
+    for i, h in enumerate(hulls):
+        k_i, c_i = kg[i], cg[i]
+        if bool(cfg.optimizer.polish):
+            from mbgen.serialize.nlopt_fit import nlopt_polish
+
+            k_i, c_i = nlopt_polish(h, cfg, k_i, c_i)
+        out.append(dict(k=k_i, centers=c_i, F_ga=float(F_ga[i]), F_gs=float(F_gs[i]),
+                        history_ga=hist[:, i] if hist.ndim == 2 else hist, history_gs=hist_gs[:, i]))
+    return out
+
+
+def hull_from_config(points, cfg, *, normals=None, seed: int = 0, name: str = "points") -> Hull:
+    """`prepare_hull` with the serializer config's m, outlier removal and normalisation."""
+    return prepare_hull(points, m=int(cfg.m), normals=normals, normalise=bool(cfg.normalise),
+                        outlier_neighbours=int(cfg.outlier_neighbours), outlier_std=float(cfg.outlier_std),
+                        rng=seed, name=name)
+
+
+def _to_input_frame(h: Hull, k, c) -> Metaball:
+    return Metaball(k=np.asarray(k) * h.scale**2, centers=h.from_frame(c))
+
+
+def fit_metaball(
+    points,
+    *,
+    n: int = 40,
+    seed: int = 0,
+    normals=None,
+    mesh=None,
+    config: str = "default",
+    metrics: bool = True,
+    **overrides: Any,
+) -> FitResult:
+    """Fit a metaball avatar to a grain's surface points (paper Appendix A).
+
+    Parameters
+    ----------
+    points : array of shape (N, 3)
+        Surface points in any length unit (not necessarily centred).
+    n : int
+        Control points (default 40).
+    seed : int
+        Seeds every random choice (subsampling, start, GA).
+    normals : array of shape (N, 3) or None
+        Outward normals at `points` (used by the interior initialisation).
+    mesh : trimesh.Trimesh or None
+        The closed true solid, for IoU and volume/area errors in the report.
+    config : str
+        Which conf/serializer/<config>.yaml (default, ga_paper, nlopt, ...).
+    metrics : bool
+        Compute the fit report (meshing + IoU; about a second).
+    **overrides
+        Config values, nested as dicts: ``ga={"generations": 50}``, ``m=1000``.
+
+    Returns
+    -------
+    FitResult
+        `.metaball` in the points' own coordinates and units; `.metrics` the fit report.
+
+    References
+    ----------
+    Paper Eq. 7-12 and Algorithms 1-2.
+    """
+    cfg = load_serializer_config(config, {"n": n, **overrides})
+    t0 = time.perf_counter()
+    hull = hull_from_config(points, cfg, normals=normals, seed=seed)
+    res = fit_hulls([hull], cfg, seed=seed)[0]
+    seconds = time.perf_counter() - t0
+    mb = _to_input_frame(hull, res["k"], res["centers"])
+    rep = {"seconds": seconds, "F_ga": res["F_ga"], "F_gs": res["F_gs"]}
+    if metrics:
+        rep.update(fit_metrics(mb, hull.from_frame(hull.points), mesh=mesh,
+                               resolution=int(cfg.metrics.resolution), iou_grid=int(cfg.metrics.iou_grid)))
+    return FitResult(metaball=mb, metrics=rep, hull=hull,
+                     history={"ga": res["history_ga"], "gs": res["history_gs"]})

@@ -1,0 +1,96 @@
+"""Gradient search with anomaly cleaning (paper Appendix A.3, Algorithm 2), vectorised over grains.
+
+Two rounds of E_gs full-batch steps on the loss (the paper's piecewise Eq. 12 by default), with
+anomaly cleaning between them: a control point outside the hull ('overflow') or with k < 0
+('sign abnormality') gets k = 0. Plain gradient descent M <- M − η ∇L (Eq. 11) as in the paper,
+or Adam (optax) as an option.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+
+from mbgen.serialize.ga import inside
+from mbgen.serialize.kernel import loss
+
+__all__ = ["GSParams", "clean_anomalies", "descend", "gradient_search"]
+
+
+class GSParams(NamedTuple):
+    """Gradient-search constants (conf/serializer/*.yaml, `gs` block)."""
+
+    steps: int  # E_gs, per round
+    lr: float  # η
+    optimizer: str  # "sgd" (paper) or "adam"
+    loss: str  # "piecewise" (Eq. 12), "mse" (Eq. 10) or "radial"
+    reduction: str  # "sum" (paper: Σ over H) or "mean"
+    rounds: int  # 2 in the paper
+
+
+def clean_anomalies(k, c, eq):
+    """k = 0 where the control point is outside the hull or k < 0; k (..., n), c (..., n, 3), eq (..., F, 4)."""
+    ok = jax.vmap(inside)(eq, c) if k.ndim == 2 else inside(eq, c)
+    return jnp.where(ok & (k >= 0), k, 0.0)
+
+
+def _optimizer(p: GSParams):
+    if p.optimizer == "sgd":
+        return optax.sgd(p.lr)
+    if p.optimizer == "adam":
+        return optax.adam(p.lr)
+    raise ValueError(f"gs.optimizer must be 'sgd' or 'adam', got '{p.optimizer}'")
+
+
+@partial(jax.jit, static_argnames=("p",))
+def descend(k, c, H, w, p: GSParams):
+    """E_gs steps of the chosen optimiser for G grains: k (G, n), c (G, n, 3) -> (k, c, losses (E_gs, G))."""
+    opt = _optimizer(p)
+    wn = w / jnp.sum(w, axis=-1, keepdims=True) if p.reduction == "mean" else w
+
+    def total(params):
+        per = loss(params[0], params[1], H, wn, p.loss)
+        return jnp.sum(per), per
+
+    def step(state, _):
+        params, ost = state
+        (_, per), g = jax.value_and_grad(total, has_aux=True)(params)
+        # a centre on a hull point gives an infinite gradient: skip that update, do not poison M
+        g = jax.tree.map(lambda a: jnp.where(jnp.isfinite(a), a, 0.0), g)
+        upd, ost = opt.update(g, ost, params)
+        return (optax.apply_updates(params, upd), ost), per
+
+    params = (k, c)
+    (params, _), hist = jax.lax.scan(step, (params, opt.init(params)), None, length=p.steps)
+    return params[0], params[1], hist
+
+
+def gradient_search(k, c, H, w, eq, p: GSParams, *, clean_end: bool = True):
+    """Algorithm 2: `rounds` rounds of `descend` with anomaly cleaning between them.
+
+    Parameters
+    ----------
+    k : (G, n), c : (G, n, 3)
+        Start (the GA result).
+    H : (G, m, 3), w : (G, m), eq : (G, F, 4)
+    p : GSParams
+    clean_end : bool
+        Also clean after the last round. Not in the paper, but an avatar file may not hold k < 0.
+
+    Returns
+    -------
+    k, c, history : (rounds · E_gs, G) loss per step
+    """
+    hist = []
+    for r in range(p.rounds):
+        if r > 0:
+            k = clean_anomalies(k, c, eq)
+        k, c, h = descend(k, c, H, w, p)
+        hist.append(h)
+    if clean_end:
+        k = clean_anomalies(k, c, eq)
+    return k, c, jnp.concatenate(hist, axis=0) if hist else jnp.zeros((0, k.shape[0]))

@@ -1,0 +1,243 @@
+"""Hull preparation for the Metaball-Imaging fit (paper Appendix A.1, SPEC §2).
+
+The hull H is the grain's surface points, subsampled evenly to at most m, translated so the
+centroid is the origin and (optionally) divided by a length scale so that the optimiser works on
+O(1) numbers. Translation and scale are kept so the avatar can be put back in scan coordinates:
+x_scan = x * scale + translation, k_scan = k * scale**2 (f is invariant under that map).
+
+The inside-the-hull test of the paper is the LP feasibility problem Eq. 8-9 (`inside_lp`);
+`inside_halfspace` (the convex hull's facet inequalities) and `inside_delaunay` are exact
+equivalents for a point set in general position, checked against the LP in the tests.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from scipy.optimize import linprog
+from scipy.spatial import ConvexHull, Delaunay, QhullError, cKDTree
+
+__all__ = ["Hull", "prepare_hull", "remove_outliers", "farthest_point_subsample", "inside_lp", "inside_halfspace", "inside_delaunay"]
+
+MIN_POINTS = 10
+
+
+@dataclasses.dataclass
+class Hull:
+    """A prepared point hull in the fitting frame.
+
+    Attributes
+    ----------
+    points : ndarray of shape (m, 3)
+        Hull points H, centred (and scaled): fitting-frame units.
+    normals : ndarray of shape (m, 3) or None
+        Outward unit normals at `points`, when known.
+    translation : ndarray of shape (3,)
+        Centroid of the input points, input units.
+    scale : float
+        Input length per fitting-frame length (> 0).
+    equations : ndarray of shape (F, 4)
+        Convex-hull facets [a, b] with a·x + b <= 0 inside (fitting frame).
+    lo, hi : ndarray of shape (3,)
+        Axis-aligned box of `points`.
+    """
+
+    points: np.ndarray
+    normals: np.ndarray | None
+    translation: np.ndarray
+    scale: float
+    equations: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+
+    @property
+    def m(self) -> int:
+        return len(self.points)
+
+    def contains(self, x, tol: float = 1e-9) -> np.ndarray:
+        """Exact inside-the-convex-hull test in the fitting frame, shape (...,)."""
+        return inside_halfspace(self.equations, x, tol=tol)
+
+    def to_frame(self, x) -> np.ndarray:
+        """Input coordinates -> fitting frame."""
+        return (np.asarray(x, dtype=np.float64) - self.translation) / self.scale
+
+    def from_frame(self, x) -> np.ndarray:
+        """Fitting frame -> input coordinates."""
+        return np.asarray(x, dtype=np.float64) * self.scale + self.translation
+
+
+def _check_points(points, name: str) -> np.ndarray:
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"{name}: points must have shape (m, 3), got {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        bad = int(np.argwhere(~np.isfinite(pts).all(axis=1))[0, 0])
+        raise ValueError(f"{name}: points contain NaN or infinite coordinates (first at row {bad})")
+    uniq = np.unique(pts, axis=0)
+    if len(uniq) < MIN_POINTS:
+        raise ValueError(f"{name}: only {len(uniq)} distinct points; a hull needs at least {MIN_POINTS}")
+    centred = uniq - uniq.mean(axis=0)
+    sv = np.linalg.svd(centred, compute_uv=False)
+    if sv[0] == 0 or sv[-1] / sv[0] < 1e-9:
+        raise ValueError(f"{name}: all points are coplanar (or collinear); a grain surface must enclose a volume")
+    return pts
+
+
+def farthest_point_subsample(points: np.ndarray, m: int, rng: np.random.Generator | int = 0) -> np.ndarray:
+    """Indices of m points spread evenly over the set, by greedy farthest-point sampling.
+
+    Hand-written because neither SciPy nor trimesh offers farthest-point sampling of a bare point
+    cloud (trimesh's even sampling needs a mesh). O(m · len(points)) NumPy work.
+
+    Parameters
+    ----------
+    points : ndarray of shape (N, 3)
+    m : int
+        Number to keep; all are kept when N <= m.
+    rng : numpy Generator or int
+        Picks the first point.
+
+    Returns
+    -------
+    idx : ndarray of shape (min(m, N),) of int
+    """
+    rng = np.random.default_rng(rng)
+    N = len(points)
+    if N <= m:
+        return np.arange(N)
+    idx = np.empty(m, dtype=np.int64)
+    idx[0] = rng.integers(N)
+    d2 = np.sum((points - points[idx[0]]) ** 2, axis=1)
+    for i in range(1, m):
+        idx[i] = int(np.argmax(d2))
+        np.minimum(d2, np.sum((points - points[idx[i]]) ** 2, axis=1), out=d2)
+    return idx
+
+
+def remove_outliers(points: np.ndarray, *, neighbours: int = 8, std: float = 2.0) -> np.ndarray:
+    """Mask of points kept by statistical outlier removal (as in PCL / Open3D).
+
+    A point is dropped when its mean distance to its `neighbours` nearest points exceeds the
+    mean of that distance over the cloud by `std` standard deviations. Scans carry such strays
+    (table points, spray at edges: 4 % of stone 2 of stones-eesd20 lies > 3 % of D off the mesh),
+    and a fit that must pass through them bulges. `std` <= 0 keeps everything.
+    """
+    if std <= 0 or len(points) <= neighbours + 1:
+        return np.ones(len(points), dtype=bool)
+    d, _ = cKDTree(points).query(points, k=neighbours + 1)
+    md = d[:, 1:].mean(axis=1)
+    return md <= md.mean() + std * md.std()
+
+
+def prepare_hull(
+    points,
+    *,
+    m: int = 2000,
+    outlier_neighbours: int = 8,
+    outlier_std: float = 0.0,
+    normals=None,
+    normalise: bool = True,
+    scale: float | None = None,
+    rng: np.random.Generator | int = 0,
+    name: str = "points",
+) -> Hull:
+    """Subsample, centre and scale a grain's surface points into a `Hull` (paper A.1 'SOIR + TOC').
+
+    Parameters
+    ----------
+    points : array of shape (N, 3)
+        Surface points, any units.
+    m : int
+        Most hull points to keep (farthest-point subsampling).
+    normals : array of shape (N, 3) or None
+        Outward normals at `points`.
+    outlier_neighbours, outlier_std : int, float
+        Statistical outlier removal before subsampling (`remove_outliers`); std <= 0 disables.
+    normalise : bool
+        Divide by the RMS distance to the centroid (unless `scale` is given).
+    scale : float or None
+        Explicit length scale (> 0); overrides `normalise`.
+    rng : numpy Generator or int
+    name : str
+        Used in error messages.
+
+    Returns
+    -------
+    Hull
+    """
+    pts = _check_points(points, name)
+    if m < MIN_POINTS:
+        raise ValueError(f"{name}: m={m} hull points is too few (need >= {MIN_POINTS})")
+    if normals is not None:
+        normals = np.asarray(normals, dtype=np.float64)
+        if normals.shape != pts.shape:
+            raise ValueError(f"{name}: normals shape {normals.shape} != points shape {pts.shape}")
+        if not np.all(np.isfinite(normals)):
+            raise ValueError(f"{name}: normals contain NaN or infinite values")
+    keep = remove_outliers(pts, neighbours=outlier_neighbours, std=outlier_std)
+    if keep.sum() < MIN_POINTS:
+        raise ValueError(f"{name}: outlier removal left {int(keep.sum())} points (need >= {MIN_POINTS})")
+    pts = pts[keep]
+    if normals is not None:
+        normals = normals[keep]
+    idx = farthest_point_subsample(pts, m, rng)
+    sub = pts[idx]
+    # centroid of the full cloud: the subsample is even over the surface, the cloud may not be
+    translation = pts.mean(axis=0)
+    if scale is not None:
+        if not np.isfinite(scale) or scale <= 0:
+            raise ValueError(f"{name}: scale must be a positive finite number, got {scale}")
+        s = float(scale)
+    elif normalise:
+        s = float(np.sqrt(np.mean(np.sum((sub - translation) ** 2, axis=1))))
+    else:
+        s = 1.0
+    H = (sub - translation) / s
+    try:
+        hull = ConvexHull(H)
+    except QhullError as exc:
+        raise ValueError(f"{name}: convex hull failed ({str(exc).splitlines()[0]})") from exc
+    nrm = None
+    if normals is not None:
+        nrm = normals[idx]
+        nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+    return Hull(points=H, normals=nrm, translation=translation, scale=s, equations=hull.equations,
+                lo=H.min(axis=0), hi=H.max(axis=0))
+
+
+def inside_lp(H, x) -> np.ndarray:
+    """The paper's inside test: is there a ≥ 0 with Σa = 1 and Hᵀa = P? (Eq. 8-9, one LP per point).
+
+    Parameters
+    ----------
+    H : ndarray of shape (m, 3)
+    x : ndarray of shape (q, 3)
+
+    Returns
+    -------
+    ndarray of shape (q,) of bool
+    """
+    H = np.asarray(H, dtype=np.float64)
+    x = np.atleast_2d(np.asarray(x, dtype=np.float64))
+    A_eq = np.vstack([H.T, np.ones(len(H))])
+    out = np.empty(len(x), dtype=bool)
+    for i, p in enumerate(x):
+        res = linprog(np.ones(len(H)), A_eq=A_eq, b_eq=np.append(p, 1.0), bounds=(0, None), method="highs")
+        out[i] = res.status == 0
+    return out
+
+
+def inside_halfspace(equations, x, tol: float = 1e-9) -> np.ndarray:
+    """Exact inside test from convex-hull facets a·x + b <= tol; x of shape (..., 3)."""
+    x = np.asarray(x, dtype=np.float64)
+    eq = np.asarray(equations)
+    return np.all(x @ eq[:, :3].T + eq[:, 3] <= tol, axis=-1)
+
+
+def inside_delaunay(H, x) -> np.ndarray:
+    """Exact inside test by locating x in a Delaunay tetrahedralisation of H; x of shape (..., 3)."""
+    tri = Delaunay(np.asarray(H, dtype=np.float64))
+    x = np.asarray(x, dtype=np.float64)
+    return tri.find_simplex(x.reshape(-1, 3)).reshape(x.shape[:-1]) >= 0

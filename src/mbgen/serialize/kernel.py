@@ -1,0 +1,128 @@
+"""The hot loop of the fit: metaball field sums over (grains × population × hull points × control points).
+
+`population_fitness` evaluates the GA fitness F(M) = Σ_j w_j (f(H_j) − 1)² (paper Eq. 10) for a
+whole population of every grain at once. It is jitted, float32 by default, and scans over chunks
+of hull points so peak memory is G·P·chunk·n floats whatever m is. `loss` is the same sum with the
+per-point loss of choice: the paper's piecewise Eq. 12, plain MSE (Eq. 10) or a radial residual.
+
+`numpy_fitness` is the plain NumPy reference (a loop over individuals, one broadcast per
+individual), the baseline of the benchmark in `mbgen.bench`.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+__all__ = ["population_fitness", "field_at", "point_loss", "loss", "loss_and_grad", "numpy_fitness", "LOSSES"]
+
+LOSSES = ("piecewise", "mse", "radial")
+_EPS = 1e-6
+
+
+def field_at(k, centers, H, unroll: int = 4):
+    """f at hull points: k (..., n), centers (..., n, 3), H (..., m, 3) -> (..., m).
+
+    The sum runs as a `lax.scan` over control points, each step one fused elementwise pass over
+    the hull points that XLA vectorises along m. Broadcasting a (..., m, n, 3) block and reducing
+    over n instead ran ~6x slower on this CPU, and a fully unrolled Python loop compiled for over
+    a minute under `grad` (both measured while writing this; see `mbgen.bench`).
+    """
+    hx, hy, hz = H[..., 0], H[..., 1], H[..., 2]
+
+    def body(f, kc):
+        ki, ci = kc
+        dx = hx - ci[..., 0, None]
+        dy = hy - ci[..., 1, None]
+        dz = hz - ci[..., 2, None]
+        return f + ki[..., None] / jnp.maximum(dx * dx + dy * dy + dz * dz, _EPS * _EPS), None
+
+    f0 = jnp.zeros(jnp.broadcast_shapes(k.shape[:-1] + (1,), H.shape[:-1]), k.dtype)
+    f, _ = jax.lax.scan(body, f0, (jnp.moveaxis(k, -1, 0), jnp.moveaxis(centers, -2, 0)), unroll=unroll)
+    return f
+
+
+@partial(jax.jit, static_argnames=("chunk",))
+def population_fitness(k, centers, H, w, *, chunk: int = 8):
+    """GA fitness of every individual of every grain (paper Eq. 10).
+
+    Parameters
+    ----------
+    k : array of shape (G, P, n)
+    centers : array of shape (G, P, n, 3)
+    H : array of shape (G, m, 3)
+        Hull points (pad ragged grains with zero-weight points).
+    w : array of shape (G, m)
+        Per-point weights (0 for padding).
+    chunk : int
+        Individuals per step of a `lax.map` over the population; peak memory is G·chunk·m floats,
+        small enough to stay in cache (chunk = 8 measured fastest on a 2-core CPU).
+
+    Returns
+    -------
+    F : array of shape (G, P)
+    """
+    G, P, n = k.shape
+    pad = (-P) % chunk
+    if pad:
+        k = jnp.concatenate([k, jnp.zeros((G, pad, n), k.dtype)], axis=1)
+        centers = jnp.concatenate([centers, jnp.zeros((G, pad, n, 3), centers.dtype)], axis=1)
+    nc = (P + pad) // chunk
+    kc = jnp.moveaxis(k.reshape(G, nc, chunk, n), 1, 0)
+    cc = jnp.moveaxis(centers.reshape(G, nc, chunk, n, 3), 1, 0)
+
+    def one(kc_cc):
+        f = field_at(kc_cc[0], kc_cc[1], H[:, None])  # (G, chunk, m)
+        return jnp.sum(w[:, None, :] * (f - 1.0) ** 2, axis=-1)
+
+    F = jax.lax.map(one, (kc, cc))  # (nc, G, chunk)
+    return jnp.moveaxis(F, 0, 1).reshape(G, nc * chunk)[:, :P]
+
+
+def point_loss(f, kind: str = "piecewise"):
+    """Per-point loss ℓ(f).
+
+    'piecewise' is paper Eq. 12: (f−1)² for f ≥ 2, |f−1| for 1 ≤ f < 2, (f−1)² + 1/f − 1 for f < 1
+    (f is clamped at a small positive value so a negative-k avatar cannot divide by zero).
+    'mse' is (f−1)² (Eq. 10). 'radial' is (f^(-1/2) − 1)², the relative radial miss, which for one
+    control point is exactly (|x−c| − r)/r squared.
+    """
+    if kind == "piecewise":
+        fs = jnp.maximum(f, _EPS)
+        low = (fs - 1.0) ** 2 + 1.0 / fs - 1.0
+        mid = jnp.abs(f - 1.0)
+        high = (f - 1.0) ** 2
+        return jnp.where(f >= 2.0, high, jnp.where(f >= 1.0, mid, low))
+    if kind == "mse":
+        return (f - 1.0) ** 2
+    if kind == "radial":
+        return (jax.lax.rsqrt(jnp.maximum(f, _EPS)) - 1.0) ** 2
+    raise ValueError(f"unknown loss '{kind}'; choose one of {LOSSES}")
+
+
+def loss(k, centers, H, w, kind: str = "piecewise"):
+    """Σ_j w_j ℓ(f(H_j)) per avatar; k (..., n), centers (..., n, 3), H (..., m, 3), w (..., m)."""
+    return jnp.sum(w * point_loss(field_at(k, centers, H), kind), axis=-1)
+
+
+@partial(jax.jit, static_argnames=("kind",))
+def loss_and_grad(k, centers, H, w, kind: str = "piecewise"):
+    """Summed loss over a batch of avatars and its gradient with respect to (k, centers)."""
+    return jax.value_and_grad(lambda kk, cc: jnp.sum(loss(kk, cc, H, w, kind)), argnums=(0, 1))(k, centers)
+
+
+def numpy_fitness(k, centers, H) -> np.ndarray:
+    """Plain NumPy Eq. 10 for one grain: a loop over individuals (the benchmark baseline).
+
+    k (P, n), centers (P, n, 3), H (m, 3) -> F (P,).
+    """
+    F = np.empty(len(k))
+    for p in range(len(k)):
+        d = H[:, None, :] - centers[p][None, :, :]
+        r2 = np.sum(d * d, axis=-1)
+        f = np.sum(k[p][None, :] / r2, axis=-1)
+        F[p] = np.sum((f - 1.0) ** 2)
+    return F

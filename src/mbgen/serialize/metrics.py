@@ -1,0 +1,139 @@
+"""Fit quality of an avatar against its grain (SPEC §2 'fit quality per grain').
+
+The true solid's occupancy on a grid is found by exact ray parity along z: every triangle is
+projected on the xy-plane, each grid column whose centre falls in the projection gets the
+crossing height, and a grid node is inside when an odd number of crossings lie below it. This is
+the inside test of a closed mesh, not a fill of surface voxels (which inflates thin solids).
+Hand-written because trimesh's `contains` (ray queries through rtree) ran out of memory on a
+63k-face stone with a 38k-point grid on this machine, and this is O(faces + grid).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import trimesh
+from scipy.spatial import cKDTree
+
+from mbgen.metaball import Metaball
+
+__all__ = ["mesh_occupancy", "fit_metrics"]
+
+
+def mesh_occupancy(mesh: trimesh.Trimesh, origin, spacing: float, shape) -> np.ndarray:
+    """Boolean occupancy of a closed mesh at grid nodes origin + spacing * (i, j, l).
+
+    Parameters
+    ----------
+    mesh : closed trimesh.Trimesh
+    origin : (3,) ; spacing : float ; shape : (nx, ny, nz)
+
+    Returns
+    -------
+    ndarray of bool, shape `shape`
+    """
+    nx, ny, nz = shape
+    origin = np.asarray(origin, dtype=np.float64)
+    tri = mesh.triangles  # (F, 3, 3)
+    # grid coordinates of the triangle vertices; columns sit at integer (i, j)
+    g = (tri - origin) / spacing
+    x, y = g[..., 0], g[..., 1]
+    i0 = np.clip(np.ceil(x.min(axis=1)), 0, nx).astype(np.int64)
+    i1 = np.clip(np.floor(x.max(axis=1)), -1, nx - 1).astype(np.int64)
+    j0 = np.clip(np.ceil(y.min(axis=1)), 0, ny).astype(np.int64)
+    j1 = np.clip(np.floor(y.max(axis=1)), -1, ny - 1).astype(np.int64)
+    ni, nj = np.maximum(i1 - i0 + 1, 0), np.maximum(j1 - j0 + 1, 0)
+    cnt = ni * nj
+    f = np.repeat(np.arange(len(tri)), cnt)
+    if len(f) == 0:
+        return np.zeros(shape, dtype=bool)
+    local = np.arange(len(f)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+    ci = i0[f] + local // nj[f]
+    cj = j0[f] + local % nj[f]
+    # 2-D barycentric coordinates of the column centre in the projected triangle
+    a, b, c = g[f, 0], g[f, 1], g[f, 2]
+    v0, v1 = b[:, :2] - a[:, :2], c[:, :2] - a[:, :2]
+    p = np.stack([ci, cj], axis=1) - a[:, :2]
+    den = v0[:, 0] * v1[:, 1] - v1[:, 0] * v0[:, 1]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = (p[:, 0] * v1[:, 1] - v1[:, 0] * p[:, 1]) / den
+        v = (v0[:, 0] * p[:, 1] - p[:, 0] * v0[:, 1]) / den
+        hit = (den != 0) & (u >= 0) & (v >= 0) & (u + v <= 1)
+    z = a[:, 2] + u * (b[:, 2] - a[:, 2]) + v * (c[:, 2] - a[:, 2])
+    ci, cj, z = ci[hit], cj[hit], z[hit]
+    # crossings below each node: count per column of crossings with z < node height
+    occ = np.zeros(shape, dtype=np.int32)
+    zi = np.clip(np.floor(z).astype(np.int64) + 1, 0, nz)
+    keep = zi < nz
+    np.add.at(occ, (ci[keep], cj[keep], zi[keep]), 1)
+    return (np.cumsum(occ, axis=2) % 2).astype(bool)
+
+
+def fit_metrics(
+    metaball: Metaball,
+    points: np.ndarray,
+    *,
+    mesh: trimesh.Trimesh | None = None,
+    resolution: int = 48,
+    iou_grid: int = 64,
+) -> dict[str, float]:
+    """Fit report of one avatar (input units).
+
+    Parameters
+    ----------
+    metaball : Metaball
+        The avatar in the points' coordinates.
+    points : ndarray of shape (m, 3)
+        Hull points the avatar was fitted to.
+    mesh : closed trimesh.Trimesh or None
+        The true solid; without it IoU and volume/area errors are NaN.
+    resolution : int
+        Marching-cubes resolution of the avatar mesh (area, volume, surface distance).
+    iou_grid : int
+        Grid nodes along the longest side of the joint box for the volume IoU.
+
+    Returns
+    -------
+    dict with rms (RMS of f − 1 on H), iou, vol_err, area_err (relative, signed),
+    dist_mean, dist_max (symmetric surface distance / equivalent diameter), active (k > 0 count).
+    """
+    points = np.asarray(points, dtype=np.float64)
+    k, c = np.asarray(metaball.k, np.float64), np.asarray(metaball.centers, np.float64)
+    f = np.asarray(metaball.field(points))
+    out = {"rms": float(np.sqrt(np.mean((f - 1.0) ** 2))), "active": float(np.sum(k > 0))}
+    nan = float("nan")
+    try:
+        am = metaball.mesh(resolution)
+    except ValueError:
+        return {**out, "iou": 0.0 if mesh is not None else nan, "vol_err": nan, "area_err": nan,
+                "dist_mean": nan, "dist_max": nan}
+    if mesh is not None:
+        if mesh.volume < 0:  # inward-wound (one of the eesd stones is): same solid, flipped faces
+            mesh = mesh.copy()
+            mesh.invert()
+        lo = np.minimum(mesh.bounds[0], am.bounds[0])
+        hi = np.maximum(mesh.bounds[1], am.bounds[1])
+        h = float((hi - lo).max()) / (iou_grid - 1)
+        shape = tuple(int(np.ceil((hi[i] - lo[i]) / h)) + 2 for i in range(3))
+        # an irrational sub-cell offset keeps grid columns off mesh edges and vertices
+        origin = lo - h * np.array([0.5 / np.sqrt(2), 0.5 / np.sqrt(3), 0.5])
+        true = mesh_occupancy(mesh, origin, h, shape)
+        axes = [origin[i] + h * np.arange(shape[i]) for i in range(3)]
+        grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+        av = np.asarray(Metaball(k, c).field(grid)).reshape(shape) >= 1.0
+        union = np.sum(true | av)
+        out["iou"] = float(np.sum(true & av) / union) if union else nan
+        out["vol_err"] = float(am.volume / mesh.volume - 1.0)
+        out["area_err"] = float(am.area / mesh.area - 1.0)
+        ref_pts = trimesh.sample.sample_surface(mesh, max(4 * len(points), 10000), seed=0)[0]
+        vol = float(mesh.volume)
+    else:
+        out.update(iou=nan, vol_err=nan, area_err=nan)
+        ref_pts, vol = points, float(am.volume)
+    d_eq = (6.0 * vol / np.pi) ** (1.0 / 3.0)
+    av_pts = np.concatenate([am.vertices, trimesh.sample.sample_surface(am, max(2 * len(points), 5000), seed=0)[0]])
+    d1, _ = cKDTree(av_pts).query(ref_pts)
+    d2, _ = cKDTree(ref_pts).query(am.vertices)
+    d = np.concatenate([d1, d2])
+    out["dist_mean"] = float(d.mean() / d_eq)
+    out["dist_max"] = float(d.max() / d_eq)
+    return out
