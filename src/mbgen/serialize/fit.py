@@ -59,7 +59,11 @@ def load_serializer_config(name: str = "default", overrides: dict | None = None)
         known = sorted(p.stem for p in CONF_DIR.glob("*.yaml"))
         raise ValueError(f"unknown serializer config '{name}'; known: {known}")
     raw = OmegaConf.load(path)
-    raw.pop("defaults", None)
+    parents = [d for d in raw.pop("defaults", []) if d != "_self_"]
+    for parent in parents:  # the Hydra defaults list of a choice file: its base, then itself
+        base = load_serializer_config(str(parent))
+        OmegaConf.set_struct(base, False)
+        raw = OmegaConf.merge(base, raw)
     if "seed" in raw:
         raw.seed = 0  # the top-level ${seed} interpolation only resolves inside the Hydra app
     OmegaConf.set_struct(raw, True)

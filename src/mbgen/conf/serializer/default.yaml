@@ -30,7 +30,7 @@ optimizer:
   polish: false
   polish_maxeval: 200
   # upper bound of k: k_max_factor * (RMS radius)^2
-  k_max_factor: 0.5
+  k_max_factor: 0.1
 ga:
   population: 16
   generations: 20
