@@ -1,0 +1,153 @@
+"""The serialize stage: every grain of segment/grains.npz -> a metaball avatar (paper Appendix A).
+
+Grains are fitted `batch` at a time (vectorised over grains in one jitted GA/GS) and, with
+`workers` > 1, batches run in parallel processes. Each grain's result is written as soon as its
+batch finishes (serialize/parts/<name>.npz, atomically), so an interrupted run resumes and skips
+finished grains. `shard`/`num_shards` split a data set for a cluster launcher: shard i fits grains
+i, i + N, i + 2N, ... and writes its own avatars file when N > 1.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import csv
+import json
+import logging
+import multiprocessing as mp
+import time
+from pathlib import Path
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from mbgen.metaball import AvatarSet, _atomic_write
+
+log = logging.getLogger(__name__)
+
+__all__ = ["run_serialize", "fit_grains"]
+
+METRIC_KEYS = ("rms", "iou", "vol_err", "area_err", "dist_mean", "dist_max", "active", "F_ga", "F_gs", "seconds")
+
+
+def _part_path(parts: Path, name: str) -> Path:
+    return parts / f"{name}.npz"
+
+
+def fit_grains(grains, scfg, *, seed: int = 0) -> list[dict]:
+    """Fit a batch of grains at once; returns per grain k, centers (fitting frame), hull frame, metrics."""
+    from mbgen.serialize.fit import _to_input_frame, fit_hulls, hull_from_config
+    from mbgen.serialize.metrics import fit_metrics
+
+    t0 = time.perf_counter()
+    hulls = [hull_from_config(g.points, scfg, normals=g.normals, seed=seed, name=g.name) for g in grains]
+    res = fit_hulls(hulls, scfg, seed=seed)
+    per = (time.perf_counter() - t0) / len(grains)
+    out = []
+    for g, h, r in zip(grains, hulls, res):
+        mb = _to_input_frame(h, r["k"], r["centers"])
+        met = fit_metrics(mb, h.from_frame(h.points), mesh=g.mesh, resolution=int(scfg.metrics.resolution),
+                          iou_grid=int(scfg.metrics.iou_grid))
+        met.update(F_ga=r["F_ga"], F_gs=r["F_gs"], seconds=per)
+        out.append(dict(name=g.name, k=r["k"], centers=r["centers"], translation=h.translation, scale=h.scale,
+                        metrics=met))
+    return out
+
+
+def _worker(args):
+    grains, scfg_yaml, seed = args
+    scfg = OmegaConf.create(scfg_yaml)
+    return fit_grains(grains, scfg, seed=seed)
+
+
+def _save_part(parts: Path, r: dict) -> None:
+    def write(tmp):
+        with open(tmp, "wb") as fh:
+            np.savez(fh, k=r["k"], centers=r["centers"], translation=r["translation"], scale=np.float64(r["scale"]),
+                     metrics=np.array(json.dumps({a: float(b) for a, b in r["metrics"].items()})))
+
+    _atomic_write(_part_path(parts, r["name"]), write)
+
+
+def _load_part(path: Path) -> dict:
+    with np.load(path, allow_pickle=False) as z:
+        return dict(k=z["k"], centers=z["centers"], translation=z["translation"], scale=float(z["scale"]),
+                    metrics=json.loads(str(z["metrics"])))
+
+
+def run_serialize(cfg: DictConfig, ctx) -> dict[str, float]:
+    """Stage entry point: reads segment/grains.npz, writes serialize/avatars.npz and fit_report.csv.
+
+    Returns
+    -------
+    dict with median_iou, median_rms, p10_iou, seconds_per_grain, grains.
+    """
+    from mbgen.io.grains import GrainSet
+    from mbgen.pipeline import progress
+
+    scfg = cfg.serializer
+    shard, num_shards = int(scfg.shard), int(scfg.num_shards)
+    if num_shards < 1 or not 0 <= shard < num_shards:
+        raise ValueError(f"serializer.shard={shard} / num_shards={num_shards}: need 0 <= shard < num_shards")
+    gset = GrainSet.load(ctx.artefact("segment", "grains.npz"))
+    grains = gset.grains[shard::num_shards]
+    if not grains:
+        raise ValueError(f"shard {shard}/{num_shards} of {len(gset.grains)} grains is empty")
+    names = [g.name for g in grains]
+    if len(set(names)) != len(names):
+        raise ValueError("segment/grains.npz: grain names are not unique; per-grain results would collide")
+    parts = ctx.stage_dir / "parts"
+    parts.mkdir(parents=True, exist_ok=True)
+    todo = [g for g in grains if not _part_path(parts, g.name).exists()]
+    log.info("serialize: %d grains, %d already fitted", len(grains), len(grains) - len(todo))
+    B, workers, seed = max(int(scfg.batch), 1), max(int(scfg.workers), 1), int(scfg.seed)
+    batches = [todo[i : i + B] for i in range(0, len(todo), B)]
+    bar = progress(range(len(todo)), desc="serialize", total=len(todo), enabled=bool(cfg.progress))
+    t0 = time.perf_counter()
+    plain = OmegaConf.to_container(scfg, resolve=True)
+    if workers == 1 or len(batches) <= 1:
+        for b in batches:
+            for r in fit_grains(b, scfg, seed=seed):
+                _save_part(parts, r)
+            bar.update(len(b))
+    else:
+        # spawn: JAX's thread pools do not survive fork
+        with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
+            futs = {ex.submit(_worker, (b, plain, seed)): b for b in batches}
+            for fut in cf.as_completed(futs):
+                for r in fut.result():
+                    _save_part(parts, r)
+                bar.update(len(futs[fut]))
+    bar.close()
+    wall = time.perf_counter() - t0
+    res = [_load_part(_part_path(parts, n)) for n in names]
+    metrics = {key: np.array([r["metrics"].get(key, np.nan) for r in res], dtype=np.float64) for key in METRIC_KEYS}
+    avatars = AvatarSet(
+        k=np.stack([r["k"] for r in res]), centers=np.stack([r["centers"] for r in res]), names=names,
+        translation=np.stack([r["translation"] for r in res]), scale=np.array([r["scale"] for r in res]),
+        units=gset.units, source=gset.source, metrics=metrics,
+        meta={"serializer": plain, "shard": shard, "num_shards": num_shards},
+    )
+    stem = "avatars" if num_shards == 1 else f"avatars_shard{shard:03d}of{num_shards:03d}"
+    path = avatars.save(ctx.stage_dir / f"{stem}.npz")
+    report = ctx.stage_dir / ("fit_report.csv" if num_shards == 1 else f"fit_report_shard{shard:03d}.csv")
+
+    def write_csv(tmp):
+        with open(tmp, "w", newline="") as fh:
+            wr = csv.writer(fh)
+            wr.writerow(["name", *METRIC_KEYS])
+            for i, n in enumerate(names):
+                wr.writerow([n, *(f"{metrics[key][i]:.6g}" for key in METRIC_KEYS)])
+
+    _atomic_write(report, write_csv)
+    ctx.log_artifact(path)
+    ctx.log_artifact(report)
+    done = len(todo)
+    summary = {
+        "grains": float(len(names)),
+        "median_iou": float(np.nanmedian(metrics["iou"])) if np.any(np.isfinite(metrics["iou"])) else float("nan"),
+        "p10_iou": float(np.nanpercentile(metrics["iou"], 10)) if np.any(np.isfinite(metrics["iou"])) else float("nan"),
+        "median_rms": float(np.median(metrics["rms"])),
+        "seconds_per_grain": float(wall / done) if done else float(np.median(metrics["seconds"])),
+    }
+    ctx.log_metrics(summary)
+    return summary

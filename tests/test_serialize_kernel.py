@@ -1,0 +1,53 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mbgen.metaball import field
+from mbgen.serialize.kernel import loss_and_grad, numpy_fitness, point_loss, population_fitness
+
+
+def test_population_fitness_matches_numpy_and_the_foundation_field():
+    rng = np.random.default_rng(0)
+    G, P, m, n = 2, 11, 64, 5  # P not a multiple of the chunk: exercises the padding
+    H = rng.normal(size=(G, m, 3))
+    k = rng.uniform(0.01, 0.2, size=(G, P, n))
+    c = rng.normal(size=(G, P, n, 3)) * 0.3
+    w = np.ones((G, m))
+    F = np.asarray(population_fitness(*(jnp.asarray(a, jnp.float32) for a in (k, c, H, w)), chunk=4))
+    for g in range(G):
+        np.testing.assert_allclose(F[g], numpy_fitness(k[g], c[g], H[g]), rtol=1e-4)
+        f = np.asarray(field(k[g, 3], c[g, 3], H[g]))
+        assert F[g, 3] == pytest.approx(np.sum((f - 1) ** 2), rel=1e-4)
+
+
+def test_zero_weight_points_do_not_count():
+    rng = np.random.default_rng(1)
+    H = rng.normal(size=(1, 32, 3))
+    k, c = rng.uniform(0.1, 0.2, (1, 3, 4)), rng.normal(size=(1, 3, 4, 3)) * 0.2
+    w = np.ones((1, 32))
+    w[0, 16:] = 0
+    F = population_fitness(*(jnp.asarray(a, jnp.float32) for a in (k, c, H, w)))
+    np.testing.assert_allclose(F[0], numpy_fitness(k[0], c[0], H[0, :16]), rtol=1e-4)
+
+
+def test_piecewise_loss_closed_form():
+    f = jnp.array([0.5, 1.0, 1.5, 3.0])
+    want = [0.25 + 2 - 1, 0.0, 0.5, 4.0]  # paper Eq. 12, each branch
+    np.testing.assert_allclose(point_loss(f, "piecewise"), want, rtol=1e-6)
+    np.testing.assert_allclose(point_loss(jnp.array([4.0]), "radial"), [0.25], rtol=1e-6)
+    with pytest.raises(ValueError, match="unknown loss"):
+        point_loss(f, "huber")
+
+
+def test_loss_gradient_matches_finite_differences():
+    rng = np.random.default_rng(2)
+    H = jnp.asarray(rng.normal(size=(1, 50, 3)))
+    k = jnp.asarray(rng.uniform(0.1, 0.3, (1, 4)))
+    c = jnp.asarray(rng.normal(size=(1, 4, 3)) * 0.2)
+    w = jnp.ones((1, 50))
+    v, (gk, gc) = loss_and_grad(k, c, H, w, "radial")
+    eps = 1e-3
+    dk = jnp.zeros_like(k).at[0, 1].set(eps)
+    num = (loss_and_grad(k + dk, c, H, w, "radial")[0] - loss_and_grad(k - dk, c, H, w, "radial")[0]) / (2 * eps)
+    assert float(gk[0, 1]) == pytest.approx(float(num), rel=2e-2)
