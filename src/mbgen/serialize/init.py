@@ -87,6 +87,6 @@ def interior_seed(hull: Hull, n: int, *, grid: int = 24, rng: np.random.Generato
     k = d**2
     from mbgen.serialize.kernel import field_at
 
-    f = np.asarray(field_at(k, cent, hull.points))
+    f = np.asarray(field_at(k.astype(np.float32), cent.astype(np.float32), hull.points.astype(np.float32)))
     k = k / max(float(np.median(f)), 1e-12)
     return k, cent

@@ -1,0 +1,82 @@
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import trimesh
+
+from mbgen.serialize.fit import _stack, fit_hulls, fit_metaball, load_serializer_config
+from mbgen.serialize.gradient import clean_anomalies
+from mbgen.serialize.hull import prepare_hull
+
+# one small, fast configuration for every test here (compiles once)
+SMALL = dict(m=300, ga={"population": 8, "generations": 10}, gs={"steps": 150}, metrics={"resolution": 32, "iou_grid": 40})
+
+
+def _ellipsoid(a=(2.0, 1.2, 0.8), subdiv=3):
+    mesh = trimesh.creation.icosphere(subdivisions=subdiv, radius=1.0)
+    mesh.apply_scale(a)
+    mesh.apply_translation([5.0, -3.0, 1.0])
+    return mesh
+
+
+def test_small_fit_quality_on_an_ellipsoid():
+    mesh = _ellipsoid()
+    res = fit_metaball(mesh.vertices, n=12, seed=0, normals=mesh.vertex_normals, mesh=mesh, **SMALL)
+    # the avatar is in the input frame (not centred) and covers the true solid
+    assert np.allclose(np.asarray(res.metaball.centers).mean(axis=0), [5.0, -3.0, 1.0], atol=0.5)
+    assert res.metrics["iou"] > 0.9
+    assert res.metrics["rms"] < 0.1
+    assert abs(res.metrics["vol_err"]) < 0.1
+
+
+def test_gradient_search_improves_on_the_ga():
+    mesh = _ellipsoid()
+    cfg = load_serializer_config("default", {"n": 12, **SMALL, "init": "random", "calibrate": False})
+    h = prepare_hull(mesh.vertices, m=300, rng=0)
+    r = fit_hulls([h], cfg, seed=0)[0]
+    assert r["history_ga"][-1] <= r["history_ga"][0]  # elitist: never worse
+    assert r["F_gs"] < r["F_ga"]
+
+
+def test_anomaly_cleaning_removes_negative_k_and_outside_points():
+    h = prepare_hull(_ellipsoid().vertices, m=200, rng=0)
+    _, _, eq, _, _ = _stack([h])
+    k = jnp.array([[0.1, -0.05, 0.2, 0.3]])
+    c = jnp.array([[[0.0, 0, 0], [0.1, 0, 0], [50.0, 0, 0], [0, 0.1, 0]]])
+    out = np.asarray(clean_anomalies(k, c, eq))
+    np.testing.assert_allclose(out, [[0.1, 0.0, 0.0, 0.3]])
+
+
+def test_nlopt_global_runs_and_unknown_algorithm_is_an_error():
+    mesh = _ellipsoid(subdiv=2)
+    res = fit_metaball(mesh.vertices, n=6, config="nlopt", metrics=False, m=150,
+                       optimizer={"algorithm": "GN_ESCH", "maxeval": 200}, gs={"steps": 50})
+    assert np.isfinite(res.metrics["F_gs"])
+    with pytest.raises(ValueError, match="unknown NLopt algorithm 'GN_NOPE'"):
+        fit_metaball(mesh.vertices, n=6, config="nlopt", metrics=False, m=150, optimizer={"algorithm": "GN_NOPE"})
+
+
+def test_bad_config_and_input_are_clear_errors():
+    mesh = _ellipsoid(subdiv=2)
+    with pytest.raises(ValueError, match="unknown serializer config"):
+        fit_metaball(mesh.vertices, config="nope")
+    with pytest.raises(ValueError, match="bad override"):
+        fit_metaball(mesh.vertices, ga={"popsize": 3})
+    with pytest.raises(ValueError, match="NaN"):
+        fit_metaball(np.full((100, 3), np.nan))
+
+
+import os
+
+DATA = Path(os.environ.get("MBGEN_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data")) / "stones-eesd20"
+
+
+@pytest.mark.skipif(not (DATA / "meshes" / "9.stl").exists(), reason="../shared/data/stones-eesd20 absent")
+def test_real_stone_quality_small():
+    from mbgen.serialize.clouds import eesd_stones
+
+    name, pts, nrm, mesh = next(eesd_stones(DATA, names=["9"]))
+    res = fit_metaball(pts, n=40, seed=0, normals=nrm, mesh=mesh, m=1000, metrics={"resolution": 40, "iou_grid": 48})
+    assert res.metrics["iou"] > 0.85
