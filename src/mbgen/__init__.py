@@ -26,6 +26,7 @@ _LAZY = {
     "gaussian_baseline": "mbgen.compare",
     "jitter_baseline": "mbgen.compare",
     "novelty": "mbgen.compare",
+    "fit_metaball": "mbgen.serialize.fit",
 }
 
 

@@ -373,6 +373,97 @@ def bench_evaluate(clones: int = 1000, parents: int = 100, workers: int = 2) -> 
     return {"seconds": ours, "baseline_seconds": feats + nov}
 
 
+# ---------------------------------------------------------------- serialize (issue 4) ----------
+
+
+def _best_of(fn, repeat: int = 3) -> float:
+    best = np.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def bench_serialize_kernel(G: int = 8, P: int = 32, m: int = 2000, n: int = 40, seed: int = 0) -> dict:
+    """Pair evaluations per second of the GA fitness: JAX batched kernel vs a NumPy loop per individual.
+
+    Both compute F(M) = Σ_j (f(H_j) − 1)² (paper Eq. 10) for P individuals; NumPy runs one grain
+    (float64 broadcast per individual), JAX runs G grains at once (float32, jitted, chunked). The
+    compile is excluded (done once per shape and reused for every generation).
+    """
+    import jax.numpy as jnp
+
+    from mbgen.serialize.kernel import numpy_fitness, population_fitness
+
+    rng = np.random.default_rng(seed)
+    H = rng.normal(size=(G, m, 3))
+    k = rng.uniform(0, 0.1, (G, P, n))
+    c = rng.normal(size=(G, P, n, 3)) * 0.3
+    w = np.ones((G, m))
+    t_np = _best_of(lambda: numpy_fitness(k[0], c[0], H[0]), 2)
+    args = [jnp.asarray(a, jnp.float32) for a in (k, c, H, w)]
+    population_fitness(*args).block_until_ready()
+    t_jx = _best_of(lambda: population_fitness(*args).block_until_ready())
+    ours, base = G * P * m * n / t_jx, P * m * n / t_np
+    F0 = numpy_fitness(k[0], c[0], H[0])
+    err = float(np.max(np.abs(np.asarray(population_fitness(*args))[0] - F0) / F0))
+    return {"numpy_pairs_per_s": base, "jax_pairs_per_s": ours, "speedup": ours / base, "max_rel_err": err}
+
+
+def bench_serialize_scaling() -> list[dict]:
+    """How the kernel's time grows with m, n and the number of grains (one axis at a time)."""
+    rows = []
+    for G, m, n in [(8, 500, 40), (8, 1000, 40), (8, 2000, 40), (8, 2000, 20), (8, 2000, 80), (1, 2000, 40),
+                    (4, 2000, 40), (16, 2000, 40)]:
+        r = bench_serialize_kernel(G=G, P=32, m=m, n=n)
+        rows.append({"G": G, "m": m, "n": n, **r})
+    return rows
+
+
+def bench_serialize_grain(names=("2", "3", "9", "10"), batch: int = 4) -> dict:
+    """Seconds per grain of the default serializer on real stones (one batched call, compile excluded)."""
+    import os
+    from pathlib import Path
+
+    from mbgen.serialize.clouds import eesd_stones
+    from mbgen.serialize.fit import fit_hulls, hull_from_config, load_serializer_config
+
+    data = Path(os.environ.get("MBGEN_DATA", Path(__file__).resolve().parents[2] / ".." / "shared" / "data"))
+    folder = data / "stones-eesd20"
+    if not folder.exists():
+        return {"skipped": f"{folder} absent"}
+    cfg = load_serializer_config("default")
+    grains = list(eesd_stones(folder, names=list(names)))[:batch]
+    t = time.perf_counter()
+    hulls = [hull_from_config(p, cfg, normals=nr, name=nm) for nm, p, nr, _ in grains]
+    fit_hulls(hulls, cfg)  # first call compiles
+    t_first = time.perf_counter() - t
+    t = time.perf_counter()
+    hulls = [hull_from_config(p, cfg, normals=nr, name=nm) for nm, p, nr, _ in grains]
+    fit_hulls(hulls, cfg, seed=1)
+    return {"grains": len(grains), "s_per_grain_warm": (time.perf_counter() - t) / len(grains),
+            "s_first_call_incl_compile": t_first}
+
+
+def main_serialize() -> None:
+    r = bench_serialize_kernel()
+    print("serialize kernel (G=8 grains, P=32, m=2000, n=40):")
+    print(f"  baseline NumPy loop per individual : {r['numpy_pairs_per_s']:.3g} pairs/s")
+    print(f"  ours JAX batched float32           : {r['jax_pairs_per_s']:.3g} pairs/s"
+          f"  ({r['speedup']:.1f}x, max rel err {r['max_rel_err']:.1e})")
+    print("scaling (P=32):  G     m    n   NumPy pairs/s   JAX pairs/s   speedup")
+    for row in bench_serialize_scaling():
+        print(f"               {row['G']:3d} {row['m']:5d} {row['n']:4d}   {row['numpy_pairs_per_s']:.3g}"
+              f"        {row['jax_pairs_per_s']:.3g}      {row['speedup']:.1f}x")
+    g = bench_serialize_grain()
+    print("serialize one grain (default config, real stones, batched):", g)
+    return {**r, **{f"grain_{a}": b for a, b in g.items()}}
+
+
+# ---------------------------------------------------------------- end serialize ----------------
+
+
 BENCHMARKS = {
     "prior": bench_prior,
     "segment": bench_segment,
@@ -381,6 +472,7 @@ BENCHMARKS = {
     "mesh_grid": bench_mesh_grid,
     "novelty": bench_novelty,
     "evaluate": bench_evaluate,
+    "serialize": main_serialize,
 }
 
 

@@ -1,0 +1,6 @@
+"""Serialize: grain surface points -> metaball avatar (Metaball-Imaging, paper Appendix A).
+
+hull.py (subsampling, centring, inside tests), kernel.py (batched fitness and losses), ga.py,
+gradient.py (GS + anomaly cleaning), init.py (interior seed), nlopt_fit.py, metrics.py, fit.py
+(`fit_metaball`), stage.py (`run_serialize`).
+"""
