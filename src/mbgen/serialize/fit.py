@@ -79,7 +79,7 @@ def _params(cfg) -> tuple[GAParams, GSParams]:
     g, s = cfg.ga, cfg.gs
     ga = GAParams(int(g.population), int(g.generations), float(g.c_m), float(g.c_c), float(g.sigma_x),
                   float(g.sigma_k), float(g.k_init_max), int(g.chunk))
-    gs = GSParams(int(s.steps), float(s.lr), str(s.optimizer), str(s.loss), str(s.reduction), int(s.rounds))
+    gs = GSParams(int(s.steps), float(s.lr), str(s.optimizer), str(s.loss), str(s.reduction), int(s.rounds), str(s.schedule))
     if gs.loss not in ("piecewise", "mse", "radial"):
         raise ValueError(f"serializer.gs.loss must be piecewise, mse or radial; got '{gs.loss}'")
     if gs.optimizer not in ("sgd", "adam"):

@@ -30,6 +30,7 @@ class GSParams(NamedTuple):
     loss: str  # "piecewise" (Eq. 12), "mse" (Eq. 10) or "radial"
     reduction: str  # "sum" (paper: Σ over H) or "mean"
     rounds: int  # 2 in the paper
+    schedule: str = "constant"  # "constant" (paper) or "cosine" decay to 0 over each round
 
 
 def clean_anomalies(k, c, eq):
@@ -39,10 +40,18 @@ def clean_anomalies(k, c, eq):
 
 
 def _optimizer(p: GSParams):
+    if p.schedule == "constant":
+        lr = p.lr
+    elif p.schedule == "cosine":
+        # a decaying step lets Adam settle: at a constant step the loss climbs back up after a few
+        # hundred steps on the real stones (measured: 800 steps fit worse than 400)
+        lr = optax.cosine_decay_schedule(p.lr, max(p.steps, 1))
+    else:
+        raise ValueError(f"gs.schedule must be 'constant' or 'cosine', got '{p.schedule}'")
     if p.optimizer == "sgd":
-        return optax.sgd(p.lr)
+        return optax.sgd(lr)
     if p.optimizer == "adam":
-        return optax.adam(p.lr)
+        return optax.adam(lr)
     raise ValueError(f"gs.optimizer must be 'sgd' or 'adam', got '{p.optimizer}'")
 
 

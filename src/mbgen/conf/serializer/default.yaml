@@ -47,6 +47,8 @@ gs:
   loss: piecewise
   reduction: mean
   rounds: 2
+  # constant (paper) or cosine decay over each round
+  schedule: cosine
 metrics:
   resolution: 48
   iou_grid: 64

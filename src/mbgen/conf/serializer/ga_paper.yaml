@@ -22,3 +22,4 @@ gs:
   # k cleaned to 0), and the paper does not say its frame, so the per-point mean is used
   reduction: mean
   rounds: 2
+  schedule: constant
