@@ -1,5 +1,6 @@
 # grain -> metaball avatar (paper Appendix A; SPEC §2). The best configuration measured
-# (experiments/serialize_ga_vs_nlopt): interior seed + short GA + Adam on the piecewise loss.
+# (experiments/serialize_ga_vs_nlopt/README.md): interior seed + short GA + 3 rounds of Adam on the
+# radial loss with anomaly cleaning between rounds + level calibration.
 n: 40
 # most hull points per grain (farthest-point subsampling)
 m: 2000
@@ -41,12 +42,15 @@ ga:
   k_init_max: 0.05
   chunk: 8
 gs:
-  steps: 400
+  # per round
+  steps: 300
   lr: 0.003
   optimizer: adam
-  loss: piecewise
+  # piecewise (paper Eq. 12) | mse (Eq. 10) | radial ((f^-1/2 - 1)^2): radial measured best
+  loss: radial
   reduction: mean
-  rounds: 2
+  # the paper has 2 rounds (one cleaning); 3 rounds of 300 measured best on the real stones
+  rounds: 3
   # constant (paper) or cosine decay over each round
   schedule: cosine
 metrics:
