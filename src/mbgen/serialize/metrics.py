@@ -58,7 +58,7 @@ def mesh_occupancy(mesh: trimesh.Trimesh, origin, spacing: float, shape) -> np.n
         u = (p[:, 0] * v1[:, 1] - v1[:, 0] * p[:, 1]) / den
         v = (v0[:, 0] * p[:, 1] - p[:, 0] * v0[:, 1]) / den
         hit = (den != 0) & (u >= 0) & (v >= 0) & (u + v <= 1)
-    z = a[:, 2] + u * (b[:, 2] - a[:, 2]) + v * (c[:, 2] - a[:, 2])
+        z = a[:, 2] + u * (b[:, 2] - a[:, 2]) + v * (c[:, 2] - a[:, 2])
     ci, cj, z = ci[hit], cj[hit], z[hit]
     # crossings below each node: count per column of crossings with z < node height
     occ = np.zeros(shape, dtype=np.int32)
