@@ -19,7 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from mbgen.metaball import Metaball
 from mbgen.serialize.ga import GAParams, init_population, run_ga
-from mbgen.serialize.gradient import GSParams, gradient_search
+from mbgen.serialize.gradient import GSParams, clean_anomalies, gradient_search
 from mbgen.serialize.hull import Hull, prepare_hull
 from mbgen.serialize.init import interior_seed
 from mbgen.serialize.kernel import field_at, population_fitness
@@ -183,9 +183,14 @@ def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0) -> list[dic
     if gs.steps > 0 and gs.rounds > 0:
         kg, cg, hist_gs = gradient_search(kb, cb, H, w, eq, gs)
     else:
-        from mbgen.serialize.gradient import clean_anomalies
-
         kg, cg, hist_gs = clean_anomalies(kb, cb, eq), cb, jnp.zeros((0, G))
+    # plain GD (the paper's) can blow up when a centre nears a hull point (the step ~ k/r^4):
+    # cleaning then zeroes every k. An empty or non-finite avatar falls back to the GA's result.
+    bad = ~(jnp.any(kg > 0, axis=1) & jnp.all(jnp.isfinite(kg), axis=1) & jnp.all(jnp.isfinite(cg), axis=(1, 2)))
+    fallback = np.asarray(bad)
+    if fallback.any():
+        kg = jnp.where(bad[:, None], clean_anomalies(kb, cb, eq), kg)
+        cg = jnp.where(bad[:, None, None], cb, cg)
     if bool(cfg.calibrate):
         kg = kg * _level_factor(field_at(kg, cg, H), w)[:, None]
     F_gs = np.asarray(jnp.sum(w * (field_at(kg, cg, H) - 1.0) ** 2, axis=-1))
@@ -197,7 +202,7 @@ def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0) -> list[dic
             from mbgen.serialize.nlopt_fit import nlopt_polish
 
             k_i, c_i = nlopt_polish(h, cfg, k_i, c_i)
-        out.append(dict(k=k_i, centers=c_i, F_ga=float(F_ga[i]), F_gs=float(F_gs[i]),
+        out.append(dict(k=k_i, centers=c_i, F_ga=float(F_ga[i]), F_gs=float(F_gs[i]), gs_fallback=bool(fallback[i]),
                         history_ga=hist[:, i] if hist.ndim == 2 else hist, history_gs=hist_gs[:, i]))
     return out
 
@@ -260,7 +265,7 @@ def fit_metaball(
     res = fit_hulls([hull], cfg, seed=seed)[0]
     seconds = time.perf_counter() - t0
     mb = _to_input_frame(hull, res["k"], res["centers"])
-    rep = {"seconds": seconds, "F_ga": res["F_ga"], "F_gs": res["F_gs"]}
+    rep = {"seconds": seconds, "F_ga": res["F_ga"], "F_gs": res["F_gs"], "gs_fallback": float(res["gs_fallback"])}
     if metrics:
         rep.update(fit_metrics(mb, hull.from_frame(hull.points), mesh=mesh,
                                resolution=int(cfg.metrics.resolution), iou_grid=int(cfg.metrics.iou_grid)))

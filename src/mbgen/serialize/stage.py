@@ -26,7 +26,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["run_serialize", "fit_grains"]
 
-METRIC_KEYS = ("rms", "iou", "vol_err", "area_err", "dist_mean", "dist_max", "active", "F_ga", "F_gs", "seconds")
+METRIC_KEYS = ("rms", "iou", "vol_err", "area_err", "dist_mean", "dist_max", "active", "F_ga", "F_gs", "gs_fallback", "seconds")
 
 
 def _part_path(parts: Path, name: str) -> Path:
@@ -47,7 +47,7 @@ def fit_grains(grains, scfg, *, seed: int = 0) -> list[dict]:
         mb = _to_input_frame(h, r["k"], r["centers"])
         met = fit_metrics(mb, h.from_frame(h.points), mesh=g.mesh, resolution=int(scfg.metrics.resolution),
                           iou_grid=int(scfg.metrics.iou_grid))
-        met.update(F_ga=r["F_ga"], F_gs=r["F_gs"], seconds=per)
+        met.update(F_ga=r["F_ga"], F_gs=r["F_gs"], gs_fallback=float(r["gs_fallback"]), seconds=per)
         out.append(dict(name=g.name, k=r["k"], centers=r["centers"], translation=h.translation, scale=h.scale,
                         metrics=met))
     return out
