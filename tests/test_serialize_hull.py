@@ -1,6 +1,5 @@
 import numpy as np
 import pytest
-import trimesh
 
 from mbgen.serialize.hull import (farthest_point_subsample, inside_delaunay, inside_halfspace, inside_lp,
                                   prepare_hull, remove_outliers)
