@@ -38,7 +38,6 @@ __all__ = [
     "jitter_baseline",
     "nearest_descriptors",
     "novelty",
-    "physical",
     "run_evaluate",
 ]
 
@@ -111,18 +110,6 @@ def compare_populations(
 
 
 # --- descriptors ------------------------------------------------------------------------------
-
-
-def physical(avatars: AvatarSet) -> AvatarSet:
-    """The set at physical size (k·scale², centers·scale, scale 1), still centred."""
-    s = avatars.scale
-    return AvatarSet(
-        k=avatars.k * s[:, None] ** 2,
-        centers=avatars.centers * s[:, None, None],
-        names=avatars.names,
-        units=avatars.units,
-        source=avatars.source,
-    )
 
 
 # the four proper rotations that keep a set of principal axes (up to their signs)
@@ -350,7 +337,7 @@ def gaussian_baseline(parents: AvatarSet, count: int, rng: np.random.Generator |
     weight are redrawn.
     """
     rng = np.random.default_rng(rng)
-    p = physical(parents)
+    p = parents.physical()
     if len(p) < 2:
         raise ValueError(f"gaussian baseline needs at least 2 parents, got {len(p)}")
     if not 0 < variance <= 1:
@@ -384,7 +371,7 @@ def jitter_baseline(parents: AvatarSet, count: int, rng: np.random.Generator | i
     point), so `jitter` is relative to the grain's size.
     """
     rng = np.random.default_rng(rng)
-    p = physical(parents)
+    p = parents.physical()
     if len(p) == 0:
         raise ValueError("jitter baseline: no parents")
     if jitter < 0:
@@ -517,7 +504,7 @@ def run_evaluate(cfg, ctx) -> dict[str, float]:
         tables[name] = compare_populations(pf, df[ok])
         feats[name] = df[ok]
         novel[name], per = novelty(
-            pf, df[ok], physical(parents), physical(kept),
+            pf, df[ok], parents.physical(), kept.physical(),
             canonical=bool(ev.novelty.canonical),
             copy_factor=float(ev.novelty.copy_factor),
             max_copy_rate=float(ev.novelty.max_copy_rate),

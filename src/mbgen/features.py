@@ -540,8 +540,7 @@ def _items(particles) -> list:
 
     if isinstance(particles, AvatarSet):
         # physical size: undo the fit's scaling (translation does not change any feature)
-        s = particles.scale
-        return [Metaball(k=particles.k[i] * s[i] ** 2, centers=particles.centers[i] * s[i]) for i in range(len(particles))]
+        return list(particles.physical())
     if isinstance(particles, Metaball) and np.ndim(particles.k) == 2:
         return [Metaball(k=particles.k[i], centers=particles.centers[i]) for i in range(len(particles.k))]
     return list(particles)

@@ -370,8 +370,16 @@ class AvatarSet:
         return (self[i] for i in range(len(self)))
 
     def vectors(self) -> np.ndarray:
-        """Descriptors flattened for the VAE, shape (N, 4n)."""
-        return Metaball(self.k, self.centers).to_vector()
+        """Descriptors at physical size (k·scale², centers·scale), flattened for the VAE: (N, 4n)."""
+        p = self.physical()
+        return Metaball(p.k, p.centers).to_vector()
+
+    def physical(self) -> "AvatarSet":
+        """The set at physical size (k·scale², centers·scale, scale 1), still centred on each grain."""
+        s = self.scale
+        return dataclasses.replace(
+            self, k=self.k * s[:, None] ** 2, centers=self.centers * s[:, None, None], scale=np.ones_like(s)
+        )
 
     def canonical(self) -> "AvatarSet":
         """The same avatars with each one's control points sorted by k, largest first.

@@ -126,7 +126,7 @@ def run_serialize(cfg: DictConfig, ctx) -> dict[str, float]:
         translation=np.stack([r["translation"] for r in res]), scale=np.array([r["scale"] for r in res]),
         units=gset.units, source=gset.source, metrics=metrics,
         meta={"serializer": plain, "shard": shard, "num_shards": num_shards},
-    ).canonical()
+    ).physical().canonical()
     stem = "avatars" if num_shards == 1 else f"avatars_shard{shard:03d}of{num_shards:03d}"
     path = avatars.save(ctx.stage_dir / f"{stem}.npz")
     report = ctx.stage_dir / ("fit_report.csv" if num_shards == 1 else f"fit_report_shard{shard:03d}.csv")
