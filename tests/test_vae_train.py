@@ -3,6 +3,8 @@ import json
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from mbgen.vae.data import canonical_descriptors
 import pytest
 
 from mbgen.pipeline import StageContext
@@ -51,14 +53,15 @@ def _tcfg(**kw):
 def test_toy_vae_beats_mean_predictor_and_keeps_kl():
     av = toy_avatars()
     desc = av.vectors().reshape(len(av), -1, 4)
-    tcfg = _tcfg(steps=1500, scan_steps=250, checkpoint_every=0, rotations=0, shuffle=False, standardize="feature",
+    tcfg = _tcfg(steps=1500, scan_steps=250, checkpoint_every=0, rotations=0, shuffle=False, standardize="feature", recon_weight=1000.0,
                  annealer=T.AnnealerConfig(steps=500))
     trainer, state, hist = T.fit(desc, SMALL_V, tcfg)
     assert hist["step"].tolist() == list(range(1500))
     model = trainer.model(state)
     mu, _ = T.encode(model, trainer.standardizer, desc)
     x_hat = T.decode(model, trainer.standardizer, mu)
-    x = desc.reshape(len(desc), -1)
+    # the model works on canonical descriptors (principal frame, slots along the long axis)
+    x = canonical_descriptors(desc).reshape(len(desc), -1)
     mse_model = np.mean((x_hat.reshape(len(x), -1) - x) ** 2)
     mse_mean = np.mean((x - x.mean(axis=0)) ** 2)
     assert mse_model < 0.95 * mse_mean

@@ -83,6 +83,47 @@ def as_descriptors(data, *, n_control: int | None = None, where: str = "descript
     return desc
 
 
+def canonical_descriptors(desc) -> np.ndarray:
+    """Each avatar in its own principal frame, control points ordered along its longest axis.
+
+    A descriptor is read as a vector, so the VAE can only learn shapes if a slot and an axis mean
+    the same thing across grains. Scanned grains lie in arbitrary orientations; averaged over
+    orientations, control points collapse to the centre and the decoder learns spheres (measured:
+    clones of the 24-grain default set had sphericity 0.999 against the parents' 0.92). So each
+    avatar is rotated about its control points' centroid (weights k^(3/2), the spheres' volumes)
+    onto its principal axes, largest spread along x, each axis signed so the weighted third moment
+    is >= 0, and a proper rotation (det = +1). The solid is unchanged up to that rigid motion.
+
+    Parameters
+    ----------
+    desc : ndarray of shape (N, n, 4)
+        (k, x, y, z) per control point.
+
+    Returns
+    -------
+    ndarray of shape (N, n, 4)
+    """
+    desc = np.asarray(desc, dtype=np.float64)
+    k, x = desc[..., 0], desc[..., 1:]
+    w = np.clip(k, 0.0, None) ** 1.5
+    w = w / np.maximum(w.sum(axis=1, keepdims=True), np.finfo(float).tiny)
+    c = np.einsum("ni,nij->nj", w, x)
+    d = x - c[:, None, :]
+    cov = np.einsum("ni,nij,nik->njk", w, d, d)
+    _, vecs = np.linalg.eigh(cov)  # ascending eigenvalues
+    axes = vecs[..., ::-1]  # columns: largest spread first
+    y = np.einsum("nij,njk->nik", d, axes)
+    sign = np.sign(np.einsum("ni,nij->nj", w, y**3))
+    sign[sign == 0] = 1.0
+    sign[:, 2] *= np.sign(np.linalg.det(axes * sign[:, None, :]))
+    y = y * sign[:, None, :]
+    out = np.concatenate([k[..., None], y], axis=-1)
+    # slots ordered along the long axis: slot i sits in the same region of every grain, so that
+    # the decoder's slot-wise blend of neighbouring grains is an intermediate grain, not a ball
+    order = np.argsort(y[..., 0], axis=1, kind="stable")
+    return np.take_along_axis(out, order[..., None], axis=1)
+
+
 def random_rotations(key: jax.Array, count: int) -> jax.Array:
     """`count` rotation matrices drawn uniformly from SO(3), shape (count, 3, 3).
 

@@ -25,7 +25,7 @@ import optax
 from flax import nnx
 
 from mbgen.metaball import AvatarSet, _atomic_write
-from mbgen.vae.data import Standardizer, as_descriptors, augment_rotations, sample_batch
+from mbgen.vae.data import Standardizer, as_descriptors, augment_rotations, canonical_descriptors, sample_batch
 from mbgen.vae.models import VAE, VAEConfig
 
 log = logging.getLogger(__name__)
@@ -370,7 +370,7 @@ def fit(
     """
     from mbgen.pipeline import progress
 
-    desc = as_descriptors(desc, n_control=vcfg.n_control)
+    desc = canonical_descriptors(as_descriptors(desc, n_control=vcfg.n_control))
     aug_key = jax.random.fold_in(jax.random.key(tcfg.seed), 1)
     data = augment_rotations(desc, aug_key, tcfg.rotations)
     standardizer = Standardizer.fit(data, mode=tcfg.standardize)
@@ -403,8 +403,11 @@ def fit(
 
 
 def encode(model: VAE, standardizer: Standardizer, desc) -> tuple[np.ndarray, np.ndarray]:
-    """Posterior (μ, log σ²) of descriptors (N, n, 4), each of shape (N, latent)."""
-    x = standardizer.transform(np.asarray(desc, np.float32).reshape(len(desc), -1))
+    """Posterior (μ, log σ²) of descriptors (N, n, 4), each of shape (N, latent).
+
+    Descriptors are first put in canonical form (`canonical_descriptors`), as in training.
+    """
+    x = standardizer.transform(np.asarray(canonical_descriptors(desc), np.float32).reshape(len(desc), -1))
     mu, logvar = _encode_jit(model, jnp.asarray(x))
     return np.asarray(mu), np.asarray(logvar)
 
@@ -500,7 +503,7 @@ def run_train(cfg, ctx) -> dict[str, float]:
     model = trainer.model(state)
     mu, logvar = encode(model, trainer.standardizer, desc)
     x_hat = decode(model, trainer.standardizer, mu)
-    recon_phys = float(np.mean((x_hat - desc) ** 2))
+    recon_phys = float(np.mean((x_hat - canonical_descriptors(desc)) ** 2))
     au = active_units(mu)
     meta = {
         "units": avatars.units,

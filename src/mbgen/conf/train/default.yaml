@@ -7,8 +7,11 @@ seed: ${seed}
 # input standardisation fitted on the (augmented) training set: channel (one mean/std per k, x, y, z;
 # the same under any permutation of control points, so it suits shuffling) | feature (one per input)
 standardize: channel
-# weight of the reconstruction term; 1 is exactly the paper's Eq. 2 (see mbgen.vae.train.vae_loss)
-recon_weight: 1.0
+# weight of the reconstruction term; 1 is exactly the paper's Eq. 2 (see mbgen.vae.train.vae_loss).
+# On standardised descriptors Eq. 2 prices one unit of mean squared error like one nat of KL and
+# the model collapses to the mean grain (experiments/vae_annealer_ablation); 1000 measured best of
+# 1, 100, 1000, 10000 on the default data (clone feature mean errors 1-15 %, see the closing notes)
+recon_weight: 1000.0
 # steps folded into one compiled call (lax.scan); checkpoints fall on multiples of it
 scan_steps: 100
 # write train/checkpoint.npz every this many steps (0: only at the end); an interrupted run resumes from it
@@ -22,7 +25,11 @@ annealer:
   cycles: 4
   ratio: 0.5
 augment:
-  # random rotations per grain of the control-point coordinates (9: the paper's x10 data); 0 turns it off
-  rotations: 9
-  # a fresh random permutation of the control points each time a sample is drawn
-  shuffle: true
+  # random rotations per grain of the control-point coordinates (9: the paper's x10 data); 0 turns it off.
+  # Off by default: descriptors are put in each grain's principal frame (vae.data.canonical_descriptors),
+  # and rotated copies undo that, which the decoder answers with balls
+  rotations: 0
+  # a fresh random permutation of the control points each time a sample is drawn (paper §3.2); off
+  # by default: slots are ordered along the grain's long axis, and shuffling leaves the decoder no
+  # order to reconstruct (reconstruction stays at the mean predictor's, experiments/vae_annealer_ablation)
+  shuffle: false
