@@ -78,9 +78,25 @@ def test_stage_writes_avatars_report_and_resumes(tmp_path, monkeypatch):
     assert len(parts) == 3
     import mbgen.serialize.stage as st
 
+    real_fit = st.fit_grains
     monkeypatch.setattr(st, "fit_grains", lambda *a, **k: pytest.fail("finished grains were refitted"))
     run_stage(cfg, tmp_path, "serialize")
     np.testing.assert_array_equal(AvatarSet.load(tmp_path / "serialize" / "avatars.npz").k, av.k)
+    # other settings: the old parts do not pass for results of the new ones
+    refitted = []
+    monkeypatch.setattr(st, "fit_grains", lambda b, *a, **k: refitted.extend(x.name for x in b) or real_fit(b, *a, **k))
+    cfg.serializer.gs.steps = 30
+    run_stage(cfg, tmp_path, "serialize")
+    assert sorted(refitted) == ["g0", "g1", "g2"]
+    # a shard does part of the stage: it leaves no manifest; the plain run after it merges
+    cfg.serializer.gs.steps = 20
+    cfg.serializer.num_shards, cfg.serializer.shard = 2, 0
+    run_stage(cfg, tmp_path, "serialize")
+    assert not (tmp_path / "serialize" / "DONE.json").exists()
+    refitted.clear()
+    cfg.serializer.num_shards, cfg.serializer.shard = 1, 0
+    run_stage(cfg, tmp_path, "serialize")
+    assert refitted == ["g1"] and (tmp_path / "serialize" / "DONE.json").exists()
 
 
 def test_bad_shard_is_an_error(tmp_path):

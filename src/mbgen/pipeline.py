@@ -116,13 +116,17 @@ def run_stage(cfg: DictConfig, run_dir: Path, stage: str, tracker=None) -> dict:
     """Run one stage and write its manifest last; returns the stage's metrics."""
     fn = _resolve(stage)
     manifest = Path(run_dir) / stage / MANIFEST
-    if manifest.exists():
-        # re-running a finished stage redoes it: the old manifest must not vouch for new files
-        manifest.unlink()
+    # re-running a finished stage redoes it: the old manifest must not vouch for new files
+    # (missing_ok: the shards of an array job start together)
+    manifest.unlink(missing_ok=True)
     ctx = StageContext(run_dir=Path(run_dir), stage=stage, tracker=tracker)
     t0 = time.time()
     metrics = fn(cfg, ctx) or {}
     seconds = time.time() - t0
+    if metrics.pop("complete", 1.0) == 0.0:
+        # a stage that did only part of its work (one shard) leaves no manifest
+        log.info("stage %s did part of its work (a shard); no %s written", stage, MANIFEST)
+        return {**metrics, "seconds": seconds}
     record = {
         "stage": stage,
         "seconds": seconds,

@@ -316,14 +316,13 @@ def encode_parents(model_dir, avatars) -> tuple[np.ndarray, np.ndarray]:
 
     Notes
     -----
-    Written against the interface on the ``vae`` branch (commit e1a13a8), not yet on main:
-    ``model, standardizer, config = mbgen.vae.train.load_model(dir)`` and
-    ``mu, logvar = mbgen.vae.train.encode(model, standardizer, desc)`` with desc (N, n, 4).
-    This and `load_decoder` are the only places that know the VAE's API.
+    Uses ``mbgen.vae.train.load_model`` and ``mbgen.vae.train.encode`` (which puts descriptors in
+    canonical form first, in float64 so that near-symmetric grains get the same frame as in
+    training). This and `load_decoder` are the only places that know the VAE's API.
     """
     from mbgen.vae.train import encode, load_model
 
-    x = np.asarray(avatars, dtype=np.float32)
+    x = np.asarray(avatars, dtype=np.float64)
     if x.ndim != 2 or x.shape[1] % 4 or not np.all(np.isfinite(x)):
         raise ValueError(f"encode_parents: descriptors must be a finite (N, 4n) array; got shape {x.shape}")
     vae, standardizer, _ = load_model(Path(model_dir))

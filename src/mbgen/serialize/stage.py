@@ -59,11 +59,37 @@ def _worker(args):
     return fit_grains(grains, scfg, seed=seed)
 
 
+def _fingerprint(grain, plain: dict) -> str:
+    """What a fitted part depends on: the serializer settings that change results, and the grain's points.
+
+    A part with another fingerprint (settings or grains changed since it was written) is refitted
+    on resume instead of being passed off as a result of the current settings.
+    """
+    import hashlib
+
+    settings = {a: b for a, b in plain.items() if a not in ("shard", "num_shards", "workers")}
+    h = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode())
+    h.update(np.ascontiguousarray(grain.points, dtype=np.float64).tobytes())
+    return h.hexdigest()
+
+
+def _part_done(parts: Path, grain, plain: dict) -> bool:
+    path = _part_path(parts, grain.name)
+    if not path.exists():
+        return False
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            return "fingerprint" in z.files and str(z["fingerprint"]) == _fingerprint(grain, plain)
+    except Exception:  # a damaged part is refitted
+        return False
+
+
 def _save_part(parts: Path, r: dict) -> None:
     def write(tmp):
         with open(tmp, "wb") as fh:
             np.savez(fh, k=r["k"], centers=r["centers"], translation=r["translation"], scale=np.float64(r["scale"]),
-                     metrics=np.array(json.dumps({a: float(b) for a, b in r["metrics"].items()})))
+                     metrics=np.array(json.dumps({a: float(b) for a, b in r["metrics"].items()})),
+                     fingerprint=np.array(r["fingerprint"]))
 
     _atomic_write(_part_path(parts, r["name"]), write)
 
@@ -97,17 +123,18 @@ def run_serialize(cfg: DictConfig, ctx) -> dict[str, float]:
         raise ValueError("segment/grains.npz: grain names are not unique; per-grain results would collide")
     parts = ctx.stage_dir / "parts"
     parts.mkdir(parents=True, exist_ok=True)
-    todo = [g for g in grains if not _part_path(parts, g.name).exists()]
+    plain = OmegaConf.to_container(scfg, resolve=True)
+    prints = {g.name: _fingerprint(g, plain) for g in grains}
+    todo = [g for g in grains if not _part_done(parts, g, plain)]
     log.info("serialize: %d grains, %d already fitted", len(grains), len(grains) - len(todo))
     B, workers, seed = max(int(scfg.batch), 1), max(int(scfg.workers), 1), int(scfg.seed)
     batches = [todo[i : i + B] for i in range(0, len(todo), B)]
     bar = progress(range(len(todo)), desc="serialize", total=len(todo), enabled=bool(cfg.progress))
     t0 = time.perf_counter()
-    plain = OmegaConf.to_container(scfg, resolve=True)
     if workers == 1 or len(batches) <= 1:
         for b in batches:
             for r in fit_grains(b, scfg, seed=seed):
-                _save_part(parts, r)
+                _save_part(parts, {**r, "fingerprint": prints[r["name"]]})
             bar.update(len(b))
     else:
         # spawn: JAX's thread pools do not survive fork
@@ -115,7 +142,7 @@ def run_serialize(cfg: DictConfig, ctx) -> dict[str, float]:
             futs = {ex.submit(_worker, (b, plain, seed)): b for b in batches}
             for fut in cf.as_completed(futs):
                 for r in fut.result():
-                    _save_part(parts, r)
+                    _save_part(parts, {**r, "fingerprint": prints[r["name"]]})
                 bar.update(len(futs[fut]))
     bar.close()
     wall = time.perf_counter() - t0
@@ -150,4 +177,6 @@ def run_serialize(cfg: DictConfig, ctx) -> dict[str, float]:
         "seconds_per_grain": float(wall / done) if done else float(np.median(metrics["seconds"])),
     }
     ctx.log_metrics(summary)
+    # a shard is part of the stage: the stage is done when a plain run has merged all shards
+    summary["complete"] = float(num_shards == 1)
     return summary
