@@ -3,6 +3,9 @@
 #   mbgen -m experiment=ablation_annealer
 defaults:
   - override /data: cobble_20
+# 300 clones (and 300 per baseline) per run keep the whole study within ~15 minutes on 2 cores
+generate:
+  count: 300
 tracking:
   tags:
     study: ablation_annealer
