@@ -153,7 +153,7 @@ def test_dataset_config_attaches_truth_meshes(shared_data):
 
     data = OmegaConf.create(
         dict(name="cobble_20", source="clouds", path=str(shared_data / "stones-eesd20"), units="m", voxel_size=1.0,
-             min_voxels=100, seed=0, truth_meshes=str(shared_data / "stones-eesd20" / "meshes"))
+             min_voxels=100, seed=0, max_points=20000, truth_meshes=str(shared_data / "stones-eesd20" / "meshes"))
     )
     gs = load_dataset(data)
     assert len(gs) == 20
@@ -173,6 +173,6 @@ def test_dataset_without_path(tmp_path):
 
     from mbgen.io.datasets import load_dataset
 
-    data = OmegaConf.create(dict(name="mine", source="meshes", path=None, units="m", voxel_size=1.0, min_voxels=1, seed=0))
+    data = OmegaConf.create(dict(name="mine", source="meshes", path=None, units="m", voxel_size=1.0, min_voxels=1, seed=0, max_points=10))
     with pytest.raises(ValueError, match="data.path is required"):
         load_dataset(data)

@@ -165,7 +165,10 @@ def run_pipeline(cfg: DictConfig, run_dir: Path) -> dict[str, dict]:
             from mbgen.plots import make_gallery
 
             g = cfg.export.gallery
-            tracker.log_artifact(make_gallery(run_dir, count=int(g.count), resolution=int(g.resolution)), None)
+            try:
+                tracker.log_artifact(make_gallery(run_dir, count=int(g.count), resolution=int(g.resolution)), None)
+            except ValueError as exc:  # a picture must not cost the run its summary
+                log.warning("gallery not drawn: %s", exc)
         summary = write_summary(run_dir, results)
         tracker.log_artifact(summary, None)
     return results

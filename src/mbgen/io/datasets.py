@@ -28,7 +28,7 @@ def load_dataset(data) -> GrainSet:
         units=str(data.units),
         min_voxels=int(data.min_voxels),
         seed=int(data.seed),
-        max_points=int(data.get("max_points", 20000)),
+        max_points=int(data.max_points),
     )
     for g in grains:
         if data.source == "meshes" and g.mesh is None:

@@ -17,7 +17,7 @@ from typing import Sequence
 import numpy as np
 import trimesh
 
-from mbgen.metaball import _atomic_write
+from mbgen.metaball import _atomic_write, grid_mesh
 
 __all__ = ["Grain", "GrainSet", "load_grains", "grains_from_labels", "read_mesh", "GRAINS_FORMAT"]
 
@@ -148,6 +148,8 @@ class GrainSet:
             raise ValueError(f"{path}: not a readable mbgen grain file ({exc})") from exc
         if header.get("format") != GRAINS_FORMAT:
             raise ValueError(f"{path}: format '{header.get('format')}' is not '{GRAINS_FORMAT}'")
+        if header.get("version", 0) > GRAINS_FORMAT_VERSION:
+            raise ValueError(f"{path}: grain file version {header['version']} is newer than this mbgen reads ({GRAINS_FORMAT_VERSION})")
         grains = []
         po, vo, fo = d["point_offsets"], d["vertex_offsets"], d["face_offsets"]
         for i, name in enumerate(d["names"]):
@@ -354,7 +356,6 @@ def grains_from_labels(
         Physical position of voxel (0, 0, 0).
     """
     from scipy import ndimage
-    from skimage import measure
 
     labels = np.asarray(labels)
     counts = np.bincount(labels.ravel())
@@ -364,13 +365,8 @@ def grains_from_labels(
         if sl is None or counts[lab] < min_voxels:
             continue
         mask = np.pad(labels[sl] == lab, 1)
-        verts, faces, _, _ = measure.marching_cubes(mask.astype(np.float32), level=0.5)
-        # merge in voxel units (trimesh's merge tolerance is absolute), then go physical
-        mesh = trimesh.Trimesh(verts + [s.start - 1 for s in sl], faces, process=True)
-        mesh.apply_scale(voxel_size)
-        mesh.apply_translation(np.asarray(origin, dtype=np.float64))
-        if mesh.volume < 0:
-            mesh.invert()
+        corner = np.array([s.start - 1 for s in sl], dtype=np.float64) * voxel_size + np.asarray(origin, dtype=np.float64)
+        mesh = grid_mesh(mask.astype(np.float32), corner, voxel_size, level=0.5)
         grains.append(
             Grain(name=f"{prefix}_{lab:05d}", points=mesh.vertices.copy(), normals=mesh.vertex_normals.copy(), mesh=mesh, units=units)
         )

@@ -23,4 +23,6 @@ raw:
   order: C
 # drop grains under this many voxels / surface points when loading labelled volumes
 min_voxels: 100
+# surface points kept per grain when reading meshes and clouds (serialize subsamples to serializer.m)
+max_points: 20000
 seed: ${seed}
