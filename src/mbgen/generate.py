@@ -21,7 +21,6 @@ import jax.numpy as jnp
 import numpy as np
 import trimesh
 from scipy import ndimage
-from skimage import measure
 
 from mbgen.metaball import AvatarSet, Metaball, _atomic_write, grid_mesh
 

@@ -281,6 +281,46 @@ def _atomic_write(path: Path, write) -> None:
         raise
 
 
+def write_npz(path: Path, arrays: Mapping[str, Any], header: Mapping, *, compressed: bool = False) -> Path:
+    """Write arrays plus a JSON header (`header` key) to one `.npz`, atomically."""
+    path = Path(path)
+    data = {"header": np.array(json.dumps(dict(header), sort_keys=True, default=_json_default)), **arrays}
+
+    def write(tmp):
+        with open(tmp, "wb") as fh:
+            (np.savez_compressed if compressed else np.savez)(fh, **data)
+
+    _atomic_write(path, write)
+    return path
+
+
+def read_npz(path: str | os.PathLike, fmt: str, version: int, what: str) -> tuple[dict, dict]:
+    """Read a `write_npz` file: (arrays without the header, header), checked for format and version.
+
+    Every problem is a ValueError (FileNotFoundError when absent) that names the file and `what` it
+    should have been.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such {what} file")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {key: z[key] for key in z.files}
+    except Exception as exc:  # zipfile/pickle errors carry no file name
+        raise ValueError(f"{path}: not a readable {what} file ({exc})") from exc
+    if "header" not in arrays:
+        raise ValueError(f"{path}: not an mbgen {what} file (no header)")
+    try:
+        header = json.loads(str(arrays.pop("header")))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: {what} header is not JSON ({exc})") from exc
+    if header.get("format") != fmt:
+        raise ValueError(f"{path}: format '{header.get('format')}' is not '{fmt}'")
+    if header.get("version", 0) > version:
+        raise ValueError(f"{path}: {what} format version {header['version']} is newer than this mbgen reads ({version})")
+    return arrays, header
+
+
 @dataclasses.dataclass
 class AvatarSet:
     """A set of N metaball avatars with n control points each: one file per data set.
@@ -412,7 +452,6 @@ class AvatarSet:
             "metrics": sorted(self.metrics),
         }
         arrays = {
-            "header": np.array(json.dumps(header, sort_keys=True, default=_json_default)),
             "k": self.k,
             "centers": self.centers,
             "names": np.array(self.names, dtype=str),
@@ -420,37 +459,13 @@ class AvatarSet:
             "scale": self.scale,
         }
         arrays.update({f"metric__{a}": b for a, b in self.metrics.items()})
-
-        def write(tmp):
-            with open(tmp, "wb") as fh:
-                np.savez(fh, **arrays)
-
-        _atomic_write(path, write)
-        return path
+        return write_npz(path, arrays, header)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "AvatarSet":
         """Read a set written by `save`; every problem is a ValueError that names the file."""
         path = Path(path)
-        if not path.exists():
-            raise FileNotFoundError(f"{path}: no such avatar file")
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                data = {key: z[key] for key in z.files}
-        except Exception as exc:  # zipfile/pickle errors carry no file name
-            raise ValueError(f"{path}: not a readable avatar file ({exc})") from exc
-        if "header" not in data:
-            raise ValueError(f"{path}: not an mbgen avatar file (no header)")
-        try:
-            header = json.loads(str(data["header"]))
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"{path}: avatar header is not JSON ({exc})") from exc
-        if header.get("format") != AVATAR_FORMAT:
-            raise ValueError(f"{path}: format '{header.get('format')}' is not '{AVATAR_FORMAT}'")
-        if header.get("version", 0) > AVATAR_FORMAT_VERSION:
-            raise ValueError(
-                f"{path}: avatar format version {header['version']} is newer than this mbgen reads ({AVATAR_FORMAT_VERSION})"
-            )
+        data, header = read_npz(path, AVATAR_FORMAT, AVATAR_FORMAT_VERSION, "avatar")
         missing = [key for key in ("k", "centers", "names", "translation", "scale") if key not in data]
         if missing:
             raise ValueError(f"{path}: avatar file lacks {missing}")

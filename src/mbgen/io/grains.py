@@ -8,7 +8,6 @@ grain's surface points in physical units. `GrainSet` is what the segment stage h
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import re
 from pathlib import Path
@@ -17,7 +16,7 @@ from typing import Sequence
 import numpy as np
 import trimesh
 
-from mbgen.metaball import _atomic_write, grid_mesh
+from mbgen.metaball import grid_mesh, read_npz, write_npz
 
 __all__ = ["Grain", "GrainSet", "load_grains", "grains_from_labels", "read_mesh", "GRAINS_FORMAT"]
 
@@ -115,7 +114,6 @@ class GrainSet:
             "meta": self.meta,
         }
         arrays = dict(
-            header=np.array(json.dumps(header, sort_keys=True, default=str)),
             names=np.array([x.name for x in g], dtype=str),
             points=pts,
             point_offsets=p_off,
@@ -127,29 +125,12 @@ class GrainSet:
             faces=np.concatenate(faces).astype(np.int64),
             face_offsets=np.cumsum([0] + [len(f) for f in faces]),
         )
-
-        def write(tmp):
-            with open(tmp, "wb") as fh:
-                np.savez_compressed(fh, **arrays)
-
-        _atomic_write(path, write)
-        return path
+        return write_npz(path, arrays, header, compressed=True)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "GrainSet":
         path = Path(path)
-        if not path.exists():
-            raise FileNotFoundError(f"{path}: no such grain file")
-        try:
-            with np.load(path, allow_pickle=False) as z:
-                d = {k: z[k] for k in z.files}
-            header = json.loads(str(d["header"]))
-        except Exception as exc:
-            raise ValueError(f"{path}: not a readable mbgen grain file ({exc})") from exc
-        if header.get("format") != GRAINS_FORMAT:
-            raise ValueError(f"{path}: format '{header.get('format')}' is not '{GRAINS_FORMAT}'")
-        if header.get("version", 0) > GRAINS_FORMAT_VERSION:
-            raise ValueError(f"{path}: grain file version {header['version']} is newer than this mbgen reads ({GRAINS_FORMAT_VERSION})")
+        d, header = read_npz(path, GRAINS_FORMAT, GRAINS_FORMAT_VERSION, "grain")
         grains = []
         po, vo, fo = d["point_offsets"], d["vertex_offsets"], d["face_offsets"]
         for i, name in enumerate(d["names"]):

@@ -24,7 +24,7 @@ import numpy as np
 import optax
 from flax import nnx
 
-from mbgen.metaball import AvatarSet, _atomic_write
+from mbgen.metaball import AvatarSet, _atomic_write, read_npz, write_npz
 from mbgen.vae.data import Standardizer, as_descriptors, augment_rotations, canonical_descriptors, sample_batch
 from mbgen.vae.models import VAE, VAEConfig
 
@@ -272,30 +272,11 @@ def _unflat(template, arrays: dict[str, np.ndarray], where: str, prefix: str):
 
 
 def _save_npz(path: Path, arrays: dict, header: dict) -> None:
-    def write(tmp):
-        with open(tmp, "wb") as fh:
-            np.savez(fh, header=np.array(json.dumps(header, sort_keys=True)), **arrays)
-
-    _atomic_write(path, write)
+    write_npz(path, arrays, header)
 
 
 def _load_npz(path: Path, fmt: str) -> tuple[dict, dict]:
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such file")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {key: z[key] for key in z.files}
-    except Exception as exc:
-        raise ValueError(f"{path}: not a readable .npz file ({exc})") from exc
-    if "header" not in arrays:
-        raise ValueError(f"{path}: not an mbgen file (no header)")
-    header = json.loads(str(arrays.pop("header")))
-    if header.get("format") != fmt:
-        raise ValueError(f"{path}: format '{header.get('format')}' is not '{fmt}'")
-    if header.get("version", 0) > FORMAT_VERSION:
-        raise ValueError(f"{path}: format version {header['version']} is newer than this mbgen reads ({FORMAT_VERSION})")
-    return arrays, header
+    return read_npz(path, fmt, FORMAT_VERSION, "VAE")
 
 
 def save_checkpoint(path: Path, trainer: Trainer, state: TrainState, history: dict[str, np.ndarray]) -> Path:
