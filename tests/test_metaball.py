@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from mbgen import AvatarSet, Metaball, field, field_gradient
+from mbgen import AvatarSet, Metaball, field
 
 
 def test_field_matches_formula(rng):

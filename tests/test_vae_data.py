@@ -3,7 +3,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mbgen.metaball import AvatarSet, Metaball, field
+from mbgen.metaball import AvatarSet, field
 from mbgen.vae import data as D
 
 
