@@ -274,3 +274,22 @@ def test_stage_on_a_trained_vae(tmp_path):
     text = (tmp_path / "prior_check" / "verdict.md").read_text()
     assert ("collapse: **yes**" in text) == bool(checked["collapse"])
     assert ("location mismatch: **yes**" in text) == bool(checked["location_mismatch"])
+
+
+def test_unmeasurable_clone_counts_as_rejected(monkeypatch):
+    """A decoded clone whose mesh the features refuse (e.g. not watertight) is rejected, not fatal."""
+    import mbgen.features
+    from mbgen.prior import clone_features
+
+    calls = []
+
+    def picky(mesh, **kw):
+        calls.append(1)
+        if len(calls) == 1:
+            raise ValueError("mesh: mesh is not closed (8 boundary edges)")
+        return {"V": float(mesh.volume), "A": float(mesh.area)}
+
+    monkeypatch.setattr(mbgen.features, "shape_features", picky)
+    v = np.array([[1.0, 0, 0, 0], [2.0, 0, 0, 0]])
+    feats, rejected = clone_features(v, resolution=24, progress=False)
+    assert rejected == 1 and len(feats) == 1

@@ -400,11 +400,9 @@ def clone_features(vectors, *, resolution: int, progress: bool = False):
     rows, rejected = [], 0
     for v in bar(np.asarray(vectors), desc="ppc features", enabled=progress):
         try:
-            mesh = Metaball.from_vector(v).mesh(resolution)
-        except ValueError:  # empty or sub-voxel solid: a rejected clone, as generation would reject it
+            rows.append(dict(shape_features(Metaball.from_vector(v).mesh(resolution))))
+        except ValueError:  # empty, sub-voxel or unmeshable solid: a rejected clone, as generation would reject it
             rejected += 1
-            continue
-        rows.append(dict(shape_features(mesh)))
     return pd.DataFrame(rows), rejected
 
 
