@@ -95,11 +95,12 @@ def ablation_table(df: pd.DataFrame, vary: list[str], metrics: list[str]) -> str
     return "\n".join(lines)
 
 
-def provenance(uri: str, study: str) -> str:
+def provenance(uri: str, study: str, df: pd.DataFrame | None = None) -> str:
+    commits = sorted(set(df["tag:git_commit"].str[:7])) if df is not None and "tag:git_commit" in df else []
     return (
         f"Measured {time.strftime('%Y-%m-%d')} on {platform.machine()} ({platform.processor() or 'cpu'}), "
-        f"{_cores()} CPU cores, no GPU; read back from `{uri}`, study `{study}` with "
-        f"`python -m mbgen.report --uri {uri} --study {study}`."
+        f"{_cores()} CPU cores, no GPU" + (f", code at commit {', '.join(commits)}" if commits else "")
+        + f"; read back from `{uri}`, study `{study}` with `python -m mbgen.report --uri {uri} --study {study}`."
     )
 
 
@@ -123,7 +124,7 @@ def main(argv=None) -> None:
         body = ablation_table(df, args.vary, args.metrics or [])
     else:
         body = appendix_b_table(df)
-    text = f"{body}\n\n{provenance(args.uri, args.study)}\n"
+    text = f"{body}\n\n{provenance(args.uri, args.study, df)}\n"
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(text)
