@@ -9,8 +9,8 @@ and grains under a minimum voxel count (both counted in the report) → sequenti
 Memory (a 512³ uint16 scan is 256 MiB): the volume is never copied to float64. Denoising writes
 float32; the mask is bool (1 byte/voxel); the distance transform is computed once and kept as
 float32 (SciPy's EDT needs a transient int32 feature transform, 12 bytes/voxel, freed at once);
-labels are int32. Measured peak at 512³: 7.1 GiB for the whole process (the watershed's own
-queues and int64 index arrays dominate), `python -m mbgen.bench segment`, experiments/segment.
+labels are int32. Measured peak at 512³: 7.1 GiB for the whole process, more than these arrays
+add up to (`python -m mbgen.bench segment`, experiments/segment).
 """
 
 from __future__ import annotations
