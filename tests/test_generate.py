@@ -91,3 +91,25 @@ def test_generate_refuses_a_model_of_another_size(tmp_path):
     (tmp_path / "train" / "DONE.json").write_text("{}")
     with pytest.raises(ValueError, match="sizes"):
         G.run_generate(small_cfg("model.latent=4"), StageContext(run_dir=tmp_path, stage="generate"))
+
+
+def test_unmeasurable_candidate_is_not_accepted(monkeypatch):
+    """A targeted-generation candidate whose grid mesh the features refuse is dropped, not fatal."""
+    import mbgen.features
+    import mbgen.generate as G
+
+    real = mbgen.features.shape_features
+    calls = []
+
+    def picky(mesh, **kw):
+        calls.append(1)
+        if len(calls) == 1:
+            raise ValueError("mesh: mesh is not closed (4 boundary edges)")
+        return real(mesh, **kw)
+
+    monkeypatch.setattr(mbgen.features, "shape_features", picky)
+    desc = np.zeros((2, 1, 4))
+    desc[:, 0, 0] = [1.0, 2.0]
+    valid, table = G._feature_table(desc, ["phi"], resolution=24, coarse=16, max_pieces=1)
+    assert valid.tolist() == [False, True]
+    assert np.isnan(table[0, 0]) and abs(table[1, 0] - 1.0) < 0.02

@@ -202,7 +202,10 @@ def grain_features(mesh: trimesh.Trimesh, names: Sequence[str]) -> dict[str, flo
     """The requested shape features of a mesh (mbgen.features)."""
     from mbgen.features import shape_features
 
-    feats = shape_features(mesh)
+    return _pick(shape_features(mesh), names)
+
+
+def _pick(feats: Mapping, names: Sequence[str]) -> dict[str, float]:
     missing = [n for n in names if n not in feats]
     if missing:
         raise ValueError(f"generate.targeted.ranges: features {missing} are not available (have {sorted(feats)})")
@@ -210,10 +213,17 @@ def grain_features(mesh: trimesh.Trimesh, names: Sequence[str]) -> dict[str, flo
 
 
 def _feature_table(desc, names, *, resolution, coarse, max_pieces):
+    from mbgen.features import shape_features
+
     valid, _, (vals, org, sp) = check_solids(desc, resolution=resolution, coarse=coarse, max_pieces=max_pieces)
     table = np.full((len(desc), len(names)), np.nan)
     for i in np.flatnonzero(valid):
-        f = grain_features(grid_mesh(vals[i], org[i], sp[i]), names)
+        try:
+            feats = shape_features(grid_mesh(vals[i], org[i], sp[i]))
+        except ValueError:  # a candidate whose mesh cannot be measured (e.g. not closed) is not accepted
+            valid[i] = False
+            continue
+        f = _pick(feats, names)
         table[i] = [f[n] for n in names]
     return valid, table
 
