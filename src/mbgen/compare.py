@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 
 from mbgen.features import FEATURE_UNITS, FEATURES
-from mbgen.metaball import AvatarSet, _atomic_write
+from mbgen.metaball import AvatarSet, _atomic_write, principal_frame
 
 __all__ = [
     "STATISTICS",
@@ -126,14 +126,7 @@ def _point_sets(avatars: AvatarSet, canonical: bool) -> tuple[np.ndarray, np.nda
     k, c = avatars.k.astype(float), avatars.centers.astype(float)
     mask = k > 0
     if canonical:
-        w = np.where(mask, k, 0.0) ** 1.5
-        w = w / np.maximum(w.sum(axis=1, keepdims=True), np.finfo(float).tiny)
-        c = c - np.einsum("ij,ijk->ik", w, c)[:, None, :]
-        cov = np.einsum("ij,ijk,ijl->ikl", w, c, c)
-        _, vec = np.linalg.eigh(cov)  # ascending eigenvalues; columns are axes
-        vec = vec[:, :, ::-1]
-        vec[:, :, 2] *= np.sign(np.linalg.det(vec))[:, None]  # a proper rotation
-        c = np.einsum("ijk,ikl->ijl", c, vec)
+        c = principal_frame(k, c)
     pts = np.concatenate([c, np.sqrt(np.maximum(k, 0.0))[..., None]], axis=-1)
     return pts, mask
 

@@ -266,6 +266,30 @@ class Metaball:
         return cls(k=v[..., 0], centers=v[..., 1:])
 
 
+def principal_frame(k, centers) -> np.ndarray:
+    """Control points of each avatar in its own principal frame, shape (N, n, 3).
+
+    Centred on the k^(3/2)-weighted centroid (sqrt(k) is a control sphere's radius, k^(3/2) its
+    volume; k <= 0 weighs nothing) and rotated, by a proper rotation, onto the weighted principal
+    axes, largest spread first. The axes' signs are left as the eigensolver gives them.
+
+    Parameters
+    ----------
+    k : ndarray of shape (N, n)
+    centers : ndarray of shape (N, n, 3)
+    """
+    k = np.asarray(k, dtype=np.float64)
+    x = np.asarray(centers, dtype=np.float64)
+    w = np.clip(k, 0.0, None) ** 1.5
+    w = w / np.maximum(w.sum(axis=1, keepdims=True), np.finfo(float).tiny)
+    d = x - np.einsum("ni,nij->nj", w, x)[:, None, :]
+    cov = np.einsum("ni,nij,nik->njk", w, d, d)
+    _, vecs = np.linalg.eigh(cov)  # ascending eigenvalues; columns are axes
+    axes = vecs[..., ::-1]
+    axes[..., 2] *= np.sign(np.linalg.det(axes))[:, None]
+    return np.einsum("nij,njk->nik", d, axes)
+
+
 def _atomic_write(path: Path, write) -> None:
     """Write through a temporary file in the same folder, then rename: no half-written files."""
     path = Path(path)

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbgen.metaball import AvatarSet, Metaball, _atomic_write
+from mbgen.metaball import AvatarSet, Metaball, _atomic_write, principal_frame
 
 __all__ = [
     "as_descriptors",
@@ -104,18 +104,13 @@ def canonical_descriptors(desc) -> np.ndarray:
     ndarray of shape (N, n, 4)
     """
     desc = np.asarray(desc, dtype=np.float64)
-    k, x = desc[..., 0], desc[..., 1:]
+    k = desc[..., 0]
+    y = principal_frame(k, desc[..., 1:])
     w = np.clip(k, 0.0, None) ** 1.5
-    w = w / np.maximum(w.sum(axis=1, keepdims=True), np.finfo(float).tiny)
-    c = np.einsum("ni,nij->nj", w, x)
-    d = x - c[:, None, :]
-    cov = np.einsum("ni,nij,nik->njk", w, d, d)
-    _, vecs = np.linalg.eigh(cov)  # ascending eigenvalues
-    axes = vecs[..., ::-1]  # columns: largest spread first
-    y = np.einsum("nij,njk->nik", d, axes)
     sign = np.sign(np.einsum("ni,nij->nj", w, y**3))
     sign[sign == 0] = 1.0
-    sign[:, 2] *= np.sign(np.linalg.det(axes * sign[:, None, :]))
+    # flipping one axis makes the rotation improper: the third axis's sign keeps det = +1
+    sign[:, 2] *= np.prod(sign, axis=1)
     y = y * sign[:, None, :]
     out = np.concatenate([k[..., None], y], axis=-1)
     # slots ordered along the long axis: slot i sits in the same region of every grain, so that
