@@ -96,8 +96,7 @@ def read_manifest(run_dir: Path, stage: str) -> dict:
 
 
 def _resolve(stage: str) -> Callable:
-    if stage not in STAGES:
-        raise ValueError(f"unknown stage '{stage}'; known stages: {', '.join(STAGES)}")
+    _resolve_name_only(stage)
     target, _ = STAGES[stage]
     mod_name, fn_name = target.split(":")
     try:
