@@ -56,6 +56,28 @@ def test_labelled_volume(tmp_path, ext):
     np.testing.assert_allclose(grains[0].mesh.centroid, [6, 6, 6], atol=0.1)
 
 
+def _ascii_ply(path, pts, nrm, rows=None):
+    head = ["ply", "format ascii 1.0", "comment scanner export", f"element vertex {len(pts)}",
+            *(f"property float {a}" for a in ("x", "y", "z", "nx", "ny", "nz")), "property uchar red", "end_header"]
+    body = [" ".join(f"{v:.17g}" for v in (*p, *n)) + " 200" for p, n in zip(pts, nrm)]
+    path.write_text("\n".join(head + body[:rows]) + "\n")
+
+
+def test_ascii_ply_cloud_keeps_float64(tmp_path, rng):
+    # metres a few metres from the origin, as the eesd stones: float32 would round them to ~2e-7
+    pts = rng.normal(size=(200, 3)) * 0.05 + [3.77172753293347, 1.63130704683055, -0.36986070025833]
+    nrm = rng.normal(size=(200, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    _ascii_ply(tmp_path / "stone.ply", pts, nrm)
+    (g,) = load_grains(tmp_path / "stone.ply")
+    assert g.points.dtype == np.float64 and g.mesh is None
+    np.testing.assert_array_equal(g.points, pts)
+    np.testing.assert_allclose(g.normals, nrm, atol=1e-12)
+    _ascii_ply(tmp_path / "cut.ply", pts, nrm, rows=150)
+    with pytest.raises(ValueError, match="cut.ply.*200 vertices"):
+        load_grains(tmp_path / "cut.ply")
+
+
 def test_folder_sorted_naturally(tmp_path, rng):
     for i in (10, 2, 1):
         np.save(tmp_path / f"{i}.npy", rng.normal(size=(50, 3)))

@@ -74,8 +74,8 @@ DATA = Path(os.environ.get("MBGEN_DATA", Path(__file__).resolve().parents[1] / "
 
 @pytest.mark.skipif(not (DATA / "meshes" / "9.stl").exists(), reason="../shared/data/stones-eesd20 absent")
 def test_real_stone_quality_small():
-    from mbgen.serialize.clouds import eesd_stones
+    from mbgen.io.grains import load_grains
 
-    name, pts, nrm, mesh = next(eesd_stones(DATA, names=["9"]))
-    res = fit_metaball(pts, n=40, seed=0, normals=nrm, mesh=mesh, m=1000, metrics={"resolution": 40, "iou_grid": 48})
+    (g,) = load_grains(DATA / "9.ply", truth_meshes=DATA / "meshes")
+    res = fit_metaball(g.points, n=40, seed=0, normals=g.normals, mesh=g.mesh, m=1000, metrics={"resolution": 40, "iou_grid": 48})
     assert res.metrics["iou"] > 0.85

@@ -426,7 +426,7 @@ def bench_serialize_grain(names=("2", "3", "9", "10"), batch: int = 4) -> dict:
     import os
     from pathlib import Path
 
-    from mbgen.serialize.clouds import eesd_stones
+    from mbgen.io.grains import load_grains
     from mbgen.serialize.fit import fit_hulls, hull_from_config, load_serializer_config
 
     data = Path(os.environ.get("MBGEN_DATA", Path(__file__).resolve().parents[2] / ".." / "shared" / "data"))
@@ -434,13 +434,13 @@ def bench_serialize_grain(names=("2", "3", "9", "10"), batch: int = 4) -> dict:
     if not folder.exists():
         return {"skipped": f"{folder} absent"}
     cfg = load_serializer_config("default")
-    grains = list(eesd_stones(folder, names=list(names)))[:batch]
+    grains = [g for g in load_grains(folder) if g.name in names][:batch]
     t = time.perf_counter()
-    hulls = [hull_from_config(p, cfg, normals=nr, name=nm) for nm, p, nr, _ in grains]
+    hulls = [hull_from_config(g.points, cfg, normals=g.normals, name=g.name) for g in grains]
     fit_hulls(hulls, cfg)  # first call compiles
     t_first = time.perf_counter() - t
     t = time.perf_counter()
-    hulls = [hull_from_config(p, cfg, normals=nr, name=nm) for nm, p, nr, _ in grains]
+    hulls = [hull_from_config(g.points, cfg, normals=g.normals, name=g.name) for g in grains]
     fit_hulls(hulls, cfg, seed=1)
     return {"grains": len(grains), "s_per_grain_warm": (time.perf_counter() - t) / len(grains),
             "s_first_call_incl_compile": t_first}

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from mbgen.io.grains import Grain, GrainSet, load_grains, read_mesh
+from mbgen.io.grains import GrainSet, load_grains
 
 __all__ = ["FILE_SOURCES", "load_dataset"]
 
@@ -29,20 +29,10 @@ def load_dataset(data) -> GrainSet:
         min_voxels=int(data.min_voxels),
         seed=int(data.seed),
         max_points=int(data.max_points),
+        truth_meshes=Path(str(data.truth_meshes)) if data.get("truth_meshes") else None,
     )
     for g in grains:
         if data.source == "meshes" and g.mesh is None:
             raise ValueError(f"{data.path}: grain '{g.name}' is a point cloud, but data.source is 'meshes'")
-    truth = data.get("truth_meshes")
-    if truth:
-        _attach_truth(grains, Path(str(truth)))
     return GrainSet(grains=grains, source=str(data.path), units=str(data.units), meta={"data": str(data.name)})
 
-
-def _attach_truth(grains: list[Grain], folder: Path) -> None:
-    if not folder.is_dir():
-        raise FileNotFoundError(f"{folder}: truth_meshes folder does not exist")
-    by_name = {g.name: g for g in grains}
-    for path in sorted(folder.iterdir()):
-        if path.stem in by_name and path.suffix.lower() in (".stl", ".obj", ".ply", ".off"):
-            by_name[path.stem].mesh = read_mesh(path)

@@ -18,7 +18,7 @@ import trimesh
 
 from mbgen.metaball import grid_mesh, read_npz, write_npz
 
-__all__ = ["Grain", "GrainSet", "load_grains", "grains_from_labels", "read_mesh", "GRAINS_FORMAT"]
+__all__ = ["Grain", "GrainSet", "load_grains", "grains_from_labels", "read_mesh", "read_ascii_ply_cloud", "GRAINS_FORMAT"]
 
 GRAINS_FORMAT = "mbgen.grains"
 GRAINS_FORMAT_VERSION = 1
@@ -162,6 +162,7 @@ def load_grains(
     max_points: int = 20000,
     min_voxels: int = 100,
     seed: int = 0,
+    truth_meshes: str | os.PathLike | None = None,
 ) -> list[Grain]:
     """Read grains from a file or a folder of files.
 
@@ -185,6 +186,10 @@ def load_grains(
         Labels with fewer voxels are dropped (labelled volumes only).
     seed : int
         For the subsampling.
+    truth_meshes : path or None
+        A folder of closed meshes (STL/OBJ/PLY/OFF) named like the grains (``9.stl`` for
+        ``9.ply``), scaled by `scale`: each becomes its grain's true solid (`Grain.mesh`, used for
+        the fit IoU). Grains without a mesh there keep none.
 
     Returns
     -------
@@ -203,10 +208,22 @@ def load_grains(
         out = []
         for f in files:
             out += _load_one(f, voxel_size, units, scale, max_points, min_voxels, rng)
-        return out
-    if path.suffix.lower() not in ALL_EXT:
+    elif path.suffix.lower() not in ALL_EXT:
         raise ValueError(f"{path}: unknown grain file type '{path.suffix}' (known: {', '.join(sorted(ALL_EXT))})")
-    return _load_one(path, voxel_size, units, scale, max_points, min_voxels, rng)
+    else:
+        out = _load_one(path, voxel_size, units, scale, max_points, min_voxels, rng)
+    if truth_meshes is not None:
+        _attach_truth(out, Path(truth_meshes), scale)
+    return out
+
+
+def _attach_truth(grains: list[Grain], folder: Path, scale: float) -> None:
+    if not folder.is_dir():
+        raise FileNotFoundError(f"{folder}: truth_meshes folder does not exist")
+    by_name = {g.name: g for g in grains}
+    for path in sorted(folder.iterdir()):
+        if path.stem in by_name and path.suffix.lower() in (".stl", ".obj", ".ply", ".off"):
+            by_name[path.stem].mesh = read_mesh(path, scale=scale)
 
 
 def _load_one(path: Path, voxel_size, units, scale, max_points, min_voxels, rng) -> list[Grain]:
@@ -232,7 +249,11 @@ def _load_one(path: Path, voxel_size, units, scale, max_points, min_voxels, rng)
         if arr.shape[1] not in (3, 6):
             raise ValueError(f"{path}: need 3 (x y z) or 6 (x y z nx ny nz) columns, got {arr.shape[1]}")
         return [_cloud(path, arr[:, :3] * scale, arr[:, 3:] if arr.shape[1] == 6 else None, units, max_points, rng)]
-    # meshes and PLY (either kind)
+    if ext == ".ply":
+        cloud = read_ascii_ply_cloud(path)
+        if cloud is not None:
+            return [_cloud(path, cloud[0] * scale, cloud[1], units, max_points, rng)]
+    # meshes, and PLY files trimesh reads (binary, or with faces)
     obj = _read_geometry(path)
     if isinstance(obj, trimesh.Trimesh) and len(obj.faces):
         mesh = read_mesh(path, scale=scale, obj=obj)
@@ -241,6 +262,58 @@ def _load_one(path: Path, voxel_size, units, scale, max_points, min_voxels, rng)
     verts = np.asarray(getattr(obj, "vertices", np.zeros((0, 3))), dtype=np.float64)
     normals = _ply_normals(obj) if ext == ".ply" else None
     return [_cloud(path, verts * scale, normals, units, max_points, rng)]
+
+
+def read_ascii_ply_cloud(path: str | os.PathLike) -> tuple[np.ndarray, np.ndarray | None] | None:
+    """Points and normals, float64, of an ASCII PLY point cloud; None for any other PLY.
+
+    trimesh reads PLY 'float' properties as float32, which rounds the eesd stones' coordinates
+    (metres, a few metres from the origin, written with 15 digits) to ~2e-7 m. This reader keeps
+    the file's digits. Binary PLY and PLY with faces return None: trimesh reads those (a binary
+    float is float32 in the file already).
+
+    Returns
+    -------
+    (points (N, 3), normals (N, 3) or None) or None
+    """
+    path = Path(path)
+    head = []
+    with open(path, "rb") as fh:
+        for raw in fh:
+            head.append(raw.decode("latin-1").strip())
+            if head[-1] == "end_header" or len(head) > 1000:
+                break
+    if not head or head[0] != "ply" or head[-1] != "end_header":
+        raise ValueError(f"{path}: not a PLY file (no 'ply' ... 'end_header' header)")
+    if not any(h.startswith("format ascii") for h in head):
+        return None
+    elements: list[tuple[str, int, list[str]]] = []
+    for h in head:
+        t = h.split()
+        if len(t) >= 3 and t[0] == "element":
+            try:
+                elements.append((t[1], int(t[2]), []))
+            except ValueError:
+                raise ValueError(f"{path}: bad PLY element line '{h}'") from None
+        elif len(t) >= 3 and t[0] == "property" and elements:
+            elements[-1][2].append(t[-1])
+    if not elements or elements[0][0] != "vertex" or any(count > 0 for _, count, _ in elements[1:]):
+        return None  # a mesh (faces), or a layout trimesh knows better
+    _, count, props = elements[0]
+    if not {"x", "y", "z"} <= set(props):
+        raise ValueError(f"{path}: PLY vertices lack x, y, z properties (have {props})")
+    if count == 0:
+        raise ValueError(f"{path}: no points (empty point cloud)")
+    try:
+        data = np.loadtxt(path, skiprows=len(head), max_rows=count, ndmin=2, dtype=np.float64, encoding="latin-1")
+    except ValueError as exc:
+        raise ValueError(f"{path}: unreadable ASCII PLY vertex rows ({exc})") from exc
+    if data.shape != (count, len(props)):
+        raise ValueError(f"{path}: truncated or malformed PLY: the header gives {count} vertices of {len(props)} "
+                         f"properties, the file holds {data.shape[0]} rows of {data.shape[1] if data.ndim == 2 else 0}")
+    pts = data[:, [props.index(a) for a in "xyz"]]
+    has_n = {"nx", "ny", "nz"} <= set(props)
+    return pts, (data[:, [props.index(a) for a in ("nx", "ny", "nz")]] if has_n else None)
 
 
 def _read_geometry(path: Path):
