@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import zlib
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -21,11 +22,11 @@ from mbgen.metaball import Metaball
 from mbgen.serialize.ga import GAParams, init_population, run_ga
 from mbgen.serialize.gradient import GSParams, clean_anomalies, gradient_search
 from mbgen.serialize.hull import Hull, prepare_hull
-from mbgen.serialize.init import interior_seed
-from mbgen.serialize.kernel import field_at, population_fitness
+from mbgen.serialize.init import interior_seed, outward_normals
+from mbgen.serialize.kernel import LOSSES, field_at, population_fitness
 from mbgen.serialize.metrics import fit_metrics
 
-__all__ = ["FitResult", "load_serializer_config", "fit_hulls", "fit_metaball"]
+__all__ = ["FitResult", "load_serializer_config", "grain_id", "fit_hulls", "fit_metaball"]
 
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf" / "serializer"
 
@@ -79,9 +80,10 @@ def _params(cfg) -> tuple[GAParams, GSParams]:
     g, s = cfg.ga, cfg.gs
     ga = GAParams(int(g.population), int(g.generations), float(g.c_m), float(g.c_c), float(g.sigma_x),
                   float(g.sigma_k), float(g.k_init_max), int(g.chunk))
-    gs = GSParams(int(s.steps), float(s.lr), str(s.optimizer), str(s.loss), str(s.reduction), int(s.rounds), str(s.schedule))
-    if gs.loss not in ("piecewise", "mse", "radial"):
-        raise ValueError(f"serializer.gs.loss must be piecewise, mse or radial; got '{gs.loss}'")
+    gs = GSParams(int(s.steps), float(s.lr), str(s.optimizer), str(s.loss), str(s.reduction), int(s.rounds), str(s.schedule),
+                  float(s.get("offset", 0.0)), float(s.get("offset_weight", 1.0)))
+    if gs.loss not in LOSSES:
+        raise ValueError(f"serializer.gs.loss must be one of {', '.join(LOSSES)}; got '{gs.loss}'")
     if gs.optimizer not in ("sgd", "adam"):
         raise ValueError(f"serializer.gs.optimizer must be sgd or adam; got '{gs.optimizer}'")
     return ga, gs
@@ -124,7 +126,12 @@ def _level_factor(f, w):
     return jnp.asarray(out)
 
 
-def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0) -> list[dict]:
+def grain_id(name: str) -> int:
+    """A grain's random-stream id from its name (CRC-32, 31 bits): the same in every batch and shard."""
+    return zlib.crc32(str(name).encode()) & 0x7FFFFFFF
+
+
+def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0, grain_ids: Sequence[int] | None = None) -> list[dict]:
     """Fit G prepared hulls at once; returns per grain k (n,), centers (n, 3) in the fitting frame.
 
     Parameters
@@ -132,24 +139,33 @@ def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0) -> list[dic
     hulls : sequence of Hull
     cfg : the serializer config
     seed : int
-        Root of the JAX key and the NumPy generator of the interior seed.
+        Root of every random choice.
+    grain_ids : sequence of int or None
+        Grain i draws its random numbers from (seed, grain_ids[i]) only, so its fit does not
+        depend on which other grains share its batch (the stage passes `grain_id(name)`).
+        Default 0, 1, ..., G − 1.
 
     Returns
     -------
-    list of dict with k, centers, F_init, F_ga, loss_gs, history_ga (E_ga+1,), history_gs (steps,).
+    list of dict with k, centers, F_ga (Eq. 10 after the global stage), F_gs (after the gradient search),
+    gs_fallback, evals (objective evaluations of the global stage), history_ga, history_gs (steps,).
     """
     ga, gs = _params(cfg)
     n = int(cfg.n)
     H, w, eq, lo, hi = _stack(hulls, int(cfg.m))
-    key = jax.random.PRNGKey(seed)
-    k_init, k_ga = jax.random.split(key)
     G = len(hulls)
-    keys = jax.random.split(k_init, G)
+    ids = list(range(G)) if grain_ids is None else [int(i) for i in grain_ids]
+    if len(ids) != G:
+        raise ValueError(f"fit_hulls: {len(ids)} grain ids for {G} hulls")
+    root = jax.random.PRNGKey(seed)
+    pairs = [jax.random.split(jax.random.fold_in(root, i)) for i in ids]
+    keys = [p[0] for p in pairs]
+    k_ga = jnp.stack([p[1] for p in pairs])
     pops = []
     for i, h in enumerate(hulls):
         sk = sc = None
         if cfg.init == "interior":
-            sk, sc = interior_seed(h, n, grid=int(cfg.init_grid), rng=seed + i)
+            sk, sc = interior_seed(h, n, grid=int(cfg.init_grid), rng=np.random.default_rng([seed, ids[i]]))
             sk, sc = jnp.asarray(sk, jnp.float32), jnp.asarray(sc, jnp.float32)
         elif cfg.init != "random":
             raise ValueError(f"serializer.init must be 'random' or 'interior', got '{cfg.init}'")
@@ -158,6 +174,7 @@ def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0) -> list[dic
     c0 = jnp.stack([p[1] for p in pops])
     name = str(cfg.optimizer.name)
     if name == "ga":
+        evals = [ga.population * (1 + 2 * ga.generations)] * G  # initial population, then mutants + children
         if ga.generations > 0:
             kb, cb, hist = run_ga(k_ga, H, w, eq, lo, hi, k0, c0, ga)
         else:
@@ -170,10 +187,11 @@ def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0) -> list[dic
     elif name == "nlopt":
         from mbgen.serialize.nlopt_fit import nlopt_global
 
-        ks, cs, hs = [], [], []
+        ks, cs, hs, evals = [], [], [], []
         for i, h in enumerate(hulls):
-            kk, cc, info = nlopt_global(h, cfg, k0=np.asarray(k0[i, 0]), c0=np.asarray(c0[i, 0]), seed=seed + i)
-            ks.append(kk), cs.append(cc), hs.append(info["history"])
+            kk, cc, info = nlopt_global(h, cfg, k0=np.asarray(k0[i, 0]), c0=np.asarray(c0[i, 0]),
+                                        seed=int(np.random.default_rng([seed, ids[i]]).integers(2**31)))
+            ks.append(kk), cs.append(cc), hs.append(info["history"]), evals.append(int(info["evals"]))
         kb, cb = jnp.asarray(np.stack(ks), jnp.float32), jnp.asarray(np.stack(cs), jnp.float32)
         L = max(len(x) for x in hs)
         hist = np.stack([np.pad(x, (0, L - len(x)), mode="edge") for x in hs], axis=1)
@@ -181,7 +199,14 @@ def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0) -> list[dic
         raise ValueError(f"serializer.optimizer.name must be 'ga' or 'nlopt', got '{name}'")
     F_ga = np.asarray(jnp.sum(w * (field_at(kb, cb, H) - 1.0) ** 2, axis=-1))
     if gs.steps > 0 and gs.rounds > 0:
-        kg, cg, hist_gs = gradient_search(kb, cb, H, w, eq, gs)
+        N = None
+        if gs.offset > 0:
+            N = np.zeros(H.shape, np.float32)
+            for i, h in enumerate(hulls):
+                N[i, : h.m] = outward_normals(h)
+                N[i, h.m :] = N[i, 0]
+            N = jnp.asarray(N)
+        kg, cg, hist_gs = gradient_search(kb, cb, H, w, eq, gs, N=N)
     else:
         kg, cg, hist_gs = clean_anomalies(kb, cb, eq), cb, jnp.zeros((0, G))
     # plain GD (the paper's) can blow up when a centre nears a hull point (the step ~ k/r^4):
@@ -202,7 +227,7 @@ def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0) -> list[dic
             from mbgen.serialize.nlopt_fit import nlopt_polish
 
             k_i, c_i = nlopt_polish(h, cfg, k_i, c_i)
-        out.append(dict(k=k_i, centers=c_i, F_ga=float(F_ga[i]), F_gs=float(F_gs[i]), gs_fallback=bool(fallback[i]),
+        out.append(dict(k=k_i, centers=c_i, F_ga=float(F_ga[i]), F_gs=float(F_gs[i]), gs_fallback=bool(fallback[i]), evals=evals[i],
                         history_ga=hist[:, i] if hist.ndim == 2 else hist, history_gs=hist_gs[:, i]))
     return out
 

@@ -98,7 +98,8 @@ def run_ga(key, H, w, eq, lo, hi, k0, c0, p: GAParams):
 
     Parameters
     ----------
-    key : jax PRNG key
+    key : (G, 2) jax PRNG keys, one per grain (a grain's run depends on its own key only, so it
+        fits the same whichever batch it is in)
     H : (G, m, 3) hull points; w : (G, m) weights; eq : (G, F, 4) padded facets; lo, hi : (G, 3)
     k0 : (G, P, n), c0 : (G, P, n, 3) initial populations (see `init_population`)
     p : GAParams (static)
@@ -115,9 +116,9 @@ def run_ga(key, H, w, eq, lo, hi, k0, c0, p: GAParams):
 
     def step(state, key_g):
         k, c, F = state
-        keys = jax.random.split(key_g, 2 * G).reshape(2, G, -1)
-        km, cm = jax.vmap(_mutate, in_axes=(0, 0, 0, 0, 0, 0, None))(keys[0], k, c, eq, lo[:, None, None], hi[:, None, None], p)
-        kx, cx = jax.vmap(_crossover, in_axes=(0, 0, 0, None))(keys[1], km, cm, p)
+        keys = jax.vmap(jax.random.split)(key_g)  # (G, 2, 2)
+        km, cm = jax.vmap(_mutate, in_axes=(0, 0, 0, 0, 0, 0, None))(keys[:, 0], k, c, eq, lo[:, None, None], hi[:, None, None], p)
+        kx, cx = jax.vmap(_crossover, in_axes=(0, 0, 0, None))(keys[:, 1], km, cm, p)
         kn = jnp.concatenate([km, kx], axis=1)
         cn = jnp.concatenate([cm, cx], axis=1)
         Fn = population_fitness(kn, cn, H, w, chunk=p.chunk)
@@ -131,7 +132,7 @@ def run_ga(key, H, w, eq, lo, hi, k0, c0, p: GAParams):
         k, c, F = take(kp), take(cp), jnp.take_along_axis(Fp, best, axis=1)
         return (k, c, F), F[:, 0]
 
-    keys = jax.random.split(key, p.generations)
+    keys = jnp.moveaxis(jax.vmap(lambda kg: jax.random.split(kg, p.generations))(key), 0, 1)  # (E_ga, G, 2)
     (k, c, F), hist = jax.lax.scan(step, (k0, c0, F0), keys)
     i0 = jnp.argmin(F, axis=1)
     kb = jnp.take_along_axis(k, i0[:, None, None], axis=1)[:, 0]

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import optax
 
 from mbgen.serialize.ga import inside
-from mbgen.serialize.kernel import loss
+from mbgen.serialize.kernel import field_at, loss
 
 __all__ = ["GSParams", "clean_anomalies", "descend", "gradient_search"]
 
@@ -31,6 +31,8 @@ class GSParams(NamedTuple):
     reduction: str  # "sum" (paper: Σ over H) or "mean"
     rounds: int  # 2 in the paper
     schedule: str = "constant"  # "constant" (paper) or "cosine" decay to 0 over each round
+    offset: float = 0.0  # off-surface constraint points at H ± offset · normal (fitting frame); 0: none
+    offset_weight: float = 1.0  # weight of their hinge loss relative to the surface loss
 
 
 def clean_anomalies(k, c, eq):
@@ -55,14 +57,32 @@ def _optimizer(p: GSParams):
     raise ValueError(f"gs.optimizer must be 'sgd' or 'adam', got '{p.optimizer}'")
 
 
+def _offset_loss(k, c, Hin, Hout, wn):
+    """Hinge on the radial residual r = f^(-1/2) − 1: points a step inside (Hin) should have
+    f ≥ 1 (r ≤ 0), points a step outside (Hout) f ≤ 1 (r ≥ 0). Off-surface constraints as in
+    implicit-surface fitting (Turk & O'Brien 2002; Carr et al. 2001): they fix which side of H
+    is solid, which the surface loss alone does not."""
+    r_in = jax.lax.rsqrt(jnp.maximum(field_at(k, c, Hin), 1e-12)) - 1.0
+    r_out = jax.lax.rsqrt(jnp.maximum(field_at(k, c, Hout), 1e-12)) - 1.0
+    return jnp.sum(wn * (jnp.maximum(r_in, 0.0) ** 2 + jnp.minimum(r_out, 0.0) ** 2), axis=-1)
+
+
 @partial(jax.jit, static_argnames=("p",))
-def descend(k, c, H, w, p: GSParams):
-    """E_gs steps of the chosen optimiser for G grains: k (G, n), c (G, n, 3) -> (k, c, losses (E_gs, G))."""
+def descend(k, c, H, w, p: GSParams, N=None):
+    """E_gs steps of the chosen optimiser for G grains: k (G, n), c (G, n, 3) -> (k, c, losses (E_gs, G)).
+
+    N : (G, m, 3) outward unit normals at H, used when p.offset > 0.
+    """
     opt = _optimizer(p)
     wn = w / jnp.sum(w, axis=-1, keepdims=True) if p.reduction == "mean" else w
+    use_offset = p.offset > 0 and N is not None
+    if use_offset:
+        Hin, Hout = H - p.offset * N, H + p.offset * N
 
     def total(params):
         per = loss(params[0], params[1], H, wn, p.loss)
+        if use_offset:
+            per = per + p.offset_weight * _offset_loss(params[0], params[1], Hin, Hout, wn)
         return jnp.sum(per), per
 
     def step(state, _):
@@ -78,7 +98,7 @@ def descend(k, c, H, w, p: GSParams):
     return params[0], params[1], hist
 
 
-def gradient_search(k, c, H, w, eq, p: GSParams, *, clean_end: bool = True):
+def gradient_search(k, c, H, w, eq, p: GSParams, *, clean_end: bool = True, N=None):
     """Algorithm 2: `rounds` rounds of `descend` with anomaly cleaning between them.
 
     Parameters
@@ -98,7 +118,7 @@ def gradient_search(k, c, H, w, eq, p: GSParams, *, clean_end: bool = True):
     for r in range(p.rounds):
         if r > 0:
             k = clean_anomalies(k, c, eq)
-        k, c, h = descend(k, c, H, w, p)
+        k, c, h = descend(k, c, H, w, p, N)
         hist.append(h)
     if clean_end:
         k = clean_anomalies(k, c, eq)

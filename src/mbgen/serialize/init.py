@@ -22,7 +22,7 @@ from scipy.spatial import cKDTree
 
 from mbgen.serialize.hull import Hull, inside_halfspace
 
-__all__ = ["estimate_normals", "interior_points", "interior_seed"]
+__all__ = ["estimate_normals", "outward_normals", "interior_points", "interior_seed"]
 
 
 def estimate_normals(points: np.ndarray, neighbours: int = 12) -> np.ndarray:
@@ -37,6 +37,17 @@ def estimate_normals(points: np.ndarray, neighbours: int = 12) -> np.ndarray:
     return nrm
 
 
+def outward_normals(hull: Hull) -> np.ndarray:
+    """The hull's normals (or PCA estimates), flipped so that most point away from the centroid; (m, 3)."""
+    H = hull.points
+    nrm = hull.normals if hull.normals is not None else estimate_normals(H)
+    # scanners export normals with either orientation (the eesd stones' point inwards): make the
+    # majority point away from the centroid, the orientation of a closed outward surface
+    if np.mean(np.sum(H * nrm, axis=1) > 0) < 0.5:
+        nrm = -nrm
+    return nrm
+
+
 def interior_points(hull: Hull, *, grid: int = 24) -> tuple[np.ndarray, np.ndarray]:
     """Grid points inside the grain and their distance to the surface (fitting frame).
 
@@ -47,11 +58,7 @@ def interior_points(hull: Hull, *, grid: int = 24) -> tuple[np.ndarray, np.ndarr
         Distance to the nearest hull point (local inscribed radius).
     """
     H = hull.points
-    nrm = hull.normals if hull.normals is not None else estimate_normals(H)
-    # scanners export normals with either orientation (the eesd stones' point inwards): make the
-    # majority point away from the centroid, the orientation of a closed outward surface
-    if np.mean(np.sum(H * nrm, axis=1) > 0) < 0.5:
-        nrm = -nrm
+    nrm = outward_normals(hull)
     axes = [np.linspace(hull.lo[i], hull.hi[i], grid) for i in range(3)]
     q = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     q = q[inside_halfspace(hull.equations, q, tol=-1e-9)]

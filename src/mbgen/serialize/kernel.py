@@ -17,9 +17,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["population_fitness", "field_at", "point_loss", "loss", "loss_and_grad", "numpy_fitness", "LOSSES"]
+__all__ = ["population_fitness", "field_at", "field_and_gradient_at", "point_loss", "point_losses", "loss", "loss_and_grad", "numpy_fitness", "LOSSES"]
 
-LOSSES = ("piecewise", "mse", "radial")
+LOSSES = ("piecewise", "mse", "radial", "taubin")
 _EPS = 1e-6
 
 
@@ -43,6 +43,30 @@ def field_at(k, centers, H, unroll: int = 4):
     f0 = jnp.zeros(jnp.broadcast_shapes(k.shape[:-1] + (1,), H.shape[:-1]), k.dtype)
     f, _ = jax.lax.scan(body, f0, (jnp.moveaxis(k, -1, 0), jnp.moveaxis(centers, -2, 0)), unroll=unroll)
     return f
+
+
+def field_and_gradient_at(k, centers, H, unroll: int = 4):
+    """f and |∇f| at hull points: k (..., n), centers (..., n, 3), H (..., m, 3) -> two (..., m).
+
+    ∇f = Σ_i −2 k_i (x − x_i) / |x − x_i|⁴, summed in the same scan over control points as f.
+    """
+    hx, hy, hz = H[..., 0], H[..., 1], H[..., 2]
+
+    def body(acc, kc):
+        f, gx, gy, gz = acc
+        ki, ci = kc
+        dx = hx - ci[..., 0, None]
+        dy = hy - ci[..., 1, None]
+        dz = hz - ci[..., 2, None]
+        inv = 1.0 / jnp.maximum(dx * dx + dy * dy + dz * dz, _EPS * _EPS)
+        t = ki[..., None] * inv
+        s = -2.0 * t * inv
+        return (f + t, gx + s * dx, gy + s * dy, gz + s * dz), None
+
+    z = jnp.zeros(jnp.broadcast_shapes(k.shape[:-1] + (1,), H.shape[:-1]), k.dtype)
+    (f, gx, gy, gz), _ = jax.lax.scan(body, (z, z, z, z), (jnp.moveaxis(k, -1, 0), jnp.moveaxis(centers, -2, 0)),
+                                      unroll=unroll)
+    return f, jnp.sqrt(gx * gx + gy * gy + gz * gz)
 
 
 @partial(jax.jit, static_argnames=("chunk",))
@@ -103,9 +127,23 @@ def point_loss(f, kind: str = "piecewise"):
     raise ValueError(f"unknown loss '{kind}'; choose one of {LOSSES}")
 
 
+def point_losses(k, centers, H, kind: str = "piecewise"):
+    """ℓ at every hull point, (..., m).
+
+    'taubin' is ((f − 1) / |∇f|)², the squared first-order distance from the point to the f = 1
+    surface (Taubin 1991), in fitting-frame lengths. The f-based losses can be lowered by making
+    the field steep at H (centres crowding the surface) without moving the surface closer to
+    the points; this one measures the surface's miss itself.
+    """
+    if kind == "taubin":
+        f, g = field_and_gradient_at(k, centers, H)
+        return ((f - 1.0) / jnp.maximum(g, _EPS)) ** 2
+    return point_loss(field_at(k, centers, H), kind)
+
+
 def loss(k, centers, H, w, kind: str = "piecewise"):
     """Σ_j w_j ℓ(f(H_j)) per avatar; k (..., n), centers (..., n, 3), H (..., m, 3), w (..., m)."""
-    return jnp.sum(w * point_loss(field_at(k, centers, H), kind), axis=-1)
+    return jnp.sum(w * point_losses(k, centers, H, kind), axis=-1)
 
 
 @partial(jax.jit, static_argnames=("kind",))

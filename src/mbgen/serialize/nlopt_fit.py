@@ -17,7 +17,7 @@ import nlopt
 import numpy as np
 
 from mbgen.serialize.hull import Hull
-from mbgen.serialize.kernel import point_loss, field_at
+from mbgen.serialize.kernel import field_at, point_losses
 
 __all__ = ["GLOBAL_ALGORITHMS", "LOCAL_ALGORITHMS", "nlopt_global", "nlopt_polish", "algorithm_id"]
 
@@ -39,10 +39,9 @@ def _objective(H, kind: str):
     def f(x):
         n = x.shape[0] // 4
         k, c = x[:n], x[n:].reshape(n, 3)
-        fv = field_at(k, c, Hj)
         if kind == "fitness":
-            return jnp.sum((fv - 1.0) ** 2)
-        return jnp.sum(point_loss(fv, kind)) / n_pts
+            return jnp.sum((field_at(k, c, Hj) - 1.0) ** 2)
+        return jnp.sum(point_losses(k, c, Hj, kind)) / n_pts
 
     return jax.jit(jax.value_and_grad(f))
 

@@ -26,7 +26,7 @@ log = logging.getLogger(__name__)
 
 __all__ = ["run_serialize", "fit_grains"]
 
-METRIC_KEYS = ("rms", "iou", "vol_err", "area_err", "dist_mean", "dist_max", "active", "F_ga", "F_gs", "gs_fallback", "seconds")
+METRIC_KEYS = ("rms", "iou", "vol_err", "area_err", "dist_mean", "dist_max", "active", "F_ga", "F_gs", "gs_fallback", "evals", "seconds")
 
 
 def _part_path(parts: Path, name: str) -> Path:
@@ -34,20 +34,24 @@ def _part_path(parts: Path, name: str) -> Path:
 
 
 def fit_grains(grains, scfg, *, seed: int = 0) -> list[dict]:
-    """Fit a batch of grains at once; returns per grain k, centers (fitting frame), hull frame, metrics."""
-    from mbgen.serialize.fit import _to_input_frame, fit_hulls, hull_from_config
+    """Fit a batch of grains at once; returns per grain k, centers (fitting frame), hull frame, metrics.
+
+    A grain's result depends on its points, its name (its random stream) and the settings, not
+    on the other grains of the batch: experiments call this to get exactly the stage's fit.
+    """
+    from mbgen.serialize.fit import _to_input_frame, fit_hulls, grain_id, hull_from_config
     from mbgen.serialize.metrics import fit_metrics
 
     t0 = time.perf_counter()
     hulls = [hull_from_config(g.points, scfg, normals=g.normals, seed=seed, name=g.name) for g in grains]
-    res = fit_hulls(hulls, scfg, seed=seed)
+    res = fit_hulls(hulls, scfg, seed=seed, grain_ids=[grain_id(g.name) for g in grains])
     per = (time.perf_counter() - t0) / len(grains)
     out = []
     for g, h, r in zip(grains, hulls, res):
         mb = _to_input_frame(h, r["k"], r["centers"])
         met = fit_metrics(mb, h.from_frame(h.points), mesh=g.mesh, resolution=int(scfg.metrics.resolution),
                           iou_grid=int(scfg.metrics.iou_grid))
-        met.update(F_ga=r["F_ga"], F_gs=r["F_gs"], gs_fallback=float(r["gs_fallback"]), seconds=per)
+        met.update(F_ga=r["F_ga"], F_gs=r["F_gs"], gs_fallback=float(r["gs_fallback"]), evals=float(r["evals"]), seconds=per)
         out.append(dict(name=g.name, k=r["k"], centers=r["centers"], translation=h.translation, scale=h.scale,
                         metrics=met))
     return out

@@ -53,6 +53,10 @@ gs:
   rounds: 3
   # constant (paper) or cosine decay over each round
   schedule: cosine
+  # off-surface points at H ± offset · normal (fitting frame, unit RMS radius) with a hinge loss
+  # that wants f ≥ 1 just inside and f ≤ 1 just outside; 0: off
+  offset: 0.0
+  offset_weight: 1.0
 metrics:
   resolution: 48
   iou_grid: 64
