@@ -1,109 +1,140 @@
 """GA vs NLopt global algorithms on the same grains, same evaluation budget and same wall-time budget.
 
-Writes results.md (Markdown table) beside this file. Usage (from the repo root):
+The grains: the 20 real stones of stones-eesd20 (read by `mbgen.load_grains`, the pipeline's
+reader; IoU only for the 8 with a closed mesh, the other columns for all 20) and 20 Ottawa-like
+grains of `mbgen.synth` (the pipeline's default population; their true meshes give the IoU).
+Every fit goes through `mbgen.serialize.stage.fit_grains`, the serialize stage's own function,
+one grain at a time so each grain's seconds are its own. Every method is followed by the same
+gradient search. Writes results.md (medians per set) and results_rows.csv (every grain) beside
+this file. Usage (from the repo root):
 
-    MBGEN_DATA=/path/to/shared/data python experiments/serialize_ga_vs_nlopt/compare.py \
-        --stones 2,3,9,10,15,18,19,20 --synthetic 8 --out experiments/serialize_ga_vs_nlopt/results.md
+    MBGEN_DATA=/path/to/shared/data python experiments/serialize_ga_vs_nlopt/compare.py
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import os
 import platform
+import subprocess
 import time
 from pathlib import Path
 
 import numpy as np
-import trimesh
 
-from mbgen.serialize.clouds import eesd_stones
-from mbgen.serialize.fit import _to_input_frame, fit_hulls, hull_from_config, load_serializer_config
-from mbgen.serialize.metrics import fit_metrics
+from mbgen.io.grains import Grain, load_grains
+from mbgen.serialize.fit import load_serializer_config
+from mbgen.serialize.stage import fit_grains
+from mbgen.synth import make_grains
+
+ALGORITHMS = ("GN_CRS2_LM", "GN_ISRES", "GN_ESCH", "G_MLSL_LDS")
+COLUMNS = ("F_global", "F_final", "rms", "iou", "dist_mean", "seconds", "evals")
 
 
-def blob(seed: int):
-    """A star-shaped, closed, Ottawa-like stand-in grain (until mbgen.synth lands): an ellipsoid with
-    flatness/elongation near Ottawa's 0.77/0.76, its radius modulated by 6 smooth random bumps."""
-    rng = np.random.default_rng(seed)
-    mesh = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
-    u = mesh.vertices / np.linalg.norm(mesh.vertices, axis=1, keepdims=True)
-    v = rng.normal(size=(6, 3))
-    v /= np.linalg.norm(v, axis=1, keepdims=True)
-    r = 1.0 + 0.12 * np.sum(rng.uniform(-1, 1, 6) * np.exp(-np.sum((u[:, None] - v[None]) ** 2, -1) / 0.4), axis=1)
-    el, fl = rng.normal(0.76, 0.05), rng.normal(0.77, 0.05)
-    mesh.vertices = u * r[:, None] * np.array([1.0, el, el * fl]) * 250.0  # µm, D ~ 400
-    mesh.fix_normals()
-    return f"blob{seed}", mesh.vertices.copy(), mesh.vertex_normals.copy(), mesh
+def stones(data: Path, count: int) -> list[Grain]:
+    folder = data / "stones-eesd20"
+    return load_grains(folder, truth_meshes=folder / "meshes")[:count]
+
+
+def ottawa(count: int, seed: int = 0) -> list[Grain]:
+    """Ottawa-like grains exactly as the segment stage makes them for `data.source=synthetic`."""
+    return [Grain(name=f"ottawa_{i:05d}", points=m.vertices.copy(), normals=m.vertex_normals.copy(), mesh=m, units="um")
+            for i, m in enumerate(make_grains("ottawa", count, seed=seed))]
 
 
 def methods(ga_evals: int, ga_seconds: float | None):
     """(label, config name, overrides) of each method; NLopt gets the GA's budget."""
     out = [("GA (paper start) + GS", "default", {"init": "random"}),
            ("interior + GA + GS (default)", "default", {})]
-    for alg in ("GN_CRS2_LM", "GN_ISRES", "GN_ESCH", "G_MLSL_LDS"):
+    for alg in ALGORITHMS:
         opt = {"algorithm": alg, "maxeval": ga_evals if ga_seconds is None else 10**7,
                "maxtime": 0 if ga_seconds is None else ga_seconds}
         out.append((f"NLopt {alg} + GS", "nlopt", {"optimizer": opt}))
     return out
 
 
-def run(grains, label, cfg_name, ov, seed=0):
+def run(grains, cfg_name, ov, seed=0):
     cfg = load_serializer_config(cfg_name, ov)
-    hulls = [hull_from_config(p, cfg, normals=nr, name=nm) for nm, p, nr, _ in grains]
-    fit_hulls(hulls[:1], cfg, seed=seed)  # compile outside the timing
+    fit_grains(grains[:1], cfg, seed=seed)  # compile outside the timing
     rows = []
-    for (nm, p, nr, mesh), h in zip(grains, hulls):
-        t = time.perf_counter()
-        r = fit_hulls([h], cfg, seed=seed)[0]
-        sec = time.perf_counter() - t
-        mb = _to_input_frame(h, r["k"], r["centers"])
-        met = fit_metrics(mb, h.from_frame(h.points), mesh=mesh, resolution=48, iou_grid=64)
-        evals = len(r["history_ga"]) if cfg.optimizer.name == "nlopt" else \
-            int(cfg.ga.population) * (1 + 2 * int(cfg.ga.generations))
-        rows.append(dict(F_global=r["F_ga"], F_final=r["F_gs"], seconds=sec, evals=evals, **met))
+    for g in grains:
+        r = fit_grains([g], cfg, seed=seed)[0]
+        m = r["metrics"]
+        rows.append(dict(name=g.name, F_global=m["F_ga"], F_final=m["F_gs"], rms=m["rms"], iou=m["iou"],
+                         dist_mean=m["dist_mean"], seconds=m["seconds"], evals=m["evals"]))
     return rows
 
 
 def summarise(rows):
-    med = lambda key: float(np.nanmedian([r[key] for r in rows]))
-    return med("F_global"), med("F_final"), med("rms"), med("iou"), med("dist_mean"), med("seconds"), med("evals")
+    out = {}
+    for key in COLUMNS:
+        v = np.array([r[key] for r in rows], dtype=np.float64)
+        out[key] = float(np.nanmedian(v)) if np.any(np.isfinite(v)) else float("nan")
+    out["n_iou"] = int(np.sum(np.isfinite([r["iou"] for r in rows])))
+    return out
+
+
+def _commit() -> str:
+    try:
+        here = Path(__file__).resolve().parent
+        sha = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=here, capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=here, capture_output=True, text=True).stdout.strip()
+        return sha + ("+uncommitted changes" if dirty else "")
+    except OSError:
+        return "unknown"
 
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("--stones", default="2,3,9,10,15,18,19,20")
-    ap.add_argument("--synthetic", type=int, default=8)
+    ap.add_argument("--stones", type=int, default=20, help="first N stones of stones-eesd20")
+    ap.add_argument("--synthetic", type=int, default=20, help="Ottawa-like grains of mbgen.synth")
     ap.add_argument("--out", default=str(Path(__file__).with_name("results.md")))
     a = ap.parse_args()
     data = Path(os.environ.get("MBGEN_DATA", Path(__file__).resolve().parents[2] / ".." / "shared" / "data"))
-    sets = {"real stones (stones-eesd20)": list(eesd_stones(data / "stones-eesd20", names=a.stones.split(","))),
-            "synthetic Ottawa-like blobs": [blob(s) for s in range(a.synthetic)]}
+    sets = {"real stones (stones-eesd20)": stones(data, a.stones),
+            "Ottawa-like synthetic grains (mbgen.synth)": ottawa(a.synthetic)}
     base = load_serializer_config("default")
     ga_evals = int(base.ga.population) * (1 + 2 * int(base.ga.generations))
-    lines = [f"# GA vs NLopt (measured {time.strftime('%Y-%m-%d %H:%M')} on {platform.node()}, "
-             f"{os.cpu_count()} CPU cores shared with other jobs)", "",
-             "Medians over grains; F = Σ(f−1)² (Eq. 10) on H after the global stage and after GS; "
-             "IoU vs the closed mesh (exact ray-parity grid); dist = mean surface distance / D_eq; "
-             "seconds per grain excluding compile.", ""]
+    t_start = time.time()
+    lines = [f"# GA vs NLopt (measured {time.strftime('%Y-%m-%d %H:%M %Z')}, host {platform.node()}, "
+             f"{os.cpu_count()} CPU cores shared with other jobs, no GPU; code {_commit()})", "",
+             "    MBGEN_DATA=/work/shared/data python experiments/serialize_ga_vs_nlopt/compare.py"
+             + (f" --stones {a.stones}" if a.stones != 20 else "") + (f" --synthetic {a.synthetic}" if a.synthetic != 20 else ""), "",
+             "Medians over grains (IoU over the grains with a true mesh: n IoU); F = Σ(f−1)² (Eq. 10) on H after "
+             "the global stage and after the gradient search; IoU vs the closed mesh (exact ray-parity grid); "
+             "dist = mean surface distance / D_eq; s/grain = the fit (global stage + gradient search + hull "
+             "preparation), compile excluded; evals = evaluations of the objective by the global stage. "
+             "Per-grain rows: results_rows.csv.", ""]
+    all_rows = []
     for set_name, grains in sets.items():
-        for budget, secs in (("same evaluation budget", None), ("same wall-time budget", "ga")):
+        for budget in ("same evaluation budget", "same wall-time budget"):
             ga_sec = None
-            if secs == "ga":
-                ga_only = run(grains[:2], "", "default", {"gs": {"steps": 0}})
+            if budget == "same wall-time budget":
+                ga_only = run(grains[:3], "default", {"gs": {"steps": 0}})
                 ga_sec = float(np.median([r["seconds"] for r in ga_only]))
             lines += [f"## {set_name}, {len(grains)} grains, {budget}"
-                      + (f" ({ga_sec:.2f} s for the global stage)" if ga_sec else f" ({ga_evals} evaluations)"), "",
-                      "| method | F global | F final | RMS(f−1) | IoU | dist | s/grain | evals |",
+                      + (f" ({ga_sec:.2f} s per grain for the global stage: the GA's own time)" if ga_sec
+                         else f" ({ga_evals} evaluations)"), "",
+                      "| method | F global | F final | RMS(f−1) | IoU (n) | dist | s/grain | evals |",
                       "|---|---|---|---|---|---|---|---|"]
             for label, cname, ov in methods(ga_evals, ga_sec):
-                if secs == "ga" and cname == "default":
-                    continue  # the GA rows are the same as in the evaluation-budget table
-                s = summarise(run(grains, label, cname, ov))
-                lines.append(f"| {label} | {s[0]:.1f} | {s[1]:.1f} | {s[2]:.3f} | {s[3]:.3f} | {s[4]:.4f} | {s[5]:.2f} | {s[6]:.0f} |")
-                print(lines[-1], flush=True)
+                if ga_sec is not None and cname == "default":
+                    continue  # the GA's time is the budget: its rows are those of the evaluation-budget table
+                rows = run(grains, cname, ov)
+                for r in rows:
+                    all_rows.append({"set": set_name, "budget": budget, "method": label, **r})
+                s = summarise(rows)
+                lines.append(f"| {label} | {s['F_global']:.1f} | {s['F_final']:.1f} | {s['rms']:.3f} | "
+                             f"{s['iou']:.3f} ({s['n_iou']}) | {s['dist_mean']:.4f} | {s['seconds']:.2f} | {s['evals']:.0f} |")
+                print(set_name, budget, lines[-1], flush=True)
             lines.append("")
+    lines.append(f"Total run time {(time.time() - t_start) / 60:.1f} min.")
     Path(a.out).write_text("\n".join(lines) + "\n")
+    with open(Path(a.out).with_name("results_rows.csv"), "w", newline="") as fh:
+        wr = csv.DictWriter(fh, ["set", "budget", "method", "name", *COLUMNS])
+        wr.writeheader()
+        wr.writerows(all_rows)
     print("wrote", a.out)
 
 

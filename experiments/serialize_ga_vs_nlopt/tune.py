@@ -1,8 +1,11 @@
-"""Median IoU of the serializer on chosen stones for each config override given (JSON), batched.
+"""IoU of the serializer on the 8 meshed stones for each config override (JSON), through the stage's own fit.
 
-    MBGEN_DATA=/work/shared/data PYTHONPATH=../../src python tune.py 2,3,9,10,15,18,19,20 '{}' '{"gs":{"rounds":2,"steps":400}}'
+    MBGEN_DATA=/work/shared/data python tune.py 0,1 '{}' '{"gs":{"rounds":2,"steps":150}}'
 
-HOV (env, JSON) overrides the hull preparation only (e.g. HOV='{"outlier_std":3.0}').
+The first argument lists the seeds (each override is fitted once per seed; the seed-to-seed spread
+of the median is about ±0.005, so compare settings over several). Every fit goes through
+`mbgen.serialize.stage.fit_grains` on grains read by `mbgen.load_grains` (the pipeline's path), all
+8 stones in one batch. Prints per-stone IoU (mean over seeds), the median per seed and their mean.
 """
 
 import json
@@ -13,19 +16,20 @@ from pathlib import Path
 
 import numpy as np
 
-from mbgen.serialize import fit as F
-from mbgen.serialize.clouds import eesd_stones
-from mbgen.serialize.metrics import fit_metrics
+from mbgen.io.grains import load_grains
+from mbgen.serialize.fit import load_serializer_config
+from mbgen.serialize.stage import fit_grains
 
 data = Path(os.environ.get("MBGEN_DATA", Path(__file__).resolve().parents[2] / ".." / "shared" / "data"))
-names = sys.argv[1].split(",")
-hcfg = F.load_serializer_config("default", json.loads(os.environ.get("HOV", "{}")))
-grains = [(n, F.hull_from_config(p, hcfg, normals=nr), mesh) for n, p, nr, mesh in eesd_stones(data / "stones-eesd20", names)]
+folder = data / "stones-eesd20"
+grains = [g for g in load_grains(folder, truth_meshes=folder / "meshes") if g.mesh is not None]
+seeds = [int(s) for s in sys.argv[1].split(",")]
+print("stones", [g.name for g in grains])
 for ov in sys.argv[2:]:
-    cfg = F.load_serializer_config("default", json.loads(ov))
+    cfg = load_serializer_config("default", json.loads(ov))
     t = time.perf_counter()
-    res = F.fit_hulls([g[1] for g in grains], cfg)
-    tf = time.perf_counter() - t
-    ious = [fit_metrics(F._to_input_frame(h, r["k"], r["centers"]), h.from_frame(h.points), mesh=mesh)["iou"]
-            for (n, h, mesh), r in zip(grains, res)]
-    print(ov, f"s/grain {tf / len(grains):.2f} (incl. compile)", "iou", np.round(ious, 3), f"median {np.median(ious):.4f}")
+    iou = np.array([[r["metrics"]["iou"] for r in fit_grains(grains, cfg, seed=s)] for s in seeds])
+    per = (time.perf_counter() - t) / len(seeds) / len(grains)
+    med = np.median(iou, axis=1)
+    print(ov, f"s/grain {per:.2f} (fit + metrics, first call compiles)", "per stone", np.round(iou.mean(0), 3),
+          "median per seed", np.round(med, 4), f"mean {med.mean():.4f}", flush=True)
