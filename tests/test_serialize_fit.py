@@ -79,3 +79,21 @@ def test_real_stone_quality_small():
     (g,) = load_grains(DATA / "9.ply", truth_meshes=DATA / "meshes")
     res = fit_metaball(g.points, n=40, seed=0, normals=g.normals, mesh=g.mesh, m=1000, metrics={"resolution": 40, "iou_grid": 48})
     assert res.metrics["iou"] > 0.85
+
+
+def test_a_grain_fits_the_same_wherever_it_sits_in_the_batch():
+    # the pipeline fits the stones in batches of 8 of 20, the experiments in other batches: a grain's
+    # random stream comes from (seed, name), so its fit must not depend on its neighbours
+    from mbgen.io.grains import Grain
+    from mbgen.serialize.stage import fit_grains
+
+    cfg = load_serializer_config("default", {"n": 6, "m": 150, "ga": {"population": 8, "generations": 4},
+                                             "gs": {"steps": 20}, "metrics": {"resolution": 16, "iou_grid": 20}})
+    a, b = _ellipsoid(subdiv=2), _ellipsoid((1.5, 1.0, 0.7), subdiv=2)
+    ga = Grain("a", a.vertices, a.vertex_normals, a)
+    gb = Grain("b", b.vertices, b.vertex_normals, b)
+    first = fit_grains([ga, gb], cfg, seed=3)[0]
+    second = fit_grains([gb, ga], cfg, seed=3)[1]  # same shapes, one compile; batch positions swapped
+    np.testing.assert_allclose(second["k"], first["k"], rtol=1e-4, atol=1e-7)
+    np.testing.assert_allclose(second["centers"], first["centers"], rtol=1e-4, atol=1e-6)
+    assert second["metrics"]["evals"] == 8 * (1 + 2 * 4)
