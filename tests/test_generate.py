@@ -4,6 +4,7 @@ import pytest
 from mbgen import generate as G
 from mbgen.metaball import AvatarSet
 from mbgen.pipeline import StageContext
+from mbgen.vae import data as D
 from mbgen.vae import train as T
 
 from vae_helpers import fake_stage, small_cfg, toy_avatars
@@ -113,3 +114,36 @@ def test_unmeasurable_candidate_is_not_accepted(monkeypatch):
     valid, table = G._feature_table(desc, ["phi"], resolution=24, coarse=16, max_pieces=1)
     assert valid.tolist() == [False, True]
     assert np.isnan(table[0, 0]) and abs(table[1, 0] - 1.0) < 0.02
+
+
+def test_factored_model_draws_sizes_from_the_parents(tmp_path):
+    """train.size=factored: shapes at unit reach, each clone's reach from the parents' log-normal."""
+    from mbgen.metaball import reach
+
+    cfg = small_cfg("train.steps=100", "train.size=factored", "generate.count=200", "generate.targeted.enabled=false",
+                    "generate.validate.resolution=16", "generate.validate.max_pieces=null", "generate.mesh_resolution=16")
+    av = toy_avatars(N=12)
+    fake_stage(tmp_path, "serialize", {"avatars.npz": av.save})
+    T.run_train(cfg, StageContext(run_dir=tmp_path, stage="train"))
+    (tmp_path / "train" / "DONE.json").write_text("{}")
+    _, st, _ = T.load_model(tmp_path / "train" / "model")
+    log_r = np.log(reach(av.physical().k))
+    assert st.size == "factored" and st.log_reach == pytest.approx((log_r.mean(), log_r.std()), rel=1e-5)
+    G.run_generate(cfg, StageContext(run_dir=tmp_path, stage="generate"))
+    clones = AvatarSet.load(tmp_path / "generate" / "clones.npz")
+    got = np.log(clones.metrics["reach"])
+    # 200 draws of N(m, s) (fewer after rejection): the mean within 4 standard errors, the spread within 25 %
+    assert abs(got.mean() - log_r.mean()) < 4 * log_r.std() / np.sqrt(len(got))
+    assert got.std() == pytest.approx(log_r.std(), rel=0.25)
+    # interpolation runs from parent 0 at its size to parent 1 at its size
+    model, st, _ = T.load_model(tmp_path / "train" / "model")
+    with np.load(tmp_path / "train" / "model" / "latents.npz") as z:
+        mu, r = z["mu"], z["reach"]
+    np.testing.assert_allclose(r, np.exp(log_r), rtol=1e-5)
+    ends = G.decode_latents(model, st, mu[[0, 1]], r[[0, 1]])
+    interp = AvatarSet.load(tmp_path / "generate" / "arithmetic" / "interpolation" / "avatars.npz")
+    np.testing.assert_allclose(interp.k[[0, -1]], ends[..., 0], rtol=1e-4, atol=1e-9)
+    # a joint model decodes physical sizes and refuses a reach
+    joint = D.Standardizer.fit(av.vectors().reshape(12, -1, 4))
+    with pytest.raises(ValueError, match="reach must be None"):
+        T.decode(model, joint, mu[:1], np.ones(1))

@@ -89,3 +89,64 @@ def test_bad_descriptor_sets():
         D.as_descriptors(desc, n_control=40)
     with pytest.raises(ValueError, match="multiple of 4"):
         D.as_descriptors(np.zeros((3, 7)))
+
+
+def test_size_factoring_keeps_shape_and_fits_the_reach_distribution(tmp_path):
+    from mbgen.metaball import reach
+
+    desc = D.as_descriptors(_toy())
+    st = D.Standardizer.fit(desc, size="factored")
+    unit, r = st.prepare(desc)
+    np.testing.assert_allclose(reach(unit[..., 0]), 1.0, rtol=1e-5)
+    np.testing.assert_allclose(r, reach(desc[..., 0]), rtol=1e-6)
+    # scaling by the reach gives back the avatar, whose solid is the unit shape scaled by r
+    np.testing.assert_allclose(D.with_reach(unit, r), desc, rtol=1e-5, atol=1e-7)
+    pts = np.random.default_rng(1).normal(0, 0.3, (len(desc), 200, 3)).astype(np.float32)
+    np.testing.assert_allclose(field(unit[..., 0], unit[..., 1:], pts / r[:, None, None]),
+                               field(desc[..., 0], desc[..., 1:], pts), rtol=1e-4)
+    # the log-normal is fitted to the parents' reaches, and draws follow it
+    assert st.log_reach == pytest.approx((np.log(r).mean(), np.log(r).std()))
+    draws = np.log(st.sample_reach(jax.random.key(0), 20000))
+    assert draws.mean() == pytest.approx(st.log_reach[0], abs=0.01)
+    assert draws.std() == pytest.approx(st.log_reach[1], rel=0.03)
+    st2 = D.Standardizer.load(st.save(tmp_path / "s.npz"))
+    assert (st2.size, st2.log_reach) == (st.size, st.log_reach)
+    # a joint standardizer leaves sizes alone, and a file from before factoring loads as joint
+    joint = D.Standardizer.fit(desc)
+    assert joint.size == "joint" and np.allclose(joint.prepare(desc)[0], desc)
+    np.savez(tmp_path / "old.npz", mean=joint.mean, std=joint.std, mode=np.array("channel"))
+    assert D.Standardizer.load(tmp_path / "old.npz").size == "joint"
+    with pytest.raises(ValueError, match="train.size"):
+        D.Standardizer.fit(desc, size="both")
+
+
+def test_match_slots_undoes_permutations_and_flips_and_keeps_the_solid(tmp_path):
+    rng = np.random.default_rng(3)
+    base = D.canonical_descriptors(D.as_descriptors(_toy(N=2)))[:1]
+    copies = []
+    for flip in D._FLIPS:
+        perm = rng.permutation(base.shape[1])
+        c = base[0][perm].copy()
+        c[:, 1:] *= flip
+        copies.append(c)
+    copies = np.stack(copies)
+    matched, template = D.match_slots(copies)
+    # every copy lands in the same slots and frame, i.e. all four are the same vector
+    for m in matched[1:]:
+        np.testing.assert_allclose(m, matched[0], atol=1e-9)
+    np.testing.assert_allclose(template, matched[0, :, 1:], atol=1e-9)
+    # matching is a proper rotation (det +1) and a permutation: the same weights and the same
+    # distances between control points, i.e. the same solid up to a rigid motion
+    from scipy.spatial.distance import pdist
+
+    for c, m in zip(copies, matched):
+        np.testing.assert_allclose(np.sort(m[:, 0]), np.sort(c[:, 0]))
+        np.testing.assert_allclose(np.sort(pdist(m[:, 1:])), np.sort(pdist(c[:, 1:])), atol=1e-9)
+    assert all(np.prod(f) == 1 for f in D._FLIPS)
+    # a fitted template is saved with the standardizer and used again for new avatars
+    st = D.Standardizer.fit(copies, slots="matched")
+    st2 = D.Standardizer.load(st.save(tmp_path / "s.npz"))
+    np.testing.assert_array_equal(st2.template, st.template)
+    np.testing.assert_allclose(st2.prepare(copies[2:3])[0], st.prepare(copies[:1])[0], atol=1e-9)
+    with pytest.raises(ValueError, match="template"):
+        D.match_slots(copies, template=np.zeros((3, 3)))

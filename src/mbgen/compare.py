@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 
 from mbgen.features import FEATURE_UNITS, FEATURES
-from mbgen.metaball import AvatarSet, _atomic_write, principal_frame
+from mbgen.metaball import AvatarSet, _atomic_write, principal_frame, reach
 
 __all__ = [
     "STATISTICS",
@@ -371,8 +371,7 @@ def jitter_baseline(parents: AvatarSet, count: int, rng: np.random.Generator | i
         raise ValueError(f"jitter baseline: jitter must be >= 0, got {jitter}")
     pick = rng.integers(0, len(p), count)
     k = p.k[pick]
-    reach = np.sqrt(k.sum(axis=1))
-    c = p.centers[pick] + rng.standard_normal(p.centers[pick].shape) * (jitter * reach)[:, None, None]
+    c = p.centers[pick] + rng.standard_normal(p.centers[pick].shape) * (jitter * reach(k))[:, None, None]
     k = k * np.exp(jitter * rng.standard_normal(k.shape))
     return AvatarSet(
         k=k, centers=c, names=[f"jitter_{i:05d}" for i in range(count)],

@@ -56,11 +56,20 @@ def sample_latents(key: jax.Array, count: int, latent: int) -> np.ndarray:
     return np.asarray(jax.random.normal(key, (int(count), int(latent))))
 
 
-def decode_latents(model, standardizer, z) -> np.ndarray:
-    """Latents (N, latent) → anomaly-cleaned descriptors (N, n, 4) in physical units."""
+def decode_latents(model, standardizer, z, reach=None) -> np.ndarray:
+    """Latents (N, latent) → anomaly-cleaned descriptors (N, n, 4).
+
+    Physical units for a joint model; a size-factored model needs `reach` (N,) for physical
+    units and gives unit-reach shapes without it (see `mbgen.vae.train.decode`).
+    """
     from mbgen.vae.train import decode
 
-    return clean_anomalies(decode(model, standardizer, z))
+    return clean_anomalies(decode(model, standardizer, z, reach))
+
+
+def sized(standardizer, log_reach) -> np.ndarray | None:
+    """Reaches exp(log_reach) for a size-factored model, None for a joint one (decode's `reach`)."""
+    return None if standardizer.size == "joint" else np.exp(np.asarray(log_reach, dtype=np.float64)).reshape(-1)
 
 
 def noise_latents(z, sigmas: Sequence[float], key: jax.Array) -> np.ndarray:
@@ -280,7 +289,7 @@ def targeted_generation(model, standardizer, key, ranges: Mapping, *, parent_mu,
         key, sub = jax.random.split(key)
         n_try = min(batch, max_candidates - tried)
         z = sample_latents(sub, n_try, parent_mu.shape[1]) + strength * shift
-        desc = decode_latents(model, standardizer, z)
+        desc = decode_latents(model, standardizer, z, sized(standardizer, np.log(standardizer.sample_reach(jax.random.fold_in(sub, 1), n_try))))
         valid, table = _feature_table(desc, names, resolution=resolution, coarse=coarse, max_pieces=max_pieces)
         ok = valid.copy()
         for j, name in enumerate(names):
@@ -344,7 +353,10 @@ def run_generate(cfg, ctx) -> dict[str, float]:
         raise ValueError(f"generate.count must be >= 1, got {count}")
     t0 = time.time()
     z = sample_latents(k_sample, count, model.cfg.latent)
-    desc = decode_latents(model, st, z)
+    # a size-factored model draws each clone's size from the parents' fitted log-normal; the key
+    # is folded from the sampling key, so the shapes are the same as a joint model's draw
+    reach = sized(st, np.log(st.sample_reach(jax.random.fold_in(k_sample, 1), count)))
+    desc = decode_latents(model, st, z, reach)
     t_decode = time.time() - t0
     valid, reasons, _ = check_solids(desc, **vcheck)
     t_check = time.time() - t0 - t_decode
@@ -353,8 +365,10 @@ def run_generate(cfg, ctx) -> dict[str, float]:
         raise ValueError(f"generate: all {count} sampled avatars were invalid ({reasons}); the model in {model_dir} is not usable")
     names = [f"clone_{i:05d}" for i in range(len(clones))]
     meta = {"model": str(model_dir), "seed": int(g.seed), "sampled": count, "rejected": reasons}
+    # per clone: the reach its shape was drawn at (size-factored models; 1 for joint ones)
+    drawn = {"reach": (np.ones(count) if reach is None else reach)[valid].astype(np.float32)}
     AvatarSet(k=clones[..., 0], centers=clones[..., 1:], names=names, units=units,
-              source=f"mbgen generate from {model_dir}", meta=meta).save(out / "clones.npz")
+              source=f"mbgen generate from {model_dir}", metrics=drawn, meta=meta).save(out / "clones.npz")
     metrics = {
         "sampled": float(count),
         "clones": float(len(clones)),
@@ -369,18 +383,25 @@ def run_generate(cfg, ctx) -> dict[str, float]:
     latents_path = Path(model_dir) / "latents.npz"
     with np.load(latents_path, allow_pickle=False) as zf:
         parent_mu, parent_names = zf["mu"], [str(x) for x in zf["names"]]
-    parent_desc = decode_latents(model, st, parent_mu)
+        has_reach = "reach" in zf.files
+        parent_log_reach = np.log(zf["reach"]) if has_reach else np.zeros(len(parent_mu))
+    if st.size == "factored" and not has_reach:
+        raise ValueError(f"{latents_path}: a size-factored model needs the parents' reaches ('reach'); retrain the model")
+    parent_desc = decode_latents(model, st, parent_mu, sized(st, parent_log_reach))
 
     a = g.arithmetic
     if a.enabled:
         def pick(i, what):
+            """Parent i's latent with its log reach appended: the arithmetic acts on both alike."""
             if not -len(parent_mu) <= int(i) < len(parent_mu):
                 raise ValueError(f"generate.arithmetic.{what}: parent index {i} out of range for {len(parent_mu)} parents in {latents_path}")
-            return parent_mu[int(i)]
+            return np.append(parent_mu[int(i)], parent_log_reach[int(i)])
 
+        # noise perturbs the shape only: the parent keeps its size
+        noise = noise_latents(pick(a.noise_parent, "noise_parent")[:-1], list(a.noise_sigmas), k_noise)
+        noise = np.concatenate([noise, np.full((len(noise), 1), parent_log_reach[int(a.noise_parent)])], axis=1)
         ops = {
-            "noise": (noise_latents(pick(a.noise_parent, "noise_parent"), list(a.noise_sigmas), k_noise),
-                      [f"σ={s:g}" for s in a.noise_sigmas], f"noise around {parent_names[int(a.noise_parent)]}"),
+            "noise": (noise, [f"σ={s:g}" for s in a.noise_sigmas], f"noise around {parent_names[int(a.noise_parent)]}"),
             "interpolation": (interpolate_latents(pick(a.pair[0], "pair"), pick(a.pair[1], "pair"), list(a.alphas)),
                               [f"α={x:g}" for x in a.alphas],
                               f"{parent_names[int(a.pair[0])]} → {parent_names[int(a.pair[1])]}"),
@@ -390,7 +411,7 @@ def run_generate(cfg, ctx) -> dict[str, float]:
                          f"z3 + w(z1 − z2): {', '.join(parent_names[int(i)] for i in a.triple)}"),
         }
         for op, (zs, labels, title) in ops.items():
-            d = decode_latents(model, st, zs)
+            d = decode_latents(model, st, zs[:, :-1], sized(st, zs[:, -1]))
             ok, _, _ = check_solids(d, **vcheck)
             res = _write_set(out / "arithmetic" / op, d, [f"{op}_{i:02d}" for i in range(len(d))], units=units,
                              source=f"mbgen generate {op}", meta={"labels": labels, "title": title},

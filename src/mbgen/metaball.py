@@ -266,6 +266,17 @@ class Metaball:
         return cls(k=v[..., 0], centers=v[..., 1:])
 
 
+def reach(k) -> np.ndarray:
+    """R = sqrt(Σ_i k_i) over the last axis: the radius of one sphere of the same total weight.
+
+    Every point of the solid lies within R of some control point, and scaling an avatar by a
+    (centres × a, k × a²) scales R by a, so R is a size of the avatar. k < 0 counts as 0; an
+    avatar of no weight gets R = 1 (so that dividing by R is safe).
+    """
+    r = np.sqrt(np.clip(np.asarray(k, dtype=np.float64), 0.0, None).sum(axis=-1))
+    return np.where(r > 0, r, 1.0)
+
+
 def principal_frame(k, centers) -> np.ndarray:
     """Control points of each avatar in its own principal frame, shape (N, n, 3).
 

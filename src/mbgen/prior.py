@@ -333,6 +333,9 @@ def encode_parents(model_dir, avatars) -> tuple[np.ndarray, np.ndarray]:
 def load_decoder(model_dir) -> Callable[[np.ndarray], np.ndarray]:
     """A callable z (c, D) -> descriptors (c, 4n) in physical units, anomaly-cleaned (k < 0 -> 0).
 
+    A size-factored model (``train.size=factored``) decodes at unit reach: size is drawn apart from
+    the latent, so prior and aggregate latents are compared on shape alone.
+
     Uses generation's own decoding (``mbgen.generate.decode_latents``: decode, undo the
     standardisation, clean anomalies) so the check sees exactly what generation would produce.
     """

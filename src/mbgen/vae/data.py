@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbgen.metaball import AvatarSet, Metaball, _atomic_write, principal_frame
+from mbgen.metaball import AvatarSet, Metaball, _atomic_write, principal_frame, reach
 
 __all__ = [
     "as_descriptors",
@@ -30,6 +30,8 @@ __all__ = [
     "augment_rotations",
     "shuffle_control_points",
     "Standardizer",
+    "match_slots",
+    "with_reach",
     "sample_batch",
 ]
 
@@ -168,7 +170,24 @@ def shuffle_control_points(key: jax.Array, desc):
 
 @dataclasses.dataclass(frozen=True)
 class Standardizer:
-    """x ↦ (x − mean) / std on flattened descriptors of shape (…, 4n); fitted on the training set.
+    """The model's input normalisation, fitted on the training set and saved with the model.
+
+    Two steps, both undone on decoding:
+
+    * size (``size="factored"``): each avatar is divided by its reach r = sqrt(Σ k) (the radius
+      of the one sphere of the same total weight: positions / r, k / r², so the solid shrinks by
+      r and keeps its shape), and log r is modelled apart as a normal distribution fitted to the
+      parents. The VAE then learns shape only. ``size="joint"`` keeps physical descriptors (the
+      paper's input). Why factored: a decoder answers a prior sample with a blend of several
+      parents, and blends shrink every feature's spread; size is the feature that spreads most
+      (the stones' volumes vary ±67 %) and is nearly independent of shape (|corr(log V, φ, C, CSF,
+      D_ns)| ≤ 0.27 on the stones, ≤ 0.09 on Ottawa-100), so drawing it from its own fitted
+      distribution keeps the size spread that blending loses (experiments/vae_size).
+    * slots (``slots="matched"``): the control points of each avatar are put in the order (and
+      the principal axes in the signs, of the four proper flips) that best matches a template
+      fitted to the parents (`match_slots`), so that slot i is the same region of every grain.
+      ``slots="sorted"`` keeps `canonical_descriptors`' order along the long axis.
+    * x ↦ (x − mean) / std on the flattened (unit-size, matched) descriptors of shape (…, 4n).
 
     Parameters
     ----------
@@ -177,16 +196,36 @@ class Standardizer:
         "channel": one mean/std per (k, x, y, z) channel pooled over control points, which is the
         same under every permutation of the points (needed when shuffling); "feature": one per
         input position.
+    size : {"factored", "joint"}
+    log_reach : (mean, std) of log r over the parents (factored; (0, 0) for joint)
+    slots : {"matched", "sorted"}
+    template : ndarray of shape (n, 3), the matched slots' mean positions at unit reach (matched)
     """
 
     mean: np.ndarray
     std: np.ndarray
     mode: str = "channel"
+    size: str = "joint"
+    log_reach: tuple[float, float] = (0.0, 0.0)
+    slots: str = "sorted"
+    template: np.ndarray | None = None
 
     @classmethod
-    def fit(cls, desc, *, mode: str = "channel", eps: float = 1e-8) -> "Standardizer":
-        """Fit on training descriptors of shape (N, n, 4)."""
+    def fit(cls, desc, *, mode: str = "channel", size: str = "joint", slots: str = "sorted", eps: float = 1e-8) -> "Standardizer":
+        """Fit on canonical training descriptors of shape (N, n, 4) at physical size."""
+        if size not in ("factored", "joint"):
+            raise ValueError(f"train.size must be 'factored' or 'joint', got '{size}'")
+        if slots not in ("matched", "sorted"):
+            raise ValueError(f"train.slots must be 'matched' or 'sorted', got '{slots}'")
         desc = np.asarray(desc, dtype=np.float64)
+        log_reach, template = (0.0, 0.0), None
+        if size == "factored":
+            log_r = np.log(reach(desc[..., 0]))
+            # maximum-likelihood fit (ddof 0): rotated copies of a parent repeat its reach and leave it unchanged
+            log_reach = (float(log_r.mean()), float(log_r.std()))
+            desc = with_reach(desc, 1.0 / reach(desc[..., 0]))
+        if slots == "matched":
+            desc, template = match_slots(desc)
         N, n, _ = desc.shape
         if mode == "channel":
             mean = np.tile(desc.mean(axis=(0, 1)), n)
@@ -198,7 +237,26 @@ class Standardizer:
             raise ValueError(f"train.standardize must be 'channel' or 'feature', got '{mode}'")
         # a constant input (e.g. every k equal) carries no information; std 1 keeps it finite
         std = np.where(std > eps, std, 1.0)
-        return cls(mean.astype(np.float32), std.astype(np.float32), mode)
+        return cls(mean.astype(np.float32), std.astype(np.float32), mode, size, log_reach, slots, template)
+
+    def prepare(self, desc) -> tuple[np.ndarray, np.ndarray]:
+        """Canonical descriptors (N, n, 4) → (the model's input: unit reach if factored, slots
+        matched if matched, still unstandardised; reaches (N,), ones for joint)."""
+        desc = np.asarray(desc, dtype=np.float64)
+        r = np.ones(len(desc))
+        if self.size == "factored":
+            r = reach(desc[..., 0])
+            desc = with_reach(desc, 1.0 / r)
+        if self.slots == "matched":
+            desc, _ = match_slots(desc, self.template)
+        return desc, r
+
+    def sample_reach(self, key: jax.Array, count: int) -> np.ndarray:
+        """Reaches (count,) drawn from the fitted log-normal (factored); ones for joint."""
+        if self.size == "joint":
+            return np.ones(int(count))
+        m, s = self.log_reach
+        return np.exp(m + s * np.asarray(jax.random.normal(key, (int(count),)), dtype=np.float64))
 
     def transform(self, x):
         return (x - self.mean) / self.std
@@ -211,7 +269,9 @@ class Standardizer:
 
         def write(tmp):
             with open(tmp, "wb") as fh:
-                np.savez(fh, mean=self.mean, std=self.std, mode=np.array(self.mode))
+                np.savez(fh, mean=self.mean, std=self.std, mode=np.array(self.mode), size=np.array(self.size),
+                         log_reach=np.asarray(self.log_reach, dtype=np.float64), slots=np.array(self.slots),
+                         template=np.zeros((0, 3)) if self.template is None else self.template)
 
         _atomic_write(path, write)
         return path
@@ -225,10 +285,92 @@ class Standardizer:
             missing = [key for key in ("mean", "std", "mode") if key not in z.files]
             if missing:
                 raise ValueError(f"{path}: standardisation file lacks {missing}")
-            return cls(z["mean"], z["std"], str(z["mode"]))
+            # files written before size factoring and slot matching hold physical-size, sorted models
+            size = str(z["size"]) if "size" in z.files else "joint"
+            log_reach = tuple(float(v) for v in z["log_reach"]) if "log_reach" in z.files else (0.0, 0.0)
+            slots = str(z["slots"]) if "slots" in z.files else "sorted"
+            template = z["template"] if slots == "matched" else None
+            if slots == "matched" and (template.ndim != 2 or 4 * len(template) != z["mean"].shape[0]):
+                raise ValueError(f"{path}: slot template of shape {template.shape} does not fit inputs of size {z['mean'].shape[0]}")
+            return cls(z["mean"], z["std"], str(z["mode"]), size, log_reach, slots, template)
 
     def to_json(self) -> str:
-        return json.dumps({"mode": self.mode, "mean": self.mean.tolist(), "std": self.std.tolist()})
+        return json.dumps({"mode": self.mode, "size": self.size, "log_reach": list(self.log_reach), "slots": self.slots,
+                           "mean": self.mean.tolist(), "std": self.std.tolist()})
+
+
+# the proper rotations that keep a set of principal axes, up to their signs
+_FLIPS = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=float)
+
+
+def _match_one(y, template):
+    """Best of the four flips and the slot assignment of y (n, 3) to template (n, 3): (cost, flip, order)."""
+    from scipy.optimize import linear_sum_assignment
+
+    best = None
+    for flip in _FLIPS:
+        cost = np.sum((y[:, None, :] * flip - template[None]) ** 2, axis=-1)
+        rows, cols = linear_sum_assignment(cost)
+        total = float(cost[rows, cols].sum())
+        if best is None or total < best[0]:
+            order = np.empty(len(cols), int)
+            order[cols] = rows  # template slot j takes control point order[j]
+            best = (total, flip, order)
+    return best
+
+
+def match_slots(desc, template=None, *, rounds: int = 8) -> tuple[np.ndarray, np.ndarray]:
+    """Put every avatar's control points in the slots of a common template (Hungarian matching).
+
+    The VAE reads a descriptor as a vector, so its blend of two grains is slot by slot; when
+    slot i is one region in one grain and another region in the next, the blend is a lump
+    (measured: clones' CSF, D_ns and sphericity spread 0.5 of the parents' with slots sorted
+    along the long axis, 0.7 with matched slots, experiments/vae_size). Each avatar (already in
+    its principal frame, e.g. at unit reach) gets the one of the four proper axis flips and the
+    assignment of its points to the template's that minimise the summed squared distance
+    (`scipy.optimize.linear_sum_assignment`, exact). Without a template, one is fitted: start
+    from the first avatar, match all, take the mean of the matched positions, repeat until the
+    assignments stop changing (at most `rounds` times) — the generalised-Procrustes scheme with
+    correspondences unknown.
+
+    Parameters
+    ----------
+    desc : ndarray of shape (N, n, 4)
+    template : ndarray of shape (n, 3), optional
+
+    Returns
+    -------
+    matched : ndarray of shape (N, n, 4) — the same solids (a proper rotation and a permutation)
+    template : ndarray of shape (n, 3)
+    """
+    desc = np.asarray(desc, dtype=np.float64)
+    fit = template is None
+    template = desc[0, :, 1:].copy() if fit else np.asarray(template, dtype=np.float64)
+    if template.shape != desc.shape[1:2] + (3,):
+        raise ValueError(f"match_slots: template of shape {template.shape} for avatars of {desc.shape[1]} control points")
+
+    def matched(template):
+        picks = [_match_one(d[:, 1:], template) for d in desc]
+        out = np.stack([np.concatenate([d[o, :1], d[o, 1:] * f], axis=1) for d, (_, f, o) in zip(desc, picks)])
+        return out, np.stack([o for _, _, o in picks])
+
+    previous = None
+    for _ in range(rounds if fit else 0):
+        out, orders = matched(template)
+        if previous is not None and np.array_equal(orders, previous):
+            break
+        previous, template = orders, out[..., 1:].mean(axis=0)
+    # the avatars as matched to the template that is returned (what encoding new avatars uses)
+    return matched(template)[0], template
+
+
+def with_reach(desc, factor) -> np.ndarray:
+    """Each avatar scaled by factor (N,) or a scalar: positions × factor, k × factor² (same shape)."""
+    desc = np.array(desc, copy=True)
+    f = np.broadcast_to(np.asarray(factor, dtype=desc.dtype), desc.shape[:-2])[..., None]
+    desc[..., 0] *= f**2
+    desc[..., 1:] *= f[..., None]
+    return desc
 
 
 def sample_batch(key: jax.Array, data, batch_size: int, *, shuffle: bool, mean, std):

@@ -25,7 +25,7 @@ import optax
 from flax import nnx
 
 from mbgen.metaball import AvatarSet, _atomic_write, read_npz, write_npz
-from mbgen.vae.data import Standardizer, as_descriptors, augment_rotations, canonical_descriptors, sample_batch
+from mbgen.vae.data import Standardizer, as_descriptors, augment_rotations, canonical_descriptors, sample_batch, with_reach
 from mbgen.vae.models import VAE, VAEConfig
 
 log = logging.getLogger(__name__)
@@ -84,6 +84,8 @@ class TrainConfig:
     learning_rate: float = 1e-4
     seed: int = 0
     standardize: str = "channel"
+    size: str = "joint"
+    slots: str = "sorted"
     scan_steps: int = 100
     rotations: int = 9
     shuffle: bool = True
@@ -107,6 +109,8 @@ class TrainConfig:
             learning_rate=float(cfg.learning_rate),
             seed=int(cfg.seed),
             standardize=str(cfg.standardize),
+            size=str(cfg.size),
+            slots=str(cfg.slots),
             scan_steps=int(cfg.scan_steps),
             rotations=int(cfg.augment.rotations),
             shuffle=bool(cfg.augment.shuffle),
@@ -354,8 +358,8 @@ def fit(
     desc = canonical_descriptors(as_descriptors(desc, n_control=vcfg.n_control))
     aug_key = jax.random.fold_in(jax.random.key(tcfg.seed), 1)
     data = augment_rotations(desc, aug_key, tcfg.rotations)
-    standardizer = Standardizer.fit(data, mode=tcfg.standardize)
-    trainer = Trainer(vcfg, tcfg, data, standardizer)
+    standardizer = Standardizer.fit(data, mode=tcfg.standardize, size=tcfg.size, slots=tcfg.slots)
+    trainer = Trainer(vcfg, tcfg, standardizer.prepare(data)[0], standardizer)
     state, history = trainer.init_state(), {}
     if checkpoint is not None and Path(checkpoint).exists():
         state, history = load_checkpoint(Path(checkpoint), trainer)
@@ -386,17 +390,30 @@ def fit(
 def encode(model: VAE, standardizer: Standardizer, desc) -> tuple[np.ndarray, np.ndarray]:
     """Posterior (μ, log σ²) of descriptors (N, n, 4), each of shape (N, latent).
 
-    Descriptors are first put in canonical form (`canonical_descriptors`), as in training.
+    Descriptors are first put in canonical form (`canonical_descriptors`) and, for a size-factored
+    model, at unit reach, and for a slot-matched one with slots matched to the template, as in
+    training (`Standardizer.prepare`, which also gives their reaches).
     """
-    x = standardizer.transform(np.asarray(canonical_descriptors(desc), np.float32).reshape(len(desc), -1))
+    x, _ = standardizer.prepare(canonical_descriptors(desc))
+    x = standardizer.transform(np.asarray(x, np.float32).reshape(len(desc), -1))
     mu, logvar = _encode_jit(model, jnp.asarray(x))
     return np.asarray(mu), np.asarray(logvar)
 
 
-def decode(model: VAE, standardizer: Standardizer, z) -> np.ndarray:
-    """Latents (N, latent) → descriptors (N, n, 4) in physical units (standardisation undone)."""
+def decode(model: VAE, standardizer: Standardizer, z, reach=None) -> np.ndarray:
+    """Latents (N, latent) → descriptors (N, n, 4), standardisation undone.
+
+    A size-factored model decodes shapes at unit reach; `reach` (N,) or a scalar scales them to
+    physical size (see `Standardizer.sample_reach` and `Standardizer.prepare`). A joint model
+    decodes physical descriptors and `reach` must be None.
+    """
     x = np.asarray(_decode_jit(model, jnp.asarray(z, jnp.float32)))
-    return standardizer.inverse(x).reshape(len(x), -1, 4)
+    desc = standardizer.inverse(x).reshape(len(x), -1, 4)
+    if reach is None:
+        return desc
+    if standardizer.size == "joint":
+        raise ValueError("decode: this model decodes physical sizes (train.size=joint); reach must be None")
+    return with_reach(desc, reach)
 
 
 @nnx.jit
@@ -483,7 +500,8 @@ def run_train(cfg, ctx) -> dict[str, float]:
     seconds = time.time() - t0
     model = trainer.model(state)
     mu, logvar = encode(model, trainer.standardizer, desc)
-    x_hat = decode(model, trainer.standardizer, mu)
+    _, parent_reach = trainer.standardizer.prepare(canonical_descriptors(desc))
+    x_hat = decode(model, trainer.standardizer, mu, None if tcfg.size == "joint" else parent_reach)
     recon_phys = float(np.mean((x_hat - canonical_descriptors(desc)) ** 2))
     au = active_units(mu)
     meta = {
@@ -495,7 +513,8 @@ def run_train(cfg, ctx) -> dict[str, float]:
         "final": {key: float(history[key][-1]) for key in ("loss", "recon", "kl", "beta")},
         "active_units": au,
     }
-    latents = {"names": np.array(avatars.names, dtype=str), "mu": mu, "logvar": logvar}
+    # reach: each parent's size (ones for a joint model), for latent arithmetic at the parents' sizes
+    latents = {"names": np.array(avatars.names, dtype=str), "mu": mu, "logvar": logvar, "reach": parent_reach}
     # the model goes to a temporary folder first, then is renamed: no half-written model
     tmp = out / ".model.tmp"
     if tmp.exists():

@@ -7,6 +7,15 @@ seed: ${seed}
 # input standardisation fitted on the (augmented) training set: channel (one mean/std per k, x, y, z;
 # the same under any permutation of control points, so it suits shuffling) | feature (one per input)
 standardize: channel
+# factored: the VAE learns shapes at unit reach r = sqrt(sum k) and each clone's size is drawn from a
+# log-normal fitted to the parents' reaches (vae.data.Standardizer); joint: physical descriptors, as in
+# the paper. Factored measured best: a decoder's blends of parents shrink the size spread
+# (experiments/vae_size)
+size: factored
+# matched: each grain's control points put in the slots of a template fitted to the parents (Hungarian
+# matching, vae.data.match_slots), so slot i is one region of every grain; sorted: slots ordered
+# along the long axis only. Matched measured best (experiments/vae_size)
+slots: matched
 # weight of the reconstruction term; 1 is exactly the paper's Eq. 2 (see mbgen.vae.train.vae_loss).
 # On standardised descriptors Eq. 2 prices one unit of mean squared error like one nat of KL and
 # the model collapses to the mean grain (experiments/vae_annealer_ablation); 1000 measured best of
