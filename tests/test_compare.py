@@ -109,6 +109,14 @@ def test_novelty_flags_copies_and_passes_new_draws():
     near = jitter_baseline(parents, 40, 0, jitter=0.03)
     s, _ = novelty(pf, table(rng, 40), parents, near)
     assert s["copying"] == 1.0 and s["descriptor_nn_ratio"] < 0.5
+    # parents redrawn at other sizes are new by physical descriptors but copies of their shapes
+    f = np.exp(rng.normal(0, 0.5, 40))
+    resized = AvatarSet(k=parents.k * f[:, None] ** 2, centers=parents.centers * f[:, None, None], names=[f"r{i}" for i in range(40)])
+    s, per = novelty(pf, pf.copy(), parents, resized)
+    assert s["shape_copy_rate"] == 1.0 and s["shape_nn_ratio"] < 1e-6 and s["copying"] == 1.0
+    assert s["descriptor_copy_rate"] < 1.0 and per["copy"].all()
+    s, _ = novelty(pf, table(rng, 40), parents, new)
+    assert s["shape_copy_rate"] == 0.0 and 0.6 < s["shape_nn_ratio"] < 1.6
 
 
 def test_baselines_are_seeded_and_valid():

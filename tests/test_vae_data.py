@@ -92,7 +92,7 @@ def test_bad_descriptor_sets():
 
 
 def test_size_factoring_keeps_shape_and_fits_the_reach_distribution(tmp_path):
-    from mbgen.metaball import reach
+    from mbgen.metaball import reach, scale_avatars
 
     desc = D.as_descriptors(_toy())
     st = D.Standardizer.fit(desc, size="factored")
@@ -100,7 +100,7 @@ def test_size_factoring_keeps_shape_and_fits_the_reach_distribution(tmp_path):
     np.testing.assert_allclose(reach(unit[..., 0]), 1.0, rtol=1e-5)
     np.testing.assert_allclose(r, reach(desc[..., 0]), rtol=1e-6)
     # scaling by the reach gives back the avatar, whose solid is the unit shape scaled by r
-    np.testing.assert_allclose(D.with_reach(unit, r), desc, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(scale_avatars(unit, r), desc, rtol=1e-5, atol=1e-7)
     pts = np.random.default_rng(1).normal(0, 0.3, (len(desc), 200, 3)).astype(np.float32)
     np.testing.assert_allclose(field(unit[..., 0], unit[..., 1:], pts / r[:, None, None]),
                                field(desc[..., 0], desc[..., 1:], pts), rtol=1e-4)

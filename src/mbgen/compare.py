@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 
 from mbgen.features import FEATURE_UNITS, FEATURES
-from mbgen.metaball import AvatarSet, _atomic_write, principal_frame, reach
+from mbgen.metaball import AvatarSet, _atomic_write, principal_frame, reach, scale_avatars
 
 __all__ = [
     "STATISTICS",
@@ -229,6 +229,13 @@ def nearest_descriptors(
     return idx, dist
 
 
+def _unit_reach(avatars: AvatarSet) -> AvatarSet:
+    """The avatars at physical size divided by their reaches (`mbgen.metaball.reach`)."""
+    p = avatars.physical()
+    d = scale_avatars(np.concatenate([p.k[..., None], p.centers], axis=-1), 1.0 / reach(p.k))
+    return AvatarSet(k=d[..., 0], centers=d[..., 1:], names=p.names, units=p.units)
+
+
 def _standardised(df: pd.DataFrame, ref: pd.DataFrame, features: Sequence[str]) -> np.ndarray:
     x = df[list(features)].to_numpy(dtype=float)
     r = ref[list(features)].to_numpy(dtype=float)
@@ -252,13 +259,15 @@ def novelty(
     """Are the generated avatars new, or copies of parents?
 
     For each generated avatar: the distance to its nearest parent, in standardised feature space
-    (z-scores by the parents' mean and std) and in descriptor space (`descriptor_distances`).
+    (z-scores by the parents' mean and std), in descriptor space (`descriptor_distances`), and
+    in descriptor space with every avatar at unit reach (shape only: a parent redrawn at another
+    size, as a size-factored generator could, is still a copy of its shape).
     The reference is each parent's distance to its nearest *other* parent: genuinely new draws
     from the parents' distribution sit about that far from the parents. A generated avatar is a
-    copy when its nearest-parent descriptor distance is below `copy_factor` times the median
-    parent-to-parent distance. The population is flagged (``copying``) when more than
-    `max_copy_rate` are copies, or when its median nearest-parent distance is below
-    `min_nn_ratio` of the parents' median (new draws give ≈ 1; a generator that only jitters
+    copy when its nearest-parent descriptor or shape distance is below `copy_factor` times the
+    median parent-to-parent distance of the same kind. The population is flagged (``copying``)
+    when more than `max_copy_rate` are copies, or when its median nearest-parent descriptor or
+    shape distance is below `min_nn_ratio` of the parents' median (new draws give ≈ 1; a generator that only jitters
     its parents or collapses onto them gives ≪ 1).
 
     Parameters
@@ -271,12 +280,13 @@ def novelty(
     Returns
     -------
     summary : dict
-        ``feature_nn_ratio`` and ``descriptor_nn_ratio`` (median nearest-parent distance of the
-        generated over the parents' median leave-one-out distance: ≈ 1 for new draws, ≪ 1 for
-        copies), ``feature_copy_rate`` and ``descriptor_copy_rate`` (fraction under the
-        threshold), ``copying`` (1.0 when flagged, else 0.0).
+        ``feature_nn_ratio``, ``descriptor_nn_ratio`` and ``shape_nn_ratio`` (median
+        nearest-parent distance of the generated over the parents' median leave-one-out
+        distance: ≈ 1 for new draws, ≪ 1 for copies), ``feature_copy_rate``,
+        ``descriptor_copy_rate`` and ``shape_copy_rate`` (fraction under the threshold),
+        ``copying`` (1.0 when flagged, else 0.0).
     per_avatar : pandas.DataFrame
-        Per generated avatar: nearest parent (name) and both distances, and the ``copy`` flag.
+        Per generated avatar: nearest parent (name), the three distances, and the ``copy`` flag.
     """
     from scipy.spatial import cKDTree
 
@@ -295,21 +305,28 @@ def novelty(
     dg_f[okg] = tree.query(zg[okg], k=1)[0]
     ref_d = nearest_descriptors(parents, parents, canonical=canonical, exclude_self=True)[1]
     nearest, dg_d = nearest_descriptors(generated, parents, canonical=canonical)
+    # the same at unit reach: a parent's shape redrawn at another size is a copy of its shape
+    ref_s = nearest_descriptors(_unit_reach(parents), _unit_reach(parents), canonical=canonical, exclude_self=True)[1]
+    dg_s = nearest_descriptors(_unit_reach(generated), _unit_reach(parents), canonical=canonical)[1]
     med_f, med_d = float(np.median(ref_f)), float(np.median(ref_d[np.isfinite(ref_d)]))
-    copy = dg_d < copy_factor * med_d
+    med_s = float(np.median(ref_s[np.isfinite(ref_s)]))
+    copy = (dg_d < copy_factor * med_d) | (dg_s < copy_factor * med_s)
     summary = {
         "feature_nn_ratio": float(np.nanmedian(dg_f) / med_f) if med_f > 0 else math.nan,
         "descriptor_nn_ratio": float(np.median(dg_d) / med_d) if med_d > 0 else math.nan,
+        "shape_nn_ratio": float(np.median(dg_s) / med_s) if med_s > 0 else math.nan,
         "feature_copy_rate": float(np.nanmean(dg_f[okg] < copy_factor * med_f)) if okg.any() else math.nan,
-        "descriptor_copy_rate": float(np.mean(copy)),
+        "descriptor_copy_rate": float(np.mean(dg_d < copy_factor * med_d)),
+        "shape_copy_rate": float(np.mean(dg_s < copy_factor * med_s)),
     }
     summary["copying"] = float(
-        summary["descriptor_copy_rate"] > max_copy_rate or summary["descriptor_nn_ratio"] < min_nn_ratio
+        np.mean(copy) > max_copy_rate or min(summary["descriptor_nn_ratio"], summary["shape_nn_ratio"]) < min_nn_ratio
     )
     per = pd.DataFrame(
         {
             "nearest_parent": [parents.names[j] for j in nearest],
             "descriptor_distance": dg_d,
+            "shape_distance": dg_s,
             "feature_distance": dg_f,
             "copy": copy,
         },
@@ -400,12 +417,14 @@ def comparison_markdown(tables: Mapping[str, pd.DataFrame], novel: Mapping[str, 
             t = tables[g].loc[key]
             cells += [f"{100 * t.mean_err:.2f}", f"{100 * t.std_err:.2f}", f"{t.ks:.3f}", f"{t.w1:.3f}"]
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "| generator | n | descriptor NN ratio | descriptor copy rate | feature NN ratio | copying? |", "|---|---|---|---|---|---|"]
+    lines += ["", "| generator | n | descriptor NN ratio | descriptor copy rate | shape NN ratio | shape copy rate | feature NN ratio | copying? |",
+              "|---|---|---|---|---|---|---|---|"]
     for g in names:
         s = novel.get(g, {})
         n = int(tables[g]["n"].max())
         lines.append(
             f"| {g} | {n} | {s.get('descriptor_nn_ratio', math.nan):.3f} | {s.get('descriptor_copy_rate', math.nan):.3f} | "
+            f"{s.get('shape_nn_ratio', math.nan):.3f} | {s.get('shape_copy_rate', math.nan):.3f} | "
             f"{s.get('feature_nn_ratio', math.nan):.3f} | {'**yes**' if s.get('copying') else 'no'} |"
         )
     lines += [
@@ -413,7 +432,7 @@ def comparison_markdown(tables: Mapping[str, pd.DataFrame], novel: Mapping[str, 
         "Errors are |generated − parents| / parents of the mean and std (paper Appendix B); KS is the two-sample "
         "Kolmogorov–Smirnov statistic; W1/σ the Wasserstein-1 distance over the parents' std. NN ratio: median "
         "nearest-parent distance of the generated over the parents' median nearest-other-parent distance (≈ 1 for "
-        "new grains, ≪ 1 for copies).",
+        "new grains, ≪ 1 for copies); shape: the same with every avatar at unit reach (size ignored).",
     ]
     return "\n".join(lines) + "\n"
 

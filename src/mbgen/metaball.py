@@ -277,6 +277,18 @@ def reach(k) -> np.ndarray:
     return np.where(r > 0, r, 1.0)
 
 
+def scale_avatars(desc, factor) -> np.ndarray:
+    """Descriptors (..., n, 4) of avatars scaled by factor ((...) or a scalar): centres × factor, k × factor².
+
+    The solid of the result is the original solid scaled by factor about the origin.
+    """
+    desc = np.array(desc, copy=True)
+    f = np.broadcast_to(np.asarray(factor, dtype=desc.dtype), desc.shape[:-2])[..., None]
+    desc[..., 0] *= f**2
+    desc[..., 1:] *= f[..., None]
+    return desc
+
+
 def principal_frame(k, centers) -> np.ndarray:
     """Control points of each avatar in its own principal frame, shape (N, n, 3).
 

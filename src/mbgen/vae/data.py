@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbgen.metaball import AvatarSet, Metaball, _atomic_write, principal_frame, reach
+from mbgen.metaball import AvatarSet, Metaball, _atomic_write, principal_frame, reach, scale_avatars
 
 __all__ = [
     "as_descriptors",
@@ -31,7 +31,6 @@ __all__ = [
     "shuffle_control_points",
     "Standardizer",
     "match_slots",
-    "with_reach",
     "sample_batch",
 ]
 
@@ -223,7 +222,7 @@ class Standardizer:
             log_r = np.log(reach(desc[..., 0]))
             # maximum-likelihood fit (ddof 0): rotated copies of a parent repeat its reach and leave it unchanged
             log_reach = (float(log_r.mean()), float(log_r.std()))
-            desc = with_reach(desc, 1.0 / reach(desc[..., 0]))
+            desc = scale_avatars(desc, 1.0 / reach(desc[..., 0]))
         if slots == "matched":
             desc, template = match_slots(desc)
         N, n, _ = desc.shape
@@ -246,7 +245,7 @@ class Standardizer:
         r = np.ones(len(desc))
         if self.size == "factored":
             r = reach(desc[..., 0])
-            desc = with_reach(desc, 1.0 / r)
+            desc = scale_avatars(desc, 1.0 / r)
         if self.slots == "matched":
             desc, _ = match_slots(desc, self.template)
         return desc, r
@@ -362,15 +361,6 @@ def match_slots(desc, template=None, *, rounds: int = 8) -> tuple[np.ndarray, np
         previous, template = orders, out[..., 1:].mean(axis=0)
     # the avatars as matched to the template that is returned (what encoding new avatars uses)
     return matched(template)[0], template
-
-
-def with_reach(desc, factor) -> np.ndarray:
-    """Each avatar scaled by factor (N,) or a scalar: positions × factor, k × factor² (same shape)."""
-    desc = np.array(desc, copy=True)
-    f = np.broadcast_to(np.asarray(factor, dtype=desc.dtype), desc.shape[:-2])[..., None]
-    desc[..., 0] *= f**2
-    desc[..., 1:] *= f[..., None]
-    return desc
 
 
 def sample_batch(key: jax.Array, data, batch_size: int, *, shuffle: bool, mean, std):

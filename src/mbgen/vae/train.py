@@ -25,7 +25,7 @@ import optax
 from flax import nnx
 
 from mbgen.metaball import AvatarSet, _atomic_write, read_npz, write_npz
-from mbgen.vae.data import Standardizer, as_descriptors, augment_rotations, canonical_descriptors, sample_batch, with_reach
+from mbgen.vae.data import Standardizer, as_descriptors, augment_rotations, canonical_descriptors, sample_batch, scale_avatars
 from mbgen.vae.models import VAE, VAEConfig
 
 log = logging.getLogger(__name__)
@@ -413,7 +413,7 @@ def decode(model: VAE, standardizer: Standardizer, z, reach=None) -> np.ndarray:
         return desc
     if standardizer.size == "joint":
         raise ValueError("decode: this model decodes physical sizes (train.size=joint); reach must be None")
-    return with_reach(desc, reach)
+    return scale_avatars(desc, reach)
 
 
 @nnx.jit
