@@ -72,7 +72,7 @@ def test_generate_stage_end_to_end(tmp_path):
     m = G.run_generate(cfg, StageContext(run_dir=tmp_path, stage="generate"))
     clones = AvatarSet.load(tmp_path / "generate" / "clones.npz")
     assert len(clones) == m["clones"] and m["clones"] + m["rejected"] == 60
-    assert m["rejected"] == m["rejected_empty"] + m["rejected_pieces"]
+    assert m["rejected"] == m["rejected_empty"] + m["rejected_pieces"] + m["rejected_copies"]
     assert np.all(clones.k >= 0) and clones.units == "mm"
     for op in ("noise", "interpolation", "addition"):
         folder = tmp_path / "generate" / "arithmetic" / op
@@ -147,3 +147,16 @@ def test_factored_model_draws_sizes_from_the_parents(tmp_path):
     joint = D.Standardizer.fit(av.vectors().reshape(12, -1, 4))
     with pytest.raises(ValueError, match="reach must be None"):
         T.decode(model, joint, mu[:1], np.ones(1))
+
+
+def test_reject_copies_flags_resized_parents_and_keeps_new_shapes():
+    parents = toy_avatars(N=12, seed=1).physical()
+    pd_ = np.concatenate([parents.k[..., None], parents.centers], axis=-1)
+    f = np.linspace(0.5, 2.0, 12)
+    resized = pd_.copy()
+    resized[..., 0] *= f[:, None] ** 2
+    resized[..., 1:] *= f[:, None, None]
+    assert G.reject_copies(resized, pd_, 0.25).all()
+    other = toy_avatars(N=12, seed=2).physical()
+    new = np.concatenate([other.k[..., None], other.centers], axis=-1)
+    assert not G.reject_copies(new, pd_, 0.25).any()

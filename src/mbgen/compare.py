@@ -38,6 +38,7 @@ __all__ = [
     "jitter_baseline",
     "nearest_descriptors",
     "novelty",
+    "nearest_shapes",
     "run_evaluate",
 ]
 
@@ -229,6 +230,19 @@ def nearest_descriptors(
     return idx, dist
 
 
+def nearest_shapes(generated: AvatarSet, parents: AvatarSet, *, canonical: bool = True) -> tuple[np.ndarray, float]:
+    """Shape distance of each generated avatar to its nearest parent, and the parents' median
+    distance to their nearest other parent: `nearest_descriptors` with every avatar at unit reach.
+
+    Returns (distances of shape (len(generated),), median); a generated avatar nearer than a
+    fraction (`copy_factor`) of the median is a copy of that parent's shape.
+    """
+    pu = _unit_reach(parents)
+    ref = nearest_descriptors(pu, pu, canonical=canonical, exclude_self=True)[1]
+    dist = nearest_descriptors(_unit_reach(generated), pu, canonical=canonical)[1]
+    return dist, float(np.median(ref[np.isfinite(ref)]))
+
+
 def _unit_reach(avatars: AvatarSet) -> AvatarSet:
     """The avatars at physical size divided by their reaches (`mbgen.metaball.reach`)."""
     p = avatars.physical()
@@ -306,10 +320,8 @@ def novelty(
     ref_d = nearest_descriptors(parents, parents, canonical=canonical, exclude_self=True)[1]
     nearest, dg_d = nearest_descriptors(generated, parents, canonical=canonical)
     # the same at unit reach: a parent's shape redrawn at another size is a copy of its shape
-    ref_s = nearest_descriptors(_unit_reach(parents), _unit_reach(parents), canonical=canonical, exclude_self=True)[1]
-    dg_s = nearest_descriptors(_unit_reach(generated), _unit_reach(parents), canonical=canonical)[1]
+    dg_s, med_s = nearest_shapes(generated, parents, canonical=canonical)
     med_f, med_d = float(np.median(ref_f)), float(np.median(ref_d[np.isfinite(ref_d)]))
-    med_s = float(np.median(ref_s[np.isfinite(ref_s)]))
     copy = (dg_d < copy_factor * med_d) | (dg_s < copy_factor * med_s)
     summary = {
         "feature_nn_ratio": float(np.nanmedian(dg_f) / med_f) if med_f > 0 else math.nan,

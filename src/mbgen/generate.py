@@ -29,6 +29,7 @@ log = logging.getLogger(__name__)
 __all__ = [
     "clean_anomalies",
     "check_solids",
+    "reject_copies",
     "sample_latents",
     "decode_latents",
     "noise_latents",
@@ -65,6 +66,18 @@ def decode_latents(model, standardizer, z, reach=None) -> np.ndarray:
     from mbgen.vae.train import decode
 
     return clean_anomalies(decode(model, standardizer, z, reach))
+
+
+def reject_copies(desc, parent_desc, copy_factor: float) -> np.ndarray:
+    """Which avatars (N, n, 4) copy a parent's shape: nearer a parent (`mbgen.compare.nearest_shapes`,
+    size ignored) than `copy_factor` times the parents' median nearest-other-parent distance."""
+    from mbgen.compare import nearest_shapes
+
+    def as_set(d):
+        return AvatarSet(k=d[..., 0], centers=d[..., 1:])
+
+    dist, median = nearest_shapes(as_set(desc), as_set(parent_desc))
+    return dist < copy_factor * median
 
 
 def sized(standardizer, log_reach) -> np.ndarray | None:
@@ -360,6 +373,22 @@ def run_generate(cfg, ctx) -> dict[str, float]:
     t_decode = time.time() - t0
     valid, reasons, _ = check_solids(desc, **vcheck)
     t_check = time.time() - t0 - t_decode
+
+    latents_path = Path(model_dir) / "latents.npz"
+    with np.load(latents_path, allow_pickle=False) as zf:
+        parent_mu, parent_names = zf["mu"], [str(x) for x in zf["names"]]
+        has_reach = "reach" in zf.files
+        parent_log_reach = np.log(zf["reach"]) if has_reach else np.zeros(len(parent_mu))
+    if st.size == "factored" and not has_reach:
+        raise ValueError(f"{latents_path}: a size-factored model needs the parents' reaches ('reach'); retrain the model")
+    parent_desc = decode_latents(model, st, parent_mu, sized(st, parent_log_reach))
+    reasons["copies"] = 0
+    if g.reject_copies and valid.any():
+        # a clone as near a parent's shape as a copy (evaluate's novelty threshold) is rejected;
+        # the parents are the model's own reconstructions, so the model alone is enough
+        copy = reject_copies(desc[valid], parent_desc, float(g.copy_factor))
+        reasons["copies"] = int(copy.sum())
+        valid[np.flatnonzero(valid)[copy]] = False
     clones = desc[valid]
     if len(clones) == 0:
         raise ValueError(f"generate: all {count} sampled avatars were invalid ({reasons}); the model in {model_dir} is not usable")
@@ -375,19 +404,11 @@ def run_generate(cfg, ctx) -> dict[str, float]:
         "rejected": float(count - len(clones)),
         "rejected_empty": float(reasons["empty"]),
         "rejected_pieces": float(reasons["pieces"]),
+        "rejected_copies": float(reasons["copies"]),
         "decode_seconds": t_decode,
         "check_seconds": t_check,
     }
     log.info("generate: %d of %d sampled avatars rejected (%s)", count - len(clones), count, reasons)
-
-    latents_path = Path(model_dir) / "latents.npz"
-    with np.load(latents_path, allow_pickle=False) as zf:
-        parent_mu, parent_names = zf["mu"], [str(x) for x in zf["names"]]
-        has_reach = "reach" in zf.files
-        parent_log_reach = np.log(zf["reach"]) if has_reach else np.zeros(len(parent_mu))
-    if st.size == "factored" and not has_reach:
-        raise ValueError(f"{latents_path}: a size-factored model needs the parents' reaches ('reach'); retrain the model")
-    parent_desc = decode_latents(model, st, parent_mu, sized(st, parent_log_reach))
 
     a = g.arithmetic
     if a.enabled:
