@@ -1,6 +1,7 @@
 # Training the style-learner (paper §2.2, §3.1). The model sizes are in conf/model/vae.yaml.
-# Adam steps; 3000 at the paper's sizes keeps the default pipeline (24 grains) near a minute on 2 cores
-steps: 3000
+# Adam steps. 20000 measured better than 10000 (clones' shape-feature spread 0.77-0.84 of the
+# parents' against 0.70-0.81, experiments/vae_size); about 2.5 min at the paper's sizes on 2 cores
+steps: 20000
 batch_size: 64
 learning_rate: 1.0e-4
 seed: ${seed}
