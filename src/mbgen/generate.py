@@ -302,7 +302,8 @@ def targeted_generation(model, standardizer, key, ranges: Mapping, *, parent_mu,
         key, sub = jax.random.split(key)
         n_try = min(batch, max_candidates - tried)
         z = sample_latents(sub, n_try, parent_mu.shape[1]) + strength * shift
-        desc = decode_latents(model, standardizer, z, sized(standardizer, np.log(standardizer.sample_reach(jax.random.fold_in(sub, 1), n_try))))
+        reach = None if standardizer.size == "joint" else standardizer.sample_reach(jax.random.fold_in(sub, 1), n_try)
+        desc = decode_latents(model, standardizer, z, reach)
         valid, table = _feature_table(desc, names, resolution=resolution, coarse=coarse, max_pieces=max_pieces)
         ok = valid.copy()
         for j, name in enumerate(names):
@@ -368,7 +369,7 @@ def run_generate(cfg, ctx) -> dict[str, float]:
     z = sample_latents(k_sample, count, model.cfg.latent)
     # a size-factored model draws each clone's size from the parents' fitted log-normal; the key
     # is folded from the sampling key, so the shapes are the same as a joint model's draw
-    reach = sized(st, np.log(st.sample_reach(jax.random.fold_in(k_sample, 1), count)))
+    reach = None if st.size == "joint" else st.sample_reach(jax.random.fold_in(k_sample, 1), count)
     desc = decode_latents(model, st, z, reach)
     t_decode = time.time() - t0
     valid, reasons, _ = check_solids(desc, **vcheck)
