@@ -1,6 +1,7 @@
 # Training the style-learner (paper §2.2, §3.1). The model sizes are in conf/model/vae.yaml.
-# Adam steps. 20000 measured better than 10000 (clones' shape-feature spread 0.77-0.84 of the
-# parents' against 0.70-0.81, experiments/vae_size); about 2.5 min at the paper's sizes on 2 cores
+# Adam steps. 20000 measured better than 10000 on the stones and Ottawa-100 (clones' CSF, D_ns and
+# sphericity std errors 16-23 % against 19-30 %, experiments/vae_size/steps.md); 3.5-5 min at the
+# paper's sizes on 2 shared cores
 steps: 20000
 batch_size: 64
 learning_rate: 1.0e-4
