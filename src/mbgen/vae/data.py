@@ -323,8 +323,9 @@ def match_slots(desc, template=None, *, rounds: int = 8) -> tuple[np.ndarray, np
 
     The VAE reads a descriptor as a vector, so its blend of two grains is slot by slot; when
     slot i is one region in one grain and another region in the next, the blend is a lump
-    (measured: clones' CSF, D_ns and sphericity spread 0.5 of the parents' with slots sorted
-    along the long axis, 0.7 with matched slots, experiments/vae_size). Each avatar (already in
+    (measured on the stones, 20,000 steps: clones' CSF, D_ns and sphericity spread 0.54-0.60 of
+    the parents' with slots sorted along the long axis, 0.72-0.81 with matched slots,
+    experiments/vae_size/ablation.md). Each avatar (already in
     its principal frame, e.g. at unit reach) gets the one of the four proper axis flips and the
     assignment of its points to the template's that minimise the summed squared distance
     (`scipy.optimize.linear_sum_assignment`, exact). Without a template, one is fitted: start

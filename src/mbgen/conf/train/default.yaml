@@ -16,7 +16,7 @@ standardize: channel
 size: factored
 # matched: each grain's control points put in the slots of a template fitted to the parents (Hungarian
 # matching, vae.data.match_slots), so slot i is one region of every grain; sorted: slots ordered
-# along the long axis only. Matched measured best (experiments/vae_size)
+# along the long axis only. Matched measured best (experiments/vae_size/ablation.md)
 slots: matched
 # weight of the reconstruction term; 1 is exactly the paper's Eq. 2 (see mbgen.vae.train.vae_loss).
 # On standardised descriptors Eq. 2 prices one unit of mean squared error like one nat of KL and
