@@ -3,7 +3,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mbgen.metaball import AvatarSet, field
+from mbgen.metaball import PRINCIPAL_FLIPS, AvatarSet, field
 from mbgen.vae import data as D
 
 
@@ -124,7 +124,7 @@ def test_match_slots_undoes_permutations_and_flips_and_keeps_the_solid(tmp_path)
     rng = np.random.default_rng(3)
     base = D.canonical_descriptors(D.as_descriptors(_toy(N=2)))[:1]
     copies = []
-    for flip in D._FLIPS:
+    for flip in PRINCIPAL_FLIPS:
         perm = rng.permutation(base.shape[1])
         c = base[0][perm].copy()
         c[:, 1:] *= flip
@@ -142,7 +142,7 @@ def test_match_slots_undoes_permutations_and_flips_and_keeps_the_solid(tmp_path)
     for c, m in zip(copies, matched):
         np.testing.assert_allclose(np.sort(m[:, 0]), np.sort(c[:, 0]))
         np.testing.assert_allclose(np.sort(pdist(m[:, 1:])), np.sort(pdist(c[:, 1:])), atol=1e-9)
-    assert all(np.prod(f) == 1 for f in D._FLIPS)
+    assert all(np.prod(f) == 1 for f in PRINCIPAL_FLIPS)
     # a fitted template is saved with the standardizer and used again for new avatars
     st = D.Standardizer.fit(copies, slots="matched")
     st2 = D.Standardizer.load(st.save(tmp_path / "s.npz"))

@@ -27,7 +27,7 @@ import numpy as np
 import pandas as pd
 
 from mbgen.features import FEATURE_UNITS, FEATURES
-from mbgen.metaball import AvatarSet, _atomic_write, principal_frame, reach, scale_avatars
+from mbgen.metaball import PRINCIPAL_FLIPS, AvatarSet, _atomic_write, principal_frame, reach, scale_avatars
 
 __all__ = [
     "STATISTICS",
@@ -113,8 +113,6 @@ def compare_populations(
 # --- descriptors ------------------------------------------------------------------------------
 
 
-# the four proper rotations that keep a set of principal axes (up to their signs)
-_FLIPS = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=float)
 
 
 def _point_sets(avatars: AvatarSet, canonical: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -122,7 +120,7 @@ def _point_sets(avatars: AvatarSet, canonical: bool) -> tuple[np.ndarray, np.nda
 
     With `canonical`, each set is moved to its k^(3/2)-weighted centroid and rotated onto its
     weighted principal axes (sqrt(k) is a control sphere's radius, k^(3/2) its volume), so a
-    rotated copy lands on its original up to one of the `_FLIPS`.
+    rotated copy lands on its original up to one of the `PRINCIPAL_FLIPS`.
     """
     k, c = avatars.k.astype(float), avatars.centers.astype(float)
     mask = k > 0
@@ -165,7 +163,7 @@ def descriptor_distances(a: AvatarSet, b: AvatarSet, *, canonical: bool = True, 
     """
     pa, ma, _ = _padded(a, canonical)
     pb, mb, wb = _padded(b, canonical)
-    flips = _FLIPS if canonical else _FLIPS[:1]
+    flips = PRINCIPAL_FLIPS if canonical else PRINCIPAL_FLIPS[:1]
     out = np.full((len(pa), len(pb)), np.inf)
     has_b = mb.any(axis=1)
     for i in range(len(pa)):
@@ -202,7 +200,7 @@ def nearest_descriptors(
     """
     pa, ma, _ = _padded(a, canonical)
     pb, mb, wb = _padded(b, canonical)
-    flips = _FLIPS if canonical else _FLIPS[:1]
+    flips = PRINCIPAL_FLIPS if canonical else PRINCIPAL_FLIPS[:1]
     pb32 = pb.astype(np.float32)
     qb = np.sum(pb32 * pb32, axis=-1)
     wb32 = wb.astype(np.float32)

@@ -289,6 +289,11 @@ def scale_avatars(desc, factor) -> np.ndarray:
     return desc
 
 
+# the four proper rotations that keep a set of principal axes (up to their signs): the frames
+# `principal_frame` cannot tell apart
+PRINCIPAL_FLIPS = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=float)
+
+
 def principal_frame(k, centers) -> np.ndarray:
     """Control points of each avatar in its own principal frame, shape (N, n, 3).
 

@@ -21,7 +21,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbgen.metaball import AvatarSet, Metaball, _atomic_write, principal_frame, reach, scale_avatars
+from mbgen.metaball import PRINCIPAL_FLIPS, AvatarSet, Metaball, _atomic_write, principal_frame, reach, scale_avatars
 
 __all__ = [
     "as_descriptors",
@@ -298,16 +298,12 @@ class Standardizer:
                            "mean": self.mean.tolist(), "std": self.std.tolist()})
 
 
-# the proper rotations that keep a set of principal axes, up to their signs
-_FLIPS = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=float)
-
-
 def _match_one(y, template):
     """Best of the four flips and the slot assignment of y (n, 3) to template (n, 3): (cost, flip, order)."""
     from scipy.optimize import linear_sum_assignment
 
     best = None
-    for flip in _FLIPS:
+    for flip in PRINCIPAL_FLIPS:
         cost = np.sum((y[:, None, :] * flip - template[None]) ** 2, axis=-1)
         rows, cols = linear_sum_assignment(cost)
         total = float(cost[rows, cols].sum())
