@@ -500,9 +500,13 @@ def run_train(cfg, ctx) -> dict[str, float]:
     seconds = time.time() - t0
     model = trainer.model(state)
     mu, logvar = encode(model, trainer.standardizer, desc)
-    _, parent_reach = trainer.standardizer.prepare(canonical_descriptors(desc))
-    x_hat = decode(model, trainer.standardizer, mu, None if tcfg.size == "joint" else parent_reach)
-    recon_phys = float(np.mean((x_hat - canonical_descriptors(desc)) ** 2))
+    # the parents as the model sees them (slots matched, if so), at physical size: the decoder's
+    # slot order is the prepared one, not canonical_descriptors' sorted one
+    prepared, parent_reach = trainer.standardizer.prepare(canonical_descriptors(desc))
+    factored = tcfg.size == "factored"
+    x_hat = decode(model, trainer.standardizer, mu, parent_reach if factored else None)
+    target = scale_avatars(prepared, parent_reach) if factored else prepared
+    recon_phys = float(np.mean((x_hat - target) ** 2))
     au = active_units(mu)
     meta = {
         "units": avatars.units,
