@@ -150,3 +150,33 @@ def test_match_slots_undoes_permutations_and_flips_and_keeps_the_solid(tmp_path)
     np.testing.assert_allclose(st2.prepare(copies[2:3])[0], st.prepare(copies[:1])[0], atol=1e-9)
     with pytest.raises(ValueError, match="template"):
         D.match_slots(copies, template=np.zeros((3, 3)))
+
+
+def test_match_slots_with_radius_weight_pairs_blobs_of_equal_size(tmp_path):
+    rng = np.random.default_rng(5)
+    n = 12
+    centres = rng.normal(size=(n, 3)) * np.array([1.0, 0.7, 0.4])
+    k = np.linspace(0.01, 0.2, n)
+    a = np.concatenate([k[:, None], centres], axis=1)
+    # the same positions with the weights dealt out again: a different solid whose blobs sit where a's do
+    b = np.concatenate([rng.permutation(k)[:, None], centres], axis=1)
+    pair = np.stack([a, b])
+    by_position, t3 = D.match_slots(pair)
+    assert t3.shape == (n, 3)
+    # by position, slot j of b sits on slot j of a, whatever its size
+    np.testing.assert_allclose(by_position[1, :, 1:], by_position[0, :, 1:], atol=1e-9)
+    assert not np.allclose(by_position[1, :, 0], by_position[0, :, 0])
+    # as spheres with a heavy radius weight, each slot holds blobs of one size in both grains
+    by_size, t4 = D.match_slots(pair, radius_weight=1e3)
+    assert t4.shape == (n, 4)
+    np.testing.assert_allclose(by_size[1, :, 0], by_size[0, :, 0])
+    np.testing.assert_allclose(t4[:, 3], 1e3 * np.sqrt(by_size[0, :, 0]))
+    # the weight travels with the saved standardizer and its template
+    st = D.Standardizer.fit(pair, slots="matched", slot_radius=2.0)
+    st2 = D.Standardizer.load(st.save(tmp_path / "s.npz"))
+    assert st2.slot_radius == 2.0 and st2.template.shape == (n, 4)
+    np.testing.assert_allclose(st2.prepare(pair)[0], st.prepare(pair)[0])
+    with pytest.raises(ValueError, match="radius_weight"):
+        D.match_slots(pair, template=t3, radius_weight=1.0)
+    with pytest.raises(ValueError, match="radius_weight"):
+        D.match_slots(pair, radius_weight=-1.0)

@@ -26,6 +26,8 @@ def test_beta_schedules():
     np.testing.assert_allclose(T.beta_schedule(np.array([0, 7]), off), [1, 1])
     with pytest.raises(ValueError, match="schedule"):
         T.AnnealerConfig(schedule="cosine")
+    with pytest.raises(ValueError, match="train.slot_radius"):
+        T.TrainConfig(slot_radius=-1.0)
 
 
 def test_vae_loss_closed_form():

@@ -198,7 +198,10 @@ class Standardizer:
     size : {"factored", "joint"}
     log_reach : (mean, std) of log r over the parents (factored; (0, 0) for joint)
     slots : {"matched", "sorted"}
-    template : ndarray of shape (n, 3), the matched slots' mean positions at unit reach (matched)
+    template : ndarray of shape (n, 3), the matched slots' mean positions at unit reach (matched);
+        (n, 4) with their mean weighted radius slot_radius·√k when slot_radius > 0
+    slot_radius : float
+        `match_slots`' radius_weight (0: slots matched by position only)
     """
 
     mean: np.ndarray
@@ -208,9 +211,11 @@ class Standardizer:
     log_reach: tuple[float, float] = (0.0, 0.0)
     slots: str = "sorted"
     template: np.ndarray | None = None
+    slot_radius: float = 0.0
 
     @classmethod
-    def fit(cls, desc, *, mode: str = "channel", size: str = "joint", slots: str = "sorted", eps: float = 1e-8) -> "Standardizer":
+    def fit(cls, desc, *, mode: str = "channel", size: str = "joint", slots: str = "sorted", slot_radius: float = 0.0,
+            eps: float = 1e-8) -> "Standardizer":
         """Fit on canonical training descriptors of shape (N, n, 4) at physical size."""
         if size not in ("factored", "joint"):
             raise ValueError(f"train.size must be 'factored' or 'joint', got '{size}'")
@@ -224,7 +229,7 @@ class Standardizer:
             log_reach = (float(log_r.mean()), float(log_r.std()))
             desc = scale_avatars(desc, 1.0 / reach(desc[..., 0]))
         if slots == "matched":
-            desc, template = match_slots(desc)
+            desc, template = match_slots(desc, radius_weight=slot_radius)
         N, n, _ = desc.shape
         if mode == "channel":
             mean = np.tile(desc.mean(axis=(0, 1)), n)
@@ -236,7 +241,8 @@ class Standardizer:
             raise ValueError(f"train.standardize must be 'channel' or 'feature', got '{mode}'")
         # a constant input (e.g. every k equal) carries no information; std 1 keeps it finite
         std = np.where(std > eps, std, 1.0)
-        return cls(mean.astype(np.float32), std.astype(np.float32), mode, size, log_reach, slots, template)
+        return cls(mean.astype(np.float32), std.astype(np.float32), mode, size, log_reach, slots, template,
+                   float(slot_radius) if slots == "matched" else 0.0)
 
     def prepare(self, desc) -> tuple[np.ndarray, np.ndarray]:
         """Canonical descriptors (N, n, 4) → (the model's input: unit reach if factored, slots
@@ -247,7 +253,7 @@ class Standardizer:
             r = reach(desc[..., 0])
             desc = scale_avatars(desc, 1.0 / r)
         if self.slots == "matched":
-            desc, _ = match_slots(desc, self.template)
+            desc, _ = match_slots(desc, self.template, radius_weight=self.slot_radius)
         return desc, r
 
     def sample_reach(self, key: jax.Array, count: int) -> np.ndarray:
@@ -270,7 +276,8 @@ class Standardizer:
             with open(tmp, "wb") as fh:
                 np.savez(fh, mean=self.mean, std=self.std, mode=np.array(self.mode), size=np.array(self.size),
                          log_reach=np.asarray(self.log_reach, dtype=np.float64), slots=np.array(self.slots),
-                         template=np.zeros((0, 3)) if self.template is None else self.template)
+                         template=np.zeros((0, 3)) if self.template is None else self.template,
+                         slot_radius=np.float64(self.slot_radius))
 
         _atomic_write(path, write)
         return path
@@ -289,22 +296,30 @@ class Standardizer:
             log_reach = tuple(float(v) for v in z["log_reach"]) if "log_reach" in z.files else (0.0, 0.0)
             slots = str(z["slots"]) if "slots" in z.files else "sorted"
             template = z["template"] if slots == "matched" else None
-            if slots == "matched" and (template.ndim != 2 or 4 * len(template) != z["mean"].shape[0]):
-                raise ValueError(f"{path}: slot template of shape {template.shape} does not fit inputs of size {z['mean'].shape[0]}")
-            return cls(z["mean"], z["std"], str(z["mode"]), size, log_reach, slots, template)
+            slot_radius = float(z["slot_radius"]) if "slot_radius" in z.files else 0.0
+            if slots == "matched" and (template.ndim != 2 or 4 * len(template) != z["mean"].shape[0]
+                                       or template.shape[1] != (3 if slot_radius == 0 else 4)):
+                raise ValueError(f"{path}: slot template of shape {template.shape} does not fit inputs of size "
+                                 f"{z['mean'].shape[0]} with slot_radius {slot_radius}")
+            return cls(z["mean"], z["std"], str(z["mode"]), size, log_reach, slots, template, slot_radius)
 
     def to_json(self) -> str:
         return json.dumps({"mode": self.mode, "size": self.size, "log_reach": list(self.log_reach), "slots": self.slots,
+                           "slot_radius": self.slot_radius,
                            "mean": self.mean.tolist(), "std": self.std.tolist()})
 
 
 def _match_one(y, template):
-    """Best of the four flips and the slot assignment of y (n, 3) to template (n, 3): (cost, flip, order)."""
+    """Best of the four flips and the slot assignment of y (n, 3 or 4) to template (same shape): (cost, flip, order).
+
+    Columns after the three coordinates (the weighted radius of `match_slots`) do not flip.
+    """
     from scipy.optimize import linear_sum_assignment
 
     best = None
     for flip in PRINCIPAL_FLIPS:
-        cost = np.sum((y[:, None, :] * flip - template[None]) ** 2, axis=-1)
+        sign = np.concatenate([flip, np.ones(y.shape[1] - 3)])
+        cost = np.sum((y[:, None, :] * sign - template[None]) ** 2, axis=-1)
         rows, cols = linear_sum_assignment(cost)
         total = float(cost[rows, cols].sum())
         if best is None or total < best[0]:
@@ -314,7 +329,7 @@ def _match_one(y, template):
     return best
 
 
-def match_slots(desc, template=None, *, rounds: int = 8) -> tuple[np.ndarray, np.ndarray]:
+def match_slots(desc, template=None, *, radius_weight: float = 0.0, rounds: int = 8) -> tuple[np.ndarray, np.ndarray]:
     """Put every avatar's control points in the slots of a common template (Hungarian matching).
 
     The VAE reads a descriptor as a vector, so its blend of two grains is slot by slot; when
@@ -324,29 +339,42 @@ def match_slots(desc, template=None, *, rounds: int = 8) -> tuple[np.ndarray, np
     experiments/vae_size/ablation.md). Each avatar (already in
     its principal frame, e.g. at unit reach) gets the one of the four proper axis flips and the
     assignment of its points to the template's that minimise the summed squared distance
-    (`scipy.optimize.linear_sum_assignment`, exact). Without a template, one is fitted: start
-    from the first avatar, match all, take the mean of the matched positions, repeat until the
-    assignments stop changing (at most `rounds` times) — the generalised-Procrustes scheme with
-    correspondences unknown.
+    (`scipy.optimize.linear_sum_assignment`, exact). With ``radius_weight`` w > 0 a control point
+    is matched as a sphere: the point (x, y, z, w·√k), √k being the radius of its blob alone, so
+    small bump spheres pair with small ones and large core spheres with large ones. Without a
+    template, one is fitted: start from the first avatar, match all, take the mean of the matched
+    points, repeat until the assignments stop changing (at most `rounds` times) — the
+    generalised-Procrustes scheme with correspondences unknown.
 
     Parameters
     ----------
     desc : ndarray of shape (N, n, 4)
-    template : ndarray of shape (n, 3), optional
+    template : ndarray of shape (n, 3) for w = 0, (n, 4) (positions and w·√k) otherwise, optional
+    radius_weight : float
+        w; a given template must have been fitted with the same w.
 
     Returns
     -------
     matched : ndarray of shape (N, n, 4) — the same solids (a proper rotation and a permutation)
-    template : ndarray of shape (n, 3)
+    template : ndarray of shape (n, 3) for w = 0, (n, 4) otherwise
     """
     desc = np.asarray(desc, dtype=np.float64)
     fit = template is None
-    template = desc[0, :, 1:].copy() if fit else np.asarray(template, dtype=np.float64)
-    if template.shape != desc.shape[1:2] + (3,):
-        raise ValueError(f"match_slots: template of shape {template.shape} for avatars of {desc.shape[1]} control points")
+    w = float(radius_weight)
+    if w < 0:
+        raise ValueError(f"match_slots: radius_weight must be >= 0, got {radius_weight}")
+
+    def points(d):
+        # (n, 3) positions, or (n, 4) with the weighted blob radius w·√k (k < 0, an anomaly, as 0)
+        return d[:, 1:] if w == 0 else np.concatenate([d[:, 1:], w * np.sqrt(np.maximum(d[:, :1], 0.0))], axis=1)
+
+    template = points(desc[0]).copy() if fit else np.asarray(template, dtype=np.float64)
+    if template.shape != (desc.shape[1], 3 if w == 0 else 4):
+        raise ValueError(f"match_slots: template of shape {template.shape} for avatars of {desc.shape[1]} control points "
+                         f"with radius_weight {w} (expected ({desc.shape[1]}, {3 if w == 0 else 4}))")
 
     def matched(template):
-        picks = [_match_one(d[:, 1:], template) for d in desc]
+        picks = [_match_one(points(d), template) for d in desc]
         out = np.stack([np.concatenate([d[o, :1], d[o, 1:] * f], axis=1) for d, (_, f, o) in zip(desc, picks)])
         return out, np.stack([o for _, _, o in picks])
 
@@ -355,7 +383,7 @@ def match_slots(desc, template=None, *, rounds: int = 8) -> tuple[np.ndarray, np
         out, orders = matched(template)
         if previous is not None and np.array_equal(orders, previous):
             break
-        previous, template = orders, out[..., 1:].mean(axis=0)
+        previous, template = orders, np.mean([points(d) for d in out], axis=0)
     # the avatars as matched to the template that is returned (what encoding new avatars uses)
     return matched(template)[0], template
 

@@ -86,6 +86,7 @@ class TrainConfig:
     standardize: str = "channel"
     size: str = "joint"
     slots: str = "sorted"
+    slot_radius: float = 0.0
     scan_steps: int = 100
     rotations: int = 9
     shuffle: bool = True
@@ -99,6 +100,8 @@ class TrainConfig:
                 raise ValueError(f"train.{name} must be >= 1, got {getattr(self, name)}")
         if self.learning_rate <= 0:
             raise ValueError(f"train.learning_rate must be > 0, got {self.learning_rate}")
+        if self.slot_radius < 0:
+            raise ValueError(f"train.slot_radius must be >= 0, got {self.slot_radius}")
 
     @classmethod
     def from_cfg(cls, cfg) -> "TrainConfig":
@@ -111,6 +114,7 @@ class TrainConfig:
             standardize=str(cfg.standardize),
             size=str(cfg.size),
             slots=str(cfg.slots),
+            slot_radius=float(cfg.slot_radius),
             scan_steps=int(cfg.scan_steps),
             rotations=int(cfg.augment.rotations),
             shuffle=bool(cfg.augment.shuffle),
@@ -358,7 +362,7 @@ def fit(
     desc = canonical_descriptors(as_descriptors(desc, n_control=vcfg.n_control))
     aug_key = jax.random.fold_in(jax.random.key(tcfg.seed), 1)
     data = augment_rotations(desc, aug_key, tcfg.rotations)
-    standardizer = Standardizer.fit(data, mode=tcfg.standardize, size=tcfg.size, slots=tcfg.slots)
+    standardizer = Standardizer.fit(data, mode=tcfg.standardize, size=tcfg.size, slots=tcfg.slots, slot_radius=tcfg.slot_radius)
     trainer = Trainer(vcfg, tcfg, standardizer.prepare(data)[0], standardizer)
     state, history = trainer.init_state(), {}
     if checkpoint is not None and Path(checkpoint).exists():

@@ -18,6 +18,9 @@ size: factored
 # matching, vae.data.match_slots), so slot i is one region of every grain; sorted: slots ordered
 # along the long axis only. Matched measured best (experiments/vae_size/ablation.md)
 slots: matched
+# matched slots: weight w of each blob's radius sqrt(k) beside its position in the matching
+# (points (x, y, z, w*sqrt(k)), vae.data.match_slots); 0 matches positions only
+slot_radius: 0.0
 # weight of the reconstruction term; 1 is exactly the paper's Eq. 2 (see mbgen.vae.train.vae_loss).
 # On standardised descriptors Eq. 2 prices one unit of mean squared error like one nat of KL and
 # the model collapses to the mean grain (experiments/vae_annealer_ablation); 1000 measured best of
