@@ -120,7 +120,8 @@ def test_factored_model_draws_sizes_from_the_parents(tmp_path):
     """train.size=factored: shapes at unit reach, each clone's reach from the parents' log-normal."""
     from mbgen.metaball import reach
 
-    cfg = small_cfg("train.steps=100", "train.size=factored", "generate.count=200", "generate.targeted.enabled=false",
+    cfg = small_cfg("train.steps=100", "train.size=factored", "train.condition=none", "generate.count=200",
+                    "generate.targeted.enabled=false",
                     "generate.validate.resolution=16", "generate.validate.max_pieces=null", "generate.mesh_resolution=16")
     av = toy_avatars(N=12)
     fake_stage(tmp_path, "serialize", {"avatars.npz": av.save})
@@ -160,3 +161,36 @@ def test_reject_copies_flags_resized_parents_and_keeps_new_shapes():
     other = toy_avatars(N=12, seed=2).physical()
     new = np.concatenate([other.k[..., None], other.centers], axis=-1)
     assert not G.reject_copies(new, pd_, 0.25).any()
+
+
+def test_conditional_model_draws_aspects_and_decodes_what_it_is_given(tmp_path):
+    """train.condition=aspect: the decoder reads each grain's aspect ratios beside z; clones draw them."""
+    cfg = small_cfg("train.steps=1500", "train.size=factored", "train.condition=aspect", "train.recon_weight=1000",
+                    "train.augment.rotations=0", "train.augment.shuffle=false", "train.slots=matched",
+                    "generate.count=200", "generate.targeted.enabled=false", "generate.validate.resolution=16",
+                    "generate.validate.max_pieces=null", "generate.mesh_resolution=16")
+    av = toy_avatars(N=12)
+    fake_stage(tmp_path, "serialize", {"avatars.npz": av.save})
+    T.run_train(cfg, StageContext(run_dir=tmp_path, stage="train"))
+    (tmp_path / "train" / "DONE.json").write_text("{}")
+    model, st, _ = T.load_model(tmp_path / "train" / "model")
+    assert st.condition == "aspect" and model.cfg.condition == 2
+    desc = av.physical().vectors().reshape(12, -1, 4)
+    with np.load(tmp_path / "train" / "model" / "latents.npz") as z:
+        mu, r, cond = z["mu"], z["reach"], z["cond"]
+    np.testing.assert_allclose(cond, st.conditions(desc), atol=1e-6)
+    # the decoder follows the aspects it is given: parent 0's z with the flattest parent's
+    # aspects decodes flatter than with its own
+    flat = int(np.argmin(D.principal_aspects(desc)[:, 1]))
+    own, other = (D.principal_aspects(G.decode_latents(model, st, mu[:1], r[:1], cond[[i]]))[0, 1] for i in (0, flat))
+    truth = D.principal_aspects(desc)[:, 1]
+    assert other < own and abs(other - truth[flat]) < abs(own - truth[flat])
+    with pytest.raises(ValueError, match="train.condition"):
+        T.decode(model, st, mu[:1], r[:1])
+    G.run_generate(cfg, StageContext(run_dir=tmp_path, stage="generate"))
+    clones = AvatarSet.load(tmp_path / "generate" / "clones.npz")
+    assert len(clones) > 100
+    # interpolation runs from parent 0 as it is to parent 1 as it is (z, size and aspects)
+    ends = G.decode_latents(model, st, mu[[0, 1]], r[[0, 1]], cond[[0, 1]])
+    interp = AvatarSet.load(tmp_path / "generate" / "arithmetic" / "interpolation" / "avatars.npz")
+    np.testing.assert_allclose(interp.k[[0, -1]], ends[..., 0], rtol=1e-4, atol=1e-9)

@@ -180,3 +180,45 @@ def test_match_slots_with_radius_weight_pairs_blobs_of_equal_size(tmp_path):
         D.match_slots(pair, template=t3, radius_weight=1.0)
     with pytest.raises(ValueError, match="radius_weight"):
         D.match_slots(pair, radius_weight=-1.0)
+
+
+def test_principal_aspects_are_invariant_and_match_a_known_spread():
+    rng = np.random.default_rng(2)
+    n = 200
+    # equal weights on points with spreads 2 : 1 : 0.5 along x, y, z
+    centres = rng.normal(size=(n, 3))
+    centres = (centres - centres.mean(axis=0)) / centres.std(axis=0) * np.array([2.0, 1.0, 0.5])
+    desc = np.concatenate([np.full((n, 1), 0.01), centres], axis=1)[None]
+    a = D.principal_aspects(desc)
+    np.testing.assert_allclose(a, [[np.log(0.5), np.log(0.25)]], atol=0.02)
+    # a rotation, a permutation and a size change leave them as they are
+    from scipy.spatial.transform import Rotation
+
+    moved = desc[0][rng.permutation(n)].copy()
+    moved[:, 1:] = 3.0 * moved[:, 1:] @ Rotation.random(random_state=1).as_matrix().T + 5.0
+    moved[:, 0] *= 9.0
+    np.testing.assert_allclose(D.principal_aspects(moved[None]), a, atol=1e-9)
+
+
+def test_standardizer_condition_fits_saves_and_draws(tmp_path):
+    desc = D.as_descriptors(_toy(N=40))
+    st = D.Standardizer.fit(desc, condition="aspect")
+    assert st.condition_dim == 2
+    c = st.conditions(desc)
+    # the parents' conditions, standardised: mean 0, unit spread per component
+    np.testing.assert_allclose(c.mean(axis=0), 0.0, atol=1e-5)
+    np.testing.assert_allclose(c.std(axis=0), 1.0, atol=1e-4)
+    draws = st.sample_conditions(jax.random.key(0), 20000)
+    assert draws.shape == (20000, 2)
+    np.testing.assert_allclose(draws.mean(axis=0), 0.0, atol=0.03)
+    # the draws keep the parents' correlation between elongation and flatness
+    np.testing.assert_allclose(np.corrcoef(draws.T)[0, 1], np.corrcoef(c.T)[0, 1], atol=0.03)
+    st2 = D.Standardizer.load(st.save(tmp_path / "s.npz"))
+    assert st2.condition == "aspect"
+    np.testing.assert_allclose(st2.conditions(desc), c)
+    # unconditional: no columns
+    none = D.Standardizer.fit(desc)
+    assert none.condition_dim == 0 and none.conditions(desc).shape == (40, 0)
+    assert none.sample_conditions(jax.random.key(0), 3).shape == (3, 0)
+    with pytest.raises(ValueError, match="train.condition"):
+        D.Standardizer.fit(desc, condition="sphericity")

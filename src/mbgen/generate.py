@@ -57,15 +57,24 @@ def sample_latents(key: jax.Array, count: int, latent: int) -> np.ndarray:
     return np.asarray(jax.random.normal(key, (int(count), int(latent))))
 
 
-def decode_latents(model, standardizer, z, reach=None) -> np.ndarray:
+def decode_latents(model, standardizer, z, reach=None, cond=None) -> np.ndarray:
     """Latents (N, latent) → anomaly-cleaned descriptors (N, n, 4).
 
     Physical units for a joint model; a size-factored model needs `reach` (N,) for physical
-    units and gives unit-reach shapes without it (see `mbgen.vae.train.decode`).
+    units and gives unit-reach shapes without it; a conditional model needs `cond` (N, C)
+    (see `mbgen.vae.train.decode`).
     """
     from mbgen.vae.train import decode
 
-    return clean_anomalies(decode(model, standardizer, z, reach))
+    return clean_anomalies(decode(model, standardizer, z, reach, cond))
+
+
+def sample_factors(standardizer, key: jax.Array, count: int):
+    """What a clone draws beside z: (reach (count,) or None for a joint model, conditions (count, C)
+    or None for an unconditional one), from the parents' fitted distributions."""
+    reach = None if standardizer.size == "joint" else standardizer.sample_reach(jax.random.fold_in(key, 1), count)
+    cond = standardizer.sample_conditions(jax.random.fold_in(key, 2), count) if standardizer.condition_dim else None
+    return reach, cond
 
 
 def reject_copies(desc, parent_desc, copy_factor: float) -> np.ndarray:
@@ -302,8 +311,7 @@ def targeted_generation(model, standardizer, key, ranges: Mapping, *, parent_mu,
         key, sub = jax.random.split(key)
         n_try = min(batch, max_candidates - tried)
         z = sample_latents(sub, n_try, parent_mu.shape[1]) + strength * shift
-        reach = None if standardizer.size == "joint" else standardizer.sample_reach(jax.random.fold_in(sub, 1), n_try)
-        desc = decode_latents(model, standardizer, z, reach)
+        desc = decode_latents(model, standardizer, z, *sample_factors(standardizer, sub, n_try))
         valid, table = _feature_table(desc, names, resolution=resolution, coarse=coarse, max_pieces=max_pieces)
         ok = valid.copy()
         for j, name in enumerate(names):
@@ -367,10 +375,11 @@ def run_generate(cfg, ctx) -> dict[str, float]:
         raise ValueError(f"generate.count must be >= 1, got {count}")
     t0 = time.time()
     z = sample_latents(k_sample, count, model.cfg.latent)
-    # a size-factored model draws each clone's size from the parents' fitted log-normal; the key
-    # is folded from the sampling key, so the shapes are the same as a joint model's draw
-    reach = None if st.size == "joint" else st.sample_reach(jax.random.fold_in(k_sample, 1), count)
-    desc = decode_latents(model, st, z, reach)
+    # a size-factored model draws each clone's size from the parents' fitted log-normal, a
+    # conditional one its aspects from their fitted normal; the keys are folded from the sampling
+    # key, so z is the same draw as an unconditional joint model's
+    reach, cond = sample_factors(st, k_sample, count)
+    desc = decode_latents(model, st, z, reach, cond)
     t_decode = time.time() - t0
     valid, reasons, _ = check_solids(desc, **vcheck)
     t_check = time.time() - t0 - t_decode
@@ -380,13 +389,21 @@ def run_generate(cfg, ctx) -> dict[str, float]:
         parent_mu, parent_names = zf["mu"], [str(x) for x in zf["names"]]
         has_reach = "reach" in zf.files
         parent_log_reach = np.log(zf["reach"]) if has_reach else np.zeros(len(parent_mu))
+        parent_cond = zf["cond"] if "cond" in zf.files else np.zeros((len(parent_mu), 0), np.float32)
+        saved_parents = zf["desc"] if "desc" in zf.files else None
     if st.size == "factored" and not has_reach:
         raise ValueError(f"{latents_path}: a size-factored model needs the parents' reaches ('reach'); retrain the model")
-    parent_desc = decode_latents(model, st, parent_mu, sized(st, parent_log_reach))
+    if parent_cond.shape != (len(parent_mu), st.condition_dim):
+        raise ValueError(f"{latents_path}: parents' conditions of shape {parent_cond.shape}, the model reads "
+                         f"{st.condition_dim} per grain; retrain the model")
+    cond_or_none = (lambda c: c if st.condition_dim else None)
+    # the parents themselves (models saved before they were stored: the model's reconstructions)
+    parent_desc = saved_parents if saved_parents is not None else decode_latents(
+        model, st, parent_mu, sized(st, parent_log_reach), cond_or_none(parent_cond))
     reasons["copies"] = 0
     if g.reject_copies and valid.any():
         # a clone as near a parent's shape as a copy (evaluate's novelty threshold) is rejected;
-        # the parents are the model's own reconstructions, so the model alone is enough
+        # the parents' descriptors are saved with the model, so the model alone is enough
         copy = reject_copies(desc[valid], parent_desc, float(g.copy_factor))
         reasons["copies"] = int(copy.sum())
         valid[np.flatnonzero(valid)[copy]] = False
@@ -413,15 +430,18 @@ def run_generate(cfg, ctx) -> dict[str, float]:
 
     a = g.arithmetic
     if a.enabled:
+        L = parent_mu.shape[1]
+
         def pick(i, what):
-            """Parent i's latent with its log reach appended: the arithmetic acts on both alike."""
+            """Parent i's latent with its log reach and conditions appended: the arithmetic acts on all alike."""
             if not -len(parent_mu) <= int(i) < len(parent_mu):
                 raise ValueError(f"generate.arithmetic.{what}: parent index {i} out of range for {len(parent_mu)} parents in {latents_path}")
-            return np.append(parent_mu[int(i)], parent_log_reach[int(i)])
+            return np.concatenate([parent_mu[int(i)], [parent_log_reach[int(i)]], parent_cond[int(i)]])
 
-        # noise perturbs the shape only: the parent keeps its size
-        noise = noise_latents(pick(a.noise_parent, "noise_parent")[:-1], list(a.noise_sigmas), k_noise)
-        noise = np.concatenate([noise, np.full((len(noise), 1), parent_log_reach[int(a.noise_parent)])], axis=1)
+        # noise perturbs z only: the parent keeps its size and aspects
+        p_noise = pick(a.noise_parent, "noise_parent")
+        noise = noise_latents(p_noise[:L], list(a.noise_sigmas), k_noise)
+        noise = np.concatenate([noise, np.tile(p_noise[L:], (len(noise), 1))], axis=1)
         ops = {
             "noise": (noise, [f"σ={s:g}" for s in a.noise_sigmas], f"noise around {parent_names[int(a.noise_parent)]}"),
             "interpolation": (interpolate_latents(pick(a.pair[0], "pair"), pick(a.pair[1], "pair"), list(a.alphas)),
@@ -433,7 +453,7 @@ def run_generate(cfg, ctx) -> dict[str, float]:
                          f"z3 + w(z1 − z2): {', '.join(parent_names[int(i)] for i in a.triple)}"),
         }
         for op, (zs, labels, title) in ops.items():
-            d = decode_latents(model, st, zs[:, :-1], sized(st, zs[:, -1]))
+            d = decode_latents(model, st, zs[:, :L], sized(st, zs[:, L]), cond_or_none(zs[:, L + 1:]))
             ok, _, _ = check_solids(d, **vcheck)
             res = _write_set(out / "arithmetic" / op, d, [f"{op}_{i:02d}" for i in range(len(d))], units=units,
                              source=f"mbgen generate {op}", meta={"labels": labels, "title": title},

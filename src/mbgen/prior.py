@@ -334,11 +334,15 @@ def load_decoder(model_dir) -> Callable[[np.ndarray], np.ndarray]:
     """A callable z (c, D) -> descriptors (c, 4n) in physical units, anomaly-cleaned (k < 0 -> 0).
 
     A size-factored model (``train.size=factored``) decodes at unit reach: size is drawn apart from
-    the latent, so prior and aggregate latents are compared on shape alone.
+    the latent, so prior and aggregate latents are compared on shape alone. A conditional model
+    (``train.condition=aspect``) gets aspects drawn from the parents' fitted normal, as generation
+    draws them, with the same fixed key for every call: both sources see the same conditions.
 
     Uses generation's own decoding (``mbgen.generate.decode_latents``: decode, undo the
     standardisation, clean anomalies) so the check sees exactly what generation would produce.
     """
+    import jax
+
     from mbgen.generate import decode_latents
     from mbgen.vae.train import load_model
 
@@ -346,7 +350,8 @@ def load_decoder(model_dir) -> Callable[[np.ndarray], np.ndarray]:
 
     def decode(z):
         z = np.asarray(z, dtype=np.float32)
-        return np.asarray(decode_latents(vae, standardizer, z), dtype=np.float64).reshape(len(z), -1)
+        cond = standardizer.sample_conditions(jax.random.key(0), len(z)) if standardizer.condition_dim else None
+        return np.asarray(decode_latents(vae, standardizer, z, cond=cond), dtype=np.float64).reshape(len(z), -1)
 
     return decode
 

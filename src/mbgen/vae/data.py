@@ -31,6 +31,7 @@ __all__ = [
     "shuffle_control_points",
     "Standardizer",
     "match_slots",
+    "principal_aspects",
     "sample_batch",
 ]
 
@@ -120,6 +121,28 @@ def canonical_descriptors(desc) -> np.ndarray:
     return np.take_along_axis(out, order[..., None], axis=1)
 
 
+def principal_aspects(desc) -> np.ndarray:
+    """The aspect ratios of descriptors (N, n, 4): (log(s_2 / s_1), log(s_3 / s_1)), shape (N, 2).
+
+    s_1 ≥ s_2 ≥ s_3 are the spreads of the control points along their principal axes (square
+    roots of the eigenvalues of their covariance, weights k^(3/2), the spheres' volumes, as in
+    `canonical_descriptors`): the grain's elongation and flatness as its descriptor holds them,
+    the same under any rotation, permutation or size. The conditional style-learner
+    (``train.condition=aspect``) reads them beside z.
+    """
+    desc = np.asarray(desc, dtype=np.float64)
+    w = np.clip(desc[..., 0], 0.0, None) ** 1.5
+    w = w / np.maximum(w.sum(axis=1, keepdims=True), 1e-300)
+    y = desc[..., 1:] - np.einsum("ni,nij->nj", w, desc[..., 1:])[:, None, :]
+    cov = np.einsum("ni,nij,nik->njk", w, y, y)
+    s = np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, ::-1], 1e-300))
+    return np.log(s[:, 1:] / s[:, :1])
+
+
+# the conditions a conditional style-learner can read beside z: name -> descriptors (N, n, 4) -> (N, C)
+CONDITIONS = {"none": None, "aspect": principal_aspects}
+
+
 def random_rotations(key: jax.Array, count: int) -> jax.Array:
     """`count` rotation matrices drawn uniformly from SO(3), shape (count, 3, 3).
 
@@ -186,6 +209,13 @@ class Standardizer:
       the principal axes in the signs, of the four proper flips) that best matches a template
       fitted to the parents (`match_slots`), so that slot i is the same region of every grain.
       ``slots="sorted"`` keeps `canonical_descriptors`' order along the long axis.
+    * condition (``condition="aspect"``): each avatar's aspect ratios (`principal_aspects`) are
+      given to the decoder beside z (a conditional VAE) and modelled apart as a normal
+      distribution fitted to the parents, from which each clone's are drawn — as size is with
+      ``size="factored"``. Why: a prior sample decodes to a blend of parents, and blends lose the
+      spread of the global shape (flat and round stones blend to middling ones); given its
+      aspects, the decoder has no flatness or elongation to average away. ``"none"``: the
+      paper's unconditional VAE.
     * x ↦ (x − mean) / std on the flattened (unit-size, matched) descriptors of shape (…, 4n).
 
     Parameters
@@ -202,6 +232,10 @@ class Standardizer:
         (n, 4) with their mean weighted radius slot_radius·√k when slot_radius > 0
     slot_radius : float
         `match_slots`' radius_weight (0: slots matched by position only)
+    condition : {"none", "aspect"}
+    cond_mean, cond_cov : ndarray of shape (C,), (C, C)
+        Mean and covariance of the parents' conditions (aspect; None for none). The decoder
+        reads them standardised, (c − mean) / sqrt(diag cov).
     """
 
     mean: np.ndarray
@@ -212,17 +246,26 @@ class Standardizer:
     slots: str = "sorted"
     template: np.ndarray | None = None
     slot_radius: float = 0.0
+    condition: str = "none"
+    cond_mean: np.ndarray | None = None
+    cond_cov: np.ndarray | None = None
 
     @classmethod
     def fit(cls, desc, *, mode: str = "channel", size: str = "joint", slots: str = "sorted", slot_radius: float = 0.0,
-            eps: float = 1e-8) -> "Standardizer":
+            condition: str = "none", eps: float = 1e-8) -> "Standardizer":
         """Fit on canonical training descriptors of shape (N, n, 4) at physical size."""
         if size not in ("factored", "joint"):
             raise ValueError(f"train.size must be 'factored' or 'joint', got '{size}'")
         if slots not in ("matched", "sorted"):
             raise ValueError(f"train.slots must be 'matched' or 'sorted', got '{slots}'")
+        if condition not in CONDITIONS:
+            raise ValueError(f"train.condition must be one of {sorted(CONDITIONS)}, got '{condition}'")
         desc = np.asarray(desc, dtype=np.float64)
-        log_reach, template = (0.0, 0.0), None
+        log_reach, template, cond_mean, cond_cov = (0.0, 0.0), None, None, None
+        if condition != "none":
+            c = CONDITIONS[condition](desc)
+            # maximum likelihood (ddof 0), as the reach: rotated copies repeat a parent's aspects
+            cond_mean, cond_cov = c.mean(axis=0), np.atleast_2d(np.cov(c, rowvar=False, ddof=0))
         if size == "factored":
             log_r = np.log(reach(desc[..., 0]))
             # maximum-likelihood fit (ddof 0): rotated copies of a parent repeat its reach and leave it unchanged
@@ -242,7 +285,33 @@ class Standardizer:
         # a constant input (e.g. every k equal) carries no information; std 1 keeps it finite
         std = np.where(std > eps, std, 1.0)
         return cls(mean.astype(np.float32), std.astype(np.float32), mode, size, log_reach, slots, template,
-                   float(slot_radius) if slots == "matched" else 0.0)
+                   float(slot_radius) if slots == "matched" else 0.0, condition, cond_mean, cond_cov)
+
+    @property
+    def condition_dim(self) -> int:
+        """Size of the decoder's condition vector (0: unconditional)."""
+        return 0 if self.condition == "none" else len(self.cond_mean)
+
+    def conditions(self, desc) -> np.ndarray:
+        """Descriptors (N, n, 4), any frame, order or size → the decoder's standardised conditions (N, C)."""
+        if self.condition == "none":
+            return np.zeros((len(desc), 0), np.float32)
+        c = CONDITIONS[self.condition](desc)
+        return ((c - self.cond_mean) / self._cond_scale()).astype(np.float32)
+
+    def sample_conditions(self, key: jax.Array, count: int) -> np.ndarray:
+        """Standardised conditions (count, C) drawn from the parents' fitted normal; (count, 0) if unconditional."""
+        if self.condition == "none":
+            return np.zeros((int(count), 0), np.float32)
+        scale = self._cond_scale()
+        corr = self.cond_cov / np.outer(scale, scale)
+        # a (near-)singular covariance (e.g. every parent with the same aspects) still factors
+        chol = np.linalg.cholesky(corr + 1e-9 * np.eye(len(corr)))
+        eps = np.asarray(jax.random.normal(key, (int(count), len(scale))), dtype=np.float64)
+        return (eps @ chol.T).astype(np.float32)
+
+    def _cond_scale(self) -> np.ndarray:
+        return np.sqrt(np.maximum(np.diag(self.cond_cov), 1e-12))
 
     def prepare(self, desc) -> tuple[np.ndarray, np.ndarray]:
         """Canonical descriptors (N, n, 4) → (the model's input: unit reach if factored, slots
@@ -277,7 +346,9 @@ class Standardizer:
                 np.savez(fh, mean=self.mean, std=self.std, mode=np.array(self.mode), size=np.array(self.size),
                          log_reach=np.asarray(self.log_reach, dtype=np.float64), slots=np.array(self.slots),
                          template=np.zeros((0, 3)) if self.template is None else self.template,
-                         slot_radius=np.float64(self.slot_radius))
+                         slot_radius=np.float64(self.slot_radius), condition=np.array(self.condition),
+                         cond_mean=np.zeros(0) if self.cond_mean is None else self.cond_mean,
+                         cond_cov=np.zeros((0, 0)) if self.cond_cov is None else self.cond_cov)
 
         _atomic_write(path, write)
         return path
@@ -301,11 +372,20 @@ class Standardizer:
                                        or template.shape[1] != (3 if slot_radius == 0 else 4)):
                 raise ValueError(f"{path}: slot template of shape {template.shape} does not fit inputs of size "
                                  f"{z['mean'].shape[0]} with slot_radius {slot_radius}")
-            return cls(z["mean"], z["std"], str(z["mode"]), size, log_reach, slots, template, slot_radius)
+            condition = str(z["condition"]) if "condition" in z.files else "none"
+            if condition not in CONDITIONS:
+                raise ValueError(f"{path}: unknown condition '{condition}' (known: {sorted(CONDITIONS)})")
+            cond_mean = z["cond_mean"] if condition != "none" else None
+            cond_cov = z["cond_cov"] if condition != "none" else None
+            if condition != "none" and (cond_mean.ndim != 1 or cond_cov.shape != (len(cond_mean),) * 2 or not len(cond_mean)):
+                raise ValueError(f"{path}: condition statistics of shapes {cond_mean.shape}, {cond_cov.shape} do not fit")
+            return cls(z["mean"], z["std"], str(z["mode"]), size, log_reach, slots, template, slot_radius, condition,
+                       cond_mean, cond_cov)
 
     def to_json(self) -> str:
         return json.dumps({"mode": self.mode, "size": self.size, "log_reach": list(self.log_reach), "slots": self.slots,
-                           "slot_radius": self.slot_radius,
+                           "slot_radius": self.slot_radius, "condition": self.condition,
+                           "cond_mean": None if self.cond_mean is None else self.cond_mean.tolist(),
                            "mean": self.mean.tolist(), "std": self.std.tolist()})
 
 
@@ -388,9 +468,10 @@ def match_slots(desc, template=None, *, radius_weight: float = 0.0, rounds: int 
     return matched(template)[0], template
 
 
-def sample_batch(key: jax.Array, data, batch_size: int, *, shuffle: bool, mean, std):
+def sample_batch(key: jax.Array, data, batch_size: int, *, shuffle: bool, mean, std, cond=None):
     """Draw a standardised batch (batch_size, 4n) from `data` (M, n, 4), with replacement.
 
+    With `cond` (M, C), the same rows' conditions come too: returns (batch, conditions).
     Pure JAX, so it runs inside the scanned training loop without leaving the device.
     """
     k_idx, k_perm = jax.random.split(key)
@@ -398,4 +479,5 @@ def sample_batch(key: jax.Array, data, batch_size: int, *, shuffle: bool, mean, 
     x = data[idx]
     if shuffle:
         x = shuffle_control_points(k_perm, x)
-    return (x.reshape(batch_size, -1) - mean) / std
+    x = (x.reshape(batch_size, -1) - mean) / std
+    return x if cond is None else (x, cond[idx])

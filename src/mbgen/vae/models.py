@@ -32,6 +32,9 @@ class VAEConfig:
         Hidden widths of the decoder MLP, latent side first (the mirror of `encoder`).
     negative_slope : float
         Slope of the leaky ReLU for negative inputs.
+    condition : int
+        Size of the condition vector c the decoder reads beside z (0: an unconditional VAE, the
+        paper's; the train stage sets it from `train.condition`, see `mbgen.vae.data.Standardizer`).
     """
 
     n_control: int = 40
@@ -39,6 +42,7 @@ class VAEConfig:
     latent: int = 128
     decoder: tuple[int, ...] = (128, 256, 512, 1024)
     negative_slope: float = 0.01
+    condition: int = 0
 
     def __post_init__(self):
         object.__setattr__(self, "encoder", tuple(int(x) for x in self.encoder))
@@ -46,6 +50,8 @@ class VAEConfig:
         for name, val in (("n_control", self.n_control), ("latent", self.latent)):
             if int(val) < 1:
                 raise ValueError(f"model.{name} must be >= 1, got {val}")
+        if int(self.condition) < 0:
+            raise ValueError(f"model.condition must be >= 0, got {self.condition}")
         for name, widths in (("encoder", self.encoder), ("decoder", self.decoder)):
             if any(w < 1 for w in widths):
                 raise ValueError(f"model.{name} widths must be >= 1, got {list(widths)}")
@@ -103,10 +109,11 @@ class Encoder(nnx.Module):
 
 
 class Decoder(nnx.Module):
-    """z (…, latent) → x̂ (…, d); the output layer is linear (standardised descriptors are unbounded)."""
+    """z (…, latent + condition) → x̂ (…, d); the output layer is linear (standardised descriptors are unbounded)."""
 
     def __init__(self, cfg: VAEConfig, *, rngs: nnx.Rngs):
-        self.net = MLP((cfg.latent, *cfg.decoder, cfg.d), negative_slope=cfg.negative_slope, final_act=False, rngs=rngs)
+        self.net = MLP((cfg.latent + cfg.condition, *cfg.decoder, cfg.d), negative_slope=cfg.negative_slope,
+                       final_act=False, rngs=rngs)
 
     def __call__(self, z):
         return self.net(z)
@@ -136,13 +143,18 @@ class VAE(nnx.Module):
         """Standardised descriptors (…, d) → (μ, log σ²)."""
         return self.encoder(x)
 
-    def decode(self, z):
-        """Latents (…, latent) → standardised descriptors (…, d)."""
+    def decode(self, z, c=None):
+        """Latents (…, latent) and, for a conditional model, conditions c (…, condition) → standardised descriptors (…, d)."""
+        if self.cfg.condition:
+            if c is None or c.shape[-1] != self.cfg.condition:
+                raise ValueError(f"VAE.decode: this model reads a condition of size {self.cfg.condition} beside z, "
+                                 f"got {None if c is None else c.shape}")
+            z = jnp.concatenate([z, jnp.broadcast_to(c, z.shape[:-1] + c.shape[-1:]).astype(z.dtype)], axis=-1)
         return self.decoder(z)
 
-    def __call__(self, x, key: jax.Array):
-        """Returns (x̂, μ, log σ²) with z = μ + σ ⊙ ε, ε ~ N(0, I) drawn from `key`."""
+    def __call__(self, x, key: jax.Array, c=None):
+        """Returns (x̂, μ, log σ²) with z = μ + σ ⊙ ε, ε ~ N(0, I) drawn from `key` (q(z | x); c goes to the decoder)."""
         mu, logvar = self.encode(x)
         eps = jax.random.normal(key, mu.shape, mu.dtype)
         z = mu + jnp.exp(0.5 * logvar) * eps
-        return self.decode(z), mu, logvar
+        return self.decode(z, c), mu, logvar

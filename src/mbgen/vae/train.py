@@ -87,6 +87,7 @@ class TrainConfig:
     size: str = "joint"
     slots: str = "sorted"
     slot_radius: float = 0.0
+    condition: str = "none"
     scan_steps: int = 100
     rotations: int = 9
     shuffle: bool = True
@@ -102,6 +103,8 @@ class TrainConfig:
             raise ValueError(f"train.learning_rate must be > 0, got {self.learning_rate}")
         if self.slot_radius < 0:
             raise ValueError(f"train.slot_radius must be >= 0, got {self.slot_radius}")
+        if self.condition not in ("none", "aspect"):
+            raise ValueError(f"train.condition must be 'none' or 'aspect', got '{self.condition}'")
 
     @classmethod
     def from_cfg(cls, cfg) -> "TrainConfig":
@@ -115,6 +118,7 @@ class TrainConfig:
             size=str(cfg.size),
             slots=str(cfg.slots),
             slot_radius=float(cfg.slot_radius),
+            condition=str(cfg.condition),
             scan_steps=int(cfg.scan_steps),
             rotations=int(cfg.augment.rotations),
             shuffle=bool(cfg.augment.shuffle),
@@ -182,12 +186,19 @@ class Trainer:
     data : ndarray of shape (M, n, 4)
         The (already augmented) training descriptors, unstandardised.
     standardizer : Standardizer
+    cond : ndarray of shape (M, C), optional
+        Their standardised conditions (`Standardizer.conditions`), for a conditional model.
     """
 
-    def __init__(self, vcfg: VAEConfig, tcfg: TrainConfig, data: np.ndarray, standardizer: Standardizer):
+    def __init__(self, vcfg: VAEConfig, tcfg: TrainConfig, data: np.ndarray, standardizer: Standardizer, cond=None):
         self.vcfg, self.tcfg = vcfg, tcfg
         self.standardizer = standardizer
         self.data = jnp.asarray(data, jnp.float32)
+        cond = np.zeros((len(data), 0), np.float32) if cond is None else np.asarray(cond, np.float32)
+        if cond.shape != (len(data), vcfg.condition):
+            raise ValueError(f"Trainer: conditions of shape {cond.shape} for {len(data)} descriptors and a model "
+                             f"with condition size {vcfg.condition}")
+        self.cond = jnp.asarray(cond)
         self.mean = jnp.asarray(standardizer.mean)
         self.std = jnp.asarray(standardizer.std)
         self.tx = optax.adam(tcfg.learning_rate)
@@ -208,13 +219,14 @@ class Trainer:
         return nnx.merge(self.graphdef, state.params)
 
     def _train_step(self, state: TrainState, batch, key):
-        """One Adam step on `batch` (B, d) with reparameterisation noise from `key`."""
+        """One Adam step on `batch` ((B, d) descriptors, (B, C) conditions) with reparameterisation noise from `key`."""
         beta = beta_schedule(state.step, self.tcfg.annealer)
+        x, c = batch
 
         def loss_fn(params):
             model = nnx.merge(self.graphdef, params)
-            x_hat, mu, logvar = model(batch, key)
-            loss, recon, kl = vae_loss(batch, x_hat, mu, logvar, beta, self.tcfg.recon_weight)
+            x_hat, mu, logvar = model(x, key, c)
+            loss, recon, kl = vae_loss(x, x_hat, mu, logvar, beta, self.tcfg.recon_weight)
             return loss, (recon, kl)
 
         (loss, (recon, kl)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
@@ -226,7 +238,8 @@ class Trainer:
     def batch_and_key(self, step):
         """The batch and noise key of step `step` (deterministic in the seed and the step)."""
         k_batch, k_eps = jax.random.split(jax.random.fold_in(self.train_key, step))
-        batch = sample_batch(k_batch, self.data, self.tcfg.batch_size, shuffle=self.tcfg.shuffle, mean=self.mean, std=self.std)
+        batch = sample_batch(k_batch, self.data, self.tcfg.batch_size, shuffle=self.tcfg.shuffle, mean=self.mean, std=self.std,
+                             cond=self.cond)
         return batch, k_eps
 
     def _chunk_fn(self, length: int) -> Callable:
@@ -362,8 +375,11 @@ def fit(
     desc = canonical_descriptors(as_descriptors(desc, n_control=vcfg.n_control))
     aug_key = jax.random.fold_in(jax.random.key(tcfg.seed), 1)
     data = augment_rotations(desc, aug_key, tcfg.rotations)
-    standardizer = Standardizer.fit(data, mode=tcfg.standardize, size=tcfg.size, slots=tcfg.slots, slot_radius=tcfg.slot_radius)
-    trainer = Trainer(vcfg, tcfg, standardizer.prepare(data)[0], standardizer)
+    standardizer = Standardizer.fit(data, mode=tcfg.standardize, size=tcfg.size, slots=tcfg.slots, slot_radius=tcfg.slot_radius,
+                                    condition=tcfg.condition)
+    # the condition's size follows from the standardizer (train.condition), not from model.*
+    vcfg = dataclasses.replace(vcfg, condition=standardizer.condition_dim)
+    trainer = Trainer(vcfg, tcfg, standardizer.prepare(data)[0], standardizer, standardizer.conditions(data))
     state, history = trainer.init_state(), {}
     if checkpoint is not None and Path(checkpoint).exists():
         state, history = load_checkpoint(Path(checkpoint), trainer)
@@ -404,14 +420,24 @@ def encode(model: VAE, standardizer: Standardizer, desc) -> tuple[np.ndarray, np
     return np.asarray(mu), np.asarray(logvar)
 
 
-def decode(model: VAE, standardizer: Standardizer, z, reach=None) -> np.ndarray:
+def decode(model: VAE, standardizer: Standardizer, z, reach=None, cond=None) -> np.ndarray:
     """Latents (N, latent) → descriptors (N, n, 4), standardisation undone.
 
     A size-factored model decodes shapes at unit reach; `reach` (N,) or a scalar scales them to
     physical size (see `Standardizer.sample_reach` and `Standardizer.prepare`). A joint model
-    decodes physical descriptors and `reach` must be None.
+    decodes physical descriptors and `reach` must be None. A conditional model needs `cond`
+    (N, C): standardised conditions, drawn (`Standardizer.sample_conditions`) or a parent's
+    (`Standardizer.conditions`).
     """
-    x = np.asarray(_decode_jit(model, jnp.asarray(z, jnp.float32)))
+    z = jnp.asarray(z, jnp.float32)
+    if model.cfg.condition:
+        if cond is None:
+            raise ValueError(f"decode: this model is conditioned on the grains' {standardizer.condition} "
+                             f"(train.condition); pass cond of shape (N, {model.cfg.condition})")
+        c = jnp.broadcast_to(jnp.asarray(cond, jnp.float32), (z.shape[0], model.cfg.condition))
+        x = np.asarray(_decode_cond_jit(model, z, c))
+    else:
+        x = np.asarray(_decode_jit(model, z))
     desc = standardizer.inverse(x).reshape(len(x), -1, 4)
     if reach is None:
         return desc
@@ -430,12 +456,18 @@ def _decode_jit(model, z):
     return model.decode(z)
 
 
+@nnx.jit
+def _decode_cond_jit(model, z, c):
+    return model.decode(z, c)
+
+
 def save_model(folder: Path, model: VAE, standardizer: Standardizer, meta: dict, latents: dict | None = None) -> Path:
     """Write what `generate` needs and nothing of the training data but the parents' latents.
 
     Files: ``weights.npz`` (parameters by name), ``standardizer.npz``, ``config.json`` (model sizes,
     units, training summary) and, when given, ``latents.npz`` (the parents' names, μ and log σ²,
-    used for latent arithmetic and attribute directions).
+    reaches and conditions, used for latent arithmetic and attribute directions, and their
+    descriptors, the reference of generate's copy filter).
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -453,7 +485,8 @@ def save_model(folder: Path, model: VAE, standardizer: Standardizer, meta: dict,
 def load_model(folder: Path, expect: VAEConfig | None = None) -> tuple[VAE, Standardizer, dict]:
     """Read a `save_model` folder: (model, standardizer, config dict).
 
-    `expect`, when given, must equal the saved model's sizes (a clear error otherwise).
+    `expect`, when given, must equal the saved model's sizes (a clear error otherwise); its
+    condition size is not compared, it follows from the saved standardizer (`train.condition`).
     """
     folder = Path(folder)
     cfg_path = folder / "config.json"
@@ -463,7 +496,7 @@ def load_model(folder: Path, expect: VAEConfig | None = None) -> tuple[VAE, Stan
     if config.get("format") != MODEL_FORMAT:
         raise ValueError(f"{cfg_path}: format '{config.get('format')}' is not '{MODEL_FORMAT}'")
     vcfg = VAEConfig(**config["model"])
-    if expect is not None and expect != vcfg:
+    if expect is not None and dataclasses.replace(expect, condition=vcfg.condition) != vcfg:
         raise ValueError(f"{folder}: saved model has sizes {vcfg.to_dict()}, the config asks for {expect.to_dict()}")
     arrays, header = _load_npz(folder / "weights.npz", MODEL_FORMAT)
     model = VAE(vcfg, rngs=nnx.Rngs(0))
@@ -473,6 +506,9 @@ def load_model(folder: Path, expect: VAEConfig | None = None) -> tuple[VAE, Stan
     standardizer = Standardizer.load(folder / "standardizer.npz")
     if standardizer.mean.shape != (vcfg.d,):
         raise ValueError(f"{folder / 'standardizer.npz'}: has size {standardizer.mean.shape}, model input is {vcfg.d}")
+    if standardizer.condition_dim != vcfg.condition:
+        raise ValueError(f"{folder / 'standardizer.npz'}: holds a condition of size {standardizer.condition_dim} "
+                         f"('{standardizer.condition}'), the model reads {vcfg.condition}")
     return model, standardizer, config
 
 
@@ -508,7 +544,8 @@ def run_train(cfg, ctx) -> dict[str, float]:
     # slot order is the prepared one, not canonical_descriptors' sorted one
     prepared, parent_reach = trainer.standardizer.prepare(canonical_descriptors(desc))
     factored = tcfg.size == "factored"
-    x_hat = decode(model, trainer.standardizer, mu, parent_reach if factored else None)
+    parent_cond = trainer.standardizer.conditions(desc)
+    x_hat = decode(model, trainer.standardizer, mu, parent_reach if factored else None, parent_cond)
     target = scale_avatars(prepared, parent_reach) if factored else prepared
     recon_phys = float(np.mean((x_hat - target) ** 2))
     au = active_units(mu)
@@ -522,7 +559,12 @@ def run_train(cfg, ctx) -> dict[str, float]:
         "active_units": au,
     }
     # reach: each parent's size (ones for a joint model), for latent arithmetic at the parents' sizes
-    latents = {"names": np.array(avatars.names, dtype=str), "mu": mu, "logvar": logvar, "reach": parent_reach}
+    # cond: each parent's standardised conditions (conditional models; shape (N, 0) otherwise)
+    # desc: the parents' own descriptors (canonical frame, physical size), which generate's copy
+    # filter compares clones with: a conditional model's reconstructions sit too far from the
+    # parents to stand in for them (measured: 11 % copies of the real parents passed that filter)
+    latents = {"names": np.array(avatars.names, dtype=str), "mu": mu, "logvar": logvar, "reach": parent_reach,
+               "cond": parent_cond, "desc": canonical_descriptors(desc).astype(np.float32)}
     # the model goes to a temporary folder first, then is renamed: no half-written model
     tmp = out / ".model.tmp"
     if tmp.exists():

@@ -8,8 +8,8 @@ validate:
   coarse: 16
   max_pieces: 1
 # reject clones that copy a parent's shape (nearer it, size ignored, than copy_factor x the parents'
-# median nearest-other-parent distance; the reference shapes are the model's reconstructions of the
-# parents), counted as rejected_copies: the product is for non-repeating grains
+# median nearest-other-parent distance; the reference shapes are the parents' descriptors saved with
+# the model), counted as rejected_copies: the product is for non-repeating grains
 reject_copies: true
 copy_factor: ${evaluate.novelty.copy_factor}
 # marching-cubes resolution of the STL meshes and picture strips

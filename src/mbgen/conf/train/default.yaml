@@ -21,6 +21,12 @@ slots: matched
 # matched slots: weight w of each blob's radius sqrt(k) beside its position in the matching
 # (points (x, y, z, w*sqrt(k)), vae.data.match_slots); 0 matches positions only
 slot_radius: 0.0
+# aspect: a conditional VAE whose decoder reads each grain's aspect ratios (log spreads of its
+# control points along the 2nd and 3rd principal axes over the 1st, vae.data.principal_aspects)
+# beside z, each clone's drawn from a normal fitted to the parents'; none: the paper's VAE.
+# Aspect measured best: on the stones the clones' CSF / D_ns / sphericity std errors 5.5 / 7.9 / 9.0 %
+# against 26.7 / 22.4 / 29.8 % unconditional (experiments/vae_size/probe.md)
+condition: none
 # weight of the reconstruction term; 1 is exactly the paper's Eq. 2 (see mbgen.vae.train.vae_loss).
 # On standardised descriptors Eq. 2 prices one unit of mean squared error like one nat of KL and
 # the model collapses to the mean grain (experiments/vae_annealer_ablation); 1000 measured best of
