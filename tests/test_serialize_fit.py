@@ -1,3 +1,4 @@
+import dataclasses
 from pathlib import Path
 
 import jax.numpy as jnp
@@ -97,3 +98,38 @@ def test_a_grain_fits_the_same_wherever_it_sits_in_the_batch():
     np.testing.assert_allclose(second["k"], first["k"], rtol=1e-4, atol=1e-7)
     np.testing.assert_allclose(second["centers"], first["centers"], rtol=1e-4, atol=1e-6)
     assert second["metrics"]["evals"] == 8 * (1 + 2 * 4)
+
+
+def test_occupancy_labels_are_correct_on_a_sphere():
+    from mbgen.serialize.occupancy import occupancy_labels
+
+    mesh = trimesh.creation.icosphere(subdivisions=4, radius=1.0)
+    h = prepare_hull(mesh.vertices, m=1500, normals=mesh.vertex_normals, rng=0)
+    for hull in (h, dataclasses.replace(h, normals=-h.normals), dataclasses.replace(h, normals=None)):
+        # given outward normals, inward ones (flipped back by majority) and estimated ones
+        q, y = occupancy_labels(hull, samples=4000, band=0.2, far_fraction=0.2, neighbours=8, rng=0)
+        r = np.linalg.norm(q, axis=1)  # unit sphere: RMS radius 1, so the fitting frame is the input
+        clear = np.abs(r - 1.0) > 0.02  # off the polygonal surface's chord error
+        assert np.all((y[clear] > 0) == (r[clear] < 1.0))
+        assert 0.3 < np.mean(y > 0) < 0.7
+
+
+def test_occupancy_polish_raises_the_iou_over_the_gradient_search():
+    # an edged grain: the surface loss rounds the edges and corners of a box off
+    mesh = trimesh.creation.box(extents=(2.0, 1.4, 0.8))
+    pts, fi = trimesh.sample.sample_surface_even(mesh, 3000, seed=0)
+    nrm = mesh.face_normals[fi]
+    kw = dict(n=20, seed=0, normals=nrm, mesh=mesh, **SMALL)  # measured: IoU 0.861 -> 0.875
+    off = fit_metaball(pts, occupancy={"enabled": False}, **kw)
+    on = fit_metaball(pts, occupancy={"enabled": True, "samples": 8000, "batch": 2000}, **kw)
+    assert on.metrics["iou"] > off.metrics["iou"] + 0.01
+
+
+def test_bad_occupancy_config_is_a_clear_error():
+    mesh = _ellipsoid(subdiv=2)
+    for bad, msg in [({"temperature": 0.0}, "occupancy.temperature must be > 0"),
+                     ({"batch": 50, "samples": 10}, r"occupancy.batch must be between 1 and samples \(10\)"),
+                     ({"far_fraction": 1.5}, r"occupancy.far_fraction must be in \[0, 1\]"),
+                     ({"steps": -1}, "occupancy.steps must be >= 0")]:
+        with pytest.raises(ValueError, match=msg):
+            fit_metaball(mesh.vertices, n=6, metrics=False, m=150, occupancy=bad)

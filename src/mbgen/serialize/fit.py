@@ -1,7 +1,8 @@
 """Metaball-Imaging fit of one grain or a batch of grains (paper Appendix A, SPEC §2).
 
 hull preparation -> start (paper: random inside the hull; or interior seed) -> global stage (GA,
-or an NLopt global algorithm) -> gradient search with anomaly cleaning -> optional NLopt polish.
+or an NLopt global algorithm) -> gradient search with anomaly cleaning -> level calibration ->
+occupancy polish (an IoU surrogate, `mbgen.serialize.occupancy`) -> optional NLopt polish.
 Every constant comes from conf/serializer/<name>.yaml; `fit_metaball` is the one-grain API.
 """
 
@@ -25,6 +26,7 @@ from mbgen.serialize.hull import Hull, prepare_hull
 from mbgen.serialize.init import interior_seed, outward_normals
 from mbgen.serialize.kernel import LOSSES, field_at, population_fitness
 from mbgen.serialize.metrics import fit_metrics
+from mbgen.serialize.occupancy import occupancy_labels, occupancy_params, occupancy_polish
 
 __all__ = ["FitResult", "load_serializer_config", "grain_id", "fit_hulls", "fit_metaball"]
 
@@ -147,7 +149,8 @@ def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0, grain_ids: 
 
     Returns
     -------
-    list of dict with k, centers, F_ga (Eq. 10 after the global stage), F_gs (after the gradient search),
+    list of dict with k, centers, F_ga (Eq. 10 after the global stage), F_gs (Eq. 10 of the result of the
+    gradient search, calibration and occupancy polish),
     gs_fallback, evals (objective evaluations of the global stage), history_ga, history_gs (steps,).
     """
     ga, gs = _params(cfg)
@@ -218,6 +221,19 @@ def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0, grain_ids: 
         cg = jnp.where(bad[:, None, None], cb, cg)
     if bool(cfg.calibrate):
         kg = kg * _level_factor(field_at(kg, cg, H), w)[:, None]
+    occ = occupancy_params(cfg)
+    if occ.steps > 0:
+        # after the calibration: the occupancy loss sets the level itself
+        QY = [occupancy_labels(h, samples=occ.samples, band=occ.band, far_fraction=occ.far_fraction,
+                               neighbours=occ.neighbours, rng=np.random.default_rng([seed, ids[i], 1]))
+              for i, h in enumerate(hulls)]
+        okeys = jnp.stack([jax.random.fold_in(jax.random.fold_in(root, i), 1) for i in ids])
+        ko, co, _ = occupancy_polish(kg, cg, jnp.asarray(np.stack([q for q, _ in QY])),
+                                     jnp.asarray(np.stack([y for _, y in QY])), H, w, okeys, occ)
+        ko = clean_anomalies(ko, co, eq)
+        good = jnp.any(ko > 0, axis=1) & jnp.all(jnp.isfinite(ko), axis=1) & jnp.all(jnp.isfinite(co), axis=(1, 2))
+        kg = jnp.where(good[:, None], ko, kg)
+        cg = jnp.where(good[:, None, None], co, cg)
     F_gs = np.asarray(jnp.sum(w * (field_at(kg, cg, H) - 1.0) ** 2, axis=-1))
     kg, cg, hist_gs = np.asarray(kg, np.float64), np.asarray(cg, np.float64), np.asarray(hist_gs)
     out = []

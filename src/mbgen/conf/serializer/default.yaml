@@ -57,6 +57,26 @@ gs:
   # that wants f ≥ 1 just inside and f ≤ 1 just outside; 0: off
   offset: 0.0
   offset_weight: 1.0
+# occupancy polish after the calibration (an IoU surrogate, mbgen.serialize.occupancy): Adam on a
+# logistic loss of log f against inside/outside labels of points around the surface, labelled by
+# the hull normals. Off by default until measured on the stones
+occupancy:
+  enabled: false
+  steps: 300
+  lr: 0.001
+  # temperature of the logistic loss, in units of log f
+  temperature: 0.1
+  # labelled points per grain, and how many of them each step draws
+  samples: 32000
+  batch: 4000
+  # near-surface points: a hull point + uniform offset in [-band, band]^3 (fitting frame, unit RMS radius)
+  band: 0.15
+  # share of the points uniform over the hull box instead
+  far_fraction: 0.2
+  # nearest hull points whose tangent planes vote on a label
+  neighbours: 8
+  # weight of the radial surface loss added to the occupancy loss (0: occupancy only)
+  surface_weight: 0.0
 metrics:
   resolution: 48
   iou_grid: 64

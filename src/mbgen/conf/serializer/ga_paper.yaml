@@ -6,6 +6,8 @@ defaults:
   - _self_
 init: random
 calibrate: false
+occupancy:
+  enabled: false
 outlier_std: 0.0
 optimizer:
   name: ga

@@ -1,0 +1,163 @@
+"""Occupancy polish: a last descent on a soft volume-classification loss (an IoU surrogate).
+
+Beyond the paper. The surface losses (Eq. 10, 12, radial) only ask f = 1 at the hull points; on
+edged cobbles their optimum rounds off edges and tips and bridges concave parts, and fitting
+them harder does not raise the volume IoU (experiments/serialize_ga_vs_nlopt/README.md). This
+polish asks the solid {f ≥ 1} itself to match the grain's occupancy:
+
+- samples: a pool of points in a band around the surface (a hull point plus a uniform offset
+  in [−band, band]³) and a fraction uniform over the padded hull box;
+- labels: inside when the normal-weighted signed distance to the `neighbours` nearest hull
+  points (inverse-distance weights of (q − p)·n_p, the rule of `init.interior_points` averaged
+  over a few points so one noisy normal does not flip a label) is negative, and inside the
+  convex hull;
+- loss: T · mean softplus(−y · log f / T), y = ±1 (logistic regression of the label on log f,
+  whose sign is the solid's inside test), plus optionally the radial surface loss;
+- Adam with cosine decay, each step on a fresh random batch of the pool: with one fixed batch
+  of 4,000 points the fit learns that batch (training error falls, the IoU falls too; measured),
+  and evaluating the whole pool every step costs samples / batch times more.
+"""
+
+from __future__ import annotations
+
+from functools import partial
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from scipy.spatial import cKDTree
+
+from mbgen.serialize.hull import Hull, inside_halfspace
+from mbgen.serialize.init import outward_normals
+from mbgen.serialize.kernel import field_at, loss
+
+__all__ = ["OccParams", "occupancy_params", "occupancy_labels", "occupancy_polish"]
+
+
+class OccParams(NamedTuple):
+    """Occupancy-polish constants (conf/serializer/*.yaml, `occupancy` block)."""
+
+    steps: int  # Adam steps; 0: no polish
+    lr: float
+    temperature: float  # T of the logistic loss, in units of log f
+    samples: int  # labelled pool per grain
+    batch: int  # pool points per step
+    band: float  # half-width of the near-surface sampling cube (fitting frame, unit RMS radius)
+    far_fraction: float  # share of the pool drawn uniformly over the padded hull box
+    neighbours: int  # hull points whose tangent planes vote on a label
+    surface_weight: float  # weight of the radial surface loss added to the occupancy loss
+
+
+def occupancy_params(cfg) -> OccParams:
+    """The `occupancy` block of a serializer config, checked; steps = 0 when it is disabled."""
+    o = cfg.occupancy
+    p = OccParams(int(o.steps) if bool(o.enabled) else 0, float(o.lr), float(o.temperature), int(o.samples),
+                  int(o.batch), float(o.band), float(o.far_fraction), int(o.neighbours), float(o.surface_weight))
+    checks = [
+        (p.steps >= 0, f"serializer.occupancy.steps must be >= 0; got {p.steps}"),
+        (p.lr > 0, f"serializer.occupancy.lr must be > 0; got {p.lr}"),
+        (p.temperature > 0, f"serializer.occupancy.temperature must be > 0; got {p.temperature}"),
+        (p.samples >= 1, f"serializer.occupancy.samples must be >= 1; got {p.samples}"),
+        (1 <= p.batch <= p.samples,
+         f"serializer.occupancy.batch must be between 1 and samples ({p.samples}); got {p.batch}"),
+        (p.band > 0, f"serializer.occupancy.band must be > 0 (fitting-frame length); got {p.band}"),
+        (0 <= p.far_fraction <= 1, f"serializer.occupancy.far_fraction must be in [0, 1]; got {p.far_fraction}"),
+        (p.neighbours >= 1, f"serializer.occupancy.neighbours must be >= 1; got {p.neighbours}"),
+        (p.surface_weight >= 0, f"serializer.occupancy.surface_weight must be >= 0; got {p.surface_weight}"),
+    ]
+    for ok, msg in checks:
+        if not ok:
+            raise ValueError(msg)
+    return p
+
+
+def occupancy_labels(hull: Hull, *, samples: int, band: float, far_fraction: float = 0.2, neighbours: int = 8,
+                     rng: np.random.Generator | int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Sample points around a grain and label them inside (+1) or outside (−1) from the normals.
+
+    Parameters
+    ----------
+    hull : Hull
+        Its points and (outward, or estimated) normals define the surface; fitting frame.
+    samples : int
+        Pool size.
+    band : float
+        Near-surface points are a random hull point plus a uniform offset in [−band, band]³.
+    far_fraction : float
+        Share of the pool uniform over the hull box padded by 5 % per side.
+    neighbours : int
+        Tangent planes of this many nearest hull points vote (inverse-distance weights).
+    rng : numpy Generator or int
+
+    Returns
+    -------
+    q : ndarray of shape (samples, 3), float32
+    y : ndarray of shape (samples,), float32, +1 inside, −1 outside
+    """
+    rng = np.random.default_rng(rng)
+    H = hull.points
+    nrm = outward_normals(hull)
+    n_far = int(round(samples * far_fraction))
+    near = H[rng.integers(len(H), size=samples - n_far)] + rng.uniform(-band, band, size=(samples - n_far, 3))
+    pad = 0.05 * (hull.hi - hull.lo)
+    q = np.concatenate([near, rng.uniform(hull.lo - pad, hull.hi + pad, size=(n_far, 3))])
+    kk = min(neighbours, len(H))
+    d, j = cKDTree(H).query(q, k=kk)
+    d, j = d.reshape(len(q), kk), j.reshape(len(q), kk)
+    wgt = 1.0 / np.maximum(d, 1e-9)
+    sd = np.sum(wgt * np.sum((q[:, None, :] - H[j]) * nrm[j], axis=-1), axis=1) / np.sum(wgt, axis=1)
+    y = np.where(sd < 0, 1.0, -1.0)
+    # outside the convex hull is outside whatever the normals say (tested only where they say in)
+    ins = np.flatnonzero(y > 0)
+    y[ins[~inside_halfspace(hull.equations, q[ins], tol=1e-9)]] = -1.0
+    return q.astype(np.float32), y.astype(np.float32)
+
+
+@partial(jax.jit, static_argnames=("p",))
+def occupancy_polish(k, c, Q, y, H, w, keys, p: OccParams):
+    """`p.steps` Adam steps on the occupancy loss for G grains at once.
+
+    Parameters
+    ----------
+    k : (G, n), c : (G, n, 3)
+        Start (the calibrated gradient-search result), fitting frame.
+    Q : (G, S, 3), y : (G, S)
+        Labelled pools (`occupancy_labels`).
+    H : (G, m, 3), w : (G, m)
+        Hull points and weights, for the optional surface term.
+    keys : (G, 2) uint32
+        One PRNG key per grain: the batches a grain draws do not depend on its neighbours.
+    p : OccParams
+
+    Returns
+    -------
+    k, c, history : (steps, G) loss per step
+    """
+    opt = optax.adam(optax.cosine_decay_schedule(p.lr, max(p.steps, 1)))
+    wn = w / jnp.sum(w, axis=-1, keepdims=True)
+    T = p.temperature
+
+    def total(params, q, yy):
+        kk, cc = params
+        s = jnp.log(jnp.maximum(field_at(kk, cc, q), 1e-30))
+        per = T * jnp.mean(jax.nn.softplus(-yy * s / T), axis=-1)
+        if p.surface_weight > 0:
+            per = per + p.surface_weight * loss(kk, cc, H, wn, "radial")
+        return jnp.sum(per), per
+
+    def step(state, step_keys):
+        params, ost = state
+        idx = jax.vmap(lambda kk: jax.random.randint(kk, (p.batch,), 0, Q.shape[1]))(step_keys)
+        q = jnp.take_along_axis(Q, idx[..., None], axis=1)
+        yy = jnp.take_along_axis(y, idx, axis=1)
+        (_, per), g = jax.value_and_grad(total, has_aux=True)(params, q, yy)
+        g = jax.tree.map(lambda a: jnp.where(jnp.isfinite(a), a, 0.0), g)
+        upd, ost = opt.update(g, ost, params)
+        return (optax.apply_updates(params, upd), ost), per
+
+    step_keys = jax.vmap(lambda kk: jax.random.split(kk, p.steps))(keys)  # (G, steps, 2)
+    params = (k, c)
+    (params, _), hist = jax.lax.scan(step, (params, opt.init(params)), jnp.moveaxis(step_keys, 1, 0))
+    return params[0], params[1], hist
