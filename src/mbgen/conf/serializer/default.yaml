@@ -1,6 +1,6 @@
 # grain -> metaball avatar (paper Appendix A; SPEC §2). The best configuration measured
 # (experiments/serialize_ga_vs_nlopt/README.md): interior seed + short GA + 3 rounds of Adam on the
-# radial loss with anomaly cleaning between rounds + level calibration.
+# radial loss with anomaly cleaning between rounds + level calibration + occupancy polish.
 n: 40
 # most hull points per grain (farthest-point subsampling)
 m: 2000
@@ -59,9 +59,10 @@ gs:
   offset_weight: 1.0
 # occupancy polish after the calibration (an IoU surrogate, mbgen.serialize.occupancy): Adam on a
 # logistic loss of log f against inside/outside labels of points around the surface, labelled by
-# the hull normals. Off by default until measured on the stones
+# the hull normals (measured: stones median IoU 0.912 -> 0.923, seeds 0 and 1). enabled: false
+# gives the earlier fit without it
 occupancy:
-  enabled: false
+  enabled: true
   steps: 300
   lr: 0.001
   # temperature of the logistic loss, in units of log f
