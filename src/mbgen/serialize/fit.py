@@ -24,7 +24,7 @@ from mbgen.serialize.ga import GAParams, init_population, run_ga
 from mbgen.serialize.gradient import GSParams, clean_anomalies, gradient_search
 from mbgen.serialize.hull import Hull, prepare_hull
 from mbgen.serialize.init import interior_seed, outward_normals
-from mbgen.serialize.kernel import LOSSES, field_at, population_fitness
+from mbgen.serialize.kernel import LOSSES, field_at_jit, population_fitness
 from mbgen.serialize.metrics import fit_metrics
 from mbgen.serialize.occupancy import occupancy_labels, occupancy_params, occupancy_polish
 
@@ -200,7 +200,7 @@ def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0, grain_ids: 
         hist = np.stack([np.pad(x, (0, L - len(x)), mode="edge") for x in hs], axis=1)
     else:
         raise ValueError(f"serializer.optimizer.name must be 'ga' or 'nlopt', got '{name}'")
-    F_ga = np.asarray(jnp.sum(w * (field_at(kb, cb, H) - 1.0) ** 2, axis=-1))
+    F_ga = np.asarray(jnp.sum(w * (field_at_jit(kb, cb, H) - 1.0) ** 2, axis=-1))
     if gs.steps > 0 and gs.rounds > 0:
         N = None
         if gs.offset > 0:
@@ -220,7 +220,7 @@ def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0, grain_ids: 
         kg = jnp.where(bad[:, None], clean_anomalies(kb, cb, eq), kg)
         cg = jnp.where(bad[:, None, None], cb, cg)
     if bool(cfg.calibrate):
-        kg = kg * _level_factor(field_at(kg, cg, H), w)[:, None]
+        kg = kg * _level_factor(field_at_jit(kg, cg, H), w)[:, None]
     occ = occupancy_params(cfg)
     if occ.steps > 0:
         # after the calibration: the occupancy loss sets the level itself
@@ -234,7 +234,7 @@ def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0, grain_ids: 
         good = jnp.any(ko > 0, axis=1) & jnp.all(jnp.isfinite(ko), axis=1) & jnp.all(jnp.isfinite(co), axis=(1, 2))
         kg = jnp.where(good[:, None], ko, kg)
         cg = jnp.where(good[:, None, None], co, cg)
-    F_gs = np.asarray(jnp.sum(w * (field_at(kg, cg, H) - 1.0) ** 2, axis=-1))
+    F_gs = np.asarray(jnp.sum(w * (field_at_jit(kg, cg, H) - 1.0) ** 2, axis=-1))
     kg, cg, hist_gs = np.asarray(kg, np.float64), np.asarray(cg, np.float64), np.asarray(hist_gs)
     out = []
     for i, h in enumerate(hulls):

@@ -92,8 +92,8 @@ def interior_seed(hull: Hull, n: int, *, grid: int = 24, rng: np.random.Generato
         cent = q[rng.integers(len(q), size=n)]
     d, _ = cKDTree(hull.points).query(cent)
     k = d**2
-    from mbgen.serialize.kernel import field_at
+    from mbgen.serialize.kernel import field_at_jit
 
-    f = np.asarray(field_at(k.astype(np.float32), cent.astype(np.float32), hull.points.astype(np.float32)))
+    f = np.asarray(field_at_jit(k.astype(np.float32), cent.astype(np.float32), hull.points.astype(np.float32)))
     k = k / max(float(np.median(f)), 1e-12)
     return k, cent

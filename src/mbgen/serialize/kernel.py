@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["population_fitness", "field_at", "field_and_gradient_at", "point_loss", "point_losses", "loss", "loss_and_grad", "numpy_fitness", "LOSSES"]
+__all__ = ["population_fitness", "field_at", "field_at_jit", "field_and_gradient_at", "point_loss", "point_losses", "loss", "loss_and_grad", "numpy_fitness", "LOSSES"]
 
 LOSSES = ("piecewise", "mse", "radial", "taubin")
 _EPS = 1e-6
@@ -43,6 +43,13 @@ def field_at(k, centers, H, unroll: int = 4):
     f0 = jnp.zeros(jnp.broadcast_shapes(k.shape[:-1] + (1,), H.shape[:-1]), k.dtype)
     f, _ = jax.lax.scan(body, f0, (jnp.moveaxis(k, -1, 0), jnp.moveaxis(centers, -2, 0)), unroll=unroll)
     return f
+
+
+
+# Called outside jit, `field_at`'s `lax.scan` traces a new body function each time and so
+# recompiles on every call (0.1–0.25 s each, four per grain fitted alone: measured with
+# jax_log_compiles). The jitted wrapper compiles once per shape.
+field_at_jit = jax.jit(field_at, static_argnames=("unroll",))
 
 
 def field_and_gradient_at(k, centers, H, unroll: int = 4):
