@@ -16,6 +16,11 @@ polish asks the solid {f ≥ 1} itself to match the grain's occupancy:
 - Adam with cosine decay, each step on a fresh random batch of the pool: with one fixed batch
   of 4,000 points the fit learns that batch (training error falls, the IoU falls too; measured),
   and evaluating the whole pool every step costs samples / batch times more.
+
+The gradient of the occupancy loss is written out (`occupancy_loss_and_grad`: one scan over
+the control points for f, one for ∂/∂k and ∂/∂c) instead of reverse-mode autodiff through the
+`field_at` scan, which stores the scan's per-step residuals and ran ~4x slower on this CPU
+(0.63 s against 0.13–0.19 s for 300 steps of 4,000 points, one grain; measured while writing this).
 """
 
 from __future__ import annotations
@@ -31,9 +36,9 @@ from scipy.spatial import cKDTree
 
 from mbgen.serialize.hull import Hull, inside_halfspace
 from mbgen.serialize.init import outward_normals
-from mbgen.serialize.kernel import field_at, loss
+from mbgen.serialize.kernel import _EPS, field_at, loss
 
-__all__ = ["OccParams", "occupancy_params", "occupancy_labels", "occupancy_polish"]
+__all__ = ["OccParams", "occupancy_params", "occupancy_labels", "occupancy_loss_and_grad", "occupancy_polish"]
 
 
 class OccParams(NamedTuple):
@@ -115,6 +120,38 @@ def occupancy_labels(hull: Hull, *, samples: int, band: float, far_fraction: flo
     return q.astype(np.float32), y.astype(np.float32)
 
 
+def occupancy_loss_and_grad(k, c, q, y, temperature: float, unroll: int = 4):
+    """Per-grain occupancy loss T · mean softplus(−y · log f / T) and its exact gradient in k and c.
+
+    k (..., n), c (..., n, 3), q (..., B, 3), y (..., B) -> loss (...), (∂/∂k (..., n), ∂/∂c (..., n, 3)).
+    With a = ∂L/∂f at each point, f = Σ_i k_i / max(r_i², ε²): ∂L/∂k_i = Σ_b a_b / max(r², ε²) and
+    ∂L/∂c_i = Σ_b a_b · 2 k_i (q_b − c_i) / r⁴ (0 where r² ≤ ε², as autodiff of the clamp gives);
+    a = 0 where f is clamped at 1e−30. Each sum is one fused pass over the points per control point.
+    """
+    T = temperature
+    hx, hy, hz = q[..., 0], q[..., 1], q[..., 2]
+    f = field_at(k, c, q, unroll=unroll)
+    fm = jnp.maximum(f, 1e-30)
+    z = -y * jnp.log(fm) / T
+    per = T * jnp.mean(jax.nn.softplus(z), axis=-1)
+    a = jnp.where(f > 1e-30, -y * jax.nn.sigmoid(z) / (q.shape[-2] * fm), 0.0)
+
+    def body(_, kc):
+        ki, ci = kc
+        dx = hx - ci[..., 0, None]
+        dy = hy - ci[..., 1, None]
+        dz = hz - ci[..., 2, None]
+        r2 = dx * dx + dy * dy + dz * dz
+        inv = 1.0 / jnp.maximum(r2, _EPS * _EPS)
+        ai = a * inv
+        b = jnp.where(r2 > _EPS * _EPS, ai * inv, 0.0)
+        gc = 2.0 * ki[..., None] * jnp.stack([jnp.sum(b * dx, -1), jnp.sum(b * dy, -1), jnp.sum(b * dz, -1)], -1)
+        return None, (jnp.sum(ai, -1), gc)
+
+    _, (gk, gc) = jax.lax.scan(body, None, (jnp.moveaxis(k, -1, 0), jnp.moveaxis(c, -2, 0)), unroll=unroll)
+    return per, (jnp.moveaxis(gk, 0, -1), jnp.moveaxis(gc, 0, -2))
+
+
 @partial(jax.jit, static_argnames=("p",))
 def occupancy_polish(k, c, Q, y, H, w, keys, p: OccParams):
     """`p.steps` Adam steps on the occupancy loss for G grains at once.
@@ -139,12 +176,8 @@ def occupancy_polish(k, c, Q, y, H, w, keys, p: OccParams):
     wn = w / jnp.sum(w, axis=-1, keepdims=True)
     T = p.temperature
 
-    def total(params, q, yy):
-        kk, cc = params
-        s = jnp.log(jnp.maximum(field_at(kk, cc, q), 1e-30))
-        per = T * jnp.mean(jax.nn.softplus(-yy * s / T), axis=-1)
-        if p.surface_weight > 0:
-            per = per + p.surface_weight * loss(kk, cc, H, wn, "radial")
+    def surface(params):
+        per = p.surface_weight * loss(params[0], params[1], H, wn, "radial")
         return jnp.sum(per), per
 
     def step(state, step_keys):
@@ -152,7 +185,10 @@ def occupancy_polish(k, c, Q, y, H, w, keys, p: OccParams):
         idx = jax.vmap(lambda kk: jax.random.randint(kk, (p.batch,), 0, Q.shape[1]))(step_keys)
         q = jnp.take_along_axis(Q, idx[..., None], axis=1)
         yy = jnp.take_along_axis(y, idx, axis=1)
-        (_, per), g = jax.value_and_grad(total, has_aux=True)(params, q, yy)
+        per, g = occupancy_loss_and_grad(params[0], params[1], q, yy, T)
+        if p.surface_weight > 0:
+            (_, per_s), g_s = jax.value_and_grad(surface, has_aux=True)(params)
+            per, g = per + per_s, jax.tree.map(jnp.add, g, g_s)
         g = jax.tree.map(lambda a: jnp.where(jnp.isfinite(a), a, 0.0), g)
         upd, ost = opt.update(g, ost, params)
         return (optax.apply_updates(params, upd), ost), per
