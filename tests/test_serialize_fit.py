@@ -114,6 +114,31 @@ def test_occupancy_labels_are_correct_on_a_sphere():
         assert 0.3 < np.mean(y > 0) < 0.7
 
 
+def test_occupancy_gradient_written_out_matches_autodiff():
+    import jax
+
+    from mbgen.serialize.kernel import field_at
+    from mbgen.serialize.occupancy import occupancy_loss_and_grad
+
+    rng = np.random.default_rng(0)
+    k = jnp.asarray(rng.uniform(0.01, 0.05, (2, 7)), jnp.float32)
+    c = jnp.asarray(rng.normal(size=(2, 7, 3)) * 0.3, jnp.float32)
+    q = jnp.asarray(rng.normal(size=(2, 500, 3)), jnp.float32)
+    y = jnp.asarray(np.where(rng.random((2, 500)) < 0.5, 1.0, -1.0), jnp.float32)
+    T = 0.1
+
+    def total(params):
+        s = jnp.log(jnp.maximum(field_at(params[0], params[1], q), 1e-30))
+        per = T * jnp.mean(jax.nn.softplus(-y * s / T), axis=-1)
+        return jnp.sum(per), per
+
+    (_, per_ad), (gk_ad, gc_ad) = jax.value_and_grad(total, has_aux=True)((k, c))
+    per, (gk, gc) = occupancy_loss_and_grad(k, c, q, y, T)
+    np.testing.assert_allclose(per, per_ad, rtol=1e-5)
+    np.testing.assert_allclose(gk, gk_ad, rtol=1e-4, atol=1e-6 * float(jnp.max(jnp.abs(gk_ad))))
+    np.testing.assert_allclose(gc, gc_ad, rtol=1e-4, atol=1e-6 * float(jnp.max(jnp.abs(gc_ad))))
+
+
 def test_occupancy_polish_raises_the_iou_over_the_gradient_search():
     # an edged grain: the surface loss rounds the edges and corners of a box off
     mesh = trimesh.creation.box(extents=(2.0, 1.4, 0.8))
