@@ -446,6 +446,49 @@ def bench_serialize_grain(names=("2", "3", "9", "10"), batch: int = 4) -> dict:
             "s_first_call_incl_compile": t_first}
 
 
+def bench_serialize_alone(count: int = 10, seed: int = 0) -> dict:
+    """Median seconds per grain fitted alone (the issue's measure) on Ottawa-like grains of `mbgen.synth`.
+
+    Each grain is fitted by itself (hull preparation + `fit_hulls`, as the stage's `fit_grains`
+    times it), compile excluded (one warm-up grain per facet bucket); the fit only, not the
+    metrics report. Baseline in the same run: the same fit without the occupancy polish
+    (``occupancy.enabled=false``, the earlier default), alternating grain by grain so that both see
+    the same load.
+    """
+    from mbgen.io.grains import Grain
+    from mbgen.serialize.fit import fit_hulls, grain_id, hull_from_config, load_serializer_config
+    from mbgen.synth import make_grains
+
+    grains = [Grain(name=f"ottawa_{i:05d}", points=m.vertices.copy(), normals=m.vertex_normals.copy(), mesh=m, units="um")
+              for i, m in enumerate(make_grains("ottawa", count, seed=0))]
+    cfgs = {"default": load_serializer_config("default"),
+            "no_polish": load_serializer_config("default", {"occupancy": {"enabled": False}})}
+
+    def fit(g, cfg):
+        t = time.perf_counter()
+        h = hull_from_config(g.points, cfg, normals=g.normals, seed=seed, name=g.name)
+        fit_hulls([h], cfg, seed=seed, grain_ids=[grain_id(g.name)])
+        return time.perf_counter() - t
+
+    from mbgen.serialize.fit import _bucket
+
+    # compile outside the timing, once per facet bucket (the kernels' shapes; a grain in a new
+    # bucket would otherwise pay its compile, as a stage run does once per bucket)
+    buckets = {}
+    for g in grains:
+        h = hull_from_config(g.points, cfgs["default"], normals=g.normals, seed=seed, name=g.name)
+        buckets.setdefault(_bucket(len(h.equations)), g)
+    for g in buckets.values():
+        for cfg in cfgs.values():
+            fit(g, cfg)
+    sec = {name: [] for name in cfgs}
+    for g in grains:
+        for name, cfg in cfgs.items():
+            sec[name].append(fit(g, cfg))
+    return {"grains": count, **{f"{name}_s_median": float(np.median(v)) for name, v in sec.items()},
+            **{f"{name}_s_max": float(np.max(v)) for name, v in sec.items()}}
+
+
 def main_serialize() -> None:
     r = bench_serialize_kernel()
     print("serialize kernel (G=8 grains, P=32, m=2000, n=40):")
@@ -458,7 +501,12 @@ def main_serialize() -> None:
               f"        {row['jax_pairs_per_s']:.3g}      {row['speedup']:.1f}x")
     g = bench_serialize_grain()
     print("serialize one grain (default config, real stones, batched):", g)
-    return {**r, **{f"grain_{a}": b for a, b in g.items()}}
+    a = bench_serialize_alone()
+    print(f"serialize one grain alone ({a['grains']} Ottawa-like grains, fit only, compile excluded): "
+          f"default {a['default_s_median']:.2f} s/grain median (max {a['default_s_max']:.2f}); "
+          f"baseline without the occupancy polish {a['no_polish_s_median']:.2f} s/grain (max {a['no_polish_s_max']:.2f}); "
+          f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    return {**r, **{f"grain_{a}": b for a, b in g.items()}, **{f"alone_{k}": v for k, v in a.items()}}
 
 
 # ---------------------------------------------------------------- end serialize ----------------
