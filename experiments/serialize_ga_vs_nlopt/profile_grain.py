@@ -1,0 +1,50 @@
+"""Seconds per phase of one Ottawa-like grain fitted alone (warm), the code on PYTHONPATH.
+
+    MBGEN_DATA=/work/shared/data PYTHONPATH=../../src python profile_grain.py
+
+Wraps each callee of `mbgen.serialize.fit.fit_hulls` in a timer that blocks on its result, fits
+grains 0 and 1 of `ottawa(8)` to compile (two facet buckets), then grains 2-7 one at a time
+through the stage's `fit_grains`, and prints the mean seconds per grain of each phase; "rest of
+fit_hulls" is what the wrapped phases leave (eager calls between them).
+"""
+
+import functools
+import time
+
+import jax
+
+import mbgen.serialize.fit as F
+from compare import ottawa
+from mbgen.serialize.fit import load_serializer_config
+from mbgen.serialize.stage import fit_grains
+
+acc = {}
+
+
+def wrap(name):
+    f = getattr(F, name)
+
+    @functools.wraps(f)
+    def g(*a, **k):
+        t = time.perf_counter()
+        r = jax.block_until_ready(f(*a, **k))
+        acc[name] = acc.get(name, 0.0) + time.perf_counter() - t
+        return r
+
+    setattr(F, name, g)
+
+
+for n in ["hull_from_config", "interior_seed", "init_population", "run_ga", "gradient_search", "occupancy_labels",
+          "occupancy_polish", "fit_hulls"]:
+    wrap(n)
+grains = ottawa(8)
+cfg = load_serializer_config("default")
+fit_grains(grains[:1], cfg, seed=0)
+fit_grains(grains[1:2], cfg, seed=0)
+acc.clear()
+for g in grains[2:]:
+    fit_grains([g], cfg, seed=0)
+G = len(grains) - 2
+fh = acc.pop("fit_hulls")
+parts = sum(v for k, v in acc.items() if k != "hull_from_config")
+print({k: round(v / G, 3) for k, v in acc.items()}, "fit_hulls", round(fh / G, 3), "rest of fit_hulls", round((fh - parts) / G, 3))
