@@ -28,6 +28,8 @@ def test_beta_schedules():
         T.AnnealerConfig(schedule="cosine")
     with pytest.raises(ValueError, match="train.slot_radius"):
         T.TrainConfig(slot_radius=-1.0)
+    with pytest.raises(ValueError, match="train.condition_noise"):
+        T.TrainConfig(condition_noise=-0.1)
 
 
 def test_vae_loss_closed_form():

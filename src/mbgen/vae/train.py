@@ -88,6 +88,7 @@ class TrainConfig:
     slots: str = "sorted"
     slot_radius: float = 0.0
     condition: str = "none"
+    condition_noise: float = 0.0
     scan_steps: int = 100
     rotations: int = 9
     shuffle: bool = True
@@ -105,6 +106,8 @@ class TrainConfig:
             raise ValueError(f"train.slot_radius must be >= 0, got {self.slot_radius}")
         if self.condition not in ("none", "aspect"):
             raise ValueError(f"train.condition must be 'none' or 'aspect', got '{self.condition}'")
+        if self.condition_noise < 0:
+            raise ValueError(f"train.condition_noise must be >= 0, got {self.condition_noise}")
 
     @classmethod
     def from_cfg(cls, cfg) -> "TrainConfig":
@@ -119,6 +122,7 @@ class TrainConfig:
             slots=str(cfg.slots),
             slot_radius=float(cfg.slot_radius),
             condition=str(cfg.condition),
+            condition_noise=float(cfg.condition_noise),
             scan_steps=int(cfg.scan_steps),
             rotations=int(cfg.augment.rotations),
             shuffle=bool(cfg.augment.shuffle),
@@ -238,9 +242,13 @@ class Trainer:
     def batch_and_key(self, step):
         """The batch and noise key of step `step` (deterministic in the seed and the step)."""
         k_batch, k_eps = jax.random.split(jax.random.fold_in(self.train_key, step))
-        batch = sample_batch(k_batch, self.data, self.tcfg.batch_size, shuffle=self.tcfg.shuffle, mean=self.mean, std=self.std,
-                             cond=self.cond)
-        return batch, k_eps
+        x, c = sample_batch(k_batch, self.data, self.tcfg.batch_size, shuffle=self.tcfg.shuffle, mean=self.mean, std=self.std,
+                            cond=self.cond)
+        if self.tcfg.condition_noise > 0:
+            # a noisy condition cannot name its parent, so z must still carry the shape (a key of
+            # its own, so the batches and ε are those of a run without noise)
+            c = c + self.tcfg.condition_noise * jax.random.normal(jax.random.fold_in(k_batch, 7), c.shape, c.dtype)
+        return (x, c), k_eps
 
     def _chunk_fn(self, length: int) -> Callable:
         if length not in self._chunks:
@@ -462,7 +470,7 @@ def _decode_cond_jit(model, z, c):
 
 
 def save_model(folder: Path, model: VAE, standardizer: Standardizer, meta: dict, latents: dict | None = None) -> Path:
-    """Write what `generate` needs and nothing of the training data but the parents' latents.
+    """Write what `generate` needs: the model, and of the training data only the parents' latents and descriptors.
 
     Files: ``weights.npz`` (parameters by name), ``standardizer.npz``, ``config.json`` (model sizes,
     units, training summary) and, when given, ``latents.npz`` (the parents' names, μ and log σ²,

@@ -27,6 +27,8 @@ slot_radius: 0.0
 # Aspect measured best: on the stones the clones' CSF / D_ns / sphericity std errors 5.5 / 7.9 / 9.0 %
 # against 26.7 / 22.4 / 29.8 % unconditional (experiments/vae_size/probe.md)
 condition: aspect
+# std of Gaussian noise added to the (standardised) conditions in training; 0: none
+condition_noise: 0.0
 # weight of the reconstruction term; 1 is exactly the paper's Eq. 2 (see mbgen.vae.train.vae_loss).
 # On standardised descriptors Eq. 2 prices one unit of mean squared error like one nat of KL and
 # the model collapses to the mean grain (experiments/vae_annealer_ablation); 1000 measured best of
