@@ -5,7 +5,7 @@ reader; IoU only for the 8 with a closed mesh, the other columns for all 20) and
 grains of `mbgen.synth` (the pipeline's default population; their true meshes give the IoU).
 Every fit goes through `mbgen.serialize.stage.fit_grains`, the serialize stage's own function,
 one grain at a time so each grain's seconds are its own. Every method is followed by the same
-gradient search. Writes results.md (medians per set) and results_rows.csv (every grain) beside
+gradient search and occupancy polish (the default serializer's). Writes results.md (medians per set) and results_rows.csv (every grain) beside
 this file. Usage (from the repo root):
 
     MBGEN_DATA=/path/to/shared/data python experiments/serialize_ga_vs_nlopt/compare.py
@@ -103,15 +103,16 @@ def main():
              + (f" --stones {a.stones}" if a.stones != 20 else "") + (f" --synthetic {a.synthetic}" if a.synthetic != 20 else ""), "",
              "Medians over grains (IoU over the grains with a true mesh: n IoU); F = Σ(f−1)² (Eq. 10) on H after "
              "the global stage and after the gradient search; IoU vs the closed mesh (exact ray-parity grid); "
-             "dist = mean surface distance / D_eq; s/grain = the fit (global stage + gradient search + hull "
-             "preparation), compile excluded; evals = evaluations of the objective by the global stage. "
+             "dist = mean surface distance / D_eq; s/grain = the fit (global stage + gradient search + occupancy "
+             "polish + hull preparation), compile excluded; evals = evaluations of the objective by the global stage. "
              "Per-grain rows: results_rows.csv.", ""]
     all_rows = []
     for set_name, grains in sets.items():
         for budget in ("same evaluation budget", "same wall-time budget"):
             ga_sec = None
             if budget == "same wall-time budget":
-                ga_only = run(grains[:3], "default", {"gs": {"steps": 0}})
+                # the GA alone: no gradient search and no occupancy polish after it
+                ga_only = run(grains[:3], "default", {"gs": {"steps": 0}, "occupancy": {"enabled": False}})
                 ga_sec = float(np.median([r["seconds"] for r in ga_only]))
             lines += [f"## {set_name}, {len(grains)} grains, {budget}"
                       + (f" ({ga_sec:.2f} s per grain for the global stage: the GA's own time)" if ga_sec
