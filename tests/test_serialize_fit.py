@@ -150,6 +150,32 @@ def test_occupancy_polish_raises_the_iou_over_the_gradient_search():
     assert on.metrics["iou"] > off.metrics["iou"] + 0.01
 
 
+def test_box_iou_of_two_concentric_balls():
+    from mbgen.serialize.occupancy import box_iou
+
+    rng = np.random.default_rng(0)
+    q = jnp.asarray(rng.uniform(-1.0, 1.0, (1, 200_000, 3)), jnp.float32)
+    y = jnp.where(jnp.linalg.norm(q, axis=-1) < 0.8, 1.0, -1.0)
+    # one control point: {f >= 1} is the ball of radius sqrt(k) = 0.6; IoU (0.6 / 0.8)^3
+    iou = float(box_iou(jnp.array([[0.36]]), jnp.zeros((1, 1, 3)), q, y)[0])
+    assert abs(iou - 0.75**3) < 0.01
+
+
+def test_occupancy_polish_is_kept_only_where_it_raises_the_estimated_iou(monkeypatch):
+    import mbgen.serialize.fit as F
+
+    mesh = _ellipsoid(subdiv=2)
+    kw = dict(n=8, seed=0, normals=mesh.vertex_normals, metrics=False, m=200, ga={"population": 8, "generations": 4},
+              gs={"steps": 50}, occupancy={"samples": 4000, "batch": 1000, "steps": 20})
+    off = fit_metaball(mesh.vertices, **{**kw, "occupancy": {"enabled": False}})
+    real = F.occupancy_polish
+    # a polish that bloats the solid (k x 4: every radius doubled) must be thrown away
+    monkeypatch.setattr(F, "occupancy_polish", lambda k, c, *a: (lambda r: (r[0] * 4.0, r[1], r[2]))(real(k, c, *a)))
+    bloated = fit_metaball(mesh.vertices, **kw)
+    np.testing.assert_allclose(bloated.metaball.k, off.metaball.k, rtol=1e-6)
+    np.testing.assert_allclose(bloated.metaball.centers, off.metaball.centers, rtol=1e-6)
+
+
 def test_bad_occupancy_config_is_a_clear_error():
     mesh = _ellipsoid(subdiv=2)
     for bad, msg in [({"temperature": 0.0}, "occupancy.temperature must be > 0"),

@@ -26,7 +26,7 @@ from mbgen.serialize.hull import Hull, prepare_hull
 from mbgen.serialize.init import interior_seed, outward_normals
 from mbgen.serialize.kernel import LOSSES, field_at_jit, population_fitness
 from mbgen.serialize.metrics import fit_metrics
-from mbgen.serialize.occupancy import occupancy_labels, occupancy_params, occupancy_polish
+from mbgen.serialize.occupancy import box_iou, far_count, occupancy_labels, occupancy_params, occupancy_polish
 
 __all__ = ["FitResult", "load_serializer_config", "grain_id", "fit_hulls", "fit_metaball"]
 
@@ -228,10 +228,18 @@ def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0, grain_ids: 
                                neighbours=occ.neighbours, rng=np.random.default_rng([seed, ids[i], 1]))
               for i, h in enumerate(hulls)]
         okeys = jnp.stack([jax.random.fold_in(jax.random.fold_in(root, i), 1) for i in ids])
-        ko, co, _ = occupancy_polish(kg, cg, jnp.asarray(np.stack([q for q, _ in QY])),
-                                     jnp.asarray(np.stack([y for _, y in QY])), H, w, okeys, occ)
+        Q, Y = jnp.asarray(np.stack([q for q, _ in QY])), jnp.asarray(np.stack([y for _, y in QY]))
+        ko, co, _ = occupancy_polish(kg, cg, Q, Y, H, w, okeys, occ)
         ko = clean_anomalies(ko, co, eq)
         good = jnp.any(ko > 0, axis=1) & jnp.all(jnp.isfinite(ko), axis=1) & jnp.all(jnp.isfinite(co), axis=(1, 2))
+        n_far = far_count(occ.samples, occ.far_fraction)
+        if n_far > 0:
+            # kept only where it raised the volume IoU estimated on the pool's uniform points: the
+            # loss is a mean over a pool crowded near the surface, and from a start with few live
+            # control points (an NLopt start) it traded a bloated solid away from the surface for a
+            # closer surface (Ottawa-like grains: +47 % volume, IoU 0.86 -> 0.68; measured)
+            Qf, Yf = Q[:, -n_far:], Y[:, -n_far:]
+            good = good & (box_iou(ko, co, Qf, Yf) >= box_iou(kg, cg, Qf, Yf))
         kg = jnp.where(good[:, None], ko, kg)
         cg = jnp.where(good[:, None, None], co, cg)
     F_gs = np.asarray(jnp.sum(w * (field_at_jit(kg, cg, H) - 1.0) ** 2, axis=-1))

@@ -10,6 +10,7 @@ default). Gradients, where the algorithm uses them (LD_*, G_MLSL_LDS's local), c
 from __future__ import annotations
 
 import time
+from functools import partial
 
 import jax
 import jax.numpy as jnp
@@ -32,18 +33,23 @@ def algorithm_id(name: str, allowed=GLOBAL_ALGORITHMS + LOCAL_ALGORITHMS) -> int
     return getattr(nlopt, name)
 
 
-def _objective(H, kind: str):
-    Hj = jnp.asarray(H, jnp.float32)
-    n_pts = Hj.shape[0]
+@partial(jax.jit, static_argnames="kind")
+def _value_and_grad(x, H, kind: str):
+    """Objective and gradient at x; H is an argument, not a constant, so grains with the same m share one compile."""
 
     def f(x):
         n = x.shape[0] // 4
         k, c = x[:n], x[n:].reshape(n, 3)
         if kind == "fitness":
-            return jnp.sum((field_at(k, c, Hj) - 1.0) ** 2)
-        return jnp.sum(point_losses(k, c, Hj, kind)) / n_pts
+            return jnp.sum((field_at(k, c, H) - 1.0) ** 2)
+        return jnp.sum(point_losses(k, c, H, kind)) / H.shape[0]
 
-    return jax.jit(jax.value_and_grad(f))
+    return jax.value_and_grad(f)(x)
+
+
+def _objective(H, kind: str):
+    Hj = jnp.asarray(H, jnp.float32)
+    return lambda x: _value_and_grad(x, Hj, kind)
 
 
 def _pack(k, c):
@@ -126,6 +132,8 @@ def nlopt_global(hull: Hull, cfg, *, k0=None, c0=None, seed: int = 0):
     if float(o.maxtime) > 0:
         opt.set_maxtime(float(o.maxtime))
     fg = _objective(hull.points, "fitness")
+    # compile before NLopt's clock starts: `maxtime` (the wall-time budget) is for the search
+    jax.block_until_ready(fg(jnp.asarray(np.clip(x0, lo, hi), jnp.float32)))
     t0 = time.perf_counter()
     x, evals, hist = _run(opt, fg, x0, lo, hi)
     k, c = _unpack(np.asarray(x))

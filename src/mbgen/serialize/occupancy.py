@@ -36,9 +36,10 @@ from scipy.spatial import cKDTree
 
 from mbgen.serialize.hull import Hull, inside_halfspace
 from mbgen.serialize.init import outward_normals
-from mbgen.serialize.kernel import _EPS, field_at, loss
+from mbgen.serialize.kernel import _EPS, field_at, field_at_jit, loss
 
-__all__ = ["OccParams", "occupancy_params", "occupancy_labels", "occupancy_loss_and_grad", "occupancy_polish"]
+__all__ = ["OccParams", "occupancy_params", "occupancy_labels", "far_count", "box_iou", "occupancy_loss_and_grad",
+           "occupancy_polish"]
 
 
 class OccParams(NamedTuple):
@@ -104,7 +105,7 @@ def occupancy_labels(hull: Hull, *, samples: int, band: float, far_fraction: flo
     rng = np.random.default_rng(rng)
     H = hull.points
     nrm = outward_normals(hull)
-    n_far = int(round(samples * far_fraction))
+    n_far = far_count(samples, far_fraction)
     near = H[rng.integers(len(H), size=samples - n_far)] + rng.uniform(-band, band, size=(samples - n_far, 3))
     pad = 0.05 * (hull.hi - hull.lo)
     q = np.concatenate([near, rng.uniform(hull.lo - pad, hull.hi + pad, size=(n_far, 3))])
@@ -118,6 +119,18 @@ def occupancy_labels(hull: Hull, *, samples: int, band: float, far_fraction: flo
     ins = np.flatnonzero(y > 0)
     y[ins[~inside_halfspace(hull.equations, q[ins], tol=1e-9)]] = -1.0
     return q.astype(np.float32), y.astype(np.float32)
+
+
+def far_count(samples: int, far_fraction: float) -> int:
+    """How many of a pool's points are the uniform ones over the box (the last of `occupancy_labels`' rows)."""
+    return int(round(samples * far_fraction))
+
+
+def box_iou(k, c, q, y):
+    """Volume IoU of the solid {f ≥ 1} with the labelled inside, estimated on points q (..., B, 3)
+    uniform over the box, labels y (..., B) = ±1; k (..., n), c (..., n, 3) -> (...)."""
+    a, b = field_at_jit(k, c, q) >= 1.0, y > 0
+    return jnp.sum(a & b, axis=-1) / jnp.maximum(jnp.sum(a | b, axis=-1), 1)
 
 
 def occupancy_loss_and_grad(k, c, q, y, temperature: float, unroll: int = 4):
