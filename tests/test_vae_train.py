@@ -127,3 +127,19 @@ def test_train_stage_writes_a_self_sufficient_model(tmp_path):
         np.testing.assert_allclose(mu, z["mu"], rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match="sizes"):
         T.load_model(out / "model", expect=VAEConfig(n_control=8, encoder=(64,), latent=8, decoder=(64,)))
+
+
+@pytest.mark.parametrize("settings", ["default", "paper"])
+def test_vae_benchmark_trains_what_it_names(settings):
+    """The speed benchmark times the shipped training (or the paper's) at the paper's sizes."""
+    from mbgen.bench import bench_vae
+
+    out = bench_vae(settings=settings, n_parents=4, chunk=2, plain_steps=2, repeat=1, clones=8)
+    if settings == "default":  # conf/train/default.yaml: unit reach, matched slots, aspect-conditioned
+        assert (out["size"], out["slots"], out["condition_dim"], out["rotations"]) == ("factored", "matched", 2, 0)
+    else:  # TrainConfig(): the paper's
+        assert (out["size"], out["slots"], out["condition_dim"], out["rotations"], out["shuffle"]) == ("joint", "sorted", 0, 9, 1)
+    for key in ("nnx_jit_ms_per_step", "plain_step_ms_per_step", "scan_ms_per_step", "decode_1000_s"):
+        assert np.isfinite(out[key]) and out[key] > 0, key
+    with pytest.raises(ValueError, match="settings"):
+        bench_vae(settings="fast")

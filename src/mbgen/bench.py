@@ -7,6 +7,7 @@ Each area keeps its benchmark in its own block below; BENCHMARKS at the end name
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import resource
@@ -130,43 +131,60 @@ def _timeit(fn, repeat: int) -> float:
 # --- VAE training and generation (issue 6) -------------------------------------------------------
 
 
-def bench_vae(*, n_parents: int = 24, chunk: int = 200, plain_steps: int = 100, repeat: int = 3, clones: int = 1000) -> dict:
+def bench_vae(*, settings: str = "default", n_parents: int = 24, chunk: int = 200, plain_steps: int = 100, repeat: int = 3,
+              clones: int = 1000) -> dict:
     """Training steps per second at the paper's sizes (batch 64) and decoding 1,000 clones.
 
-    Three ways to run the same step (paper sizes 160-1024-512-256-128, latent 128, Adam 1e-4,
-    9 rotations, shuffling): the textbook ``nnx.jit`` step with ``nnx.Optimizer`` and a host-drawn
-    batch (the baseline), our pure jitted step called once per step, and `chunk` steps folded into
-    one compiled call with ``lax.scan`` (what `mbgen.vae.train.fit` runs).
+    `settings`: "default" trains as the train stage does by default (conf/train/default.yaml:
+    unit-reach shapes, matched slots, the aspect-conditioned decoder); "paper" as the paper
+    (`TrainConfig()`: 9 rotations, shuffling, physical sizes, unconditional). Model sizes are
+    conf/model/vae.yaml's (160-1024-512-256-128, latent 128) either way. Three ways to run the same
+    step: the textbook ``nnx.jit`` step with ``nnx.Optimizer`` and a host-drawn batch (the
+    baseline), our pure jitted step called once per step, and `chunk` steps folded into one
+    compiled call with ``lax.scan`` (what `mbgen.vae.train.fit` runs).
     """
     import jax
     import jax.numpy as jnp
     import numpy as np
     import optax
     from flax import nnx
+    from omegaconf import OmegaConf
 
-    from mbgen.generate import check_solids, decode_latents, sample_latents
+    from mbgen.generate import check_solids, decode_latents, sample_factors, sample_latents
     from mbgen.vae.models import VAE, VAEConfig
-    from mbgen.vae.train import TrainConfig, Trainer, vae_loss
-    from mbgen.vae.data import Standardizer, augment_rotations
+    from mbgen.vae.train import TrainConfig, build_trainer, vae_loss
 
+    conf = Path(__file__).resolve().parent / "conf"
+    if settings == "default":
+        tcfg_yaml = OmegaConf.load(conf / "train" / "default.yaml")
+        tcfg_yaml.seed = 0  # ${seed} resolves only inside the Hydra app
+        tcfg = dataclasses.replace(TrainConfig.from_cfg(tcfg_yaml), steps=20_000, scan_steps=chunk)
+    elif settings == "paper":
+        tcfg = TrainConfig(steps=20_000, batch_size=64, scan_steps=chunk)
+    else:
+        raise ValueError(f"bench vae: settings must be 'default' or 'paper', got '{settings}'")
+    model_yaml = OmegaConf.load(conf / "model" / "vae.yaml")
+    model_yaml.n_control = 40  # ${serializer.n}: the default serializer's n
+    vcfg = VAEConfig.from_cfg(model_yaml)
     rng = np.random.default_rng(0)
     desc = np.concatenate([rng.uniform(0.01, 0.05, (n_parents, 40, 1)), rng.normal(0, 0.15, (n_parents, 40, 3))], -1)
-    vcfg, tcfg = VAEConfig(), TrainConfig(steps=20_000, batch_size=64, scan_steps=chunk)
-    data = augment_rotations(desc, jax.random.key(1), tcfg.rotations)
-    st = Standardizer.fit(data)
-    trainer = Trainer(vcfg, tcfg, data, st)
-    out = {}
+    trainer = build_trainer(desc, vcfg, tcfg)
+    vcfg, st = trainer.vcfg, trainer.standardizer
+    out = {"settings": settings, "size": tcfg.size, "slots": tcfg.slots, "condition_dim": vcfg.condition,
+           "rotations": tcfg.rotations, "shuffle": int(tcfg.shuffle)}
 
     # baseline: nnx.jit + nnx.Optimizer, a batch drawn on the host each step
     model = VAE(vcfg, rngs=nnx.Rngs(0))
     opt = nnx.Optimizer(model, optax.adam(tcfg.learning_rate), wrt=nnx.Param)
+    data = np.asarray(trainer.data)
     flat = st.transform(data.reshape(len(data), -1)).astype(np.float32)
+    cond = np.asarray(trainer.cond)
 
     @nnx.jit
-    def nnx_step(model, opt, batch, key, beta):
+    def nnx_step(model, opt, batch, c, key, beta):
         def loss_fn(m):
-            x_hat, mu, logvar = m(batch, key)
-            return vae_loss(batch, x_hat, mu, logvar, beta)[0]
+            x_hat, mu, logvar = m(batch, key, c)
+            return vae_loss(batch, x_hat, mu, logvar, beta, tcfg.recon_weight)[0]
 
         loss, grads = nnx.value_and_grad(loss_fn)(model)
         opt.update(model, grads)
@@ -175,8 +193,8 @@ def bench_vae(*, n_parents: int = 24, chunk: int = 200, plain_steps: int = 100, 
     def run_nnx():
         loss = None
         for i in range(plain_steps):
-            b = flat[rng.integers(0, len(flat), 64)]
-            loss = nnx_step(model, opt, jnp.asarray(b), jax.random.key(i), 1.0)
+            idx = rng.integers(0, len(flat), tcfg.batch_size)
+            loss = nnx_step(model, opt, jnp.asarray(flat[idx]), jnp.asarray(cond[idx]), jax.random.key(i), 1.0)
         jax.block_until_ready(loss)
 
     run_nnx()
@@ -206,10 +224,12 @@ def bench_vae(*, n_parents: int = 24, chunk: int = 200, plain_steps: int = 100, 
     out["nnx_jit_20k_steps_s"] = 20_000 * out["nnx_jit_ms_per_step"] / 1e3
 
     m = trainer.model(state)
+    # what the generate stage draws for each clone: z, and its size and aspects where the model has them
     z = sample_latents(jax.random.key(3), clones, vcfg.latent)
-    decode_latents(m, st, z)
-    out["decode_1000_s"] = _timeit(lambda: decode_latents(m, st, z), repeat) * 1000 / clones
-    d = decode_latents(m, st, z)
+    reach, c = sample_factors(st, jax.random.key(4), clones)
+    decode_latents(m, st, z, reach, c)
+    out["decode_1000_s"] = _timeit(lambda: decode_latents(m, st, z, reach, c), repeat) * 1000 / clones
+    d = decode_latents(m, st, z, reach, c)
     check_solids(d[:16])
     out["check_1000_s"] = _timeit(lambda: check_solids(d), 1) * 1000 / clones
     return out

@@ -267,10 +267,11 @@ class Standardizer:
             # maximum likelihood (ddof 0), as the reach: rotated copies repeat a parent's aspects
             cond_mean, cond_cov = c.mean(axis=0), np.atleast_2d(np.cov(c, rowvar=False, ddof=0))
         if size == "factored":
-            log_r = np.log(reach(desc[..., 0]))
+            r = reach(desc[..., 0])
             # maximum-likelihood fit (ddof 0): rotated copies of a parent repeat its reach and leave it unchanged
-            log_reach = (float(log_r.mean()), float(log_r.std()))
-            desc = scale_avatars(desc, 1.0 / reach(desc[..., 0]))
+            log_reach = (float(np.log(r).mean()), float(np.log(r).std()))
+            desc = scale_avatars(desc, 1.0 / r)
+        # what `prepare` does with a fitted template; here the template itself is fitted
         if slots == "matched":
             desc, template = match_slots(desc, radius_weight=slot_radius)
         N, n, _ = desc.shape

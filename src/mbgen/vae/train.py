@@ -36,6 +36,7 @@ __all__ = [
     "TrainState",
     "Trainer",
     "beta_schedule",
+    "build_trainer",
     "vae_loss",
     "fit",
     "encode",
@@ -351,6 +352,19 @@ def active_units(mu, threshold: float = 0.01) -> int:
     return int(np.sum(np.var(np.asarray(mu), axis=0) > threshold))
 
 
+def build_trainer(desc, vcfg: VAEConfig, tcfg: TrainConfig) -> Trainer:
+    """The parents → the trainer `fit` runs: canonical frame, rotations, standardiser (size, slots,
+    conditions) fitted on them, and the model's condition size set from it."""
+    desc = canonical_descriptors(as_descriptors(desc, n_control=vcfg.n_control))
+    aug_key = jax.random.fold_in(jax.random.key(tcfg.seed), 1)
+    data = augment_rotations(desc, aug_key, tcfg.rotations)
+    standardizer = Standardizer.fit(data, mode=tcfg.standardize, size=tcfg.size, slots=tcfg.slots, slot_radius=tcfg.slot_radius,
+                                    condition=tcfg.condition)
+    # the condition's size follows from the standardizer (train.condition), not from model.*
+    vcfg = dataclasses.replace(vcfg, condition=standardizer.condition_dim)
+    return Trainer(vcfg, tcfg, standardizer.prepare(data)[0], standardizer, standardizer.conditions(data))
+
+
 def fit(
     desc,
     vcfg: VAEConfig,
@@ -380,14 +394,7 @@ def fit(
     """
     from mbgen.pipeline import progress
 
-    desc = canonical_descriptors(as_descriptors(desc, n_control=vcfg.n_control))
-    aug_key = jax.random.fold_in(jax.random.key(tcfg.seed), 1)
-    data = augment_rotations(desc, aug_key, tcfg.rotations)
-    standardizer = Standardizer.fit(data, mode=tcfg.standardize, size=tcfg.size, slots=tcfg.slots, slot_radius=tcfg.slot_radius,
-                                    condition=tcfg.condition)
-    # the condition's size follows from the standardizer (train.condition), not from model.*
-    vcfg = dataclasses.replace(vcfg, condition=standardizer.condition_dim)
-    trainer = Trainer(vcfg, tcfg, standardizer.prepare(data)[0], standardizer, standardizer.conditions(data))
+    trainer = build_trainer(desc, vcfg, tcfg)
     state, history = trainer.init_state(), {}
     if checkpoint is not None and Path(checkpoint).exists():
         state, history = load_checkpoint(Path(checkpoint), trainer)
