@@ -237,7 +237,8 @@ def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0, grain_ids: 
             # kept only where it raised the volume IoU estimated on the pool's uniform points: the
             # loss is a mean over a pool crowded near the surface, and from a start with few live
             # control points (an NLopt start) it traded a bloated solid away from the surface for a
-            # closer surface (Ottawa-like grains: +47 % volume, IoU 0.86 -> 0.68; measured)
+            # closer surface (Ottawa-like grains: +47 % volume, IoU 0.86 -> 0.68;
+            # experiments/serialize_ga_vs_nlopt/polish_guard.py)
             Qf, Yf = Q[:, -n_far:], Y[:, -n_far:]
             good = good & (box_iou(ko, co, Qf, Yf) >= box_iou(kg, cg, Qf, Yf))
         kg = jnp.where(good[:, None], ko, kg)
