@@ -128,6 +128,14 @@ def _timeit(fn, repeat: int) -> float:
     return best
 
 
+def _compose(overrides: list[str] | None = None):
+    """The app's config (conf/config.yaml and its defaults) with `overrides`, as `mbgen` would resolve it."""
+    from hydra import compose, initialize_config_dir
+
+    with initialize_config_dir(config_dir=str(CONF.resolve()), version_base="1.3"):
+        return compose("config", overrides=list(overrides or []))
+
+
 # --- VAE training and generation (issue 6) -------------------------------------------------------
 
 
@@ -148,26 +156,20 @@ def bench_vae(*, settings: str = "default", n_parents: int = 24, chunk: int = 20
     import numpy as np
     import optax
     from flax import nnx
-    from omegaconf import OmegaConf
 
     from mbgen.generate import check_solids, decode_latents, sample_factors, sample_latents
     from mbgen.vae.models import VAE, VAEConfig
     from mbgen.vae.train import TrainConfig, build_trainer, vae_loss
 
-    conf = Path(__file__).resolve().parent / "conf"
-    if settings == "default":
-        tcfg_yaml = OmegaConf.load(conf / "train" / "default.yaml")
-        tcfg_yaml.seed = 0  # ${seed} resolves only inside the Hydra app
-        tcfg = dataclasses.replace(TrainConfig.from_cfg(tcfg_yaml), steps=20_000, scan_steps=chunk)
-    elif settings == "paper":
-        tcfg = TrainConfig(steps=20_000, batch_size=64, scan_steps=chunk)
-    else:
+    if settings not in ("default", "paper"):
         raise ValueError(f"bench vae: settings must be 'default' or 'paper', got '{settings}'")
-    model_yaml = OmegaConf.load(conf / "model" / "vae.yaml")
-    model_yaml.n_control = 40  # ${serializer.n}: the default serializer's n
-    vcfg = VAEConfig.from_cfg(model_yaml)
+    cfg = _compose()
+    vcfg = VAEConfig.from_cfg(cfg.model)
+    tcfg = TrainConfig.from_cfg(cfg.train) if settings == "default" else TrainConfig(batch_size=64)
+    tcfg = dataclasses.replace(tcfg, steps=20_000, scan_steps=chunk)
     rng = np.random.default_rng(0)
-    desc = np.concatenate([rng.uniform(0.01, 0.05, (n_parents, 40, 1)), rng.normal(0, 0.15, (n_parents, 40, 3))], -1)
+    n = vcfg.n_control
+    desc = np.concatenate([rng.uniform(0.01, 0.05, (n_parents, n, 1)), rng.normal(0, 0.15, (n_parents, n, 3))], -1)
     trainer = build_trainer(desc, vcfg, tcfg)
     vcfg, st = trainer.vcfg, trainer.standardizer
     out = {"settings": settings, "size": tcfg.size, "slots": tcfg.slots, "condition_dim": vcfg.condition,
@@ -352,15 +354,11 @@ def bench_evaluate(clones: int = 1000, parents: int = 100, workers: int = 2) -> 
     import tempfile
     from pathlib import Path
 
-    from hydra import compose, initialize_config_dir
-
     from mbgen import pipeline
     from mbgen.compare import descriptor_distances
     from mbgen.features import shape_features
 
-    conf = Path(__file__).resolve().parent / "conf"
-    with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
-        cfg = compose("config", overrides=["progress=false", f"evaluate.workers={workers}"])
+    cfg = _compose(["progress=false", f"evaluate.workers={workers}"])
     p, c = bench_avatars(parents, rng=0), bench_avatars(clones, rng=1)
     _BENCH_SETS.update(serialize=("avatars.npz", p), generate=("clones.npz", c))
     saved = {s: pipeline.STAGES[s] for s in _BENCH_SETS}

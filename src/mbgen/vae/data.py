@@ -269,7 +269,8 @@ class Standardizer:
         if size == "factored":
             r = reach(desc[..., 0])
             # maximum-likelihood fit (ddof 0): rotated copies of a parent repeat its reach and leave it unchanged
-            log_reach = (float(np.log(r).mean()), float(np.log(r).std()))
+            log_r = np.log(r)
+            log_reach = (float(log_r.mean()), float(log_r.std()))
             desc = scale_avatars(desc, 1.0 / r)
         # what `prepare` does with a fitted template; here the template itself is fitted
         if slots == "matched":
