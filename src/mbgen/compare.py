@@ -27,7 +27,8 @@ import numpy as np
 import pandas as pd
 
 from mbgen.features import FEATURE_UNITS, FEATURES
-from mbgen.metaball import PRINCIPAL_FLIPS, AvatarSet, _atomic_write, principal_frame, reach, scale_avatars
+from mbgen.metaball import PRINCIPAL_FLIPS, AvatarSet, principal_frame, reach, scale_avatars
+from mbgen.io.files import atomic_write
 
 __all__ = [
     "STATISTICS",
@@ -448,7 +449,7 @@ def comparison_markdown(tables: Mapping[str, pd.DataFrame], novel: Mapping[str, 
 
 
 def _write_csv(df: pd.DataFrame, path: Path) -> Path:
-    _atomic_write(path, lambda t: df.to_csv(t))
+    atomic_write(path, lambda t: df.to_csv(t))
     return path
 
 
@@ -540,9 +541,9 @@ def run_evaluate(cfg, ctx) -> dict[str, float]:
     long = pd.concat({g: t for g, t in tables.items()}, names=["generator"])
     files.append(_write_csv(long, out / "comparison.csv"))
     md = comparison_markdown(tables, novel, units=parents.units)
-    _atomic_write(out / "comparison.md", lambda t: Path(t).write_text(md))
+    atomic_write(out / "comparison.md", lambda t: Path(t).write_text(md))
     files.append(out / "comparison.md")
-    _atomic_write(out / "novelty.json", lambda t: Path(t).write_text(json.dumps(novel, indent=1)))
+    atomic_write(out / "novelty.json", lambda t: Path(t).write_text(json.dumps(novel, indent=1)))
     files.append(out / "novelty.json")
     for name, df in feats.items():
         files += plots.feature_densities(

@@ -626,7 +626,7 @@ def _init_worker() -> None:
 
 
 def _run_chunks(items, resolution, opt, details, errors, workers, progress) -> list[dict]:
-    from mbgen.pipeline import progress as bar
+    from mbgen.progress import progress as bar
 
     size = 16  # particles per task: large enough to hide the pickling, small enough to balance
     tasks = [(items[s : s + size], s, resolution, opt, details, errors) for s in range(0, len(items), size)]

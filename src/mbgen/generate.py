@@ -22,7 +22,8 @@ import numpy as np
 import trimesh
 from scipy import ndimage
 
-from mbgen.metaball import AvatarSet, Metaball, _atomic_write, grid_mesh
+from mbgen.metaball import AvatarSet, Metaball, grid_mesh
+from mbgen.io.files import atomic_write
 
 log = logging.getLogger(__name__)
 
@@ -350,7 +351,7 @@ def _write_set(folder: Path, desc, names, *, units, source, meta, mesh_resolutio
             except ValueError as exc:  # thinner than this mesh resolution: draw as rejected
                 log.warning("%s: %s", name, exc)
         if mesh is not None:
-            _atomic_write(folder / f"{name}.stl", lambda t, m=mesh: m.export(t, file_type="stl"))
+            atomic_write(folder / f"{name}.stl", lambda t, m=mesh: m.export(t, file_type="stl"))
         meshes.append(mesh)
     plots.mesh_strip(meshes, labels, folder / "strip.png", title=label)
     return {"count": len(names), "valid": int(valid.sum())}

@@ -13,15 +13,16 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import tempfile
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import trimesh
 from skimage import measure
+
+from mbgen.io.files import atomic_write, json_default, read_npz, write_npz
 
 __all__ = [
     "AVATAR_FORMAT",
@@ -318,61 +319,6 @@ def principal_frame(k, centers) -> np.ndarray:
     return np.einsum("nij,njk->nik", d, axes)
 
 
-def _atomic_write(path: Path, write) -> None:
-    """Write through a temporary file in the same folder, then rename: no half-written files."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        write(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def write_npz(path: Path, arrays: Mapping[str, Any], header: Mapping, *, compressed: bool = False) -> Path:
-    """Write arrays plus a JSON header (`header` key) to one `.npz`, atomically."""
-    path = Path(path)
-    data = {"header": np.array(json.dumps(dict(header), sort_keys=True, default=_json_default)), **arrays}
-
-    def write(tmp):
-        with open(tmp, "wb") as fh:
-            (np.savez_compressed if compressed else np.savez)(fh, **data)
-
-    _atomic_write(path, write)
-    return path
-
-
-def read_npz(path: str | os.PathLike, fmt: str, version: int, what: str) -> tuple[dict, dict]:
-    """Read a `write_npz` file: (arrays without the header, header), checked for format and version.
-
-    Every problem is a ValueError (FileNotFoundError when absent) that names the file and `what` it
-    should have been.
-    """
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such {what} file")
-    try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {key: z[key] for key in z.files}
-    except Exception as exc:  # zipfile/pickle errors carry no file name
-        raise ValueError(f"{path}: not a readable {what} file ({exc})") from exc
-    if "header" not in arrays:
-        raise ValueError(f"{path}: not an mbgen {what} file (no header)")
-    try:
-        header = json.loads(str(arrays.pop("header")))
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: {what} header is not JSON ({exc})") from exc
-    if header.get("format") != fmt:
-        raise ValueError(f"{path}: format '{header.get('format')}' is not '{fmt}'")
-    if header.get("version", 0) > version:
-        raise ValueError(f"{path}: {what} format version {header['version']} is newer than this mbgen reads ({version})")
-    return arrays, header
-
-
 @dataclasses.dataclass
 class AvatarSet:
     """A set of N metaball avatars with n control points each: one file per data set.
@@ -542,19 +488,19 @@ class AvatarSet:
                 "source": self.source,
                 "translation": self.translation[i].tolist(),
                 "scale": float(self.scale[i]),
-                "metrics": {a: _json_default(b[i]) for a, b in self.metrics.items()},
+                "metrics": {a: json_default(b[i]) for a, b in self.metrics.items()},
                 "control_points": [
                     {"k": float(kk), "x": float(x), "y": float(y), "z": float(z)}
                     for kk, (x, y, z) in zip(self.k[i], self.centers[i])
                 ],
             }
             js = folder / f"{name}.json"
-            _atomic_write(js, lambda t, r=record: Path(t).write_text(json.dumps(r, indent=1)))
+            atomic_write(js, lambda t, r=record: Path(t).write_text(json.dumps(r, indent=1)))
             rows = "k,x,y,z\n" + "".join(
                 f"{kk!r},{x!r},{y!r},{z!r}\n" for kk, (x, y, z) in zip(self.k[i].tolist(), self.centers[i].tolist())
             )
             cs = folder / f"{name}.csv"
-            _atomic_write(cs, lambda t, s=rows: Path(t).write_text(s))
+            atomic_write(cs, lambda t, s=rows: Path(t).write_text(s))
             out += [js, cs]
         return out
 
@@ -578,13 +524,3 @@ class AvatarSet:
             metrics={key: np.concatenate([s.metrics[key] for s in sets]) for key in sorted(keys)},
             meta=kwargs.get("meta", sets[0].meta),
         )
-
-
-def _json_default(x):
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, Mapping):
-        return dict(x)
-    raise TypeError(f"not JSON-serialisable: {type(x)}")

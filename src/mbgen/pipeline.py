@@ -17,15 +17,15 @@ import json
 import logging
 import time
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable
 
 from omegaconf import DictConfig, OmegaConf
 
-from mbgen.metaball import _atomic_write
+from mbgen.io.files import atomic_write
 
 log = logging.getLogger(__name__)
 
-__all__ = ["STAGES", "StageContext", "StageNotImplemented", "run_pipeline", "stage_done", "progress"]
+__all__ = ["STAGES", "StageContext", "StageNotImplemented", "run_pipeline", "stage_done"]
 
 # name -> (module:function, stages whose artefacts it reads)
 STAGES: dict[str, tuple[str, tuple[str, ...]]] = {
@@ -43,13 +43,6 @@ MANIFEST = "DONE.json"
 
 class StageNotImplemented(NotImplementedError):
     """A stage whose code has not landed yet."""
-
-
-def progress(iterable: Iterable, *, desc: str, total: int | None = None, enabled: bool = True):
-    """The one progress bar every stage uses (tqdm), so bars look and behave alike."""
-    from tqdm.auto import tqdm
-
-    return tqdm(iterable, desc=desc, total=total, disable=not enabled, dynamic_ncols=True, leave=False)
 
 
 @dataclasses.dataclass
@@ -133,7 +126,7 @@ def run_stage(cfg: DictConfig, run_dir: Path, stage: str, tracker=None) -> dict:
         "metrics": {a: _plain(b) for a, b in metrics.items()},
         "files": sorted(str(p.relative_to(ctx.stage_dir)) for p in ctx.stage_dir.rglob("*") if p.is_file()),
     }
-    _atomic_write(manifest, lambda t: Path(t).write_text(json.dumps(record, indent=1, default=str)))
+    atomic_write(manifest, lambda t: Path(t).write_text(json.dumps(record, indent=1, default=str)))
     return {**metrics, "seconds": seconds}
 
 
@@ -194,7 +187,7 @@ def write_summary(run_dir: Path, results: dict[str, dict]) -> Path:
     if verdict.exists():
         lines += ["", "## Prior check", "", verdict.read_text()]
     path = Path(run_dir) / "summary.md"
-    _atomic_write(path, lambda t: Path(t).write_text("\n".join(lines) + "\n"))
+    atomic_write(path, lambda t: Path(t).write_text("\n".join(lines) + "\n"))
     return path
 
 

@@ -16,7 +16,7 @@ matplotlib.use("Agg")  # headless: no display on servers and CI
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mbgen.metaball import _atomic_write  # noqa: E402
+from mbgen.io.files import atomic_write
 
 
 def _save(fig, path: str | os.PathLike, dpi: int = 120, *, tight: bool = False, close: bool = True) -> Path:
@@ -28,7 +28,7 @@ def _save(fig, path: str | os.PathLike, dpi: int = 120, *, tight: bool = False, 
     path = Path(path)
     fmt = path.suffix.lstrip(".").lower() or "png"
     try:
-        _atomic_write(path, lambda tmp: fig.savefig(tmp, format=fmt, dpi=dpi, bbox_inches="tight" if tight else None))
+        atomic_write(path, lambda tmp: fig.savefig(tmp, format=fmt, dpi=dpi, bbox_inches="tight" if tight else None))
     finally:
         if close:
             plt.close(fig)

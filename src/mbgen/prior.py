@@ -401,7 +401,7 @@ def clone_features(vectors, *, resolution: int, progress: bool = False):
     import pandas as pd
 
     from mbgen.metaball import Metaball
-    from mbgen.pipeline import progress as bar
+    from mbgen.progress import progress as bar
 
     from mbgen.features import shape_features
 
@@ -475,7 +475,8 @@ def run_prior_check(cfg, ctx) -> dict[str, float]:
     ``prior_check.ppc.clones > 0``, ``ppc.csv`` and ``ppc_features.csv``.
     """
     from mbgen import plots
-    from mbgen.metaball import AvatarSet, _atomic_write
+    from mbgen.metaball import AvatarSet
+    from mbgen.io.files import atomic_write
 
     pc = cfg.prior_check
     avatars = AvatarSet.load(ctx.artefact("serialize", "avatars.npz"))
@@ -505,16 +506,16 @@ def run_prior_check(cfg, ctx) -> dict[str, float]:
         import pandas as pd
 
         feats = pd.concat([f_prior.assign(source="prior"), f_agg.assign(source="aggregate")], ignore_index=True)
-        _atomic_write(out / "ppc.csv", lambda t: ppc.to_csv(t, index=False))
-        _atomic_write(out / "ppc_features.csv", lambda t: feats.to_csv(t, index=False))
+        atomic_write(out / "ppc.csv", lambda t: ppc.to_csv(t, index=False))
+        atomic_write(out / "ppc_features.csv", lambda t: feats.to_csv(t, index=False))
         metrics.update({"ppc_rejected_prior": rej_prior, "ppc_rejected_aggregate": rej_agg})
         metrics.update({f"ppc_ks_{r.feature}": float(r.ks) for _, r in ppc.iterrows()})
-    _atomic_write(out / "summary.csv", lambda t: result.table.to_csv(t, index=False))
+    atomic_write(out / "summary.csv", lambda t: result.table.to_csv(t, index=False))
     plots.prior_intervals(result.table, out / "intervals.png", interval_mass=pc.interval_mass)
     plots.prior_kl(result.table, out / "kl.png")
     text = verdict_markdown(result, interval_mass=pc.interval_mass, active_threshold=pc.active_threshold,
                             chains=pc.chains, samples=pc.samples, ppc=ppc, ppc_note=ppc_note)
-    _atomic_write(out / "verdict.md", lambda t: Path(t).write_text(text))
+    atomic_write(out / "verdict.md", lambda t: Path(t).write_text(text))
     log.info("prior check: %s", result.verdict)
     ctx.log_metrics(metrics)
     for name in ("summary.csv", "verdict.md", "intervals.png", "kl.png"):

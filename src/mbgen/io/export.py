@@ -435,7 +435,7 @@ def export_avatars(
     FileExistsError
         `folder` exists and `overwrite` is false.
     """
-    from mbgen.pipeline import progress as progress_bar
+    from mbgen.progress import progress as progress_bar
 
     folder = Path(folder)
     fmt = str(format).lower()

@@ -16,7 +16,8 @@ from typing import Sequence
 import numpy as np
 import trimesh
 
-from mbgen.metaball import grid_mesh, read_npz, write_npz
+from mbgen.metaball import grid_mesh
+from mbgen.io.files import read_npz, write_npz
 
 __all__ = ["Grain", "GrainSet", "load_grains", "grains_from_labels", "read_mesh", "read_ascii_ply_cloud", "GRAINS_FORMAT"]
 

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from mbgen.metaball import _atomic_write
+from mbgen.io.files import atomic_write
 
 SOURCES = ("synthetic", "volume", "meshes", "clouds", "labels")
 
@@ -46,7 +46,7 @@ def run_segment(cfg: DictConfig, ctx) -> dict[str, float]:
         grains = load_dataset(data).grains
     gs = GrainSet(grains=grains, source=source, units=str(data.units), meta={"data": str(data.name)})
     for name, write in extra.items():
-        _atomic_write(out / name, write)
+        atomic_write(out / name, write)
     gs.save(out / "grains.npz")
     metrics["grains"] = float(len(grains))
     ctx.log_metrics(metrics)
@@ -82,7 +82,7 @@ def _synthetic_grains(cfg):
 def _segment_scan(cfg):
     from mbgen.io.grains import grains_from_labels
     from mbgen.io.volumes import read_volume
-    from mbgen.pipeline import progress
+    from mbgen.progress import progress
     from mbgen.segment.steps import segment_volume
 
     data, seg = cfg.data, cfg.segment

@@ -20,7 +20,8 @@ from pathlib import Path
 import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
-from mbgen.metaball import AvatarSet, _atomic_write
+from mbgen.metaball import AvatarSet
+from mbgen.io.files import atomic_write
 
 log = logging.getLogger(__name__)
 
@@ -99,7 +100,7 @@ def _save_part(parts: Path, r: dict) -> None:
                      metrics=np.array(json.dumps({a: float(b) for a, b in r["metrics"].items()})),
                      fingerprint=np.array(r["fingerprint"]))
 
-    _atomic_write(_part_path(parts, r["name"]), write)
+    atomic_write(_part_path(parts, r["name"]), write)
 
 
 def _load_part(path: Path) -> dict:
@@ -116,7 +117,7 @@ def run_serialize(cfg: DictConfig, ctx) -> dict[str, float]:
     dict with median_iou, median_rms, p10_iou, seconds_per_grain, grains.
     """
     from mbgen.io.grains import GrainSet
-    from mbgen.pipeline import progress
+    from mbgen.progress import progress
 
     scfg = cfg.serializer
     shard, num_shards = int(scfg.shard), int(scfg.num_shards)
@@ -173,7 +174,7 @@ def run_serialize(cfg: DictConfig, ctx) -> dict[str, float]:
             for i, n in enumerate(names):
                 wr.writerow([n, *(f"{metrics[key][i]:.6g}" for key in METRIC_KEYS)])
 
-    _atomic_write(report, write_csv)
+    atomic_write(report, write_csv)
     ctx.log_artifact(path)
     ctx.log_artifact(report)
     done = len(todo)

@@ -21,7 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbgen.metaball import PRINCIPAL_FLIPS, AvatarSet, Metaball, _atomic_write, principal_frame, reach, scale_avatars
+from mbgen.metaball import PRINCIPAL_FLIPS, AvatarSet, Metaball, principal_frame, reach, scale_avatars
+from mbgen.io.files import atomic_write
 
 __all__ = [
     "as_descriptors",
@@ -352,7 +353,7 @@ class Standardizer:
                          cond_mean=np.zeros(0) if self.cond_mean is None else self.cond_mean,
                          cond_cov=np.zeros((0, 0)) if self.cond_cov is None else self.cond_cov)
 
-        _atomic_write(path, write)
+        atomic_write(path, write)
         return path
 
     @classmethod

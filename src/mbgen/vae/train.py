@@ -24,7 +24,8 @@ import numpy as np
 import optax
 from flax import nnx
 
-from mbgen.metaball import AvatarSet, _atomic_write, read_npz, write_npz
+from mbgen.metaball import AvatarSet
+from mbgen.io.files import atomic_write, read_npz, write_npz
 from mbgen.vae.data import Standardizer, as_descriptors, augment_rotations, canonical_descriptors, sample_batch, scale_avatars
 from mbgen.vae.models import VAE, VAEConfig
 
@@ -392,7 +393,7 @@ def fit(
     trainer, state, history
         history maps "step", "loss", "recon", "kl", "beta" to arrays of shape (steps,).
     """
-    from mbgen.pipeline import progress
+    from mbgen.progress import progress
 
     trainer = build_trainer(desc, vcfg, tcfg)
     state, history = trainer.init_state(), {}
@@ -493,7 +494,7 @@ def save_model(folder: Path, model: VAE, standardizer: Standardizer, meta: dict,
     if latents is not None:
         _save_npz(folder / "latents.npz", dict(latents), {"format": "mbgen.vae.latents", "version": FORMAT_VERSION})
     config = {"format": MODEL_FORMAT, "version": FORMAT_VERSION, "model": model.cfg.to_dict(), **meta}
-    _atomic_write(folder / "config.json", lambda t: Path(t).write_text(json.dumps(config, indent=1, default=str)))
+    atomic_write(folder / "config.json", lambda t: Path(t).write_text(json.dumps(config, indent=1, default=str)))
     return folder
 
 
@@ -531,7 +532,7 @@ def write_history_csv(path: Path, history: dict[str, np.ndarray]) -> Path:
     cols = ["step", "loss", "recon", "kl", "beta"]
     rows = np.stack([np.asarray(history[c], np.float64) for c in cols], axis=1)
     text = ",".join(cols) + "\n" + "".join(f"{int(r[0])},{r[1]:.7g},{r[2]:.7g},{r[3]:.7g},{r[4]:.7g}\n" for r in rows)
-    _atomic_write(Path(path), lambda t: Path(t).write_text(text))
+    atomic_write(Path(path), lambda t: Path(t).write_text(text))
     return Path(path)
 
 
