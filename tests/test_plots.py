@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import matplotlib.image as mpimg
 import numpy as np
+import pandas as pd
 import pytest
 
 from mbgen import AvatarSet, Metaball
-from mbgen.plots import gallery, loss_curves, make_gallery, mesh_strip
+from mbgen.plots import gallery, loss_curves, make_gallery, mesh_strip, prior_intervals
 
 
 @pytest.fixture(scope="module")
@@ -65,3 +66,15 @@ def test_make_gallery(tmp_path):
 def test_make_gallery_needs_finished_stages(tmp_path):
     with pytest.raises(FileNotFoundError, match="serialize"):
         make_gallery(tmp_path)
+
+
+def test_prior_intervals_take_a_mean_an_ulp_outside_its_interval(tmp_path):
+    """A stuck chain's constant float32 draws: their mean lies an ulp outside their own quantiles."""
+    draws = np.full((20, 3), 0.7, np.float32)
+    lo, hi = np.quantile(draws, [0.025, 0.975], axis=0)
+    table = pd.DataFrame({"dim": np.arange(3), "active": [True, True, False]})
+    for key in ("loc", "scale"):
+        table[f"{key}_mean"], table[f"{key}_lo"], table[f"{key}_hi"] = draws.mean(0), lo, hi
+    table["loc_outside"], table["scale_outside"] = True, True
+    assert (table["loc_mean"] > table["loc_hi"]).any() or (table["loc_mean"] < table["loc_lo"]).any()
+    assert prior_intervals(table, tmp_path / "intervals.png").exists()

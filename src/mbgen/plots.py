@@ -281,6 +281,9 @@ def prior_intervals(table, path, *, interval_mass: float = 0.95) -> Path:
     dim = table["dim"].to_numpy()
     for ax, key, target in ((axes[0], "loc", 0.0), (axes[1], "scale", 1.0)):
         mean, lo, hi = (table[f"{key}_{s}"].to_numpy() for s in ("mean", "lo", "hi"))
+        # a chain stuck on one value has a float32 mean an ulp outside its own quantiles, and
+        # matplotlib refuses negative error bars
+        lo, hi = np.minimum(lo, mean), np.maximum(hi, mean)
         bad = table[f"{key}_outside"].to_numpy(bool)
         for sel, colour, label in ((~bad, "tab:blue", f"{target:g} inside"), (bad, "tab:red", f"{target:g} outside")):
             if sel.any():
