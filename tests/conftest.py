@@ -30,26 +30,10 @@ def rng() -> np.random.Generator:
 
 
 def compose(overrides: list[str] | None = None, work_dir: Path | None = None):
-    """The Hydra config as the CLI would build it, without running Hydra's app (for tests)."""
-    from hydra import compose as hcompose
-    from hydra import initialize_config_dir
+    """The config as the CLI builds it (mbgen.config.compose), with paths.work_dir pinned."""
+    from mbgen.config import compose as mbgen_compose
 
-    work = str(work_dir or REPO)
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = hcompose(config_name="config", overrides=list(overrides or []), return_hydra_config=True)
-    from hydra.core.hydra_config import HydraConfig
-    from omegaconf import OmegaConf, open_dict
-
-    # `hydra:runtime.cwd` is only set inside a Hydra app; tests pin it to their own folder
-    with open_dict(cfg):
-        cfg.hydra.runtime.cwd = work
-        cfg.hydra.runtime.output_dir = work
-    HydraConfig.instance().set_config(cfg)
-    with open_dict(cfg):
-        del cfg["hydra"]
-    OmegaConf.resolve(cfg)
-    OmegaConf.set_struct(cfg, True)
-    return cfg
+    return mbgen_compose(list(overrides or []), work_dir=work_dir or REPO)
 
 
 @pytest.fixture

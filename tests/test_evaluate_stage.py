@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-from hydra import compose, initialize_config_dir
+from mbgen.config import compose
 
 from mbgen import pipeline
 from mbgen.bench import bench_avatars
@@ -41,19 +41,15 @@ class Recorder:
 
 @pytest.fixture
 def cfg():
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        return compose(
-            "config",
-            overrides=[
-                "progress=false",
-                "evaluate.workers=1",
-                "evaluate.resolution=24",
-                "evaluate.directions=32",
-                "evaluate.refine_evals=12",
-                "evaluate.baselines.count=16",
-                "evaluate.plots.formats=[png]",
-            ],
-        )
+    return compose([
+        "progress=false",
+        "evaluate.workers=1",
+        "evaluate.resolution=24",
+        "evaluate.directions=32",
+        "evaluate.refine_evals=12",
+        "evaluate.baselines.count=16",
+        "evaluate.plots.formats=[png]",
+    ])
 
 
 def test_evaluate_stage_writes_table_features_plots_and_metrics(cfg, tmp_path, monkeypatch):

@@ -151,13 +151,9 @@ def test_clone_features_counts_empty_avatars():
 
 
 def _cfg(overrides):
-    from pathlib import Path
+    from mbgen.config import compose
 
-    from hydra import compose, initialize_config_dir
-
-    conf = Path(__file__).resolve().parents[1] / "src" / "mbgen" / "conf"
-    with initialize_config_dir(config_dir=str(conf), version_base="1.3"):
-        return compose("config", overrides=overrides)
+    return compose(overrides)
 
 
 def test_stage_writes_verdict_table_and_plots(tmp_path, monkeypatch):

@@ -3,8 +3,6 @@
 from pathlib import Path
 
 import numpy as np
-from hydra import compose, initialize_config_dir
-
 from mbgen.metaball import AvatarSet
 
 CONF = Path(__file__).resolve().parents[1] / "src" / "mbgen" / "conf"
@@ -39,8 +37,9 @@ SMALL = [
 
 
 def small_cfg(*extra):
-    with initialize_config_dir(config_dir=str(CONF), version_base=None):
-        return compose(config_name="config", overrides=[*SMALL, *extra])
+    from mbgen.config import compose
+
+    return compose([*SMALL, *extra])
 
 
 def fake_stage(run_dir: Path, stage: str, files: dict) -> None:

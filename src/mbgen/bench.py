@@ -80,11 +80,9 @@ def bench_prior(*, dims: int = 128, grains: int = 290, loop_dims: int = 4, seed:
     dimensions and scaled to `dims` (printed as an extrapolation); the closed-form moment estimate
     (no intervals, no diagnostics), with the largest gap between it and the posterior means.
     """
-    from omegaconf import OmegaConf
-
     from mbgen.prior import check_prior, moment_estimate
 
-    pc = OmegaConf.load(CONF / "prior_check" / "default.yaml")
+    pc = _compose().prior_check
     nuts = dict(chains=int(pc.chains), warmup=int(pc.warmup), samples=int(pc.samples),
                 chain_method=str(pc.chain_method), likelihood=str(pc.likelihood))
     rng = np.random.default_rng(seed)
@@ -129,11 +127,10 @@ def _timeit(fn, repeat: int) -> float:
 
 
 def _compose(overrides: list[str] | None = None):
-    """The app's config (conf/config.yaml and its defaults) with `overrides`, as `mbgen` would resolve it."""
-    from hydra import compose, initialize_config_dir
+    """The app's typed config (conf/config.yaml and its defaults) with `overrides`, as `mbgen` resolves it."""
+    from mbgen.config import compose, validate
 
-    with initialize_config_dir(config_dir=str(CONF.resolve()), version_base="1.3"):
-        return compose("config", overrides=list(overrides or []))
+    return validate(compose(list(overrides or [])))
 
 
 # --- VAE training and generation (issue 6) -------------------------------------------------------

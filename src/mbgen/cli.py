@@ -56,8 +56,10 @@ def stage_shorthand(argv: list[str], stages) -> list[str]:
 
 def main() -> None:
     """Console entry point (see `stage_shorthand` for `mbgen STAGE args...`)."""
+    from mbgen.config import register_schema
     from mbgen.pipeline import STAGES
 
+    register_schema()
     sys.argv[1:] = stage_shorthand(sys.argv[1:], STAGES)
     _main()
 

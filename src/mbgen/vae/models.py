@@ -16,9 +16,11 @@ from flax import nnx
 __all__ = ["VAEConfig", "MLP", "Encoder", "Decoder", "VAE"]
 
 
-@dataclasses.dataclass(frozen=True)
+# not frozen: Hydra merges the YAML into this schema (mbgen.config), which a read-only node refuses;
+# hashable all the same, because the model keeps it as static graph data for jit
+@dataclasses.dataclass(unsafe_hash=True)
 class VAEConfig:
-    """Sizes of the style-learner; the paper's values are the defaults (§3.1).
+    """Sizes of the style-learner (conf/model/vae.yaml); the defaults are the paper's (§3.1).
 
     Parameters
     ----------
@@ -63,14 +65,8 @@ class VAEConfig:
 
     @classmethod
     def from_cfg(cls, cfg) -> "VAEConfig":
-        """Build from the `model` config group (conf/model/vae.yaml)."""
-        return cls(
-            n_control=int(cfg.n_control),
-            encoder=tuple(cfg.encoder),
-            latent=int(cfg.latent),
-            decoder=tuple(cfg.decoder),
-            negative_slope=float(cfg.negative_slope),
-        )
+        return cls(n_control=int(cfg.n_control), encoder=tuple(cfg.encoder), latent=int(cfg.latent),
+                   decoder=tuple(cfg.decoder), negative_slope=float(cfg.negative_slope))
 
     def to_dict(self) -> dict:
         return {**dataclasses.asdict(self), "encoder": list(self.encoder), "decoder": list(self.decoder)}

@@ -33,6 +33,7 @@ log = logging.getLogger(__name__)
 
 __all__ = [
     "AnnealerConfig",
+    "AugmentConfig",
     "TrainConfig",
     "TrainState",
     "Trainer",
@@ -53,9 +54,11 @@ MODEL_FORMAT = "mbgen.vae.model"
 FORMAT_VERSION = 1
 
 
-@dataclasses.dataclass(frozen=True)
+# not frozen: these are the schema of the `train` group (mbgen.config), and Hydra merges the YAML
+# into the schema, which a read-only (frozen) node refuses
+@dataclasses.dataclass
 class AnnealerConfig:
-    """Distribution annealer: the weight β of the KL term (paper §2.2).
+    """Distribution annealer: the weight β of the KL term (paper §2.2; conf/train/default.yaml).
 
     enabled=False keeps β = 1 from the first step (the ablation). `schedule` "linear" rises from 0
     to 1 over `steps`; "cyclical" repeats `cycles` ramps within `steps`, each rising over the first
@@ -77,26 +80,43 @@ class AnnealerConfig:
             raise ValueError(f"train.annealer: cycles must be >= 1 and 0 < ratio <= 1, got {self.cycles}, {self.ratio}")
 
 
-@dataclasses.dataclass(frozen=True)
-class TrainConfig:
-    """Optimisation settings (conf/train/default.yaml)."""
+@dataclasses.dataclass
+class AugmentConfig:
+    """Training-set augmentation (conf/train/default.yaml, `augment` block).
 
-    steps: int = 3000
+    rotations: random rotations per grain of the control-point coordinates (9: the paper's x10
+    data; 0: off). shuffle: a fresh random permutation of the control points each time a sample
+    is drawn (paper §3.2).
+    """
+
+    rotations: int = 0
+    shuffle: bool = False
+
+    def __post_init__(self):
+        if self.rotations < 0:
+            raise ValueError(f"train.augment.rotations must be >= 0, got {self.rotations}")
+
+
+@dataclasses.dataclass
+class TrainConfig:
+    """Optimisation settings; the defaults are conf/train/default.yaml's (see there for why), and
+    `TrainConfig.paper()` gives the paper's (§3.1)."""
+
+    steps: int = 20000
     batch_size: int = 64
     learning_rate: float = 1e-4
     seed: int = 0
     standardize: str = "channel"
-    size: str = "joint"
-    slots: str = "sorted"
+    size: str = "factored"
+    slots: str = "matched"
     slot_radius: float = 0.0
-    condition: str = "none"
+    condition: str = "aspect"
     condition_noise: float = 0.0
+    recon_weight: float = 1000.0
     scan_steps: int = 100
-    rotations: int = 9
-    shuffle: bool = True
     checkpoint_every: int = 1000
-    recon_weight: float = 1.0
-    annealer: AnnealerConfig = AnnealerConfig()
+    annealer: AnnealerConfig = dataclasses.field(default_factory=AnnealerConfig)
+    augment: AugmentConfig = dataclasses.field(default_factory=AugmentConfig)
 
     def __post_init__(self):
         for name in ("steps", "batch_size", "scan_steps"):
@@ -112,27 +132,25 @@ class TrainConfig:
             raise ValueError(f"train.condition_noise must be >= 0, got {self.condition_noise}")
 
     @classmethod
+    def paper(cls, **changes) -> "TrainConfig":
+        """The paper's training (§3.1, §3.2): 3000 steps, physical sizes, sorted slots, no condition,
+        Eq. 2 unweighted, 9 extra rotations and shuffling; `changes` replace any of these."""
+        base = dict(steps=3000, size="joint", slots="sorted", condition="none", recon_weight=1.0,
+                    augment=AugmentConfig(rotations=9, shuffle=True))
+        return cls(**{**base, **changes})
+
+    @classmethod
     def from_cfg(cls, cfg) -> "TrainConfig":
-        a = cfg.annealer
+        a, g = cfg.annealer, cfg.augment
         return cls(
-            steps=int(cfg.steps),
-            batch_size=int(cfg.batch_size),
-            learning_rate=float(cfg.learning_rate),
-            seed=int(cfg.seed),
-            standardize=str(cfg.standardize),
-            size=str(cfg.size),
-            slots=str(cfg.slots),
-            slot_radius=float(cfg.slot_radius),
-            condition=str(cfg.condition),
-            condition_noise=float(cfg.condition_noise),
-            scan_steps=int(cfg.scan_steps),
-            rotations=int(cfg.augment.rotations),
-            shuffle=bool(cfg.augment.shuffle),
-            checkpoint_every=int(cfg.checkpoint_every),
-            recon_weight=float(cfg.recon_weight),
-            annealer=AnnealerConfig(
-                enabled=bool(a.enabled), steps=int(a.steps), schedule=str(a.schedule), cycles=int(a.cycles), ratio=float(a.ratio)
-            ),
+            steps=int(cfg.steps), batch_size=int(cfg.batch_size), learning_rate=float(cfg.learning_rate),
+            seed=int(cfg.seed), standardize=str(cfg.standardize), size=str(cfg.size), slots=str(cfg.slots),
+            slot_radius=float(cfg.slot_radius), condition=str(cfg.condition),
+            condition_noise=float(cfg.condition_noise), recon_weight=float(cfg.recon_weight),
+            scan_steps=int(cfg.scan_steps), checkpoint_every=int(cfg.checkpoint_every),
+            annealer=AnnealerConfig(enabled=bool(a.enabled), steps=int(a.steps), schedule=str(a.schedule),
+                                    cycles=int(a.cycles), ratio=float(a.ratio)),
+            augment=AugmentConfig(rotations=int(g.rotations), shuffle=bool(g.shuffle)),
         )
 
     def to_dict(self) -> dict:
@@ -244,7 +262,7 @@ class Trainer:
     def batch_and_key(self, step):
         """The batch and noise key of step `step` (deterministic in the seed and the step)."""
         k_batch, k_eps = jax.random.split(jax.random.fold_in(self.train_key, step))
-        x, c = sample_batch(k_batch, self.data, self.tcfg.batch_size, shuffle=self.tcfg.shuffle, mean=self.mean, std=self.std,
+        x, c = sample_batch(k_batch, self.data, self.tcfg.batch_size, shuffle=self.tcfg.augment.shuffle, mean=self.mean, std=self.std,
                             cond=self.cond)
         if self.tcfg.condition_noise > 0:
             # a noisy condition cannot name its parent, so z must still carry the shape (a key of
@@ -358,7 +376,7 @@ def build_trainer(desc, vcfg: VAEConfig, tcfg: TrainConfig) -> Trainer:
     conditions) fitted on them, and the model's condition size set from it."""
     desc = canonical_descriptors(as_descriptors(desc, n_control=vcfg.n_control))
     aug_key = jax.random.fold_in(jax.random.key(tcfg.seed), 1)
-    data = augment_rotations(desc, aug_key, tcfg.rotations)
+    data = augment_rotations(desc, aug_key, tcfg.augment.rotations)
     standardizer = Standardizer.fit(data, mode=tcfg.standardize, size=tcfg.size, slots=tcfg.slots, slot_radius=tcfg.slot_radius,
                                     condition=tcfg.condition)
     # the condition's size follows from the standardizer (train.condition), not from model.*

@@ -1,0 +1,697 @@
+"""The structured configs of mbgen (dataclasses in Hydra's ConfigStore) and the one `compose`.
+
+Each config group of ``conf/`` has a dataclass here (or in the library module it configures:
+`mbgen.vae.models.VAEConfig`, `mbgen.vae.train.TrainConfig`) whose defaults are the shipped
+YAML's. ``conf/config.yaml`` starts its defaults list from the registered schema
+(``- base_config``), so a wrongly typed value fails when Hydra composes the config; `validate`
+then checks the whole tree (unknown keys, including ones forced in with ``+``, and the value
+checks of each dataclass's ``__post_init__``) and returns the typed `AppConfig` the stages read.
+
+This module imports Hydra and omegaconf only inside functions, so library modules may import
+the dataclasses.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import functools
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Optional
+
+from mbgen.vae.models import VAEConfig
+from mbgen.vae.train import TrainConfig
+
+__all__ = [
+    "AppConfig",
+    "ConfigError",
+    "CONF_DIR",
+    "compose",
+    "validate",
+    "to_dict",
+    "group_defaults",
+    "register_schema",
+]
+
+CONF_DIR = Path(__file__).resolve().parent / "conf"
+SCHEMA_NAME = "base_config"
+
+
+class ConfigError(ValueError):
+    """A config that does not fit the schema; the message names the key and the fix."""
+
+
+def _check(ok: bool, key: str, message: str) -> None:
+    if not ok:
+        raise ValueError(f"{key} {message}")
+
+
+def _one_of(value, key: str, allowed) -> None:
+    _check(value in allowed, key, f"must be one of {', '.join(map(str, allowed))}; got {value!r}")
+
+
+# --------------------------------------------------------------------------------------------
+# paths, data
+
+
+@dataclass
+class PathsConfig:
+    """conf/paths/default.yaml: every path the project uses."""
+
+    work_dir: str = "${hydra:runtime.cwd}"
+    output_dir: str = "${paths.work_dir}/outputs"
+    shared_data: str = "${oc.env:MBGEN_DATA,${paths.work_dir}/../shared/data}"
+
+
+@dataclass
+class SynthVolumeConfig:
+    """conf/data/synth/<population>.yaml, `volume` block (mbgen.synth.volume.make_volume)."""
+
+    shape: list[int] = field(default_factory=lambda: [128, 128, 128])
+    voxel_size: float = 16.0
+    tries: int = 12
+    settle_steps: int = 50
+    margin: int = 1
+    supersample: int = 3
+    background: float = 13800.0
+    grain: float = 31800.0
+    psf_sigma: float = 1.0
+    noise_sigma: float = 2000.0
+    dtype: str = "uint16"
+
+
+@dataclass
+class SynthConfig:
+    """conf/data/synth/<population>.yaml: the generator knobs of mbgen.synth (defaults: ottawa)."""
+
+    units: str = "um"
+    diameter_mean: float = 503.0
+    diameter_std: float = 51.0
+    diameter_min: float = 250.0
+    diameter_max: float = 700.0
+    flatness_mean: float = 0.765
+    flatness_std: float = 0.10
+    elongation_mean: float = 0.785
+    elongation_std: float = 0.115
+    ratio_min: float = 0.35
+    degree_min: int = 2
+    degree_max: int = 14
+    spectral_slope: float = 2.5
+    roughness: float = 0.075
+    roughness_log_std: float = 0.2
+    lobe_probability: float = 0.10
+    lobe_radius: list[float] = field(default_factory=lambda: [0.35, 0.55])
+    lobe_offset: list[float] = field(default_factory=lambda: [0.75, 0.95])
+    lobe_blend: float = 0.08
+    dent_probability: float = 0.20
+    dent_radius: list[float] = field(default_factory=lambda: [0.30, 0.50])
+    dent_depth: list[float] = field(default_factory=lambda: [0.05, 0.15])
+    resolution: int = 56
+    table_rows: int = 48
+    volume: SynthVolumeConfig = field(default_factory=SynthVolumeConfig)
+
+
+@dataclass
+class RawConfig:
+    """Raw binary volumes: shape (planes, rows, columns), numpy dtype and byte order."""
+
+    shape: Optional[list[int]] = None
+    dtype: Optional[str] = None
+    order: str = "C"
+
+    def __post_init__(self):
+        _one_of(self.order, "data.raw.order", ("C", "F"))
+
+
+SOURCES = ("synthetic", "meshes", "clouds", "volume", "labels")
+
+
+@dataclass
+class DataConfig:
+    """conf/data/<name>.yaml: which grains, where they are, their units."""
+
+    name: str = "default"
+    source: str = "synthetic"
+    population: str = "ottawa"
+    count: int = 24
+    path: Optional[str] = None
+    units: str = "um"
+    voxel_size: float = 7.3
+    raw: RawConfig = field(default_factory=RawConfig)
+    min_voxels: int = 100
+    max_points: int = 20000
+    seed: int = 0
+    # closed meshes of (some of) the grains, the ground truth for fit IoU
+    truth_meshes: Optional[str] = None
+    synth: SynthConfig = field(default_factory=SynthConfig)
+
+    def __post_init__(self):
+        _one_of(self.source, "data.source", SOURCES)
+        _check(self.count >= 0, "data.count", f"must be >= 0; got {self.count}")
+        _check(self.voxel_size > 0, "data.voxel_size", f"must be > 0; got {self.voxel_size}")
+
+
+# --------------------------------------------------------------------------------------------
+# segment, serializer
+
+
+@dataclass
+class SegmentConfig:
+    """conf/segment/<name>.yaml: volume -> one mask per grain (mbgen.segment.steps.segment_volume)."""
+
+    denoise: str = "gaussian"
+    denoise_sigma: float = 1.0
+    # "otsu" or a grey value
+    threshold: Any = "otsu"
+    fill_holes: bool = True
+    min_speck_voxels: int = 64
+    watershed: bool = True
+    markers: str = "peak_local_max"
+    h: float = 60.0
+    min_distance: float = 120.0
+    drop_border: bool = True
+    min_voxels: int = 100
+
+    def __post_init__(self):
+        _one_of(self.denoise, "segment.denoise", ("none", "gaussian", "median", "nl_means"))
+        _one_of(self.markers, "segment.markers", ("h_maxima", "peak_local_max"))
+        if isinstance(self.threshold, str):
+            _one_of(self.threshold, "segment.threshold", ("otsu",))
+        else:
+            _check(isinstance(self.threshold, (int, float)) and not isinstance(self.threshold, bool),
+                   "segment.threshold", f"must be 'otsu' or a grey value; got {self.threshold!r}")
+
+
+@dataclass
+class OptimizerConfig:
+    """serializer.optimizer: the global stage (a name of `mbgen.serialize.fit.GLOBAL_OPTIMIZERS`)."""
+
+    name: str = "ga"
+    algorithm: str = "GN_CRS2_LM"
+    local: str = "LD_LBFGS"
+    maxeval: int = 4000
+    maxtime: float = 0.0
+    polish: bool = False
+    polish_maxeval: int = 200
+    k_max_factor: float = 0.1
+
+    def __post_init__(self):
+        _check(self.maxeval >= 1, "serializer.optimizer.maxeval", f"must be >= 1; got {self.maxeval}")
+        _check(self.maxtime >= 0, "serializer.optimizer.maxtime", f"must be >= 0 (0: no limit); got {self.maxtime}")
+        _check(self.k_max_factor > 0, "serializer.optimizer.k_max_factor", f"must be > 0; got {self.k_max_factor}")
+
+
+@dataclass
+class GAConfig:
+    """serializer.ga (mbgen.serialize.ga.GAParams)."""
+
+    population: int = 16
+    generations: int = 20
+    c_m: float = 0.1
+    c_c: float = 0.5
+    sigma_x: float = 0.05
+    sigma_k: float = 0.003
+    k_init_max: float = 0.05
+    chunk: int = 8
+
+    def __post_init__(self):
+        _check(self.population >= 2, "serializer.ga.population", f"must be >= 2; got {self.population}")
+        _check(self.generations >= 0, "serializer.ga.generations", f"must be >= 0; got {self.generations}")
+        _check(self.chunk >= 1, "serializer.ga.chunk", f"must be >= 1; got {self.chunk}")
+
+
+@dataclass
+class GSConfig:
+    """serializer.gs (mbgen.serialize.gradient.GSParams)."""
+
+    steps: int = 300
+    lr: float = 0.003
+    optimizer: str = "adam"
+    loss: str = "radial"
+    reduction: str = "mean"
+    rounds: int = 3
+    schedule: str = "cosine"
+    offset: float = 0.0
+    offset_weight: float = 1.0
+
+    def __post_init__(self):
+        _one_of(self.optimizer, "serializer.gs.optimizer", ("sgd", "adam"))
+        _one_of(self.reduction, "serializer.gs.reduction", ("sum", "mean"))
+        _one_of(self.schedule, "serializer.gs.schedule", ("constant", "cosine"))
+        _check(self.steps >= 0, "serializer.gs.steps", f"must be >= 0; got {self.steps}")
+        _check(self.rounds >= 0, "serializer.gs.rounds", f"must be >= 0; got {self.rounds}")
+
+
+@dataclass
+class OccupancyConfig:
+    """serializer.occupancy (mbgen.serialize.occupancy.occupancy_params checks the values)."""
+
+    enabled: bool = True
+    steps: int = 300
+    lr: float = 0.001
+    temperature: float = 0.1
+    samples: int = 32000
+    batch: int = 4000
+    band: float = 0.15
+    far_fraction: float = 0.2
+    neighbours: int = 8
+    surface_weight: float = 0.0
+
+
+@dataclass
+class FitMetricsConfig:
+    """serializer.metrics: meshing and IoU grid of the fit report."""
+
+    resolution: int = 48
+    iou_grid: int = 64
+
+
+@dataclass
+class SerializerConfig:
+    """conf/serializer/<name>.yaml: grain -> metaball avatar (paper Appendix A)."""
+
+    n: int = 40
+    m: int = 2000
+    seed: int = 0
+    calibrate: bool = True
+    normalise: bool = True
+    outlier_neighbours: int = 8
+    outlier_std: float = 2.0
+    init: str = "interior"
+    init_grid: int = 24
+    optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
+    ga: GAConfig = field(default_factory=GAConfig)
+    gs: GSConfig = field(default_factory=GSConfig)
+    occupancy: OccupancyConfig = field(default_factory=OccupancyConfig)
+    metrics: FitMetricsConfig = field(default_factory=FitMetricsConfig)
+    batch: int = 8
+    workers: int = 1
+    shard: int = 0
+    num_shards: int = 1
+
+    def __post_init__(self):
+        _check(self.n >= 1, "serializer.n", f"must be >= 1; got {self.n}")
+        _check(self.m >= 4, "serializer.m", f"must be >= 4 (hull points); got {self.m}")
+        _one_of(self.init, "serializer.init", ("random", "interior"))
+        _check(self.num_shards >= 1 and 0 <= self.shard < self.num_shards, "serializer.shard",
+               f"must satisfy 0 <= shard < num_shards; got shard={self.shard}, num_shards={self.num_shards}")
+
+
+# --------------------------------------------------------------------------------------------
+# generate, evaluate, prior_check
+
+
+@dataclass
+class ValidityConfig:
+    """generate.validate: the validity check of each decoded solid."""
+
+    resolution: int = 24
+    coarse: int = 16
+    max_pieces: Optional[int] = 1
+
+
+@dataclass
+class ArithmeticConfig:
+    """generate.arithmetic: latent arithmetic (paper Figs. 4-6)."""
+
+    enabled: bool = True
+    noise_parent: int = 0
+    noise_sigmas: list[float] = field(default_factory=lambda: [0.0, 0.25, 0.5, 1.0, 2.0])
+    pair: list[int] = field(default_factory=lambda: [0, 1])
+    alphas: list[float] = field(default_factory=lambda: [0.0, 0.25, 0.5, 0.75, 1.0])
+    triple: list[int] = field(default_factory=lambda: [0, 1, 2])
+    weights: list[float] = field(default_factory=lambda: [-1.0, -0.5, 0.0, 0.5, 1.0])
+
+    def __post_init__(self):
+        _check(len(self.pair) == 2, "generate.arithmetic.pair", f"must hold 2 parent indices; got {list(self.pair)}")
+        _check(len(self.triple) == 3, "generate.arithmetic.triple", f"must hold 3 parent indices; got {list(self.triple)}")
+
+
+@dataclass
+class TargetedConfig:
+    """generate.targeted: clones whose features lie in `ranges`."""
+
+    enabled: bool = True
+    # feature name -> [low, high]: a mapping whose keys are the user's choice
+    ranges: Any = field(default_factory=lambda: {"sphericity": [0.9, 1.0]})
+    count: int = 20
+    max_candidates: int = 400
+    batch: int = 100
+    strength: float = 1.0
+    quantile: float = 0.25
+    strip: int = 6
+
+
+@dataclass
+class GenerateConfig:
+    """conf/generate/default.yaml: generating clones (paper §2.3, §3.4)."""
+
+    count: int = 1000
+    seed: int = 0
+    validate: ValidityConfig = field(default_factory=ValidityConfig)
+    reject_copies: bool = True
+    copy_factor: float = 0.25
+    mesh_resolution: int = 48
+    arithmetic: ArithmeticConfig = field(default_factory=ArithmeticConfig)
+    targeted: TargetedConfig = field(default_factory=TargetedConfig)
+
+    def __post_init__(self):
+        _check(self.count >= 0, "generate.count", f"must be >= 0; got {self.count}")
+
+
+@dataclass
+class NoveltyConfig:
+    canonical: bool = True
+    copy_factor: float = 0.25
+    max_copy_rate: float = 0.05
+    min_nn_ratio: float = 0.5
+
+
+@dataclass
+class GaussianBaselineConfig:
+    enabled: bool = True
+    variance: float = 0.999
+
+
+@dataclass
+class JitterBaselineConfig:
+    enabled: bool = True
+    scale: float = 0.05
+
+
+@dataclass
+class BaselinesConfig:
+    count: Optional[int] = None
+    gaussian: GaussianBaselineConfig = field(default_factory=GaussianBaselineConfig)
+    jitter: JitterBaselineConfig = field(default_factory=JitterBaselineConfig)
+
+
+@dataclass
+class PlotsConfig:
+    formats: list[str] = field(default_factory=lambda: ["png", "pdf"])
+    bins: int = 30
+
+
+@dataclass
+class EvaluateConfig:
+    """conf/evaluate/default.yaml: shape features of parents, clones and baselines (SPEC §5)."""
+
+    resolution: int = 48
+    directions: int = 128
+    candidates: int = 2
+    refine_evals: int = 40
+    scanlines: int = 512
+    workers: int = 2
+    seed: int = 0
+    novelty: NoveltyConfig = field(default_factory=NoveltyConfig)
+    baselines: BaselinesConfig = field(default_factory=BaselinesConfig)
+    plots: PlotsConfig = field(default_factory=PlotsConfig)
+
+    def __post_init__(self):
+        _check(self.workers >= 1, "evaluate.workers", f"must be >= 1; got {self.workers}")
+
+
+@dataclass
+class PPCConfig:
+    clones: int = 64
+    resolution: int = 48
+
+
+@dataclass
+class PriorCheckConfig:
+    """conf/prior_check/default.yaml: is the aggregate posterior N(0, I)? (SPEC §6)."""
+
+    chains: int = 4
+    warmup: int = 500
+    samples: int = 500
+    chain_method: str = "vectorized"
+    seed: int = 0
+    likelihood: str = "aggregate"
+    loc_prior_scale: float = 5.0
+    scale_prior_scale: float = 5.0
+    interval_mass: float = 0.95
+    familywise_alpha: float = 0.01
+    active_threshold: float = 0.01
+    collapse_fraction: float = 0.02
+    collapse_kl: float = 0.01
+    max_rhat: float = 1.05
+    min_ess: int = 100
+    ppc: PPCConfig = field(default_factory=PPCConfig)
+
+    def __post_init__(self):
+        _one_of(self.chain_method, "prior_check.chain_method", ("vectorized", "sequential", "parallel"))
+        _one_of(self.likelihood, "prior_check.likelihood", ("aggregate", "marginal"))
+        _check(0 < self.interval_mass < 1, "prior_check.interval_mass", f"must be in (0, 1); got {self.interval_mass}")
+
+
+# --------------------------------------------------------------------------------------------
+# tracking, export
+
+
+@dataclass
+class TrackingConfig:
+    """conf/tracking/<name>.yaml: MLflow."""
+
+    enabled: bool = True
+    uri: str = "sqlite:///${paths.work_dir}/mlflow.db"
+    artifact_location: str = "${paths.work_dir}/mlartifacts"
+    experiment: str = "mbgen"
+    fallback_to_local: bool = False
+    connect_timeout: int = 10
+    tags: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class SdfConfig:
+    cells: int = 48
+    padding: int = 3
+
+
+@dataclass
+class ClumpConfig:
+    cells: int = 40
+    max_volume_error: float = 0.15
+    max_spheres: int = 300
+
+
+@dataclass
+class GalleryConfig:
+    count: int = 8
+    resolution: int = 32
+
+
+@dataclass
+class ExportConfig:
+    """conf/export/default.yaml: DEM export of clones and/or parents."""
+
+    # one format name, or a list of them
+    format: Any = "stl"
+    which: str = "clones"
+    frame: str = "centred"
+    resolution: int = 64
+    overwrite: bool = False
+    sdf: SdfConfig = field(default_factory=SdfConfig)
+    clump: ClumpConfig = field(default_factory=ClumpConfig)
+    gallery: GalleryConfig = field(default_factory=GalleryConfig)
+
+    def __post_init__(self):
+        _one_of(self.which, "export.which", ("clones", "parents", "both"))
+        _one_of(self.frame, "export.frame", ("centred", "scan"))
+        _check(self.resolution >= 8, "export.resolution", f"must be >= 8; got {self.resolution}")
+
+
+# --------------------------------------------------------------------------------------------
+# the whole run
+
+
+DEFAULT_STAGES = ["segment", "serialize", "train", "generate", "evaluate", "prior_check"]
+
+
+@dataclass
+class AppConfig:
+    """The whole config of one run (conf/config.yaml and one choice per group)."""
+
+    stages: list[str] = field(default_factory=lambda: list(DEFAULT_STAGES))
+    # None: Hydra's output folder for this run; a path: re-use an earlier run's artefacts
+    run_dir: Optional[str] = None
+    seed: int = 0
+    progress: bool = True
+    # a finished stage whose inputs changed since: refuse to go on ("fail") or redo it ("rerun")
+    on_stale: str = "fail"
+    paths: PathsConfig = field(default_factory=PathsConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    segment: SegmentConfig = field(default_factory=SegmentConfig)
+    serializer: SerializerConfig = field(default_factory=SerializerConfig)
+    model: VAEConfig = field(default_factory=VAEConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    generate: GenerateConfig = field(default_factory=GenerateConfig)
+    evaluate: EvaluateConfig = field(default_factory=EvaluateConfig)
+    prior_check: PriorCheckConfig = field(default_factory=PriorCheckConfig)
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    export: ExportConfig = field(default_factory=ExportConfig)
+
+    def __post_init__(self):
+        _one_of(self.on_stale, "on_stale", ("fail", "rerun"))
+
+
+# --------------------------------------------------------------------------------------------
+# building and checking
+
+
+def register_schema() -> None:
+    """Store `AppConfig` in Hydra's ConfigStore as ``base_config`` (conf/config.yaml's first default)."""
+    from hydra.core.config_store import ConfigStore
+
+    ConfigStore.instance().store(name=SCHEMA_NAME, node=AppConfig)
+
+
+def compose(overrides=(), *, work_dir=None):
+    """The config as the CLI builds it, without running Hydra's app; returns a resolved DictConfig.
+
+    Parameters
+    ----------
+    overrides : sequence of str
+        Hydra overrides, e.g. ``["data=cobble_20", "train.steps=100"]``.
+    work_dir : path, optional
+        Stands for ``paths.work_dir`` (Hydra's ``runtime.cwd``, which only exists inside the app);
+        default: the current folder.
+
+    Raises
+    ------
+    ConfigError
+        When an override or a config file does not fit the schema.
+    """
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import HydraException
+    from hydra.initialize import get_gh_backup, restore_gh_from_backup
+    from omegaconf import OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    register_schema()
+    overrides = list(overrides)
+    # inside a running Hydra app (a stage calling a library default) the app's state is kept
+    backup = get_gh_backup()
+    GlobalHydra.instance().clear()
+    try:
+        with initialize_config_dir(config_dir=str(CONF_DIR), version_base="1.3"):
+            cfg = hydra_compose(config_name="config", overrides=overrides)
+    except (HydraException, OmegaConfBaseException) as exc:
+        raise ConfigError(f"config overrides {overrides}: {_reason(exc)}") from exc
+    finally:
+        restore_gh_from_backup(backup)
+    if OmegaConf.is_interpolation(cfg.paths, "work_dir"):
+        cfg.paths.work_dir = str(Path(work_dir or os.getcwd()).resolve())
+    try:
+        OmegaConf.resolve(cfg)
+    except OmegaConfBaseException as exc:
+        raise ConfigError(f"config overrides {overrides}: {_reason(exc)}") from exc
+    return cfg
+
+
+def _reason(exc: BaseException) -> str:
+    """The useful part of a Hydra/omegaconf error (its first lines, and its cause's)."""
+    text = str(exc).strip()
+    cause = exc.__cause__
+    if cause is not None and str(cause).strip() and str(cause).strip() not in text:
+        text = f"{text}: {str(cause).strip()}"
+    return text.splitlines()[0] if len(text) > 2000 else " ".join(text.split("\n")[:6])
+
+
+def _unknown_keys(node, schema_type, prefix: str = "") -> None:
+    """Raise ConfigError for the first key of `node` (a DictConfig) that `schema_type` does not have."""
+    fields = {f.name: f for f in dataclasses.fields(schema_type)}
+    types = _field_types(schema_type)
+    for key in node.keys():
+        name = f"{prefix}{key}"
+        if key not in fields:
+            near = difflib.get_close_matches(str(key), list(fields), n=1)
+            hint = f"did you mean '{prefix}{near[0]}'? " if near else ""
+            raise ConfigError(
+                f"unknown config key '{name}'; {hint}fix its spelling or remove it "
+                f"(known keys{' of ' + prefix.rstrip('.') if prefix else ''}: {', '.join(fields)})"
+            )
+        sub = types.get(key)
+        if dataclasses.is_dataclass(sub):
+            child = node._get_node(key)
+            if hasattr(child, "keys") and not _is_none(child):
+                _unknown_keys(child, sub, name + ".")
+
+
+def _is_none(node) -> bool:
+    try:
+        return node._is_none()
+    except AttributeError:
+        return node is None
+
+
+@functools.lru_cache(maxsize=None)
+def _field_types(schema_type) -> dict:
+    import typing
+
+    return typing.get_type_hints(schema_type)
+
+
+def validate(cfg) -> AppConfig:
+    """Check the whole config and return it typed: attribute access, plain Python values.
+
+    Accepts the DictConfig of the CLI or of `compose` (or any mapping-like config of the same
+    shape); interpolations are resolved.
+
+    Raises
+    ------
+    ConfigError
+        For an unknown key anywhere (also one added with ``+``), a value of the wrong type, or a
+        value out of range; the message names the key and what to do.
+    """
+    from omegaconf import DictConfig, OmegaConf
+    from omegaconf.errors import OmegaConfBaseException
+
+    if not isinstance(cfg, DictConfig):
+        cfg = OmegaConf.create(cfg)
+    _unknown_keys(cfg, AppConfig)
+    try:
+        typed = OmegaConf.merge(OmegaConf.structured(AppConfig), cfg)
+    except OmegaConfBaseException as exc:
+        key = getattr(exc, "full_key", None)
+        raise ConfigError(f"config key '{key}': {_reason(exc)}; give it a value of the schema's type "
+                          f"(mbgen.config)") from exc
+    try:
+        app = OmegaConf.to_object(typed)
+    except OmegaConfBaseException as exc:
+        key = getattr(exc, "full_key", None)
+        cause = exc.__cause__ if isinstance(exc.__cause__, ValueError) else None
+        if cause is not None:
+            raise ConfigError(f"{cause}; fix it in the config or on the command line") from exc
+        raise ConfigError(f"config key '{key}': {_reason(exc)}") from exc
+    except ValueError as exc:
+        raise ConfigError(f"{exc}; fix it in the config or on the command line") from exc
+    return app
+
+
+def to_dict(cfg: AppConfig) -> dict:
+    """The typed config as plain nested dicts and lists (for tracking and manifests)."""
+    return dataclasses.asdict(cfg)
+
+
+@functools.lru_cache(maxsize=None)
+def _group_node(group: str, option: str):
+    cfg = validate(compose([f"{group}={option}"]))
+    node = cfg
+    for part in group.replace("/", ".").split("."):
+        node = getattr(node, part)
+    return node
+
+
+def group_defaults(group: str, option: str):
+    """The typed defaults of one config file, e.g. ``group_defaults("data/synth", "cobble")``.
+
+    Library defaults that live in ``conf/`` (the synthetic populations, the serializer choices)
+    come from here, composed as in the app. Returns a fresh copy each call.
+    """
+    import copy
+
+    return copy.deepcopy(_group_node(group, option))

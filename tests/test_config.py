@@ -1,0 +1,112 @@
+"""The typed config: the schema's defaults are the shipped YAML's, and bad configs fail clearly."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+from omegaconf import OmegaConf
+
+from mbgen import config as C
+from mbgen.vae.models import VAEConfig
+from mbgen.vae.train import TrainConfig
+
+GROUPS = {
+    "paths": C.PathsConfig, "data": C.DataConfig, "segment": C.SegmentConfig, "serializer": C.SerializerConfig,
+    "model": VAEConfig, "train": TrainConfig, "generate": C.GenerateConfig, "evaluate": C.EvaluateConfig,
+    "prior_check": C.PriorCheckConfig, "tracking": C.TrackingConfig, "export": C.ExportConfig,
+}
+
+
+@pytest.fixture(scope="module")
+def default_cfg(tmp_path_factory):
+    return C.compose(work_dir=tmp_path_factory.mktemp("work"))
+
+
+def _without_interpolations(d: dict, raw: dict) -> dict:
+    """`d` with the keys whose shipped value is an interpolation of a path dropped (they resolve per run)."""
+    out = {}
+    for key, val in d.items():
+        if isinstance(val, dict) and isinstance(raw.get(key), dict):
+            out[key] = _without_interpolations(val, raw[key])
+        elif not (isinstance(raw.get(key), str) and "${paths." in raw[key] or "${hydra:" in str(raw.get(key))):
+            out[key] = val
+    return out
+
+
+@pytest.mark.parametrize("group", list(GROUPS))
+def test_dataclass_defaults_are_the_shipped_yaml(default_cfg, group):
+    app = C.validate(default_cfg)
+    got = dataclasses.asdict(getattr(app, group))
+    want = dataclasses.asdict(GROUPS[group]())
+    raw = OmegaConf.to_container(OmegaConf.load(C.CONF_DIR / group / ("vae.yaml" if group == "model" else "default.yaml")))
+    assert _without_interpolations(got, raw) == _without_interpolations(want, raw)
+
+
+def test_path_defaults_are_the_shipped_interpolations():
+    raw = OmegaConf.to_container(OmegaConf.load(C.CONF_DIR / "paths" / "default.yaml"))
+    assert dataclasses.asdict(C.PathsConfig()) == raw
+    track = OmegaConf.to_container(OmegaConf.load(C.CONF_DIR / "tracking" / "default.yaml"))
+    assert (C.TrackingConfig().uri, C.TrackingConfig().artifact_location) == (track["uri"], track["artifact_location"])
+
+
+def test_top_level_defaults_are_the_shipped_yaml(default_cfg):
+    app = C.validate(default_cfg)
+    want = C.AppConfig()
+    assert (app.stages, app.run_dir, app.seed, app.progress, app.on_stale) == (
+        want.stages, want.run_dir, want.seed, want.progress, want.on_stale)
+
+
+def test_validate_gives_typed_values(default_cfg):
+    app = C.validate(default_cfg)
+    assert isinstance(app, C.AppConfig)
+    assert isinstance(app.model, VAEConfig) and app.model.encoder == (1024, 512, 256, 128)
+    assert isinstance(app.train, TrainConfig) and app.train.augment.rotations == 0
+    assert app.serializer.ga.population == 16 and app.model.n_control == app.serializer.n
+    assert app.generate.copy_factor == app.evaluate.novelty.copy_factor
+
+
+@pytest.mark.parametrize("override, words", [
+    ("+trian.steps=10", ["unknown config key 'trian'", "did you mean 'train'"]),
+    ("++serializer.ga.popul=3", ["unknown config key 'serializer.ga.popul'", "serializer.ga.population"]),
+    ("train.steps=abc", ["train.steps", "abc"]),
+    ("train.steps=-1", ["train.steps must be >= 1"]),
+    ("on_stale=maybe", ["on_stale must be one of fail, rerun"]),
+    ("serializer.gs.optimizer=lbfgs", ["serializer.gs.optimizer must be one of sgd, adam"]),
+])
+def test_bad_configs_fail_with_the_key_named(tmp_path, override, words):
+    with pytest.raises(C.ConfigError) as err:
+        C.validate(C.compose([override], work_dir=tmp_path))
+    for w in words:
+        assert w in str(err.value)
+
+
+def test_validate_checks_plain_configs_too(default_cfg):
+    plain = OmegaConf.to_container(default_cfg)
+    plain["train"]["steps"] = "many"
+    with pytest.raises(C.ConfigError, match="train.steps"):
+        C.validate(plain)
+    plain["train"]["steps"] = 10
+    plain["data"]["synth"]["roughnes"] = 0.1
+    with pytest.raises(C.ConfigError, match="unknown config key 'data.synth.roughnes'"):
+        C.validate(plain)
+
+
+def test_polymorphic_keys_take_their_shapes(tmp_path):
+    app = C.validate(C.compose(["export.format=[stl,vtk]", "segment.threshold=300",
+                                "+generate.targeted.ranges.volume=[1,2]"], work_dir=tmp_path))
+    assert list(app.export.format) == ["stl", "vtk"] and app.segment.threshold == 300
+    assert set(app.generate.targeted.ranges) == {"sphericity", "volume"}
+
+
+def test_to_dict_is_plain(default_cfg):
+    d = C.to_dict(C.validate(default_cfg))
+    assert d["train"]["augment"] == {"rotations": 0, "shuffle": False}
+    assert d["serializer"]["ga"]["population"] == 16
+    assert OmegaConf.create(d)  # plain containers only
+
+
+def test_group_defaults_reads_one_choice():
+    cob = C.group_defaults("data/synth", "cobble")
+    assert isinstance(cob, C.SynthConfig) and cob.units == "m"
+    assert C.group_defaults("serializer", "nlopt").optimizer.name == "nlopt"
