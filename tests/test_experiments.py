@@ -15,6 +15,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from omegaconf import OmegaConf
 
 from conftest import CONF, compose
+from mbgen.config import validate
 
 EXPERIMENTS = sorted(p.stem for p in (CONF / "experiment").glob("*.yaml"))
 
@@ -39,8 +40,9 @@ def test_every_experiment_sweeps_something():
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name, point", POINTS, ids=[f"{n}:{','.join(p)}" for n, p in POINTS])
-def test_experiment_point_composes(tmp_path, name, point):
+def test_experiment_point_composes_and_validates(tmp_path, name, point):
     cfg = compose([f"experiment={name}", *point], work_dir=tmp_path)
+    validate(cfg)  # the whole tree against the schema, as the CLI checks it before any stage runs
     assert cfg.tracking.tags.study == name
     # each swept value reached the config: a group choice names its file, a key holds its value
     for ov in OverridesParser.create().parse_overrides(point):
