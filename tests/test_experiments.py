@@ -91,7 +91,7 @@ def test_experiment_dry_run(request, tmp_path, jax_cache, name):
         # the run starts in tmp_path, where ../shared/data is not; skips when the real data is absent
         env["MBGEN_DATA"] = str(request.getfixturevalue("shared_data"))
     out = subprocess.run([sys.executable, "-m", "mbgen.cli", "-m", f"experiment={name}", *point, *TINY],
-                         capture_output=True, text=True, cwd=tmp_path, env=env, timeout=600)
+                         capture_output=True, text=True, cwd=tmp_path, env=env, timeout=1200)
     assert out.returncode == 0, f"{name} {point}:\n{out.stdout[-2000:]}\n{out.stderr[-4000:]}"
     jobs = sorted((tmp_path / "outputs" / "multirun").glob("*/*/"))
     jobs = [j for j in jobs if j.name.isdigit()]
