@@ -153,10 +153,32 @@ def test_missing_avatar_file(tmp_path):
         AvatarSet.load(tmp_path / "nope.npz")
 
 
-def test_canonical_order_keeps_the_solids(rng):
+def test_sorted_by_weight_keeps_the_solids(rng):
     a = _avatar_set(rng)
-    c = a.canonical()
+    c = a.sorted_by_weight()
     assert np.all(np.diff(c.k, axis=1) <= 0)
     p = rng.normal(size=(4, 20, 3))
     np.testing.assert_allclose(np.asarray(field(c.k, c.centers, p)), np.asarray(field(a.k, a.centers, p)), rtol=1e-5)
     assert c.names == a.names and c.metrics["iou"] is a.metrics["iou"]
+
+
+def test_from_descriptors_splits_k_and_centres(rng):
+    d = rng.uniform(0.1, 1.0, (3, 5, 4))
+    a = AvatarSet.from_descriptors(d, names=["a", "b", "c"], units="mm")
+    np.testing.assert_array_equal(a.k, d[..., 0])
+    np.testing.assert_array_equal(a.centers, d[..., 1:])
+    assert a.names == ["a", "b", "c"] and a.units == "mm"
+    with pytest.raises(ValueError, match=r"\(N, n, 4\)"):
+        AvatarSet.from_descriptors(d[..., :3])
+
+
+def test_take_keeps_every_per_avatar_field(rng):
+    a = _avatar_set(rng)
+    t = a.take(np.array([False, True, False, True]))
+    assert t.names == [a.names[1], a.names[3]] and t.units == a.units and t.source == a.source
+    for name in ("k", "centers", "translation", "scale"):
+        np.testing.assert_array_equal(getattr(t, name), getattr(a, name)[[1, 3]])
+    np.testing.assert_array_equal(t.metrics["iou"], a.metrics["iou"][[1, 3]])
+    assert a.take([2]).names == [a.names[2]]
+    with pytest.raises(ValueError, match="mask of shape"):
+        a.take(np.ones(3, bool))

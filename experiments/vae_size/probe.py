@@ -56,13 +56,13 @@ def main():
     if use_recon:
         ref = decode_latents(model, st, mu, sized(st, np.log(reach(parents.k))), st.conditions(desc) if st.condition_dim else None)
     copy = reject_copies(d[ok], ref, COPY_FACTOR)
-    f_all = shape_features_many(AvatarSet(k=d[ok][..., 0], centers=d[ok][..., 1:]), workers=2, errors="nan")
+    f_all = shape_features_many(AvatarSet.from_descriptors(d[ok]), workers=2, errors="nan")
     c_all = compare_populations(pf, f_all)
     f = f_all[~copy].reset_index(drop=True)
     kept = d[ok][~copy]
     good = f[["A", "V", "phi"]].notna().all(axis=1).to_numpy()
     c = compare_populations(pf, f)
-    nov, _ = novelty(pf, f[good].reset_index(drop=True), parents, AvatarSet(k=kept[good][..., 0], centers=kept[good][..., 1:]))
+    nov, _ = novelty(pf, f[good].reset_index(drop=True), parents, AvatarSet.from_descriptors(kept[good]))
     print(f"{run.rstrip('/').split('/')[-1]} {args[1] if len(args) > 1 else '{}'}{' (reference: reconstructions)' if use_recon else ''}: "
           f"{time.time() - t0:.0f} s; recon {hist['recon'][-100:].mean():.4f}, KL {hist['kl'][-100:].mean():.1f}, "
           f"active units {T.active_units(mu)}; rejected {why}, copies {int(copy.sum())}; "

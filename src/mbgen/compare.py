@@ -26,8 +26,8 @@ from typing import Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from mbgen.features import FEATURE_UNITS, FEATURES
-from mbgen.metaball import PRINCIPAL_FLIPS, AvatarSet, principal_frame, reach, scale_avatars
+from mbgen.features import FEATURES, feature_unit
+from mbgen.metaball import PRINCIPAL_FLIPS, AvatarSet, centers_in_principal_frame, reach, scale_avatars
 from mbgen.io.files import atomic_write
 
 __all__ = [
@@ -44,8 +44,6 @@ __all__ = [
 ]
 
 STATISTICS: tuple[str, ...] = ("mean_err", "std_err", "ks", "w1")
-# the features in the paper's figures and Appendix B (D_n and D_s enter through D_ns)
-PLOTTED: tuple[str, ...] = ("phi", "C", "Dns", "CSF", "V", "A")
 
 
 def _column(df: pd.DataFrame, key: str, where: str) -> np.ndarray:
@@ -126,7 +124,7 @@ def _point_sets(avatars: AvatarSet, canonical: bool) -> tuple[np.ndarray, np.nda
     k, c = avatars.k.astype(float), avatars.centers.astype(float)
     mask = k > 0
     if canonical:
-        c = principal_frame(k, c)
+        c = centers_in_principal_frame(k, c)
     pts = np.concatenate([c, np.sqrt(np.maximum(k, 0.0))[..., None]], axis=-1)
     return pts, mask
 
@@ -246,7 +244,7 @@ def _unit_reach(avatars: AvatarSet) -> AvatarSet:
     """The avatars at physical size divided by their reaches (`mbgen.metaball.reach`)."""
     p = avatars.physical()
     d = scale_avatars(np.concatenate([p.k[..., None], p.centers], axis=-1), 1.0 / reach(p.k))
-    return AvatarSet(k=d[..., 0], centers=d[..., 1:], names=p.names, units=p.units)
+    return AvatarSet.from_descriptors(d, names=p.names, units=p.units)
 
 
 def _standardised(df: pd.DataFrame, ref: pd.DataFrame, features: Sequence[str]) -> np.ndarray:
@@ -379,8 +377,8 @@ def gaussian_baseline(parents: AvatarSet, count: int, rng: np.random.Generator |
         if drawn > 100 * count:
             raise ValueError("gaussian baseline: samples keep having no positive weight")
     v = np.concatenate(out)[:count]
-    return AvatarSet(
-        k=v[..., 0], centers=v[..., 1:], names=[f"gaussian_{i:05d}" for i in range(count)],
+    return AvatarSet.from_descriptors(
+        v, names=[f"gaussian_{i:05d}" for i in range(count)],
         units=parents.units, source="baseline:gaussian", meta={"components": q, "variance": variance},
     )
 
@@ -414,15 +412,14 @@ def comparison_markdown(tables: Mapping[str, pd.DataFrame], novel: Mapping[str, 
     """The Markdown table: per feature the parents' mean ± std, then each generator's errors."""
     names = list(tables)
     first = tables[names[0]]
-    sup = {1: "", 2: "²", 3: "³"}
-    unit = {key: f"{units}{sup[p]}" for key, p in FEATURE_UNITS.items() if p} if units else {}
     head = ["feature", "parents mean ± std"]
     for g in names:
         head += [f"{g} mean err %", f"{g} std err %", f"{g} KS", f"{g} W1/σ"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for key in first.index:
         r = first.loc[key]
-        label = f"{key} ({unit[key]})" if key in unit else key
+        unit = feature_unit(key, units)
+        label = f"{key} ({unit})" if unit else key
         cells = [label, f"{r.parent_mean:.4g} ± {r.parent_std:.3g}"]
         for g in names:
             t = tables[g].loc[key]
@@ -562,8 +559,4 @@ def run_evaluate(cfg, ctx) -> dict[str, float]:
 
 
 def _subset(avatars: AvatarSet, keep: np.ndarray) -> AvatarSet:
-    idx = np.flatnonzero(keep)
-    return AvatarSet(
-        k=avatars.k[idx], centers=avatars.centers[idx], names=[avatars.names[i] for i in idx],
-        translation=avatars.translation[idx], scale=avatars.scale[idx], units=avatars.units, source=avatars.source,
-    )
+    return avatars.take(keep)

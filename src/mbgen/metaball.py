@@ -291,28 +291,48 @@ def scale_avatars(desc, factor) -> np.ndarray:
 
 
 # the four proper rotations that keep a set of principal axes (up to their signs): the frames
-# `principal_frame` cannot tell apart
+# `centers_in_principal_frame` cannot tell apart
 PRINCIPAL_FLIPS = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=float)
 
 
-def principal_frame(k, centers) -> np.ndarray:
-    """Control points of each avatar in its own principal frame, shape (N, n, 3).
+def control_point_spread(k, centers) -> tuple[np.ndarray, np.ndarray]:
+    """Control points about their weighted centroid and their weighted covariance.
 
-    Centred on the k^(3/2)-weighted centroid (sqrt(k) is a control sphere's radius, k^(3/2) its
-    volume; k <= 0 weighs nothing) and rotated, by a proper rotation, onto the weighted principal
-    axes, largest spread first. The axes' signs are left as the eigensolver gives them.
+    The weights are k^(3/2), normalised per avatar (sqrt(k) is a control sphere's radius, k^(3/2)
+    its volume; k <= 0 weighs nothing).
 
     Parameters
     ----------
     k : ndarray of shape (N, n)
     centers : ndarray of shape (N, n, 3)
+
+    Returns
+    -------
+    offsets : ndarray of shape (N, n, 3)
+        Centres minus each avatar's weighted centroid.
+    cov : ndarray of shape (N, 3, 3)
     """
     k = np.asarray(k, dtype=np.float64)
     x = np.asarray(centers, dtype=np.float64)
     w = np.clip(k, 0.0, None) ** 1.5
     w = w / np.maximum(w.sum(axis=1, keepdims=True), np.finfo(float).tiny)
     d = x - np.einsum("ni,nij->nj", w, x)[:, None, :]
-    cov = np.einsum("ni,nij,nik->njk", w, d, d)
+    return d, np.einsum("ni,nij,nik->njk", w, d, d)
+
+
+def centers_in_principal_frame(k, centers) -> np.ndarray:
+    """Control points of each avatar in its own principal frame, shape (N, n, 3).
+
+    Centred on the weighted centroid and rotated, by a proper rotation, onto the weighted
+    principal axes (`control_point_spread`), largest spread first. The axes' signs are left as
+    the eigensolver gives them.
+
+    Parameters
+    ----------
+    k : ndarray of shape (N, n)
+    centers : ndarray of shape (N, n, 3)
+    """
+    d, cov = control_point_spread(k, centers)
     _, vecs = np.linalg.eigh(cov)  # ascending eigenvalues; columns are axes
     axes = vecs[..., ::-1]
     axes[..., 2] *= np.sign(np.linalg.det(axes))[:, None]
@@ -401,6 +421,31 @@ class AvatarSet:
     def n(self) -> int:
         return int(self.k.shape[1])
 
+    @classmethod
+    def from_descriptors(cls, desc, **kwargs) -> "AvatarSet":
+        """A set from descriptors of shape (N, n, 4), rows (k, x, y, z); `kwargs` as in the constructor."""
+        desc = np.asarray(desc)
+        if desc.ndim != 3 or desc.shape[-1] != 4:
+            raise ValueError(f"AvatarSet.from_descriptors: need shape (N, n, 4) of (k, x, y, z), got {desc.shape}")
+        return cls(k=desc[..., 0], centers=desc[..., 1:], **kwargs)
+
+    def take(self, index) -> "AvatarSet":
+        """The avatars at `index` (integer indices or a boolean mask of length N), with their names,
+        frames and per-avatar metrics; units, source and meta are kept."""
+        index = np.asarray(index)
+        if index.dtype == bool and index.shape != (len(self),):
+            raise ValueError(f"AvatarSet.take: a mask of shape {index.shape} for {len(self)} avatars")
+        idx = np.flatnonzero(index) if index.dtype == bool else index.reshape(-1).astype(np.int64)
+        return dataclasses.replace(
+            self,
+            k=self.k[idx],
+            centers=self.centers[idx],
+            names=[self.names[i] for i in idx],
+            translation=self.translation[idx],
+            scale=self.scale[idx],
+            metrics={key: val[idx] for key, val in self.metrics.items()},
+        )
+
     def __getitem__(self, i: int) -> Metaball:
         return Metaball(k=self.k[i], centers=self.centers[i])
 
@@ -419,7 +464,7 @@ class AvatarSet:
             self, k=self.k * s[:, None] ** 2, centers=self.centers * s[:, None, None], scale=np.ones_like(s)
         )
 
-    def canonical(self) -> "AvatarSet":
+    def sorted_by_weight(self) -> "AvatarSet":
         """The same avatars with each one's control points sorted by k, largest first.
 
         The order of control points does not change a solid, but the VAE reads a descriptor as a
@@ -432,6 +477,8 @@ class AvatarSet:
             k=np.take_along_axis(self.k, order, axis=1),
             centers=np.take_along_axis(self.centers, order[..., None], axis=1),
         )
+
+    canonical = sorted_by_weight  # the serialize stage's name for it
 
     def in_scan_frame(self, i: int) -> Metaball:
         """Avatar i placed back in scan coordinates (undoing centring and scaling)."""
