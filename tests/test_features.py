@@ -240,3 +240,17 @@ def test_torus_shadow_has_a_hole():
     assert f["P_p"] == pytest.approx(4 * math.pi * big, rel=0.01)
     assert abs(f["u_z"]) > 0.999
     assert f["V"] == pytest.approx(2 * math.pi**2 * big * small**2, rel=0.01)
+
+
+def test_registry_is_the_one_table_of_features():
+    from mbgen.features import PLOTTED, REGISTRY, feature_key, feature_label, feature_unit
+
+    assert FEATURES == ("A", "V", "CSF", "Dn", "Ds", "Dns", "phi", "C")
+    assert PLOTTED == ("phi", "C", "Dns", "CSF", "V", "A")  # the paper's panel order
+    assert {f.key: f.dimension for f in REGISTRY} == {"A": 2, "V": 3, "CSF": 0, "Dn": 1, "Ds": 1, "Dns": 0, "phi": 0, "C": 0}
+    assert feature_key("phi") == feature_key("sphericity") == "phi" and feature_key("corey") == "CSF"
+    with pytest.raises(ValueError, match=r"cfg.x: unknown feature 'roundness'.*V \(volume\)"):
+        feature_key("roundness", "cfg.x")
+    assert (feature_unit("V", "mm"), feature_unit("Dn", "mm"), feature_unit("phi", "mm"), feature_unit("A", "")) == ("mm³", "mm", "", "")
+    assert feature_label("A", "m") == r"surface area $A$ (m²)" and feature_label("C", "m") == r"circularity $C$"
+    assert feature_label("L_s", "m") == "L_s"

@@ -2,6 +2,7 @@ import numpy as np
 import pytest
 
 from mbgen import generate as G
+from mbgen.features import shape_features
 from mbgen.metaball import AvatarSet
 from mbgen.pipeline import StageContext
 from mbgen.vae import data as D
@@ -39,13 +40,24 @@ def test_grid_mesh_of_a_sphere_matches_closed_form():
     mesh = G.grid_mesh(vals[0], org[0], sp[0])
     assert mesh.is_watertight
     np.testing.assert_allclose(mesh.volume, 4 / 3 * np.pi * 0.7**3, rtol=0.02)
-    f = G.grain_features(mesh, ["phi", "V"])
-    assert 0.95 < f["phi"] <= 1.01
+    assert 0.95 < shape_features(mesh)["phi"] <= 1.01
 
 
-def test_clean_anomalies_and_arithmetic_closed_forms():
+def test_targeted_ranges_take_feature_keys_and_aliases():
+    assert G._feature_ranges({"sphericity": [0.5, 1], "V": (1, 2)}) == {"phi": (0.5, 1.0), "V": (1.0, 2.0)}
+    with pytest.raises(ValueError, match=r"ranges.roundness: unknown feature 'roundness'.*phi \(sphericity\)"):
+        G.targeted_generation(None, None, None, {"roundness": [0, 1]}, parent_mu=np.zeros((2, 3)), parent_desc=None,
+                              count=1, max_candidates=1, batch=1, strength=0.0, quantile=0.25, resolution=8, coarse=8,
+                              max_pieces=1)
+    with pytest.raises(ValueError, match="given twice"):
+        G._feature_ranges({"phi": [0, 1], "sphericity": [0, 1]})
+    with pytest.raises(ValueError, match="low <= high"):
+        G._feature_ranges({"C": [1, 0]})
+
+
+def test_clip_negative_weights_and_arithmetic_closed_forms():
     d = np.array([[[-0.1, 1, 2, 3], [0.2, 0, 0, 0]]], np.float32)
-    c = G.clean_anomalies(d)
+    c = G.clip_negative_weights(d)
     assert c[0, 0, 0] == 0 and c[0, 1, 0] == np.float32(0.2) and d[0, 0, 0] < 0
     z1, z2, z3 = np.zeros(3), np.ones(3), np.full(3, 5.0)
     np.testing.assert_allclose(G.interpolate_latents(z1, z2, [0, 0.5, 1]), [[0] * 3, [0.5] * 3, [1] * 3])

@@ -56,11 +56,78 @@ from typing import Sequence
 import numpy as np
 import trimesh
 
-__all__ = ["FEATURES", "FEATURE_UNITS", "projected_area", "projected_outline", "shape_features", "shape_features_many"]
+__all__ = [
+    "FEATURES",
+    "PLOTTED",
+    "REGISTRY",
+    "Feature",
+    "feature_key",
+    "feature_label",
+    "feature_unit",
+    "projected_area",
+    "projected_outline",
+    "shape_features",
+    "shape_features_many",
+]
 
-FEATURES: tuple[str, ...] = ("A", "V", "CSF", "Dn", "Ds", "Dns", "phi", "C")
-# power of the length unit of each feature (0: dimensionless)
-FEATURE_UNITS: dict[str, int] = {"A": 2, "V": 3, "CSF": 0, "Dn": 1, "Ds": 1, "Dns": 0, "phi": 0, "C": 0}
+
+@dataclasses.dataclass(frozen=True)
+class Feature:
+    """One shape feature: its key (the column name everywhere), what it is, and how to show it."""
+
+    key: str
+    dimension: int  # power of the length unit (0: dimensionless)
+    label: str  # axis label (matplotlib mathtext)
+    aliases: tuple[str, ...] = ()  # other names a config may use for it
+    panel: int | None = None  # position in the paper's figures and Appendix B; None: not shown there
+
+
+# the one table of the features: every module that names, labels or plots a feature reads it
+REGISTRY: tuple[Feature, ...] = (
+    Feature("A", 2, r"surface area $A$", ("area",), panel=5),
+    Feature("V", 3, r"volume $V$", ("volume",), panel=4),
+    Feature("CSF", 0, r"Corey shape factor $CSF$", ("corey",), panel=3),
+    Feature("Dn", 1, r"nominal diameter $D_n$"),
+    Feature("Ds", 1, r"projected-area diameter $D_s$"),
+    Feature("Dns", 0, r"$D_{ns} = D_n / D_s$", panel=2),
+    Feature("phi", 0, r"sphericity $\phi$", ("sphericity",), panel=0),
+    Feature("C", 0, r"circularity $C$", ("circularity",), panel=1),
+)
+FEATURES: tuple[str, ...] = tuple(f.key for f in REGISTRY)
+# the features of the paper's figures and Appendix B, in their order (D_n and D_s enter through D_ns)
+PLOTTED: tuple[str, ...] = tuple(f.key for f in sorted((f for f in REGISTRY if f.panel is not None), key=lambda f: f.panel))
+_BY_NAME: dict[str, Feature] = {name: f for f in REGISTRY for name in (f.key, *f.aliases)}
+_POWERS = {1: "", 2: "²", 3: "³"}
+
+
+def feature_key(name: str, where: str = "feature") -> str:
+    """The registry key of a feature given by its key or an alias (``"sphericity"`` → ``"phi"``).
+
+    Raises ValueError naming `where` and listing the known names for anything else.
+    """
+    f = _BY_NAME.get(str(name))
+    if f is None:
+        known = ", ".join(f"{g.key}" + (f" ({', '.join(g.aliases)})" if g.aliases else "") for g in REGISTRY)
+        raise ValueError(f"{where}: unknown feature '{name}'; known features (aliases): {known}")
+    return f.key
+
+
+def feature_unit(key: str, units: str) -> str:
+    """The unit of a feature for a length unit `units` (``"A"``, ``"mm"`` → ``"mm²"``); "" when
+    the feature is dimensionless, not in the registry, or `units` is empty."""
+    f = _BY_NAME.get(key)
+    return f"{units}{_POWERS[f.dimension]}" if f is not None and units and f.dimension else ""
+
+
+def feature_label(key: str, units: str = "") -> str:
+    """Axis label of a feature with its unit, e.g. ``volume $V$ (mm³)``; the key itself when unknown."""
+    f = _BY_NAME.get(key)
+    if f is None:
+        return key
+    unit = feature_unit(key, units)
+    return f"{f.label} ({unit})" if unit else f.label
+
+
 DETAILS: tuple[str, ...] = ("L_s", "L_i", "L_l", "A_p", "P_p", "u_x", "u_y", "u_z")
 
 

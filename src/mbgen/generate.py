@@ -19,16 +19,16 @@ from typing import Mapping, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-import trimesh
 from scipy import ndimage
 
+from mbgen.features import feature_key
 from mbgen.metaball import AvatarSet, Metaball, grid_mesh
 from mbgen.io.files import atomic_write
 
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "clean_anomalies",
+    "clip_negative_weights",
     "check_solids",
     "reject_copies",
     "sample_latents",
@@ -38,15 +38,10 @@ __all__ = [
     "add_latents",
     "attribute_direction",
     "targeted_generation",
-    "grain_features",
     "run_generate",
 ]
 
-# names people write in a config → keys of mbgen.features.shape_features
-FEATURE_ALIASES = {"sphericity": "phi", "volume": "V", "area": "A", "circularity": "C", "corey": "CSF"}
-
-
-def clean_anomalies(desc: np.ndarray) -> np.ndarray:
+def clip_negative_weights(desc: np.ndarray) -> np.ndarray:
     """k < 0 → 0 (a negative weight would carve the solid; SPEC §4); desc (N, n, 4), copied."""
     desc = np.array(desc, dtype=np.float32, copy=True)
     desc[..., 0] = np.maximum(desc[..., 0], 0.0)
@@ -67,7 +62,7 @@ def decode_latents(model, standardizer, z, reach=None, cond=None) -> np.ndarray:
     """
     from mbgen.vae.train import decode
 
-    return clean_anomalies(decode(model, standardizer, z, reach, cond))
+    return clip_negative_weights(decode(model, standardizer, z, reach, cond))
 
 
 def sample_factors(standardizer, key: jax.Array, count: int):
@@ -83,10 +78,7 @@ def reject_copies(desc, parent_desc, copy_factor: float) -> np.ndarray:
     size ignored) than `copy_factor` times the parents' median nearest-other-parent distance."""
     from mbgen.compare import nearest_shapes
 
-    def as_set(d):
-        return AvatarSet(k=d[..., 0], centers=d[..., 1:])
-
-    dist, median = nearest_shapes(as_set(desc), as_set(parent_desc))
+    dist, median = nearest_shapes(AvatarSet.from_descriptors(desc), AvatarSet.from_descriptors(parent_desc))
     return dist < copy_factor * median
 
 
@@ -230,20 +222,6 @@ def check_solids(desc, *, resolution: int = 24, coarse: int = 16, max_pieces: in
     return valid, {"empty": int(empty.sum()), "pieces": int(pieces.sum())}, (values, origin, spacing)
 
 
-def grain_features(mesh: trimesh.Trimesh, names: Sequence[str]) -> dict[str, float]:
-    """The requested shape features of a mesh (mbgen.features)."""
-    from mbgen.features import shape_features
-
-    return _pick(shape_features(mesh), names)
-
-
-def _pick(feats: Mapping, names: Sequence[str]) -> dict[str, float]:
-    missing = [n for n in names if n not in feats]
-    if missing:
-        raise ValueError(f"generate.targeted.ranges: features {missing} are not available (have {sorted(feats)})")
-    return {n: float(feats[n]) for n in names}
-
-
 def _feature_table(desc, names, *, resolution, coarse, max_pieces):
     from mbgen.features import shape_features
 
@@ -255,18 +233,22 @@ def _feature_table(desc, names, *, resolution, coarse, max_pieces):
         except ValueError:  # a candidate whose mesh cannot be measured (e.g. not closed) is not accepted
             valid[i] = False
             continue
-        f = _pick(feats, names)
-        table[i] = [f[n] for n in names]
+        table[i] = [feats[n] for n in names]
     return valid, table
 
 
-def _canonical(ranges: Mapping) -> dict[str, tuple[float, float]]:
+def _feature_ranges(ranges: Mapping) -> dict[str, tuple[float, float]]:
+    """{feature key or alias: [low, high]} → {registry key: (low, high)}, checked."""
     out = {}
     for key, rng in ranges.items():
+        where = f"generate.targeted.ranges.{key}"
         lo, hi = (float(x) for x in rng)
         if not lo <= hi:
-            raise ValueError(f"generate.targeted.ranges.{key}: need [low, high] with low <= high, got {list(rng)}")
-        out[FEATURE_ALIASES.get(str(key), str(key))] = (lo, hi)
+            raise ValueError(f"{where}: need [low, high] with low <= high, got {list(rng)}")
+        name = feature_key(key, where)
+        if name in out:
+            raise ValueError(f"{where}: feature '{name}' is given twice (by its key and an alias)")
+        out[name] = (lo, hi)
     return out
 
 
@@ -297,7 +279,7 @@ def targeted_generation(model, standardizer, key, ranges: Mapping, *, parent_mu,
     desc : ndarray of shape (accepted, n, 4)
     report : dict with "candidates", "accepted", "acceptance_rate", "directions_norm"
     """
-    ranges = _canonical(ranges)
+    ranges = _feature_ranges(ranges)
     names = list(ranges)
     shift = np.zeros(parent_mu.shape[1], np.float32)
     if strength:

@@ -1,6 +1,6 @@
 """Every figure mbgen draws: matplotlib on the Agg backend, headless, written atomically.
 
-Each area keeps its functions together under its own header, so branches merge cleanly.
+Each area keeps its functions together under its own header.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ matplotlib.use("Agg")  # headless: no display on servers and CI
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from mbgen.features import PLOTTED, feature_label
 from mbgen.io.files import atomic_write
 
 
@@ -319,25 +320,12 @@ def prior_kl(table, path) -> Path:
 # evaluate: parents vs clones feature distributions (paper Figs. 13-16)
 # ---------------------------------------------------------------------------------------------
 
-_LABELS = {
-    "phi": r"sphericity $\phi$",
-    "C": r"circularity $C$",
-    "Dns": r"$D_{ns} = D_n / D_s$",
-    "CSF": r"Corey shape factor $CSF$",
-    "V": r"volume $V$",
-    "A": r"surface area $A$",
-    "Dn": r"nominal diameter $D_n$",
-    "Ds": r"projected-area diameter $D_s$",
-}
-_POWER = {"A": "²", "V": "³", "Dn": "", "Ds": ""}
-
-
 def feature_densities(
     parents,
     generated,
     stem,
     *,
-    features: Sequence[str] = ("phi", "C", "Dns", "CSF", "V", "A"),
+    features: Sequence[str] = PLOTTED,
     label: str = "clones",
     units: str = "",
     bins: int = 30,
@@ -355,7 +343,7 @@ def feature_densities(
     stem : path
         Output path without suffix; one file per format is written, atomically.
     features : sequence of str
-        Panels, in order.
+        Panels, in order (default: the paper's, `mbgen.features.PLOTTED`).
     label : str
         Legend name of the generated population.
     units : str
@@ -391,8 +379,7 @@ def feature_densities(
             ax.hist(x, bins=edges, density=True, histtype="stepfilled", alpha=0.35, color=colour, label=f"{name} (n={len(x)})")
             if len(x) > 2 and np.std(x) > 0:
                 ax.plot(grid, stats.gaussian_kde(x)(grid), color=colour, lw=1.8)
-        unit = f" ({units}{_POWER[key]})" if units and key in _POWER else ""
-        ax.set_xlabel(_LABELS.get(key, key) + unit)
+        ax.set_xlabel(feature_label(key, units))
         ax.set_ylabel("probability density")
     for ax in list(axes.flat)[len(features):]:
         ax.axis("off")

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import pandas as pd
 
-FEATURES = ["A", "V", "CSF", "Dn", "Ds", "Dns", "phi", "C"]
+from mbgen.features import FEATURES
+
 DATA_ORDER = ["ottawa_290", "ottawa_100", "ottawa_10", "cobble_20"]
 
 # The paper's Appendix B (relative errors in %, parents vs 1,000 clones), data sets in DATA_ORDER.
