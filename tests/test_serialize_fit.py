@@ -7,7 +7,7 @@ import pytest
 import trimesh
 
 from mbgen.serialize.fit import _stack, fit_hulls, fit_metaball, load_serializer_config
-from mbgen.serialize.gradient import clean_anomalies
+from mbgen.serialize.gradient import switch_off_stray_points
 from mbgen.serialize.hull import prepare_hull
 
 # one small, fast configuration for every test here (compiles once)
@@ -45,7 +45,7 @@ def test_anomaly_cleaning_removes_negative_k_and_outside_points():
     _, _, eq, _, _ = _stack([h])
     k = jnp.array([[0.1, -0.05, 0.2, 0.3]])
     c = jnp.array([[[0.0, 0, 0], [0.1, 0, 0], [50.0, 0, 0], [0, 0.1, 0]]])
-    out = np.asarray(clean_anomalies(k, c, eq))
+    out = np.asarray(switch_off_stray_points(k, c, eq))
     np.testing.assert_allclose(out, [[0.1, 0.0, 0.0, 0.3]])
 
 

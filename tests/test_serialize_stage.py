@@ -1,68 +1,23 @@
-import dataclasses
-import sys
-import types
-
 import numpy as np
 import pytest
 import trimesh
 from omegaconf import OmegaConf
 
+from mbgen.io.grains import Grain, GrainSet
 from mbgen.metaball import AvatarSet
 from mbgen.pipeline import StageContext, run_stage
 from mbgen.serialize.fit import load_serializer_config
 
 
-def _grain_module():
-    """mbgen.io.grains when it has landed; otherwise a stand-in with the agreed API (load -> .grains)."""
-    try:
-        from mbgen.io import grains as mod
-
-        return mod
-    except ImportError:
-        pass
-
-    @dataclasses.dataclass
-    class Grain:
-        name: str
-        points: np.ndarray
-        normals: np.ndarray | None = None
-        mesh: object = None
-        units: str = "m"
-
-    @dataclasses.dataclass
-    class GrainSet:
-        grains: list
-        source: str = ""
-        units: str = "m"
-
-        _store = {}
-
-        def save(self, path):
-            GrainSet._store[str(path)] = self
-            path.write_bytes(b"stand-in")
-            return path
-
-        @classmethod
-        def load(cls, path):
-            return cls._store[str(path)]
-
-    mod = types.ModuleType("mbgen.io.grains")
-    mod.Grain, mod.GrainSet = Grain, GrainSet
-    sys.modules.setdefault("mbgen.io", types.ModuleType("mbgen.io"))
-    sys.modules["mbgen.io.grains"] = mod
-    return mod
-
-
 def test_stage_writes_avatars_report_and_resumes(tmp_path, monkeypatch):
-    g = _grain_module()
     grains = []
     for i, a in enumerate([(1.0, 0.8, 0.6), (1.2, 1.0, 0.7), (0.9, 0.9, 0.9)]):
         mesh = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
         mesh.apply_scale(a)
-        grains.append(g.Grain(name=f"g{i}", points=np.asarray(mesh.vertices), normals=np.asarray(mesh.vertex_normals),
+        grains.append(Grain(name=f"g{i}", points=np.asarray(mesh.vertices), normals=np.asarray(mesh.vertex_normals),
                               mesh=mesh, units="mm"))
     (tmp_path / "segment").mkdir()
-    g.GrainSet(grains=grains, source="test", units="mm").save(tmp_path / "segment" / "grains.npz")
+    GrainSet(grains=grains, source="test", units="mm").save(tmp_path / "segment" / "grains.npz")
     (tmp_path / "segment" / "DONE.json").write_text("{}")
     s = load_serializer_config("default", {"n": 6, "m": 150, "batch": 2, "ga": {"population": 8, "generations": 4},
                                            "gs": {"steps": 60}, "metrics": {"resolution": 24, "iou_grid": 32}})

@@ -122,7 +122,7 @@ def test_size_factoring_keeps_shape_and_fits_the_reach_distribution(tmp_path):
 
 def test_match_slots_undoes_permutations_and_flips_and_keeps_the_solid(tmp_path):
     rng = np.random.default_rng(3)
-    base = D.canonical_descriptors(D.as_descriptors(_toy(N=2)))[:1]
+    base = D.orient_descriptors(D.as_descriptors(_toy(N=2)))[:1]
     copies = []
     for flip in PRINCIPAL_FLIPS:
         perm = rng.permutation(base.shape[1])

@@ -3,7 +3,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbgen.vae.data import canonical_descriptors
+from mbgen.vae.data import orient_descriptors
 import pytest
 
 from mbgen.pipeline import StageContext
@@ -63,8 +63,8 @@ def test_toy_vae_beats_mean_predictor_and_keeps_kl():
     model = trainer.model(state)
     mu, _ = T.encode(model, trainer.standardizer, desc)
     x_hat = T.decode(model, trainer.standardizer, mu)
-    # the model works on canonical descriptors (principal frame, slots along the long axis)
-    x = canonical_descriptors(desc).reshape(len(desc), -1)
+    # the model works on oriented descriptors (principal frame, slots along the long axis)
+    x = orient_descriptors(desc).reshape(len(desc), -1)
     mse_model = np.mean((x_hat.reshape(len(x), -1) - x) ** 2)
     mse_mean = np.mean((x - x.mean(axis=0)) ** 2)
     assert mse_model < 0.95 * mse_mean

@@ -15,7 +15,7 @@ import pandas as pd
 
 from mbgen.compare import compare_populations, novelty
 from mbgen.features import shape_features_many
-from mbgen.generate import check_solids, clean_anomalies
+from mbgen.generate import check_solids, clip_negative_weights
 from mbgen.metaball import AvatarSet, reach
 from mbgen.vae import train as T
 from mbgen.vae.models import VAEConfig
@@ -38,13 +38,13 @@ def main():
     rng = np.random.default_rng(0)
 
     def report(name, z):
-        d = clean_anomalies(T.decode(model, st, z))
+        d = clip_negative_weights(T.decode(model, st, z))
         ok, why, _ = check_solids(d)
         d = d[ok]
-        f = shape_features_many(AvatarSet(k=d[..., 0], centers=d[..., 1:]), workers=2, errors="nan")
+        f = shape_features_many(AvatarSet.from_descriptors(d), workers=2, errors="nan")
         keep = f[["A", "V", "phi"]].notna().all(axis=1).to_numpy()
         c = compare_populations(pf, f)
-        nov, _ = novelty(pf, f[keep].reset_index(drop=True), parents, AvatarSet(k=d[keep][..., 0], centers=d[keep][..., 1:]))
+        nov, _ = novelty(pf, f[keep].reset_index(drop=True), parents, AvatarSet.from_descriptors(d[keep]))
         print(f"{name}: rejected {why}; copy rate {nov['descriptor_copy_rate']:.3f} (shape {nov['shape_copy_rate']:.3f})")
         print("   std / parents' std", (c["std"] / c.parent_std).round(2).to_dict())
         print("   mean error %", (100 * c.mean_err).round(1).to_dict(), flush=True)

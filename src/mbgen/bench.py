@@ -22,7 +22,7 @@ CONF = Path(__file__).parent / "conf"
 
 
 # ---------------------------------------------------------------------------------------------
-# segment (issue 3): seconds and peak memory of segment_volume on uint16 volumes of n³ voxels,
+# segment: seconds and peak memory of segment_volume on uint16 volumes of n³ voxels,
 # beside Otsu + connected-component labelling of the same volume (the least a segmenter does).
 # Each size runs in a fresh process so that its peak resident memory is its own.
 # ---------------------------------------------------------------------------------------------
@@ -136,7 +136,7 @@ def _compose(overrides: list[str] | None = None):
         return compose("config", overrides=list(overrides or []))
 
 
-# --- VAE training and generation (issue 6) -------------------------------------------------------
+# --- VAE training and generation ---------------------------------------------------------------
 
 
 def bench_vae(*, settings: str = "default", n_parents: int = 24, chunk: int = 200, plain_steps: int = 100, repeat: int = 3,
@@ -244,7 +244,7 @@ def _cpu() -> float:
 
 
 # ---------------------------------------------------------------------------------------------
-# evaluate: shape features and metaball meshing (issue 5)
+# evaluate: shape features and metaball meshing
 # ---------------------------------------------------------------------------------------------
 
 
@@ -391,7 +391,7 @@ def bench_evaluate(clones: int = 1000, parents: int = 100, workers: int = 2) -> 
     return {"seconds": ours, "baseline_seconds": feats + nov}
 
 
-# ---------------------------------------------------------------- serialize (issue 4) ----------
+# ---------------------------------------------------------------- serialize ----------------------
 
 
 def _best_of(fn, repeat: int = 3) -> float:
@@ -465,7 +465,7 @@ def bench_serialize_grain(names=("2", "3", "9", "10"), batch: int = 4) -> dict:
 
 
 def bench_serialize_alone(count: int = 10, seed: int = 0) -> dict:
-    """Median seconds per grain fitted alone (the issue's measure) on Ottawa-like grains of `mbgen.synth`.
+    """Median seconds per grain fitted alone on Ottawa-like grains of `mbgen.synth`.
 
     Each grain is fitted by itself (hull preparation + `fit_hulls`, as the stage's `fit_grains`
     times it), compile excluded (one warm-up grain per facet bucket); the fit only, not the

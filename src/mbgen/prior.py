@@ -317,7 +317,7 @@ def encode_parents(model_dir, avatars) -> tuple[np.ndarray, np.ndarray]:
     Notes
     -----
     Uses ``mbgen.vae.train.load_model`` and ``mbgen.vae.train.encode`` (which puts descriptors in
-    canonical form first, in float64 so that near-symmetric grains get the same frame as in
+    their principal frame first, `mbgen.vae.data.orient_descriptors`, in float64 so that near-symmetric grains get the same frame as in
     training). This and `load_decoder` are the only places that know the VAE's API.
     """
     from mbgen.vae.train import encode, load_model

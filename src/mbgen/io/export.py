@@ -95,7 +95,7 @@ __all__ = [
     "avatar_metaball",
     "clump_spheres",
     "export_avatars",
-    "principal_frame",
+    "inertia_frame",
     "read_metaball_file",
     "run_export",
     "signed_distance_grid",
@@ -160,7 +160,7 @@ def surface_mesh(metaball: Metaball, *, resolution: int, name: str = "avatar") -
     return mesh
 
 
-def principal_frame(mesh: trimesh.Trimesh):
+def inertia_frame(mesh: trimesh.Trimesh):
     """Centre of mass, body-to-frame rotation and principal moments of a closed mesh (unit density).
 
     Returns
@@ -563,7 +563,7 @@ def _write_vtk(mesh: trimesh.Trimesh, path: Path, index: int) -> str:
 
 
 def _metaball_row(mb: Metaball, mesh: trimesh.Trimesh, name: str) -> dict:
-    centre, rotation, moments = principal_frame(mesh)
+    centre, rotation, moments = inertia_frame(mesh)
     k, c = np.asarray(mb.k, dtype=float), np.asarray(mb.centers, dtype=float)
     active = k > 0
     body = (c[active] - centre) @ rotation  # p = Rᵀ (x − centre), row-wise

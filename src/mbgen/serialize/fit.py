@@ -21,7 +21,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from mbgen.metaball import Metaball
 from mbgen.serialize.ga import GAParams, init_population, run_ga
-from mbgen.serialize.gradient import GSParams, clean_anomalies, gradient_search
+from mbgen.serialize.gradient import GSParams, gradient_search, switch_off_stray_points
 from mbgen.serialize.hull import Hull, prepare_hull
 from mbgen.serialize.init import interior_seed, outward_normals
 from mbgen.serialize.kernel import LOSSES, field_at_jit, population_fitness
@@ -211,13 +211,13 @@ def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0, grain_ids: 
             N = jnp.asarray(N)
         kg, cg, hist_gs = gradient_search(kb, cb, H, w, eq, gs, N=N)
     else:
-        kg, cg, hist_gs = clean_anomalies(kb, cb, eq), cb, jnp.zeros((0, G))
+        kg, cg, hist_gs = switch_off_stray_points(kb, cb, eq), cb, jnp.zeros((0, G))
     # plain GD (the paper's) can blow up when a centre nears a hull point (the step ~ k/r^4):
     # cleaning then zeroes every k. An empty or non-finite avatar falls back to the GA's result.
     bad = ~(jnp.any(kg > 0, axis=1) & jnp.all(jnp.isfinite(kg), axis=1) & jnp.all(jnp.isfinite(cg), axis=(1, 2)))
     fallback = np.asarray(bad)
     if fallback.any():
-        kg = jnp.where(bad[:, None], clean_anomalies(kb, cb, eq), kg)
+        kg = jnp.where(bad[:, None], switch_off_stray_points(kb, cb, eq), kg)
         cg = jnp.where(bad[:, None, None], cb, cg)
     if bool(cfg.calibrate):
         kg = kg * _level_factor(field_at_jit(kg, cg, H), w)[:, None]
@@ -230,7 +230,7 @@ def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0, grain_ids: 
         okeys = jnp.stack([jax.random.fold_in(jax.random.fold_in(root, i), 1) for i in ids])
         Q, Y = jnp.asarray(np.stack([q for q, _ in QY])), jnp.asarray(np.stack([y for _, y in QY]))
         ko, co, _ = occupancy_polish(kg, cg, Q, Y, H, w, okeys, occ)
-        ko = clean_anomalies(ko, co, eq)
+        ko = switch_off_stray_points(ko, co, eq)
         good = jnp.any(ko > 0, axis=1) & jnp.all(jnp.isfinite(ko), axis=1) & jnp.all(jnp.isfinite(co), axis=(1, 2))
         n_far = far_count(occ.samples, occ.far_fraction)
         if n_far > 0:

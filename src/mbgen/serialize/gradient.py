@@ -18,7 +18,7 @@ import optax
 from mbgen.serialize.ga import inside
 from mbgen.serialize.kernel import field_at, loss
 
-__all__ = ["GSParams", "clean_anomalies", "descend", "gradient_search"]
+__all__ = ["GSParams", "descend", "gradient_search", "switch_off_stray_points"]
 
 
 class GSParams(NamedTuple):
@@ -35,7 +35,7 @@ class GSParams(NamedTuple):
     offset_weight: float = 1.0  # weight of their hinge loss relative to the surface loss
 
 
-def clean_anomalies(k, c, eq):
+def switch_off_stray_points(k, c, eq):
     """k = 0 where the control point is outside the hull or k < 0; k (..., n), c (..., n, 3), eq (..., F, 4)."""
     ok = jax.vmap(inside)(eq, c) if k.ndim == 2 else inside(eq, c)
     return jnp.where(ok & (k >= 0), k, 0.0)
@@ -117,9 +117,9 @@ def gradient_search(k, c, H, w, eq, p: GSParams, *, clean_end: bool = True, N=No
     hist = []
     for r in range(p.rounds):
         if r > 0:
-            k = clean_anomalies(k, c, eq)
+            k = switch_off_stray_points(k, c, eq)
         k, c, h = descend(k, c, H, w, p, N)
         hist.append(h)
     if clean_end:
-        k = clean_anomalies(k, c, eq)
+        k = switch_off_stray_points(k, c, eq)
     return k, c, jnp.concatenate(hist, axis=0) if hist else jnp.zeros((0, k.shape[0]))

@@ -21,11 +21,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbgen.metaball import PRINCIPAL_FLIPS, AvatarSet, Metaball, principal_frame, reach, scale_avatars
+from mbgen.metaball import PRINCIPAL_FLIPS, AvatarSet, Metaball, centers_in_principal_frame, control_point_spread, reach, scale_avatars
 from mbgen.io.files import atomic_write
 
 __all__ = [
     "as_descriptors",
+    "orient_descriptors",
     "random_rotations",
     "rotate_descriptors",
     "augment_rotations",
@@ -86,7 +87,7 @@ def as_descriptors(data, *, n_control: int | None = None, where: str = "descript
     return desc
 
 
-def canonical_descriptors(desc) -> np.ndarray:
+def orient_descriptors(desc) -> np.ndarray:
     """Each avatar in its own principal frame, control points ordered along its longest axis.
 
     A descriptor is read as a vector, so the VAE can only learn shapes if a slot and an axis mean
@@ -108,7 +109,7 @@ def canonical_descriptors(desc) -> np.ndarray:
     """
     desc = np.asarray(desc, dtype=np.float64)
     k = desc[..., 0]
-    y = principal_frame(k, desc[..., 1:])
+    y = centers_in_principal_frame(k, desc[..., 1:])
     w = np.clip(k, 0.0, None) ** 1.5
     sign = np.sign(np.einsum("ni,nij->nj", w, y**3))
     sign[sign == 0] = 1.0
@@ -122,20 +123,20 @@ def canonical_descriptors(desc) -> np.ndarray:
     return np.take_along_axis(out, order[..., None], axis=1)
 
 
+canonical_descriptors = orient_descriptors  # the train stage's name for it
+
+
 def principal_aspects(desc) -> np.ndarray:
     """The aspect ratios of descriptors (N, n, 4): (log(s_2 / s_1), log(s_3 / s_1)), shape (N, 2).
 
     s_1 ≥ s_2 ≥ s_3 are the spreads of the control points along their principal axes (square
     roots of the eigenvalues of their covariance, weights k^(3/2), the spheres' volumes, as in
-    `canonical_descriptors`): the grain's elongation and flatness as its descriptor holds them,
+    `orient_descriptors`): the grain's elongation and flatness as its descriptor holds them,
     the same under any rotation, permutation or size. The conditional style-learner
     (``train.condition=aspect``) reads them beside z.
     """
     desc = np.asarray(desc, dtype=np.float64)
-    w = np.clip(desc[..., 0], 0.0, None) ** 1.5
-    w = w / np.maximum(w.sum(axis=1, keepdims=True), 1e-300)
-    y = desc[..., 1:] - np.einsum("ni,nij->nj", w, desc[..., 1:])[:, None, :]
-    cov = np.einsum("ni,nij,nik->njk", w, y, y)
+    _, cov = control_point_spread(desc[..., 0], desc[..., 1:])
     s = np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, ::-1], 1e-300))
     return np.log(s[:, 1:] / s[:, :1])
 
@@ -209,7 +210,7 @@ class Standardizer:
     * slots (``slots="matched"``): the control points of each avatar are put in the order (and
       the principal axes in the signs, of the four proper flips) that best matches a template
       fitted to the parents (`match_slots`), so that slot i is the same region of every grain.
-      ``slots="sorted"`` keeps `canonical_descriptors`' order along the long axis.
+      ``slots="sorted"`` keeps `orient_descriptors`' order along the long axis.
     * condition (``condition="aspect"``): each avatar's aspect ratios (`principal_aspects`) are
       given to the decoder beside z (a conditional VAE) and modelled apart as a normal
       distribution fitted to the parents, from which each clone's are drawn — as size is with
@@ -254,7 +255,7 @@ class Standardizer:
     @classmethod
     def fit(cls, desc, *, mode: str = "channel", size: str = "joint", slots: str = "sorted", slot_radius: float = 0.0,
             condition: str = "none", eps: float = 1e-8) -> "Standardizer":
-        """Fit on canonical training descriptors of shape (N, n, 4) at physical size."""
+        """Fit on oriented (`orient_descriptors`) training descriptors of shape (N, n, 4) at physical size."""
         if size not in ("factored", "joint"):
             raise ValueError(f"train.size must be 'factored' or 'joint', got '{size}'")
         if slots not in ("matched", "sorted"):

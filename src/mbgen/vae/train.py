@@ -26,7 +26,8 @@ from flax import nnx
 
 from mbgen.metaball import AvatarSet
 from mbgen.io.files import atomic_write, read_npz, write_npz
-from mbgen.vae.data import Standardizer, as_descriptors, augment_rotations, canonical_descriptors, sample_batch, scale_avatars
+from mbgen.vae.data import (Standardizer, as_descriptors, augment_rotations, canonical_descriptors, orient_descriptors,
+                            sample_batch, scale_avatars)
 from mbgen.vae.models import VAE, VAEConfig
 
 log = logging.getLogger(__name__)
@@ -354,9 +355,9 @@ def active_units(mu, threshold: float = 0.01) -> int:
 
 
 def build_trainer(desc, vcfg: VAEConfig, tcfg: TrainConfig) -> Trainer:
-    """The parents → the trainer `fit` runs: canonical frame, rotations, standardiser (size, slots,
-    conditions) fitted on them, and the model's condition size set from it."""
-    desc = canonical_descriptors(as_descriptors(desc, n_control=vcfg.n_control))
+    """The parents → the trainer `fit` runs: principal frame (`orient_descriptors`), rotations,
+    standardiser (size, slots, conditions) fitted on them, and the model's condition size set from it."""
+    desc = orient_descriptors(as_descriptors(desc, n_control=vcfg.n_control))
     aug_key = jax.random.fold_in(jax.random.key(tcfg.seed), 1)
     data = augment_rotations(desc, aug_key, tcfg.rotations)
     standardizer = Standardizer.fit(data, mode=tcfg.standardize, size=tcfg.size, slots=tcfg.slots, slot_radius=tcfg.slot_radius,
@@ -426,11 +427,11 @@ def fit(
 def encode(model: VAE, standardizer: Standardizer, desc) -> tuple[np.ndarray, np.ndarray]:
     """Posterior (μ, log σ²) of descriptors (N, n, 4), each of shape (N, latent).
 
-    Descriptors are first put in canonical form (`canonical_descriptors`) and, for a size-factored
+    Descriptors are first put in their principal frame (`orient_descriptors`) and, for a size-factored
     model, at unit reach, and for a slot-matched one with slots matched to the template, as in
     training (`Standardizer.prepare`, which also gives their reaches).
     """
-    x, _ = standardizer.prepare(canonical_descriptors(desc))
+    x, _ = standardizer.prepare(orient_descriptors(desc))
     x = standardizer.transform(np.asarray(x, np.float32).reshape(len(desc), -1))
     mu, logvar = _encode_jit(model, jnp.asarray(x))
     return np.asarray(mu), np.asarray(logvar)

@@ -48,7 +48,7 @@ annealer:
   ratio: 0.5
 augment:
   # random rotations per grain of the control-point coordinates (9: the paper's x10 data); 0 turns it off.
-  # Off by default: descriptors are put in each grain's principal frame (vae.data.canonical_descriptors),
+  # Off by default: descriptors are put in each grain's principal frame (vae.data.orient_descriptors),
   # and rotated copies undo that, which the decoder answers with balls
   rotations: 0
   # a fresh random permutation of the control points each time a sample is drawn (paper §3.2); off
