@@ -34,6 +34,17 @@ def test_check_solids_counts_empty_and_split_avatars():
     assert valid.tolist() == [True, False, True, True] and reasons["pieces"] == 0
 
 
+def test_solid_grid_of_one_point_is_the_distance_over_the_radius():
+    desc = _sphere(3, k0=0.49, at=(0.3, -0.2, 0.1))[None]
+    values, origin, spacing = G.solid_grids(desc, resolution=16, coarse=8)
+    r = values.shape[1]
+    axes = [origin[0, i] + spacing[0] * np.arange(r) for i in range(3)]
+    nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+    np.testing.assert_allclose(values[0], np.linalg.norm(nodes - [0.3, -0.2, 0.1], axis=-1) / 0.7, rtol=1e-5)
+    # the fine grid spans the sphere's diameter plus the coarse pass's margin, in `resolution` cells
+    assert 1.4 / 16 < spacing[0] < 1.4 * 2 / 16
+
+
 def test_grid_mesh_of_a_sphere_matches_closed_form():
     desc = _sphere(3, k0=0.49)[None]  # radius 0.7
     _, _, (vals, org, sp) = G.check_solids(desc, resolution=32)

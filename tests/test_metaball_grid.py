@@ -6,12 +6,12 @@ import numpy as np
 from mbgen import metaball as mb
 
 
-def test_grid_values_match_reference_field():
+def test_radius_field_on_grid_matches_reference_field():
     rng = np.random.default_rng(1)
     k = rng.uniform(0.005, 0.02, 40)
     c = rng.normal(size=(40, 3)) * 0.4
     origin, h, shape = np.array([-1.2, -1.1, -1.0]), 0.05, (20, 23, 26)
-    fast = mb._grid_values(k, c, origin, h, shape)
+    fast = mb.radius_field_on_grid(k, c, origin, h, shape)
     axes = [origin[i] + h * np.arange(shape[i]) for i in range(3)]
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     ref = mb._radius_field(jnp.asarray(k, jnp.float32), jnp.asarray(c, jnp.float32), jnp.asarray(grid, jnp.float32))
@@ -21,6 +21,15 @@ def test_grid_values_match_reference_field():
 
 
 def test_grid_node_on_control_point_is_inside():
-    vals = mb._grid_values(np.array([1.0]), np.zeros((1, 3)), np.array([-1.0, -1.0, -1.0]), 1.0, (3, 3, 3))
+    vals = mb.radius_field_on_grid(np.array([1.0]), np.zeros((1, 3)), np.array([-1.0, -1.0, -1.0]), 1.0, (3, 3, 3))
     assert np.isfinite(vals).all() and vals[1, 1, 1] < 1e-12  # huge finite field there: inside, no NaN
     np.testing.assert_allclose(vals[0, 1, 1], 1.0, rtol=1e-6)
+
+
+def test_occupied_box_is_the_inside_nodes_plus_one_cell():
+    vals = np.full((5, 6, 7), 2.0)
+    vals[1:3, 2, 3:5] = 0.5
+    lo, hi = mb.occupied_box(vals, np.array([10.0, 20.0, 30.0]), 0.5)
+    np.testing.assert_allclose(lo, [10.0, 20.5, 31.0])
+    np.testing.assert_allclose(hi, [11.5, 21.5, 32.5])
+    assert mb.occupied_box(vals, np.zeros(3), 1.0, level=0.1) is None

@@ -308,7 +308,7 @@ def bench_mesh_grid(count: int = 20, resolution: int = 48) -> dict:
     base = (time.perf_counter() - t0) / count
     t0 = time.perf_counter()
     for a in avatars:
-        mb._grid_values(a.k, a.centers, origin, h, (n, n, n))
+        mb.radius_field_on_grid(a.k, a.centers, origin, h, (n, n, n))
     ours = (time.perf_counter() - t0) / count
     print(f"metaball field on a {n}^3 grid, n={avatars.n} control points")
     print(f"  ours: separable NumPy        {1e3 * ours:7.1f} ms/grid")

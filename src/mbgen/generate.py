@@ -17,12 +17,11 @@ from pathlib import Path
 from typing import Mapping, Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 from scipy import ndimage
 
 from mbgen.features import feature_key
-from mbgen.metaball import AvatarSet, Metaball, grid_mesh
+from mbgen.metaball import AvatarSet, Metaball, grid_mesh, occupied_box, radius_field_on_grid
 from mbgen.io.files import atomic_write
 
 log = logging.getLogger(__name__)
@@ -107,43 +106,16 @@ def add_latents(z1, z2, z3, weights: Sequence[float]) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------
-# validity and features on a batched grid of the solid
+# validity and features on a grid of the solid
 
 
-@jax.jit
-def _box_values(k, centers, lo, h, idx):
-    """f^(-1/2) of a batch of avatars on the grids lo + h * idx.
-
-    k (B, n), centers (B, n, 3), lo (B, 3), h (B,), idx (m, 3) integer nodes → (B, m).
-    Same formula as `mbgen.metaball.field`, summed one control point at a time so the (B, m, n, 3)
-    difference array is never materialised (it is memory traffic, not arithmetic, that limits this).
-    """
-    pts = lo[:, None, :] + h[:, None, None] * idx[None]
-    tiny = jnp.finfo(pts.dtype).tiny
-
-    def add(f, kc):
-        kk, cc = kc
-        r2 = jnp.sum((pts - cc[:, None, :]) ** 2, axis=-1)
-        return f + kk[:, None] / jnp.maximum(r2, tiny), None
-
-    f, _ = jax.lax.scan(add, jnp.zeros(pts.shape[:2], pts.dtype), (k.T, jnp.swapaxes(centers, 0, 1)))
-    return jax.lax.rsqrt(f)
-
-
-
-
-def _nodes(count: int) -> jnp.ndarray:
-    g = np.arange(count, dtype=np.float32)
-    return jnp.asarray(np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3))
-
-
-def solid_grids(desc, *, resolution: int = 24, coarse: int = 16, chunk: int = 16):
+def solid_grids(desc, *, resolution: int = 24, coarse: int = 16):
     """f^(-1/2) of each avatar on a cube grid fitted to its solid, in two fixed-size passes.
 
-    Any point of the solid lies within √(Σk) of some control point, which bounds the coarse pass;
-    the coarse pass's occupied cells (plus one) bound the fine pass of `resolution` cells. Both
-    passes have fixed shapes, so they compile once and run vectorised over avatars (the one-by-one
-    `mesh_metaball` recompiles for each box shape, which is too slow for thousands of clones).
+    Any point of the solid lies within √(Σk) of some control point, which bounds the coarse pass
+    (`coarse` nodes a side); the coarse pass's occupied cells (plus one) bound the fine pass of
+    `resolution` cells. Both passes are `mbgen.metaball.radius_field_on_grid`, the evaluation
+    `mesh_metaball` meshes, on grids of fixed node counts, so every avatar's check costs the same.
 
     Parameters
     ----------
@@ -168,34 +140,23 @@ def solid_grids(desc, *, resolution: int = 24, coarse: int = 16, chunk: int = 16
     reach = np.sqrt(np.maximum(k.sum(axis=1), 1e-12))[:, None]
     lo, hi = lo - reach, hi + reach
     h = (hi - lo).max(axis=1) / (coarse - 1)
-    cn = _nodes(coarse)
     r = resolution + 4
-    fn = _nodes(r)
-    values = np.empty((N, r, r, r), np.float32)
+    values = np.full((N, r, r, r), np.inf, np.float32)
     origin = np.empty((N, 3), np.float32)
     spacing = np.empty(N, np.float32)
-    for s in range(0, N, chunk):
-        e = min(s + chunk, N)
-        pad = chunk - (e - s)
-        sl = lambda a: np.concatenate([a[s:e], np.repeat(a[e - 1 : e], pad, axis=0)]) if pad else a[s:e]
-        kk, cc = sl(k), sl(c)
-        cv = np.asarray(_box_values(kk, cc, sl(lo), sl(h), cn)).reshape(chunk, coarse, coarse, coarse)[: e - s]
-        for j, vol in enumerate(cv):
-            i = s + j
-            occ = np.argwhere(vol <= 1.0)
-            if len(occ):
-                a, b = lo[i] + (occ.min(axis=0) - 1) * h[i], lo[i] + (occ.max(axis=0) + 1) * h[i]
-            else:
-                a, b = lo[i], lo[i] + h[i] * (coarse - 1)
-            step = float((b - a).max()) / resolution
-            centre = 0.5 * (a + b)
-            # an off-node shift keeps grid nodes off the surface of symmetric solids, where
-            # marching cubes would emit degenerate triangles and leave holes after cleaning
-            origin[i] = centre - step * ((r - 1) / 2.0 - 0.371)
-            spacing[i] = step
-        fv = _box_values(kk, cc, sl(origin), sl(spacing), fn)
-        values[s:e] = np.asarray(fv).reshape(chunk, r, r, r)[: e - s]
-    values[none] = np.inf
+    for i in range(N):
+        box = None
+        if not none[i]:
+            box = occupied_box(radius_field_on_grid(k[i], c[i], lo[i], h[i], (coarse,) * 3), lo[i], h[i])
+        a, b = box if box is not None else (lo[i], lo[i] + h[i] * (coarse - 1))
+        step = float((b - a).max()) / resolution
+        centre = 0.5 * (a + b)
+        # an off-node shift keeps grid nodes off the surface of symmetric solids, where
+        # marching cubes would emit degenerate triangles and leave holes after cleaning
+        origin[i] = centre - step * ((r - 1) / 2.0 - 0.371)
+        spacing[i] = step
+        if not none[i]:
+            values[i] = radius_field_on_grid(k[i], c[i], origin[i], spacing[i], (r,) * 3)
     return values, origin, spacing
 
 

@@ -31,7 +31,10 @@ __all__ = [
     "Metaball",
     "field",
     "field_gradient",
+    "grid_mesh",
     "mesh_metaball",
+    "occupied_box",
+    "radius_field_on_grid",
 ]
 
 AVATAR_FORMAT = "mbgen.avatars"
@@ -90,9 +93,28 @@ def _radius_field(k, centers, points):
     return jax.lax.rsqrt(field(k, centers, points))
 
 
-def _grid_values(k, centers, origin, spacing, shape):
-    """Evaluate f^(-1/2) on a regular grid of `shape` nodes starting at `origin`.
+def radius_field_on_grid(k, centers, origin, spacing, shape) -> np.ndarray:
+    """f^(-1/2) of one metaball on a regular grid: the one grid evaluation of the field.
 
+    Meshing (`mesh_metaball`), generation's validity check (`mbgen.generate.solid_grids`) and the
+    exports' signed-distance grids all read the solid from it; the solid is the nodes with
+    values <= 1.
+
+    Parameters
+    ----------
+    k : ndarray of shape (n,)
+    centers : ndarray of shape (n, 3)
+    origin : (3,) float
+        Position of node (0, 0, 0); node (i, j, l) sits at origin + spacing · (i, j, l).
+    spacing : float
+    shape : (3,) int
+
+    Returns
+    -------
+    ndarray of float32, shape `shape`
+
+    Notes
+    -----
     The grid is separable: |x - x_i|² = (x - x_i)² + (y - y_i)² + (z - z_i)², each term a 1-D
     array, so one pass per control point costs two broadcast adds and a divide on the grid, with
     no (points × n × 3) temporaries. In NumPy this runs about 7x faster than the jitted
@@ -153,26 +175,33 @@ def mesh_metaball(k, centers, *, resolution: int = 64, coarse: int = 24) -> trim
     lo, hi = cc.min(axis=0) - reach, cc.max(axis=0) + reach
     h = float((hi - lo).max()) / coarse
     shape = tuple(int(np.ceil((hi[i] - lo[i]) / h)) + 1 for i in range(3))
-    vals = _grid_values(kk, cc, lo, h, shape)
-    inside = np.argwhere(vals <= 1.0)
-    if len(inside) == 0:
+    vals = radius_field_on_grid(kk, cc, lo, h, shape)
+    box = occupied_box(vals, lo, h)
+    if box is None:
         # the solid can be smaller than one coarse cell: fall back to the control points' extent
-        near = np.argwhere(vals <= np.min(vals) * 1.0001)
-        inside = near
-    lo2 = lo + (inside.min(axis=0) - 1) * h
-    hi2 = lo + (inside.max(axis=0) + 1) * h
+        box = occupied_box(vals, lo, h, level=np.min(vals) * 1.0001)
+    lo2, hi2 = box
     h2 = float((hi2 - lo2).max()) / resolution
     pad = 2
     n = resolution + 1 + 2 * pad
     # a cube grid of fixed size keeps one compiled kernel per resolution
     center = 0.5 * (lo2 + hi2)
     origin = center - h2 * (n - 1) / 2.0
-    vals = _grid_values(kk, cc, origin, h2, (n, n, n))
+    vals = radius_field_on_grid(kk, cc, origin, h2, (n, n, n))
     if not np.any(vals <= 1.0):
         raise ValueError(
             f"metaball solid is empty or thinner than the grid spacing {h2:.3g} at resolution {resolution}"
         )
     return grid_mesh(vals, origin, h2)
+
+
+def occupied_box(values, origin, spacing, level: float = 1.0):
+    """Corners (low, high) of the grid's nodes with values <= `level`, one cell added on every
+    side: the box that holds the solid, for a finer grid; None when no node is inside."""
+    inside = np.argwhere(values <= level)
+    if len(inside) == 0:
+        return None
+    return origin + (inside.min(axis=0) - 1) * spacing, origin + (inside.max(axis=0) + 1) * spacing
 
 
 def grid_mesh(values, origin, spacing: float, level: float = 1.0) -> trimesh.Trimesh:

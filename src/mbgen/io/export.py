@@ -87,7 +87,7 @@ import trimesh
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from mbgen.metaball import AvatarSet, Metaball, _grid_values
+from mbgen.metaball import AvatarSet, Metaball, radius_field_on_grid
 
 __all__ = [
     "FORMATS",
@@ -246,6 +246,12 @@ def _grid_distance(mesh: trimesh.Trimesh, nodes: np.ndarray, shape, *, band: flo
     return d.reshape(-1)
 
 
+def _grid_nodes(origin, spacing: float, shape) -> np.ndarray:
+    """Positions of a regular grid's nodes, shape (prod(shape), 3), in C order of the node indices."""
+    axes = [origin[i] + spacing * np.arange(shape[i]) for i in range(3)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+
+
 def signed_distance_grid(
     metaball: Metaball,
     *,
@@ -297,12 +303,11 @@ def signed_distance_grid(
     centre = 0.5 * (lo + hi)
     origin = centre - spacing * half
     shape = tuple(int(2 * h + 1) for h in half)
-    axes = [origin[i] + spacing * np.arange(shape[i]) for i in range(3)]
-    nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    nodes = _grid_nodes(origin, spacing, shape)
     k, c = np.asarray(metaball.k, dtype=float), np.asarray(metaball.centers, dtype=float)
     active = k > 0
     # f^(-1/2) <= 1 is f >= 1; the chunked grid kernel is the one the mesher uses
-    inside = (_grid_values(k[active], c[active], origin, spacing, shape) <= 1.0).reshape(-1)
+    inside = (radius_field_on_grid(k[active], c[active], origin, spacing, shape) <= 1.0).reshape(-1)
     dist = _grid_distance(mesh, nodes, shape)
     phi = np.where(inside, -dist, dist).reshape(shape)
     return phi, origin, spacing
@@ -346,8 +351,7 @@ def clump_spheres(
     if max_spheres < 1:
         raise ValueError(f"clump max_spheres must be >= 1, got {max_spheres}")
     phi, origin, h = signed_distance_grid(metaball, cells=cells, padding=1, resolution=resolution, mesh=mesh, name=name)
-    axes = [origin[i] + h * np.arange(phi.shape[i]) for i in range(3)]
-    nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    nodes = _grid_nodes(origin, h, phi.shape)
     phi = phi.reshape(-1)
     inside = phi < 0
     n_inside = int(inside.sum())

@@ -21,7 +21,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mbgen.metaball import PRINCIPAL_FLIPS, AvatarSet, Metaball, centers_in_principal_frame, control_point_spread, reach, scale_avatars
+from mbgen.metaball import (PRINCIPAL_FLIPS, AvatarSet, Metaball, centers_in_principal_frame, control_point_spread, reach,
+                            scale_avatars)
 from mbgen.io.files import atomic_write
 
 __all__ = [
