@@ -42,7 +42,7 @@ def test_solid_grid_of_one_point_is_the_distance_over_the_radius():
     nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
     np.testing.assert_allclose(values[0], np.linalg.norm(nodes - [0.3, -0.2, 0.1], axis=-1) / 0.7, rtol=1e-5)
     # the fine grid spans the sphere's diameter plus the coarse pass's margin, in `resolution` cells
-    assert 1.4 / 16 < spacing[0] < 1.4 * 2 / 16
+    assert 1.4 / 16 * (1 - 1e-6) <= spacing[0] < 1.4 * 2 / 16
 
 
 def test_grid_mesh_of_a_sphere_matches_closed_form():

@@ -182,3 +182,17 @@ def test_take_keeps_every_per_avatar_field(rng):
     assert a.take([2]).names == [a.names[2]]
     with pytest.raises(ValueError, match="mask of shape"):
         a.take(np.ones(3, bool))
+
+
+def test_control_point_spread_and_principal_frame_closed_form():
+    from mbgen.metaball import centers_in_principal_frame, control_point_spread
+
+    # two equal spheres at (2 ± 1, 5, 0) along x, one switched off far away (weighs nothing)
+    k = np.array([[0.5, 0.5, 0.0]])
+    c = np.array([[[1.0, 5.0, 0.0], [3.0, 5.0, 0.0], [40.0, 0.0, 0.0]]])
+    d, cov = control_point_spread(k, c)
+    np.testing.assert_allclose(d[0, :2], [[-1, 0, 0], [1, 0, 0]], atol=1e-12)
+    np.testing.assert_allclose(cov[0], np.diag([1.0, 0.0, 0.0]), atol=1e-12)
+    # rotated onto the principal axes: the pair lies along the first axis
+    y = centers_in_principal_frame(k, c @ np.array([[0, 1, 0], [-1, 0, 0], [0, 0, 1.0]]))
+    np.testing.assert_allclose(np.abs(y[0, :2]), [[1, 0, 0], [1, 0, 0]], atol=1e-12)

@@ -117,9 +117,8 @@ def compare_populations(
 def _point_sets(avatars: AvatarSet, canonical: bool) -> tuple[np.ndarray, np.ndarray]:
     """Control points as (x, y, z, sqrt(k)) (all lengths), shape (N, n, 4), and their mask (k > 0).
 
-    With `canonical`, each set is moved to its k^(3/2)-weighted centroid and rotated onto its
-    weighted principal axes (sqrt(k) is a control sphere's radius, k^(3/2) its volume), so a
-    rotated copy lands on its original up to one of the `PRINCIPAL_FLIPS`.
+    With `canonical`, each set is put in its own principal frame (`centers_in_principal_frame`),
+    so a rotated copy lands on its original up to one of the `PRINCIPAL_FLIPS`.
     """
     k, c = avatars.k.astype(float), avatars.centers.astype(float)
     mask = k > 0
