@@ -17,18 +17,17 @@ from pathlib import Path
 from typing import Mapping, Sequence
 
 import jax
-import jax.numpy as jnp
 import numpy as np
-import trimesh
 from scipy import ndimage
 
-from mbgen.metaball import AvatarSet, Metaball, grid_mesh
+from mbgen.features import feature_key
+from mbgen.metaball import AvatarSet, Metaball, grid_mesh, occupied_box, radius_field_on_grid
 from mbgen.io.files import atomic_write
 
 log = logging.getLogger(__name__)
 
 __all__ = [
-    "clean_anomalies",
+    "clip_negative_weights",
     "check_solids",
     "reject_copies",
     "sample_latents",
@@ -38,15 +37,10 @@ __all__ = [
     "add_latents",
     "attribute_direction",
     "targeted_generation",
-    "grain_features",
     "run_generate",
 ]
 
-# names people write in a config → keys of mbgen.features.shape_features
-FEATURE_ALIASES = {"sphericity": "phi", "volume": "V", "area": "A", "circularity": "C", "corey": "CSF"}
-
-
-def clean_anomalies(desc: np.ndarray) -> np.ndarray:
+def clip_negative_weights(desc: np.ndarray) -> np.ndarray:
     """k < 0 → 0 (a negative weight would carve the solid; SPEC §4); desc (N, n, 4), copied."""
     desc = np.array(desc, dtype=np.float32, copy=True)
     desc[..., 0] = np.maximum(desc[..., 0], 0.0)
@@ -67,7 +61,7 @@ def decode_latents(model, standardizer, z, reach=None, cond=None) -> np.ndarray:
     """
     from mbgen.vae.train import decode
 
-    return clean_anomalies(decode(model, standardizer, z, reach, cond))
+    return clip_negative_weights(decode(model, standardizer, z, reach, cond))
 
 
 def sample_factors(standardizer, key: jax.Array, count: int):
@@ -83,10 +77,7 @@ def reject_copies(desc, parent_desc, copy_factor: float) -> np.ndarray:
     size ignored) than `copy_factor` times the parents' median nearest-other-parent distance."""
     from mbgen.compare import nearest_shapes
 
-    def as_set(d):
-        return AvatarSet(k=d[..., 0], centers=d[..., 1:])
-
-    dist, median = nearest_shapes(as_set(desc), as_set(parent_desc))
+    dist, median = nearest_shapes(AvatarSet.from_descriptors(desc), AvatarSet.from_descriptors(parent_desc))
     return dist < copy_factor * median
 
 
@@ -115,43 +106,16 @@ def add_latents(z1, z2, z3, weights: Sequence[float]) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------------------
-# validity and features on a batched grid of the solid
+# validity and features on a grid of the solid
 
 
-@jax.jit
-def _box_values(k, centers, lo, h, idx):
-    """f^(-1/2) of a batch of avatars on the grids lo + h * idx.
-
-    k (B, n), centers (B, n, 3), lo (B, 3), h (B,), idx (m, 3) integer nodes → (B, m).
-    Same formula as `mbgen.metaball.field`, summed one control point at a time so the (B, m, n, 3)
-    difference array is never materialised (it is memory traffic, not arithmetic, that limits this).
-    """
-    pts = lo[:, None, :] + h[:, None, None] * idx[None]
-    tiny = jnp.finfo(pts.dtype).tiny
-
-    def add(f, kc):
-        kk, cc = kc
-        r2 = jnp.sum((pts - cc[:, None, :]) ** 2, axis=-1)
-        return f + kk[:, None] / jnp.maximum(r2, tiny), None
-
-    f, _ = jax.lax.scan(add, jnp.zeros(pts.shape[:2], pts.dtype), (k.T, jnp.swapaxes(centers, 0, 1)))
-    return jax.lax.rsqrt(f)
-
-
-
-
-def _nodes(count: int) -> jnp.ndarray:
-    g = np.arange(count, dtype=np.float32)
-    return jnp.asarray(np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3))
-
-
-def solid_grids(desc, *, resolution: int = 24, coarse: int = 16, chunk: int = 16):
+def solid_grids(desc, *, resolution: int = 24, coarse: int = 16):
     """f^(-1/2) of each avatar on a cube grid fitted to its solid, in two fixed-size passes.
 
-    Any point of the solid lies within √(Σk) of some control point, which bounds the coarse pass;
-    the coarse pass's occupied cells (plus one) bound the fine pass of `resolution` cells. Both
-    passes have fixed shapes, so they compile once and run vectorised over avatars (the one-by-one
-    `mesh_metaball` recompiles for each box shape, which is too slow for thousands of clones).
+    Any point of the solid lies within √(Σk) of some control point, which bounds the coarse pass
+    (`coarse` nodes a side); the coarse pass's occupied cells (plus one) bound the fine pass of
+    `resolution` cells. Both passes are `mbgen.metaball.radius_field_on_grid`, the evaluation
+    `mesh_metaball` meshes, on grids of fixed node counts, so every avatar's check costs the same.
 
     Parameters
     ----------
@@ -176,34 +140,23 @@ def solid_grids(desc, *, resolution: int = 24, coarse: int = 16, chunk: int = 16
     reach = np.sqrt(np.maximum(k.sum(axis=1), 1e-12))[:, None]
     lo, hi = lo - reach, hi + reach
     h = (hi - lo).max(axis=1) / (coarse - 1)
-    cn = _nodes(coarse)
     r = resolution + 4
-    fn = _nodes(r)
-    values = np.empty((N, r, r, r), np.float32)
+    values = np.full((N, r, r, r), np.inf, np.float32)
     origin = np.empty((N, 3), np.float32)
     spacing = np.empty(N, np.float32)
-    for s in range(0, N, chunk):
-        e = min(s + chunk, N)
-        pad = chunk - (e - s)
-        sl = lambda a: np.concatenate([a[s:e], np.repeat(a[e - 1 : e], pad, axis=0)]) if pad else a[s:e]
-        kk, cc = sl(k), sl(c)
-        cv = np.asarray(_box_values(kk, cc, sl(lo), sl(h), cn)).reshape(chunk, coarse, coarse, coarse)[: e - s]
-        for j, vol in enumerate(cv):
-            i = s + j
-            occ = np.argwhere(vol <= 1.0)
-            if len(occ):
-                a, b = lo[i] + (occ.min(axis=0) - 1) * h[i], lo[i] + (occ.max(axis=0) + 1) * h[i]
-            else:
-                a, b = lo[i], lo[i] + h[i] * (coarse - 1)
-            step = float((b - a).max()) / resolution
-            centre = 0.5 * (a + b)
-            # an off-node shift keeps grid nodes off the surface of symmetric solids, where
-            # marching cubes would emit degenerate triangles and leave holes after cleaning
-            origin[i] = centre - step * ((r - 1) / 2.0 - 0.371)
-            spacing[i] = step
-        fv = _box_values(kk, cc, sl(origin), sl(spacing), fn)
-        values[s:e] = np.asarray(fv).reshape(chunk, r, r, r)[: e - s]
-    values[none] = np.inf
+    for i in range(N):
+        box = None
+        if not none[i]:
+            box = occupied_box(radius_field_on_grid(k[i], c[i], lo[i], h[i], (coarse,) * 3), lo[i], h[i])
+        a, b = box if box is not None else (lo[i], lo[i] + h[i] * (coarse - 1))
+        step = float((b - a).max()) / resolution
+        centre = 0.5 * (a + b)
+        # an off-node shift keeps grid nodes off the surface of symmetric solids, where
+        # marching cubes would emit degenerate triangles and leave holes after cleaning
+        origin[i] = centre - step * ((r - 1) / 2.0 - 0.371)
+        spacing[i] = step
+        if not none[i]:
+            values[i] = radius_field_on_grid(k[i], c[i], origin[i], spacing[i], (r,) * 3)
     return values, origin, spacing
 
 
@@ -230,20 +183,6 @@ def check_solids(desc, *, resolution: int = 24, coarse: int = 16, max_pieces: in
     return valid, {"empty": int(empty.sum()), "pieces": int(pieces.sum())}, (values, origin, spacing)
 
 
-def grain_features(mesh: trimesh.Trimesh, names: Sequence[str]) -> dict[str, float]:
-    """The requested shape features of a mesh (mbgen.features)."""
-    from mbgen.features import shape_features
-
-    return _pick(shape_features(mesh), names)
-
-
-def _pick(feats: Mapping, names: Sequence[str]) -> dict[str, float]:
-    missing = [n for n in names if n not in feats]
-    if missing:
-        raise ValueError(f"generate.targeted.ranges: features {missing} are not available (have {sorted(feats)})")
-    return {n: float(feats[n]) for n in names}
-
-
 def _feature_table(desc, names, *, resolution, coarse, max_pieces):
     from mbgen.features import shape_features
 
@@ -255,18 +194,22 @@ def _feature_table(desc, names, *, resolution, coarse, max_pieces):
         except ValueError:  # a candidate whose mesh cannot be measured (e.g. not closed) is not accepted
             valid[i] = False
             continue
-        f = _pick(feats, names)
-        table[i] = [f[n] for n in names]
+        table[i] = [feats[n] for n in names]
     return valid, table
 
 
-def _canonical(ranges: Mapping) -> dict[str, tuple[float, float]]:
+def _feature_ranges(ranges: Mapping) -> dict[str, tuple[float, float]]:
+    """{feature key or alias: [low, high]} → {registry key: (low, high)}, checked."""
     out = {}
     for key, rng in ranges.items():
+        where = f"generate.targeted.ranges.{key}"
         lo, hi = (float(x) for x in rng)
         if not lo <= hi:
-            raise ValueError(f"generate.targeted.ranges.{key}: need [low, high] with low <= high, got {list(rng)}")
-        out[FEATURE_ALIASES.get(str(key), str(key))] = (lo, hi)
+            raise ValueError(f"{where}: need [low, high] with low <= high, got {list(rng)}")
+        name = feature_key(key, where)
+        if name in out:
+            raise ValueError(f"{where}: feature '{name}' is given twice (by its key and an alias)")
+        out[name] = (lo, hi)
     return out
 
 
@@ -297,7 +240,7 @@ def targeted_generation(model, standardizer, key, ranges: Mapping, *, parent_mu,
     desc : ndarray of shape (accepted, n, 4)
     report : dict with "candidates", "accepted", "acceptance_rate", "directions_norm"
     """
-    ranges = _canonical(ranges)
+    ranges = _feature_ranges(ranges)
     names = list(ranges)
     shift = np.zeros(parent_mu.shape[1], np.float32)
     if strength:
