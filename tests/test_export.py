@@ -186,13 +186,10 @@ def _finished(run_dir, stage, avatars, name):
 
 
 def test_export_stage_reads_clones_and_parents(avatars, tmp_path):
-    from omegaconf import OmegaConf
-
+    from mbgen.config import AppConfig
     from mbgen.pipeline import run_stage
 
-    conf = OmegaConf.load(__import__("pathlib").Path(__file__).resolve().parents[1] / "src/mbgen/conf/export/default.yaml")
-    cfg = OmegaConf.create({"export": conf, "progress": False})
-    OmegaConf.set_struct(cfg, True)
+    cfg = AppConfig(progress=False)
     cfg.export.format = ["stl", "clump"]
     cfg.export.which = "both"
     cfg.export.resolution = 16

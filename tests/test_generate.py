@@ -5,6 +5,8 @@ from mbgen import generate as G
 from mbgen.metaball import AvatarSet
 from mbgen.pipeline import StageContext
 from mbgen.vae import data as D
+from mbgen.stages.generate import run as generate_stage
+from mbgen.stages.train import run as train_stage
 from mbgen.vae import train as T
 
 from vae_helpers import fake_stage, small_cfg, toy_avatars
@@ -67,9 +69,9 @@ def test_generate_stage_end_to_end(tmp_path):
     )
     av = toy_avatars(N=10)
     fake_stage(tmp_path, "serialize", {"avatars.npz": av.save})
-    T.run_train(cfg, StageContext(run_dir=tmp_path, stage="train"))
+    train_stage(cfg, StageContext(run_dir=tmp_path, stage="train"))
     (tmp_path / "train" / "DONE.json").write_text("{}")
-    m = G.run_generate(cfg, StageContext(run_dir=tmp_path, stage="generate"))
+    m = generate_stage(cfg, StageContext(run_dir=tmp_path, stage="generate"))
     clones = AvatarSet.load(tmp_path / "generate" / "clones.npz")
     assert len(clones) == m["clones"] and m["clones"] + m["rejected"] == 60
     assert m["rejected"] == m["rejected_empty"] + m["rejected_pieces"] + m["rejected_copies"]
@@ -88,10 +90,10 @@ def test_generate_stage_end_to_end(tmp_path):
 def test_generate_refuses_a_model_of_another_size(tmp_path):
     cfg = small_cfg("train.steps=100")
     fake_stage(tmp_path, "serialize", {"avatars.npz": toy_avatars(N=6).save})
-    T.run_train(cfg, StageContext(run_dir=tmp_path, stage="train"))
+    train_stage(cfg, StageContext(run_dir=tmp_path, stage="train"))
     (tmp_path / "train" / "DONE.json").write_text("{}")
     with pytest.raises(ValueError, match="sizes"):
-        G.run_generate(small_cfg("model.latent=4"), StageContext(run_dir=tmp_path, stage="generate"))
+        generate_stage(small_cfg("model.latent=4"), StageContext(run_dir=tmp_path, stage="generate"))
 
 
 def test_unmeasurable_candidate_is_not_accepted(monkeypatch):
@@ -125,12 +127,12 @@ def test_factored_model_draws_sizes_from_the_parents(tmp_path):
                     "generate.validate.resolution=16", "generate.validate.max_pieces=null", "generate.mesh_resolution=16")
     av = toy_avatars(N=12)
     fake_stage(tmp_path, "serialize", {"avatars.npz": av.save})
-    T.run_train(cfg, StageContext(run_dir=tmp_path, stage="train"))
+    train_stage(cfg, StageContext(run_dir=tmp_path, stage="train"))
     (tmp_path / "train" / "DONE.json").write_text("{}")
     _, st, _ = T.load_model(tmp_path / "train" / "model")
     log_r = np.log(reach(av.physical().k))
     assert st.size == "factored" and st.log_reach == pytest.approx((log_r.mean(), log_r.std()), rel=1e-5)
-    G.run_generate(cfg, StageContext(run_dir=tmp_path, stage="generate"))
+    generate_stage(cfg, StageContext(run_dir=tmp_path, stage="generate"))
     clones = AvatarSet.load(tmp_path / "generate" / "clones.npz")
     got = np.log(clones.metrics["reach"])
     # 200 draws of N(m, s) (fewer after rejection): the mean within 4 standard errors, the spread within 25 %
@@ -171,7 +173,7 @@ def test_conditional_model_draws_aspects_and_decodes_what_it_is_given(tmp_path):
                     "generate.validate.max_pieces=null", "generate.mesh_resolution=16")
     av = toy_avatars(N=12)
     fake_stage(tmp_path, "serialize", {"avatars.npz": av.save})
-    T.run_train(cfg, StageContext(run_dir=tmp_path, stage="train"))
+    train_stage(cfg, StageContext(run_dir=tmp_path, stage="train"))
     (tmp_path / "train" / "DONE.json").write_text("{}")
     model, st, _ = T.load_model(tmp_path / "train" / "model")
     assert st.condition == "aspect" and model.cfg.condition == 2
@@ -187,7 +189,7 @@ def test_conditional_model_draws_aspects_and_decodes_what_it_is_given(tmp_path):
     assert other < own and abs(other - truth[flat]) < abs(own - truth[flat])
     with pytest.raises(ValueError, match="train.condition"):
         T.decode(model, st, mu[:1], r[:1])
-    G.run_generate(cfg, StageContext(run_dir=tmp_path, stage="generate"))
+    generate_stage(cfg, StageContext(run_dir=tmp_path, stage="generate"))
     clones = AvatarSet.load(tmp_path / "generate" / "clones.npz")
     assert len(clones) > 100
     # interpolation runs from parent 0 as it is to parent 1 as it is (z, size and aspects)

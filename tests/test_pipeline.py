@@ -76,7 +76,8 @@ def test_unknown_key_fails_with_hydras_message(tmp_path):
         capture_output=True, text=True, cwd=tmp_path, timeout=120,
     )
     assert out.returncode != 0
-    assert "no_such_key" in out.stderr and "not in struct" in out.stderr
+    # the schema (mbgen.config.AppConfig) names itself where an untyped config said "struct"
+    assert "no_such_key" in out.stderr and "not in 'AppConfig'" in out.stderr
     assert not (tmp_path / "outputs").exists() or not any((tmp_path / "outputs").rglob("DONE.json"))
 
 

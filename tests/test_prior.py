@@ -161,7 +161,7 @@ def test_stage_writes_verdict_table_and_plots(tmp_path, monkeypatch):
 
     import pandas as pd
 
-    import mbgen.prior as prior
+    import mbgen.stages.prior_check as prior_stage
     from mbgen.metaball import AvatarSet
     from mbgen.pipeline import read_manifest, run_stage, write_summary
 
@@ -182,8 +182,8 @@ def test_stage_writes_verdict_table_and_plots(tmp_path, monkeypatch):
         sigma = rng.uniform(0.2, 0.5, (len(x), dims))
         return rng.normal(loc, np.sqrt(std**2 - sigma**2)), sigma
 
-    monkeypatch.setattr(prior, "encode_parents", fake_encode)
-    monkeypatch.setattr(prior, "load_decoder", lambda model_dir: _sphere_decoder)
+    monkeypatch.setattr(prior_stage, "encode_parents", fake_encode)
+    monkeypatch.setattr(prior_stage, "load_decoder", lambda model_dir: _sphere_decoder)
     cfg = _cfg(["prior_check.chains=2", "prior_check.warmup=150", "prior_check.samples=150",
                 "prior_check.ppc.clones=8", "prior_check.ppc.resolution=24", "progress=false"])
     metrics = run_stage(cfg, tmp_path, "prior_check")

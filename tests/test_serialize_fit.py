@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from mbgen.serialize.fit import _stack, fit_hulls, fit_metaball, load_serializer_config
+from mbgen.serialize.fit import _stack, fit_hulls, fit_metaball, serializer_config
 from mbgen.serialize.gradient import clean_anomalies
 from mbgen.serialize.hull import prepare_hull
 
@@ -33,7 +33,7 @@ def test_small_fit_quality_on_an_ellipsoid():
 
 def test_gradient_search_improves_on_the_ga():
     mesh = _ellipsoid()
-    cfg = load_serializer_config("default", {"n": 12, **SMALL, "init": "random", "calibrate": False})
+    cfg = serializer_config("default", {"n": 12, **SMALL, "init": "random", "calibrate": False})
     h = prepare_hull(mesh.vertices, m=300, rng=0)
     r = fit_hulls([h], cfg, seed=0)[0]
     assert r["history_ga"][-1] <= r["history_ga"][0]  # elitist: never worse
@@ -86,9 +86,9 @@ def test_a_grain_fits_the_same_wherever_it_sits_in_the_batch():
     # the pipeline fits the stones in batches of 8 of 20, the experiments in other batches: a grain's
     # random stream comes from (seed, name), so its fit must not depend on its neighbours
     from mbgen.io.grains import Grain
-    from mbgen.serialize.stage import fit_grains
+    from mbgen.serialize.fit import fit_grains
 
-    cfg = load_serializer_config("default", {"n": 6, "m": 150, "ga": {"population": 8, "generations": 4},
+    cfg = serializer_config("default", {"n": 6, "m": 150, "ga": {"population": 8, "generations": 4},
                                              "gs": {"steps": 20}, "metrics": {"resolution": 16, "iou_grid": 20}})
     a, b = _ellipsoid(subdiv=2), _ellipsoid((1.5, 1.0, 0.7), subdiv=2)
     ga = Grain("a", a.vertices, a.vertex_normals, a)

@@ -5,11 +5,11 @@ import types
 import numpy as np
 import pytest
 import trimesh
-from omegaconf import OmegaConf
+from mbgen.config import AppConfig
 
 from mbgen.metaball import AvatarSet
 from mbgen.pipeline import StageContext, run_stage
-from mbgen.serialize.fit import load_serializer_config
+from mbgen.serialize.fit import serializer_config
 
 
 def _grain_module():
@@ -64,9 +64,9 @@ def test_stage_writes_avatars_report_and_resumes(tmp_path, monkeypatch):
     (tmp_path / "segment").mkdir()
     g.GrainSet(grains=grains, source="test", units="mm").save(tmp_path / "segment" / "grains.npz")
     (tmp_path / "segment" / "DONE.json").write_text("{}")
-    s = load_serializer_config("default", {"n": 6, "m": 150, "batch": 2, "ga": {"population": 8, "generations": 4},
+    s = serializer_config("default", {"n": 6, "m": 150, "batch": 2, "ga": {"population": 8, "generations": 4},
                                            "gs": {"steps": 60}, "metrics": {"resolution": 24, "iou_grid": 32}})
-    cfg = OmegaConf.create({"serializer": OmegaConf.to_container(s), "progress": False, "seed": 0})
+    cfg = AppConfig(serializer=s, progress=False)
     out = run_stage(cfg, tmp_path, "serialize")
     av = AvatarSet.load(tmp_path / "serialize" / "avatars.npz")
     assert av.names == ["g0", "g1", "g2"] and av.n == 6
@@ -76,7 +76,7 @@ def test_stage_writes_avatars_report_and_resumes(tmp_path, monkeypatch):
     # a rerun finds every part and fits nothing: same avatars, no new work
     parts = sorted((tmp_path / "serialize" / "parts").glob("*.npz"))
     assert len(parts) == 3
-    import mbgen.serialize.stage as st
+    import mbgen.stages.serialize as st
 
     real_fit = st.fit_grains
     monkeypatch.setattr(st, "fit_grains", lambda *a, **k: pytest.fail("finished grains were refitted"))
@@ -100,9 +100,11 @@ def test_stage_writes_avatars_report_and_resumes(tmp_path, monkeypatch):
 
 
 def test_bad_shard_is_an_error(tmp_path):
-    s = load_serializer_config("default", {"shard": 2, "num_shards": 2})
-    cfg = OmegaConf.create({"serializer": OmegaConf.to_container(s), "progress": False, "seed": 0})
-    from mbgen.serialize.stage import run_serialize
+    with pytest.raises(ValueError, match="serializer.shard must satisfy 0 <= shard < num_shards"):
+        serializer_config("default", {"shard": 2, "num_shards": 2})
+    cfg = AppConfig(progress=False)
+    cfg.serializer.shard, cfg.serializer.num_shards = 2, 2  # set after the config was checked
+    from mbgen.stages.serialize import run
 
     with pytest.raises(ValueError, match="shard"):
-        run_serialize(cfg, StageContext(run_dir=tmp_path, stage="serialize"))
+        run(cfg, StageContext(run_dir=tmp_path, stage="serialize"))

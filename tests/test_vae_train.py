@@ -7,6 +7,7 @@ from mbgen.vae.data import canonical_descriptors
 import pytest
 
 from mbgen.pipeline import StageContext
+from mbgen.stages.train import run as train_stage
 from mbgen.vae import train as T
 from mbgen.vae.models import VAEConfig
 
@@ -47,10 +48,12 @@ def test_vae_loss_closed_form():
 
 
 def _tcfg(**kw):
+    """The paper's training (TrainConfig.paper), shrunk; rotations/shuffle set train.augment."""
+    augment = T.AugmentConfig(rotations=kw.pop("rotations", 1), shuffle=kw.pop("shuffle", True))
     base = dict(steps=600, batch_size=32, learning_rate=1e-3, scan_steps=100, checkpoint_every=200,
-                rotations=1, shuffle=True, annealer=T.AnnealerConfig(steps=200))
+                annealer=T.AnnealerConfig(steps=200), augment=augment)
     base.update(kw)
-    return T.TrainConfig(**base)
+    return T.TrainConfig.paper(**base)
 
 
 def test_toy_vae_beats_mean_predictor_and_keeps_kl():
@@ -113,13 +116,13 @@ def test_train_stage_writes_a_self_sufficient_model(tmp_path):
     av = toy_avatars(N=10)
     fake_stage(tmp_path, "serialize", {"avatars.npz": av.save})
     ctx = StageContext(run_dir=tmp_path, stage="train")
-    metrics = T.run_train(cfg, ctx)
+    metrics = train_stage(cfg, ctx)
     assert metrics["steps"] == 300 and np.isfinite(metrics["recon"])
     out = tmp_path / "train"
     assert (out / "training.png").stat().st_size > 1000
     lines = (out / "history.csv").read_text().splitlines()
     assert lines[0] == "step,loss,recon,kl,beta" and len(lines) == 301
-    model, st, config = T.load_model(out / "model", expect=T.VAEConfig.from_cfg(cfg.model))
+    model, st, config = T.load_model(out / "model", expect=cfg.model)
     assert config["parents"] == 10 and config["units"] == "mm"
     # the saved model alone reproduces the parents' latents
     mu, _ = T.encode(model, st, av.vectors().reshape(10, -1, 4))
@@ -137,7 +140,7 @@ def test_vae_benchmark_trains_what_it_names(settings):
     out = bench_vae(settings=settings, n_parents=4, chunk=2, plain_steps=2, repeat=1, clones=8)
     if settings == "default":  # conf/train/default.yaml: unit reach, matched slots, aspect-conditioned
         assert (out["size"], out["slots"], out["condition_dim"], out["rotations"]) == ("factored", "matched", 2, 0)
-    else:  # TrainConfig(): the paper's
+    else:  # TrainConfig.paper()
         assert (out["size"], out["slots"], out["condition_dim"], out["rotations"], out["shuffle"]) == ("joint", "sorted", 0, 9, 1)
     for key in ("nnx_jit_ms_per_step", "plain_step_ms_per_step", "scan_ms_per_step", "decode_1000_s"):
         assert np.isfinite(out[key]) and out[key] > 0, key

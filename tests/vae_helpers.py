@@ -37,9 +37,10 @@ SMALL = [
 
 
 def small_cfg(*extra):
-    from mbgen.config import compose
+    """The typed config (mbgen.config.AppConfig) with the small sizes above and `extra` overrides."""
+    from mbgen.config import compose, validate
 
-    return compose([*SMALL, *extra])
+    return validate(compose([*SMALL, *extra]))
 
 
 def fake_stage(run_dir: Path, stage: str, files: dict) -> None:

@@ -3,7 +3,7 @@
 The grains: the 20 real stones of stones-eesd20 (read by `mbgen.load_grains`, the pipeline's
 reader; IoU only for the 8 with a closed mesh, the other columns for all 20) and 20 Ottawa-like
 grains of `mbgen.synth` (the pipeline's default population; their true meshes give the IoU).
-Every fit goes through `mbgen.serialize.stage.fit_grains`, the serialize stage's own function,
+Every fit goes through `mbgen.serialize.fit.fit_grains`, the serialize stage's own function,
 one grain at a time so each grain's seconds are its own. Every method is followed by the same
 gradient search and occupancy polish (the default serializer's). Writes results.md (medians per set) and results_rows.csv (every grain) beside
 this file. Usage (from the repo root):
@@ -24,8 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from mbgen.io.grains import Grain, load_grains
-from mbgen.serialize.fit import load_serializer_config
-from mbgen.serialize.stage import fit_grains
+from mbgen.serialize.fit import fit_grains, serializer_config
 from mbgen.synth import make_grains
 
 ALGORITHMS = ("GN_CRS2_LM", "GN_ISRES", "GN_ESCH", "G_MLSL_LDS")
@@ -55,7 +54,7 @@ def methods(ga_evals: int, ga_seconds: float | None):
 
 
 def run(grains, cfg_name, ov, seed=0):
-    cfg = load_serializer_config(cfg_name, ov)
+    cfg = serializer_config(cfg_name, ov)
     fit_grains(grains[:1], cfg, seed=seed)  # compile outside the timing
     rows = []
     for g in grains:
@@ -94,7 +93,7 @@ def main():
     data = Path(os.environ.get("MBGEN_DATA", Path(__file__).resolve().parents[2] / ".." / "shared" / "data"))
     sets = {"real stones (stones-eesd20)": stones(data, a.stones),
             "Ottawa-like synthetic grains (mbgen.synth)": ottawa(a.synthetic)}
-    base = load_serializer_config("default")
+    base = serializer_config("default")
     ga_evals = int(base.ga.population) * (1 + 2 * int(base.ga.generations))
     t_start = time.time()
     lines = [f"# GA vs NLopt (measured {time.strftime('%Y-%m-%d %H:%M %Z')}, host {platform.node()}, "

@@ -18,12 +18,12 @@ import trimesh
 from scipy.spatial import cKDTree
 
 from mbgen.io.grains import load_grains
-from mbgen.serialize.fit import load_serializer_config
+from mbgen.serialize.fit import serializer_config
 from mbgen.serialize.hull import remove_outliers
 
 data = Path(os.environ.get("MBGEN_DATA", Path(__file__).resolve().parents[2] / ".." / "shared" / "data"))
 folder = data / "stones-eesd20"
-cfg = load_serializer_config("default")
+cfg = serializer_config("default")
 print("| stone | components | cavity cm³ / outer cm³ | IoU cap | cloud pts > 0.03 D off (inside) | SOR drops: off / on surface "
       "| signed dist of cloud to mesh / D: median, std | mesh area > 0.04 D from the cloud |")
 print("|---|---|---|---|---|---|---|---|")

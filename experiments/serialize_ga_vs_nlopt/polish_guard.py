@@ -11,8 +11,7 @@ after it (15b3b01) to see what the guard does; README.md, section "Occupancy pol
 import sys
 
 from compare import ottawa
-from mbgen.serialize.fit import load_serializer_config
-from mbgen.serialize.stage import fit_grains
+from mbgen.serialize.fit import fit_grains, serializer_config
 
 count = int(sys.argv[1]) if len(sys.argv) > 1 else 4
 grains = ottawa(count)
@@ -23,7 +22,7 @@ for alg in ("GN_CRS2_LM", "G_MLSL_LDS"):
     runs += [(alg, "nlopt", nl), (f"{alg}, no polish", "nlopt", {**nl, **off})]
 print("config | IoU per grain | F final | live control points | volume error")
 for label, name, ov in runs:
-    rs = fit_grains(grains, load_serializer_config(name, ov), seed=0)
+    rs = fit_grains(grains, serializer_config(name, ov), seed=0)
     m = [r["metrics"] for r in rs]
     print(label, "|", [round(x["iou"], 3) for x in m], "|", [round(x["F_gs"], 1) for x in m], "|",
           [int(x["active"]) for x in m], "|", [round(float(x["vol_err"]), 3) for x in m], flush=True)

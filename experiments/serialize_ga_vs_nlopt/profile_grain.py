@@ -15,8 +15,7 @@ import jax
 
 import mbgen.serialize.fit as F
 from compare import ottawa
-from mbgen.serialize.fit import load_serializer_config
-from mbgen.serialize.stage import fit_grains
+from mbgen.serialize.fit import fit_grains, serializer_config
 
 acc = {}
 
@@ -38,7 +37,7 @@ for n in ["hull_from_config", "interior_seed", "init_population", "run_ga", "gra
           "occupancy_polish", "fit_hulls"]:
     wrap(n)
 grains = ottawa(8)
-cfg = load_serializer_config("default")
+cfg = serializer_config("default")
 fit_grains(grains[:1], cfg, seed=0)
 fit_grains(grains[1:2], cfg, seed=0)
 acc.clear()

@@ -4,7 +4,7 @@
 
 The first argument lists the seeds (each override is fitted once per seed; the seed-to-seed spread
 of the median is about ±0.005, so compare settings over several). Every fit goes through
-`mbgen.serialize.stage.fit_grains` on grains read by `mbgen.load_grains` (the pipeline's path), all
+`mbgen.serialize.fit.fit_grains` on grains read by `mbgen.load_grains` (the pipeline's path), all
 8 stones in one batch. Prints per-stone IoU (mean over seeds), the median per seed and their mean.
 """
 
@@ -17,8 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from mbgen.io.grains import load_grains
-from mbgen.serialize.fit import load_serializer_config
-from mbgen.serialize.stage import fit_grains
+from mbgen.serialize.fit import fit_grains, serializer_config
 
 data = Path(os.environ.get("MBGEN_DATA", Path(__file__).resolve().parents[2] / ".." / "shared" / "data"))
 folder = data / "stones-eesd20"
@@ -26,7 +25,7 @@ grains = [g for g in load_grains(folder, truth_meshes=folder / "meshes") if g.me
 seeds = [int(s) for s in sys.argv[1].split(",")]
 print("stones", [g.name for g in grains])
 for ov in sys.argv[2:]:
-    cfg = load_serializer_config("default", json.loads(ov))
+    cfg = serializer_config("default", json.loads(ov))
     t = time.perf_counter()
     iou = np.array([[r["metrics"]["iou"] for r in fit_grains(grains, cfg, seed=s)] for s in seeds])
     per = (time.perf_counter() - t) / len(seeds) / len(grains)

@@ -22,7 +22,7 @@ import numpy as np
 
 from mbgen.generate import _feature_table, decode_latents, sample_latents
 from mbgen.metaball import AvatarSet
-from mbgen.vae.train import AnnealerConfig, TrainConfig, active_units, encode, fit
+from mbgen.vae.train import AnnealerConfig, AugmentConfig, TrainConfig, active_units, encode, fit
 from mbgen.vae.models import VAEConfig
 
 HERE = Path(__file__).resolve().parent
@@ -56,8 +56,9 @@ def main():
     rows = []
     for w in args.recon_weights:
         for enabled in (True, False):
-            tcfg = TrainConfig(steps=args.steps, seed=args.seed, recon_weight=w, checkpoint_every=0, shuffle=not args.no_shuffle,
-                               annealer=AnnealerConfig(enabled=enabled, steps=args.anneal_steps))
+            tcfg = TrainConfig.paper(steps=args.steps, seed=args.seed, recon_weight=w, checkpoint_every=0,
+                                     augment=AugmentConfig(rotations=9, shuffle=not args.no_shuffle),
+                                     annealer=AnnealerConfig(enabled=enabled, steps=args.anneal_steps))
             t0 = time.time()
             trainer, state, hist = fit(desc, VAEConfig(), tcfg)
             secs = time.time() - t0

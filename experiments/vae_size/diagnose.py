@@ -29,7 +29,8 @@ def main():
     pf = pd.read_csv(f"{run}/evaluate/features_parents.csv")
     desc = parents.vectors().reshape(len(parents), -1, 4)
     vcfg = VAEConfig(n_control=desc.shape[1])
-    tcfg = T.TrainConfig(steps=steps, recon_weight=1000.0, checkpoint_every=0, rotations=0, shuffle=False)
+    tcfg = T.TrainConfig.paper(steps=steps, recon_weight=1000.0, checkpoint_every=0,
+                               augment=T.AugmentConfig(rotations=0, shuffle=False))
     trainer, state, hist = T.fit(desc, vcfg, tcfg)
     model, st = trainer.model(state), trainer.standardizer
     mu, logvar = T.encode(model, st, desc)

@@ -41,11 +41,11 @@ def main():
     pf = pd.read_csv(f"{run}/evaluate/features_parents.csv")
     desc = parents.vectors().reshape(len(parents), -1, 4)
     vcfg = VAEConfig(n_control=desc.shape[1], **over.pop("model", {}))
-    base = dict(steps=20000, recon_weight=1000.0, checkpoint_every=0, rotations=0, shuffle=False, size="factored",
-                slots="matched")
+    base = dict(steps=20000, recon_weight=1000.0, checkpoint_every=0, size="factored", slots="matched")
+    augment = T.AugmentConfig(**{"rotations": 0, "shuffle": False, **over.pop("augment", {})})
     base.update(over)
     t0 = time.time()
-    trainer, state, hist = T.fit(desc, vcfg, T.TrainConfig(**base))
+    trainer, state, hist = T.fit(desc, vcfg, T.TrainConfig.paper(augment=augment, **base))
     model, st = trainer.model(state), trainer.standardizer
     mu, _ = T.encode(model, st, desc)
     key = jax.random.key(0)

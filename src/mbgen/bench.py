@@ -142,7 +142,7 @@ def bench_vae(*, settings: str = "default", n_parents: int = 24, chunk: int = 20
 
     `settings`: "default" trains as the train stage does by default (conf/train/default.yaml:
     unit-reach shapes, matched slots, the aspect-conditioned decoder); "paper" as the paper
-    (`TrainConfig()`: 9 rotations, shuffling, physical sizes, unconditional). Model sizes are
+    (`TrainConfig.paper()`: 9 rotations, shuffling, physical sizes, unconditional). Model sizes are
     conf/model/vae.yaml's (160-1024-512-256-128, latent 128) either way. Three ways to run the same
     step: the textbook ``nnx.jit`` step with ``nnx.Optimizer`` and a host-drawn batch (the
     baseline), our pure jitted step called once per step, and `chunk` steps folded into one
@@ -155,14 +155,14 @@ def bench_vae(*, settings: str = "default", n_parents: int = 24, chunk: int = 20
     from flax import nnx
 
     from mbgen.generate import check_solids, decode_latents, sample_factors, sample_latents
-    from mbgen.vae.models import VAE, VAEConfig
+    from mbgen.vae.models import VAE
     from mbgen.vae.train import TrainConfig, build_trainer, vae_loss
 
     if settings not in ("default", "paper"):
         raise ValueError(f"bench vae: settings must be 'default' or 'paper', got '{settings}'")
     cfg = _compose()
-    vcfg = VAEConfig.from_cfg(cfg.model)
-    tcfg = TrainConfig.from_cfg(cfg.train) if settings == "default" else TrainConfig(batch_size=64)
+    vcfg = cfg.model
+    tcfg = cfg.train if settings == "default" else TrainConfig.paper(batch_size=64)
     tcfg = dataclasses.replace(tcfg, steps=20_000, scan_steps=chunk)
     rng = np.random.default_rng(0)
     n = vcfg.n_control
@@ -170,7 +170,7 @@ def bench_vae(*, settings: str = "default", n_parents: int = 24, chunk: int = 20
     trainer = build_trainer(desc, vcfg, tcfg)
     vcfg, st = trainer.vcfg, trainer.standardizer
     out = {"settings": settings, "size": tcfg.size, "slots": tcfg.slots, "condition_dim": vcfg.condition,
-           "rotations": tcfg.rotations, "shuffle": int(tcfg.shuffle)}
+           "rotations": tcfg.augment.rotations, "shuffle": int(tcfg.augment.shuffle)}
 
     # baseline: nnx.jit + nnx.Optimizer, a batch drawn on the host each step
     model = VAE(vcfg, rngs=nnx.Rngs(0))
@@ -442,13 +442,13 @@ def bench_serialize_grain(names=("2", "3", "9", "10"), batch: int = 4) -> dict:
     from pathlib import Path
 
     from mbgen.io.grains import load_grains
-    from mbgen.serialize.fit import fit_hulls, hull_from_config, load_serializer_config
+    from mbgen.serialize.fit import fit_hulls, hull_from_config, serializer_config
 
     data = Path(os.environ.get("MBGEN_DATA", Path(__file__).resolve().parents[2] / ".." / "shared" / "data"))
     folder = data / "stones-eesd20"
     if not folder.exists():
         return {"skipped": f"{folder} absent"}
-    cfg = load_serializer_config("default")
+    cfg = serializer_config("default")
     grains = [g for g in load_grains(folder) if g.name in names][:batch]
     t = time.perf_counter()
     hulls = [hull_from_config(g.points, cfg, normals=g.normals, name=g.name) for g in grains]
@@ -471,13 +471,13 @@ def bench_serialize_alone(count: int = 10, seed: int = 0) -> dict:
     the same load.
     """
     from mbgen.io.grains import Grain
-    from mbgen.serialize.fit import fit_hulls, grain_id, hull_from_config, load_serializer_config
+    from mbgen.serialize.fit import fit_hulls, grain_id, hull_from_config, serializer_config
     from mbgen.synth import make_grains
 
     grains = [Grain(name=f"ottawa_{i:05d}", points=m.vertices.copy(), normals=m.vertex_normals.copy(), mesh=m, units="um")
               for i, m in enumerate(make_grains("ottawa", count, seed=0))]
-    cfgs = {"default": load_serializer_config("default"),
-            "no_polish": load_serializer_config("default", {"occupancy": {"enabled": False}})}
+    cfgs = {"default": serializer_config("default"),
+            "no_polish": serializer_config("default", {"occupancy": {"enabled": False}})}
 
     def fit(g, cfg):
         t = time.perf_counter()

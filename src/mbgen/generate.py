@@ -1,9 +1,9 @@
-"""The `generate` stage: new avatars from the trained style-learner (paper §2.3, §3.4; SPEC §4).
+"""New avatars from the trained style-learner (paper §2.3, §3.4; SPEC §4); the stage is mbgen.stages.generate.
 
 * sampling: z ~ N(0, I) → decoder → standardisation undone → anomaly cleaning (k < 0 → 0) →
   validity check (the solid is not empty at the check grid; optionally one connected piece);
 * latent arithmetic: noise around a parent, interpolation between two parents, and
-  addition/subtraction z₃ + w (z₁ − z₂), each written as avatars, STL meshes and a picture strip;
+  addition/subtraction z₃ + w (z₁ − z₂), each written by the stage as avatars, STL meshes and a picture strip;
 * targeted generation: clones whose shape features fall in requested ranges, drawn along an
   attribute direction in latent space (mean latent of parents high in the feature minus those
   low in it) and kept by rejection, with the acceptance rate reported.
@@ -12,8 +12,6 @@
 from __future__ import annotations
 
 import logging
-import time
-from pathlib import Path
 from typing import Mapping, Sequence
 
 import jax
@@ -22,8 +20,7 @@ import numpy as np
 import trimesh
 from scipy import ndimage
 
-from mbgen.metaball import AvatarSet, Metaball, grid_mesh
-from mbgen.io.files import atomic_write
+from mbgen.metaball import AvatarSet, grid_mesh
 
 log = logging.getLogger(__name__)
 
@@ -39,7 +36,6 @@ __all__ = [
     "attribute_direction",
     "targeted_generation",
     "grain_features",
-    "run_generate",
 ]
 
 # names people write in a config → keys of mbgen.features.shape_features
@@ -329,161 +325,3 @@ def targeted_generation(model, standardizer, key, ranges: Mapping, *, parent_mu,
         "acceptance_rate": accepted_total / max(tried, 1),
         "direction_norm": float(np.linalg.norm(shift)),
     }
-
-
-# ---------------------------------------------------------------------------------------------
-# the stage
-
-
-def _write_set(folder: Path, desc, names, *, units, source, meta, mesh_resolution, label, labels, valid) -> dict:
-    """Avatars (npz), one STL per valid avatar, and a picture strip in `folder`."""
-    from mbgen import plots
-
-    folder.mkdir(parents=True, exist_ok=True)
-    AvatarSet(k=desc[..., 0], centers=desc[..., 1:], names=names, units=units, source=source,
-              metrics={"valid": valid.astype(np.float32)}, meta=meta).save(folder / "avatars.npz")
-    meshes = []
-    for i, name in enumerate(names):
-        mesh = None
-        if valid[i]:
-            try:
-                mesh = Metaball(k=desc[i, :, 0], centers=desc[i, :, 1:]).mesh(mesh_resolution)
-            except ValueError as exc:  # thinner than this mesh resolution: draw as rejected
-                log.warning("%s: %s", name, exc)
-        if mesh is not None:
-            atomic_write(folder / f"{name}.stl", lambda t, m=mesh: m.export(t, file_type="stl"))
-        meshes.append(mesh)
-    plots.mesh_strip(meshes, labels, folder / "strip.png", title=label)
-    return {"count": len(names), "valid": int(valid.sum())}
-
-
-def run_generate(cfg, ctx) -> dict[str, float]:
-    """The `generate` stage: train/model/ → generate/clones.npz (+ arithmetic/, targeted/)."""
-    from mbgen.vae.train import VAEConfig, load_model
-
-    g = cfg.generate
-    model_dir = ctx.artefact("train", "model")
-    model, st, mconf = load_model(model_dir, expect=VAEConfig.from_cfg(cfg.model))
-    units = str(mconf.get("units", "m"))
-    out = ctx.stage_dir
-    key = jax.random.key(int(g.seed))
-    k_sample, k_noise, k_target = jax.random.split(key, 3)
-    vcheck = dict(resolution=int(g.validate.resolution), coarse=int(g.validate.coarse),
-                  max_pieces=None if g.validate.max_pieces is None else int(g.validate.max_pieces))
-
-    count = int(g.count)
-    if count < 1:
-        raise ValueError(f"generate.count must be >= 1, got {count}")
-    t0 = time.time()
-    z = sample_latents(k_sample, count, model.cfg.latent)
-    # a size-factored model draws each clone's size from the parents' fitted log-normal, a
-    # conditional one its aspects from their fitted normal; the keys are folded from the sampling
-    # key, so z is the same draw as an unconditional joint model's
-    reach, cond = sample_factors(st, k_sample, count)
-    desc = decode_latents(model, st, z, reach, cond)
-    t_decode = time.time() - t0
-    valid, reasons, _ = check_solids(desc, **vcheck)
-    t_check = time.time() - t0 - t_decode
-
-    latents_path = Path(model_dir) / "latents.npz"
-    with np.load(latents_path, allow_pickle=False) as zf:
-        parent_mu, parent_names = zf["mu"], [str(x) for x in zf["names"]]
-        has_reach = "reach" in zf.files
-        parent_log_reach = np.log(zf["reach"]) if has_reach else np.zeros(len(parent_mu))
-        parent_cond = zf["cond"] if "cond" in zf.files else np.zeros((len(parent_mu), 0), np.float32)
-        saved_parents = zf["desc"] if "desc" in zf.files else None
-    if st.size == "factored" and not has_reach:
-        raise ValueError(f"{latents_path}: a size-factored model needs the parents' reaches ('reach'); retrain the model")
-    if parent_cond.shape != (len(parent_mu), st.condition_dim):
-        raise ValueError(f"{latents_path}: parents' conditions of shape {parent_cond.shape}, the model reads "
-                         f"{st.condition_dim} per grain; retrain the model")
-    cond_or_none = (lambda c: c if st.condition_dim else None)
-    # the parents themselves (models saved before they were stored: the model's reconstructions)
-    parent_desc = saved_parents if saved_parents is not None else decode_latents(
-        model, st, parent_mu, sized(st, parent_log_reach), cond_or_none(parent_cond))
-    reasons["copies"] = 0
-    if g.reject_copies and valid.any():
-        # a clone as near a parent's shape as a copy (evaluate's novelty threshold) is rejected;
-        # the parents' descriptors are saved with the model, so the model alone is enough
-        copy = reject_copies(desc[valid], parent_desc, float(g.copy_factor))
-        reasons["copies"] = int(copy.sum())
-        valid[np.flatnonzero(valid)[copy]] = False
-    clones = desc[valid]
-    if len(clones) == 0:
-        raise ValueError(f"generate: all {count} sampled avatars were invalid ({reasons}); the model in {model_dir} is not usable")
-    names = [f"clone_{i:05d}" for i in range(len(clones))]
-    meta = {"model": str(model_dir), "seed": int(g.seed), "sampled": count, "rejected": reasons}
-    # per clone: the reach its shape was drawn at (size-factored models; 1 for joint ones)
-    drawn = {"reach": (np.ones(count) if reach is None else reach)[valid].astype(np.float32)}
-    AvatarSet(k=clones[..., 0], centers=clones[..., 1:], names=names, units=units,
-              source=f"mbgen generate from {model_dir}", metrics=drawn, meta=meta).save(out / "clones.npz")
-    metrics = {
-        "sampled": float(count),
-        "clones": float(len(clones)),
-        "rejected": float(count - len(clones)),
-        "rejected_empty": float(reasons["empty"]),
-        "rejected_pieces": float(reasons["pieces"]),
-        "rejected_copies": float(reasons["copies"]),
-        "decode_seconds": t_decode,
-        "check_seconds": t_check,
-    }
-    log.info("generate: %d of %d sampled avatars rejected (%s)", count - len(clones), count, reasons)
-
-    a = g.arithmetic
-    if a.enabled:
-        L = parent_mu.shape[1]
-
-        def pick(i, what):
-            """Parent i's latent with its log reach and conditions appended: the arithmetic acts on all alike."""
-            if not -len(parent_mu) <= int(i) < len(parent_mu):
-                raise ValueError(f"generate.arithmetic.{what}: parent index {i} out of range for {len(parent_mu)} parents in {latents_path}")
-            return np.concatenate([parent_mu[int(i)], [parent_log_reach[int(i)]], parent_cond[int(i)]])
-
-        # noise perturbs z only: the parent keeps its size and aspects
-        p_noise = pick(a.noise_parent, "noise_parent")
-        noise = noise_latents(p_noise[:L], list(a.noise_sigmas), k_noise)
-        noise = np.concatenate([noise, np.tile(p_noise[L:], (len(noise), 1))], axis=1)
-        ops = {
-            "noise": (noise, [f"σ={s:g}" for s in a.noise_sigmas], f"noise around {parent_names[int(a.noise_parent)]}"),
-            "interpolation": (interpolate_latents(pick(a.pair[0], "pair"), pick(a.pair[1], "pair"), list(a.alphas)),
-                              [f"α={x:g}" for x in a.alphas],
-                              f"{parent_names[int(a.pair[0])]} → {parent_names[int(a.pair[1])]}"),
-            "addition": (add_latents(pick(a.triple[0], "triple"), pick(a.triple[1], "triple"), pick(a.triple[2], "triple"),
-                                     list(a.weights)),
-                         [f"w={x:g}" for x in a.weights],
-                         f"z3 + w(z1 − z2): {', '.join(parent_names[int(i)] for i in a.triple)}"),
-        }
-        for op, (zs, labels, title) in ops.items():
-            d = decode_latents(model, st, zs[:, :L], sized(st, zs[:, L]), cond_or_none(zs[:, L + 1:]))
-            ok, _, _ = check_solids(d, **vcheck)
-            res = _write_set(out / "arithmetic" / op, d, [f"{op}_{i:02d}" for i in range(len(d))], units=units,
-                             source=f"mbgen generate {op}", meta={"labels": labels, "title": title},
-                             mesh_resolution=int(g.mesh_resolution), label=title, labels=labels, valid=ok)
-            metrics[f"{op}_valid"] = float(res["valid"])
-            ctx.log_artifact(out / "arithmetic" / op / "strip.png", f"generate/arithmetic/{op}")
-
-    t = g.targeted
-    if t.enabled and len(t.ranges):
-        tcount = int(t.count)
-        td, report = targeted_generation(
-            model, st, k_target, dict(t.ranges), parent_mu=parent_mu, parent_desc=parent_desc, count=tcount,
-            max_candidates=int(t.max_candidates), batch=int(t.batch), strength=float(t.strength),
-            quantile=float(t.quantile), **vcheck,
-        )
-        folder = out / "targeted"
-        folder.mkdir(parents=True, exist_ok=True)
-        if len(td):
-            tnames = [f"targeted_{i:05d}" for i in range(len(td))]
-            AvatarSet(k=td[..., 0], centers=td[..., 1:], names=tnames, units=units, source="mbgen generate targeted",
-                      meta={"ranges": {k_: list(v) for k_, v in t.ranges.items()}, **report}).save(folder / "avatars.npz")
-            show = min(len(td), int(t.strip))
-            _write_set(folder / "strip", td[:show], tnames[:show], units=units, source="mbgen generate targeted",
-                       meta={}, mesh_resolution=int(g.mesh_resolution), label="targeted: " + ", ".join(
-                           f"{k_} in {list(v)}" for k_, v in t.ranges.items()), labels=tnames[:show],
-                       valid=np.ones(show, bool))
-        metrics.update({f"targeted_{k_}": float(v) for k_, v in report.items()})
-        log.info("targeted generation: %d accepted of %d candidates (rate %.3f)", report["accepted"],
-                 report["candidates"], report["acceptance_rate"])
-    ctx.log_metrics(metrics)
-    ctx.log_artifact(out / "clones.npz")
-    return metrics

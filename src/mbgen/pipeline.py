@@ -29,13 +29,13 @@ __all__ = ["STAGES", "StageContext", "StageNotImplemented", "run_pipeline", "sta
 
 # name -> (module:function, stages whose artefacts it reads)
 STAGES: dict[str, tuple[str, tuple[str, ...]]] = {
-    "segment": ("mbgen.segment.stage:run_segment", ()),
-    "serialize": ("mbgen.serialize.stage:run_serialize", ("segment",)),
-    "train": ("mbgen.vae.train:run_train", ("serialize",)),
-    "generate": ("mbgen.generate:run_generate", ("train",)),
-    "evaluate": ("mbgen.compare:run_evaluate", ("serialize", "generate")),
-    "prior_check": ("mbgen.prior:run_prior_check", ("train", "serialize")),
-    "export": ("mbgen.io.export:run_export", ("generate", "serialize")),
+    "segment": ("mbgen.stages.segment:run", ()),
+    "serialize": ("mbgen.stages.serialize:run", ("segment",)),
+    "train": ("mbgen.stages.train:run", ("serialize",)),
+    "generate": ("mbgen.stages.generate:run", ("train",)),
+    "evaluate": ("mbgen.stages.evaluate:run", ("serialize", "generate")),
+    "prior_check": ("mbgen.stages.prior_check:run", ("train", "serialize")),
+    "export": ("mbgen.stages.export:run", ("generate", "serialize")),
 }
 
 MANIFEST = "DONE.json"
@@ -106,7 +106,11 @@ def _resolve(stage: str) -> Callable:
 
 def run_stage(cfg: DictConfig, run_dir: Path, stage: str, tracker=None) -> dict:
     """Run one stage and write its manifest last; returns the stage's metrics."""
+    from mbgen.config import AppConfig, validate
+
     fn = _resolve(stage)
+    # stages read the typed config (a composed DictConfig is checked and typed here)
+    cfg = cfg if isinstance(cfg, AppConfig) else validate(cfg)
     manifest = Path(run_dir) / stage / MANIFEST
     # re-running a finished stage redoes it: the old manifest must not vouch for new files
     # (missing_ok: the shards of an array job start together)
@@ -140,10 +144,13 @@ def _plain(x):
 def run_pipeline(cfg: DictConfig, run_dir: Path) -> dict[str, dict]:
     """Run `cfg.stages` in order in `run_dir`, tracked as one parent run with a child per stage."""
     from mbgen import tracking
+    from mbgen.config import AppConfig, validate
 
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
-    stages = list(cfg.stages)
+    # stages read the typed config; tracking still takes the composed one
+    typed = cfg if isinstance(cfg, AppConfig) else validate(cfg)
+    stages = list(typed.stages)
     for s in stages:
         _resolve_name_only(s)
     results: dict[str, dict] = {}
@@ -151,7 +158,7 @@ def run_pipeline(cfg: DictConfig, run_dir: Path) -> dict[str, dict]:
         for s in stages:
             log.info("stage %s", s)
             with tracker.stage(s) as child:
-                results[s] = run_stage(cfg, run_dir, s, tracker=child)
+                results[s] = run_stage(typed, run_dir, s, tracker=child)
                 child.log_metrics({f"{s}/{a}": b for a, b in results[s].items() if _is_number(b)})
         if "generate" in stages and stage_done(run_dir, "serialize") and stage_done(run_dir, "generate"):
             from mbgen.plots import make_gallery

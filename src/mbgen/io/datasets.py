@@ -13,7 +13,7 @@ FILE_SOURCES = ("meshes", "clouds", "labels")
 
 
 def load_dataset(data) -> GrainSet:
-    """Read the grains of a `meshes`, `clouds` or `labels` data-set config.
+    """Read the grains of a `meshes`, `clouds` or `labels` data-set config (`mbgen.config.DataConfig`).
 
     When the config names `truth_meshes` (a folder of closed meshes with the same file stems as
     the grains), those meshes are attached as the grains' true solids, for fit IoU.
@@ -29,7 +29,7 @@ def load_dataset(data) -> GrainSet:
         min_voxels=int(data.min_voxels),
         seed=int(data.seed),
         max_points=int(data.max_points),
-        truth_meshes=Path(str(data.truth_meshes)) if data.get("truth_meshes") else None,
+        truth_meshes=Path(str(data.truth_meshes)) if getattr(data, "truth_meshes", None) else None,
     )
     for g in grains:
         if data.source == "meshes" and g.mesh is None:

@@ -1,4 +1,4 @@
-"""Volume → labelled grains (scikit-image), and the segment stage."""
+"""Volume → labelled grains (scikit-image); the stage is mbgen.stages.segment."""
 
 from mbgen.segment.steps import SegmentResult, grain_table, match_labels, segment_volume
 

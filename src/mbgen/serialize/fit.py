@@ -8,7 +8,9 @@ Every constant comes from conf/serializer/<name>.yaml; `fit_metaball` is the one
 
 from __future__ import annotations
 
+import copy
 import dataclasses
+import functools
 import time
 import zlib
 from pathlib import Path
@@ -17,8 +19,7 @@ from typing import Any, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-from omegaconf import DictConfig, OmegaConf
-
+from mbgen.config import SerializerConfig
 from mbgen.metaball import Metaball
 from mbgen.serialize.ga import GAParams, init_population, run_ga
 from mbgen.serialize.gradient import GSParams, clean_anomalies, gradient_search
@@ -28,7 +29,8 @@ from mbgen.serialize.kernel import LOSSES, field_at_jit, population_fitness
 from mbgen.serialize.metrics import fit_metrics
 from mbgen.serialize.occupancy import box_iou, far_count, occupancy_labels, occupancy_params, occupancy_polish
 
-__all__ = ["FitResult", "load_serializer_config", "grain_id", "fit_hulls", "fit_metaball"]
+__all__ = ["FitResult", "GLOBAL_OPTIMIZERS", "GlobalOptimizer", "serializer_config", "grain_id", "fit_hulls", "fit_grains",
+           "fit_metaball", "hull_from_config"]
 
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf" / "serializer"
 
@@ -55,27 +57,54 @@ class FitResult:
     history: dict
 
 
-def load_serializer_config(name: str = "default", overrides: dict | None = None) -> DictConfig:
-    """conf/serializer/<name>.yaml merged with `overrides` (nested dicts); unknown keys are errors."""
-    path = CONF_DIR / f"{name}.yaml"
-    if not path.exists():
+def serializer_config(name: str = "default", overrides: dict | None = None) -> SerializerConfig:
+    """conf/serializer/<name>.yaml with `overrides` (nested dicts), composed and checked as in the app.
+
+    Raises
+    ------
+    ValueError
+        For an unknown config name, or an override that names no key or has the wrong type.
+    """
+    if not (CONF_DIR / f"{name}.yaml").exists():
         known = sorted(p.stem for p in CONF_DIR.glob("*.yaml"))
         raise ValueError(f"unknown serializer config '{name}'; known: {known}")
-    raw = OmegaConf.load(path)
-    parents = [d for d in raw.pop("defaults", []) if d != "_self_"]
-    for parent in parents:  # the Hydra defaults list of a choice file: its base, then itself
-        base = load_serializer_config(str(parent))
-        OmegaConf.set_struct(base, False)
-        raw = OmegaConf.merge(base, raw)
-    if "seed" in raw:
-        raw.seed = 0  # the top-level ${seed} interpolation only resolves inside the Hydra app
-    OmegaConf.set_struct(raw, True)
-    if overrides:
-        try:
-            raw = OmegaConf.merge(raw, OmegaConf.create(overrides))
-        except Exception as exc:  # omegaconf raises ConfigKeyError for unknown keys
-            raise ValueError(f"serializer config '{name}': bad override ({exc})") from exc
-    return raw
+    return _composed(name, tuple(_dotted("serializer.", overrides or {})))
+
+
+@functools.lru_cache(maxsize=64)
+def _cached(name: str, dotted: tuple[str, ...]) -> SerializerConfig:
+    from mbgen.config import compose, validate
+
+    try:
+        return validate(compose([f"serializer={name}", *dotted])).serializer
+    except ValueError as exc:
+        raise ValueError(f"serializer config '{name}': bad override ({exc})") from exc
+
+
+def _composed(name: str, dotted: tuple[str, ...]) -> SerializerConfig:
+    # composing runs Hydra (about a second); a fit in a loop asks for the same config again
+    return copy.deepcopy(_cached(name, dotted))
+
+
+def _dotted(prefix: str, overrides: dict) -> list[str]:
+    """Nested overrides as Hydra's dotted ``key=value`` strings."""
+    out = []
+    for key, val in overrides.items():
+        if isinstance(val, dict):
+            out += _dotted(f"{prefix}{key}.", val)
+        else:
+            out.append(f"{prefix}{key}={_hydra_value(val)}")
+    return out
+
+
+def _hydra_value(val) -> str:
+    if val is None:
+        return "null"
+    if isinstance(val, bool):
+        return "true" if val else "false"
+    if isinstance(val, (list, tuple)):
+        return "[" + ",".join(_hydra_value(v) for v in val) + "]"
+    return str(val)
 
 
 def _params(cfg) -> tuple[GAParams, GSParams]:
@@ -83,7 +112,7 @@ def _params(cfg) -> tuple[GAParams, GSParams]:
     ga = GAParams(int(g.population), int(g.generations), float(g.c_m), float(g.c_c), float(g.sigma_x),
                   float(g.sigma_k), float(g.k_init_max), int(g.chunk))
     gs = GSParams(int(s.steps), float(s.lr), str(s.optimizer), str(s.loss), str(s.reduction), int(s.rounds), str(s.schedule),
-                  float(s.get("offset", 0.0)), float(s.get("offset_weight", 1.0)))
+                  float(s.offset), float(s.offset_weight))
     if gs.loss not in LOSSES:
         raise ValueError(f"serializer.gs.loss must be one of {', '.join(LOSSES)}; got '{gs.loss}'")
     if gs.optimizer not in ("sgd", "adam"):
@@ -133,13 +162,113 @@ def grain_id(name: str) -> int:
     return zlib.crc32(str(name).encode()) & 0x7FFFFFFF
 
 
-def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0, grain_ids: Sequence[int] | None = None) -> list[dict]:
+# ---------------------------------------------------------------------------------------------
+# the global stage: one registry of optimizers
+
+
+@dataclasses.dataclass
+class GlobalStart:
+    """What a global optimizer starts from, for G grains (fitting frame, padded by `_stack`).
+
+    H, w: hull points (G, m, 3) and their weights (G, m); eq, lo, hi: hull facets and boxes;
+    k0, c0: the start population (G, P, n) and (G, P, n, 3); keys: one PRNG key per grain;
+    ids: the grains' random-stream ids (see `grain_id`).
+    """
+
+    hulls: list
+    ids: list
+    seed: int
+    keys: Any
+    H: Any
+    w: Any
+    eq: Any
+    lo: Any
+    hi: Any
+    k0: Any
+    c0: Any
+
+
+class GlobalOptimizer:
+    """A global stage of the fit (serializer.optimizer.name): `search` returns per grain the best
+    avatar (kb (G, n), cb (G, n, 3)), the best objective per iteration (hist (T,) or (T, G)) and the
+    objective evaluations spent (evals, G ints). A new one is a subclass registered under a name
+    plus a conf/serializer/<choice>.yaml that selects it."""
+
+    def search(self, cfg: SerializerConfig, start: GlobalStart):
+        raise NotImplementedError
+
+
+GLOBAL_OPTIMIZERS: dict[str, type[GlobalOptimizer]] = {}
+
+
+def register_optimizer(name: str):
+    """Class decorator: make a `GlobalOptimizer` selectable as ``serializer.optimizer.name=<name>``."""
+
+    def add(cls):
+        GLOBAL_OPTIMIZERS[name] = cls
+        return cls
+
+    return add
+
+
+def global_optimizer(name: str) -> GlobalOptimizer:
+    if name not in GLOBAL_OPTIMIZERS:
+        raise ValueError(f"serializer.optimizer.name must be one of {', '.join(GLOBAL_OPTIMIZERS)}, got '{name}'")
+    return GLOBAL_OPTIMIZERS[name]()
+
+
+@register_optimizer("ga")
+class GeneticAlgorithm(GlobalOptimizer):
+    """The paper's GA (Appendix A.2), vectorised over grains."""
+
+    def search(self, cfg, start):
+        ga, _ = _params(cfg)
+        G = len(start.hulls)
+        evals = [ga.population * (1 + 2 * ga.generations)] * G  # initial population, then mutants + children
+        if ga.generations > 0:
+            kb, cb, hist = run_ga(start.keys, start.H, start.w, start.eq, start.lo, start.hi, start.k0, start.c0, ga)
+        else:
+            F = population_fitness(start.k0, start.c0, start.H, start.w, chunk=ga.chunk)
+            i0 = jnp.argmin(F, axis=1)
+            kb = jnp.take_along_axis(start.k0, i0[:, None, None], axis=1)[:, 0]
+            cb = jnp.take_along_axis(start.c0, i0[:, None, None, None], axis=1)[:, 0]
+            hist = jnp.min(F, axis=1)[None]
+        return kb, cb, np.asarray(hist), evals
+
+
+@register_optimizer("nlopt")
+class NLoptGlobal(GlobalOptimizer):
+    """An NLopt global algorithm (serializer.optimizer.algorithm), one grain at a time."""
+
+    def search(self, cfg, start):
+        from mbgen.serialize.nlopt_fit import nlopt_global
+
+        o = cfg.optimizer
+        ks, cs, hs, evals = [], [], [], []
+        for i, h in enumerate(start.hulls):
+            kk, cc, info = nlopt_global(
+                h, n=int(cfg.n), algorithm=str(o.algorithm), local=str(o.local), maxeval=int(o.maxeval),
+                maxtime=float(o.maxtime), k_max_factor=float(o.k_max_factor),
+                k0=np.asarray(start.k0[i, 0]), c0=np.asarray(start.c0[i, 0]),
+                seed=int(np.random.default_rng([start.seed, start.ids[i]]).integers(2**31)))
+            ks.append(kk), cs.append(cc), hs.append(info["history"]), evals.append(int(info["evals"]))
+        kb, cb = jnp.asarray(np.stack(ks), jnp.float32), jnp.asarray(np.stack(cs), jnp.float32)
+        L = max(len(x) for x in hs)
+        hist = np.stack([np.pad(x, (0, L - len(x)), mode="edge") for x in hs], axis=1)
+        return kb, cb, hist, evals
+
+
+# ---------------------------------------------------------------------------------------------
+# the fit
+
+
+def fit_hulls(hulls: Sequence[Hull], cfg: SerializerConfig, seed: int = 0, grain_ids: Sequence[int] | None = None) -> list[dict]:
     """Fit G prepared hulls at once; returns per grain k (n,), centers (n, 3) in the fitting frame.
 
     Parameters
     ----------
     hulls : sequence of Hull
-    cfg : the serializer config
+    cfg : SerializerConfig
     seed : int
         Root of every random choice.
     grain_ids : sequence of int or None
@@ -154,6 +283,7 @@ def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0, grain_ids: 
     gs_fallback, evals (objective evaluations of the global stage), history_ga, history_gs (steps,).
     """
     ga, gs = _params(cfg)
+    global_optimizer(str(cfg.optimizer.name))  # an unknown name fails before any work
     n = int(cfg.n)
     H, w, eq, lo, hi = _stack(hulls, int(cfg.m))
     G = len(hulls)
@@ -175,31 +305,8 @@ def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0, grain_ids: 
         pops.append(init_population(keys[i], eq[i], lo[i], hi[i], n, ga, sk, sc))
     k0 = jnp.stack([p[0] for p in pops])
     c0 = jnp.stack([p[1] for p in pops])
-    name = str(cfg.optimizer.name)
-    if name == "ga":
-        evals = [ga.population * (1 + 2 * ga.generations)] * G  # initial population, then mutants + children
-        if ga.generations > 0:
-            kb, cb, hist = run_ga(k_ga, H, w, eq, lo, hi, k0, c0, ga)
-        else:
-            F = population_fitness(k0, c0, H, w, chunk=ga.chunk)
-            i0 = jnp.argmin(F, axis=1)
-            kb = jnp.take_along_axis(k0, i0[:, None, None], axis=1)[:, 0]
-            cb = jnp.take_along_axis(c0, i0[:, None, None, None], axis=1)[:, 0]
-            hist = jnp.min(F, axis=1)[None]
-        hist = np.asarray(hist)
-    elif name == "nlopt":
-        from mbgen.serialize.nlopt_fit import nlopt_global
-
-        ks, cs, hs, evals = [], [], [], []
-        for i, h in enumerate(hulls):
-            kk, cc, info = nlopt_global(h, cfg, k0=np.asarray(k0[i, 0]), c0=np.asarray(c0[i, 0]),
-                                        seed=int(np.random.default_rng([seed, ids[i]]).integers(2**31)))
-            ks.append(kk), cs.append(cc), hs.append(info["history"]), evals.append(int(info["evals"]))
-        kb, cb = jnp.asarray(np.stack(ks), jnp.float32), jnp.asarray(np.stack(cs), jnp.float32)
-        L = max(len(x) for x in hs)
-        hist = np.stack([np.pad(x, (0, L - len(x)), mode="edge") for x in hs], axis=1)
-    else:
-        raise ValueError(f"serializer.optimizer.name must be 'ga' or 'nlopt', got '{name}'")
+    start = GlobalStart(hulls=list(hulls), ids=ids, seed=seed, keys=k_ga, H=H, w=w, eq=eq, lo=lo, hi=hi, k0=k0, c0=c0)
+    kb, cb, hist, evals = global_optimizer(str(cfg.optimizer.name)).search(cfg, start)
     F_ga = np.asarray(jnp.sum(w * (field_at_jit(kb, cb, H) - 1.0) ** 2, axis=-1))
     if gs.steps > 0 and gs.rounds > 0:
         N = None
@@ -221,7 +328,7 @@ def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0, grain_ids: 
         cg = jnp.where(bad[:, None, None], cb, cg)
     if bool(cfg.calibrate):
         kg = kg * _level_factor(field_at_jit(kg, cg, H), w)[:, None]
-    occ = occupancy_params(cfg)
+    occ = occupancy_params(cfg.occupancy)
     if occ.steps > 0:
         # after the calibration: the occupancy loss sets the level itself
         QY = [occupancy_labels(h, samples=occ.samples, band=occ.band, far_fraction=occ.far_fraction,
@@ -251,17 +358,40 @@ def fit_hulls(hulls: Sequence[Hull], cfg: DictConfig, seed: int = 0, grain_ids: 
         if bool(cfg.optimizer.polish):
             from mbgen.serialize.nlopt_fit import nlopt_polish
 
-            k_i, c_i = nlopt_polish(h, cfg, k_i, c_i)
+            o = cfg.optimizer
+            k_i, c_i = nlopt_polish(h, k_i, c_i, local=str(o.local), k_max_factor=float(o.k_max_factor),
+                                    maxeval=int(o.polish_maxeval), loss=str(cfg.gs.loss))
         out.append(dict(k=k_i, centers=c_i, F_ga=float(F_ga[i]), F_gs=float(F_gs[i]), gs_fallback=bool(fallback[i]), evals=evals[i],
                         history_ga=hist[:, i] if hist.ndim == 2 else hist, history_gs=hist_gs[:, i]))
     return out
 
 
-def hull_from_config(points, cfg, *, normals=None, seed: int = 0, name: str = "points") -> Hull:
+def hull_from_config(points, cfg: SerializerConfig, *, normals=None, seed: int = 0, name: str = "points") -> Hull:
     """`prepare_hull` with the serializer config's m, outlier removal and normalisation."""
     return prepare_hull(points, m=int(cfg.m), normals=normals, normalise=bool(cfg.normalise),
                         outlier_neighbours=int(cfg.outlier_neighbours), outlier_std=float(cfg.outlier_std),
                         rng=seed, name=name)
+
+
+def fit_grains(grains, scfg: SerializerConfig, *, seed: int = 0) -> list[dict]:
+    """Fit a batch of grains at once; returns per grain k, centers (fitting frame), hull frame, metrics.
+
+    A grain's result depends on its points, its name (its random stream) and the settings, not
+    on the other grains of the batch: the serialize stage and the experiments fit through this.
+    """
+    t0 = time.perf_counter()
+    hulls = [hull_from_config(g.points, scfg, normals=g.normals, seed=seed, name=g.name) for g in grains]
+    res = fit_hulls(hulls, scfg, seed=seed, grain_ids=[grain_id(g.name) for g in grains])
+    per = (time.perf_counter() - t0) / len(grains)
+    out = []
+    for g, h, r in zip(grains, hulls, res):
+        mb = _to_input_frame(h, r["k"], r["centers"])
+        met = fit_metrics(mb, h.from_frame(h.points), mesh=g.mesh, resolution=int(scfg.metrics.resolution),
+                          iou_grid=int(scfg.metrics.iou_grid))
+        met.update(F_ga=r["F_ga"], F_gs=r["F_gs"], gs_fallback=float(r["gs_fallback"]), evals=float(r["evals"]), seconds=per)
+        out.append(dict(name=g.name, k=r["k"], centers=r["centers"], translation=h.translation, scale=h.scale,
+                        metrics=met))
+    return out
 
 
 def _to_input_frame(h: Hull, k, c) -> Metaball:
@@ -309,7 +439,7 @@ def fit_metaball(
     ----------
     Paper Eq. 7-12 and Algorithms 1-2.
     """
-    cfg = load_serializer_config(config, {"n": n, **overrides})
+    cfg = serializer_config(config, {"n": n, **overrides})
     t0 = time.perf_counter()
     hull = hull_from_config(points, cfg, normals=normals, seed=seed)
     res = fit_hulls([hull], cfg, seed=seed)[0]

@@ -95,13 +95,23 @@ def _run(opt, fg, x0, lo, hi):
     return best[0], evals[0], np.asarray(hist)
 
 
-def nlopt_global(hull: Hull, cfg, *, k0=None, c0=None, seed: int = 0):
+def nlopt_global(hull: Hull, *, n: int, algorithm: str = "GN_CRS2_LM", local: str = "LD_LBFGS", maxeval: int = 4000,
+                 maxtime: float = 0.0, k_max_factor: float = 0.1, k0=None, c0=None, seed: int = 0):
     """NLopt global search on the GA fitness (Eq. 10) for one grain (fitting frame).
 
     Parameters
     ----------
     hull : Hull
-    cfg : serializer config (`optimizer` block: algorithm, local, maxeval, maxtime, k_max_factor)
+    n : int
+        Control points.
+    algorithm : str
+        One of `GLOBAL_ALGORITHMS`; `local` is G_MLSL_LDS's local optimiser (`LOCAL_ALGORITHMS`).
+    maxeval : int
+        Objective evaluations.
+    maxtime : float
+        Wall-clock limit in seconds of the search, compiles excluded (0: none).
+    k_max_factor : float
+        Upper bound of k (the frame's length is the RMS radius).
     k0, c0 : start point (n,), (n, 3); random inside the box when None
     seed : int
         NLopt's random seed (its only random state: nlopt.srand).
@@ -110,10 +120,9 @@ def nlopt_global(hull: Hull, cfg, *, k0=None, c0=None, seed: int = 0):
     -------
     k (n,), c (n, 3), info {evals, seconds, objective, history}
     """
-    o = cfg.optimizer
-    n = int(cfg.n)
-    alg = algorithm_id(str(o.algorithm), GLOBAL_ALGORITHMS)
-    k_max = float(o.k_max_factor)
+    n = int(n)
+    alg = algorithm_id(str(algorithm), GLOBAL_ALGORITHMS)
+    k_max = float(k_max_factor)
     lo, hi = _bounds(hull, n, k_max)
     rng = np.random.default_rng(seed)
     if k0 is None:
@@ -122,15 +131,15 @@ def nlopt_global(hull: Hull, cfg, *, k0=None, c0=None, seed: int = 0):
         x0 = _pack(k0, c0)
     nlopt.srand(int(seed))
     opt = nlopt.opt(alg, 4 * n)
-    if str(o.algorithm) == "G_MLSL_LDS":
-        local = nlopt.opt(algorithm_id(str(o.local), LOCAL_ALGORITHMS), 4 * n)
-        local.set_maxeval(max(int(o.maxeval) // 10, 10))
-        opt.set_local_optimizer(local)
-    if str(o.algorithm) == "GN_CRS2_LM":
+    if str(algorithm) == "G_MLSL_LDS":
+        inner = nlopt.opt(algorithm_id(str(local), LOCAL_ALGORITHMS), 4 * n)
+        inner.set_maxeval(max(int(maxeval) // 10, 10))
+        opt.set_local_optimizer(inner)
+    if str(algorithm) == "GN_CRS2_LM":
         opt.set_population(max(10 * (4 * n + 1), 20))
-    opt.set_maxeval(int(o.maxeval))
-    if float(o.maxtime) > 0:
-        opt.set_maxtime(float(o.maxtime))
+    opt.set_maxeval(int(maxeval))
+    if float(maxtime) > 0:
+        opt.set_maxtime(float(maxtime))
     fg = _objective(hull.points, "fitness")
     # compile before NLopt's clock starts: `maxtime` (the wall-time budget) is for the search
     jax.block_until_ready(fg(jnp.asarray(np.clip(x0, lo, hi), jnp.float32)))
@@ -141,15 +150,16 @@ def nlopt_global(hull: Hull, cfg, *, k0=None, c0=None, seed: int = 0):
                   "history": hist}
 
 
-def nlopt_polish(hull: Hull, cfg, k, c):
-    """Local NLopt polish (optimizer.local, default LD_LBFGS) of the GS loss from (k, c); fitting frame."""
-    o = cfg.optimizer
+def nlopt_polish(hull: Hull, k, c, *, local: str = "LD_LBFGS", k_max_factor: float = 0.1, maxeval: int = 200,
+                 loss: str = "radial"):
+    """Local NLopt polish (`local`, one of `LOCAL_ALGORITHMS`) of the gradient-search `loss` from (k, c)
+    in at most `maxeval` evaluations; fitting frame."""
     n = len(k)
-    alg = algorithm_id(str(o.local), LOCAL_ALGORITHMS)
-    lo, hi = _bounds(hull, n, max(float(o.k_max_factor), float(np.max(k)) * 1.01))
+    alg = algorithm_id(str(local), LOCAL_ALGORITHMS)
+    lo, hi = _bounds(hull, n, max(float(k_max_factor), float(np.max(k)) * 1.01))
     opt = nlopt.opt(alg, 4 * n)
-    opt.set_maxeval(int(o.polish_maxeval))
-    fg = _objective(hull.points, str(cfg.gs.loss))
+    opt.set_maxeval(int(maxeval))
+    fg = _objective(hull.points, str(loss))
     x0 = _pack(k, c)
     v0 = float(fg(jnp.asarray(x0, jnp.float32))[0])
     x, _, _ = _run(opt, fg, x0, lo, hi)

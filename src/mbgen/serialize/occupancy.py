@@ -56,9 +56,9 @@ class OccParams(NamedTuple):
     surface_weight: float  # weight of the radial surface loss added to the occupancy loss
 
 
-def occupancy_params(cfg) -> OccParams:
-    """The `occupancy` block of a serializer config, checked; steps = 0 when it is disabled."""
-    o = cfg.occupancy
+def occupancy_params(o) -> OccParams:
+    """The `occupancy` block of a serializer config (`mbgen.config.OccupancyConfig`), checked;
+    steps = 0 when it is disabled."""
     p = OccParams(int(o.steps) if bool(o.enabled) else 0, float(o.lr), float(o.temperature), int(o.samples),
                   int(o.batch), float(o.band), float(o.far_fraction), int(o.neighbours), float(o.surface_weight))
     checks = [

@@ -17,12 +17,10 @@ and turned by a uniformly random rotation.
 from __future__ import annotations
 
 import functools
-from pathlib import Path
 from typing import Any, Mapping
 
 import numpy as np
 import trimesh
-from omegaconf import OmegaConf
 from scipy.interpolate import RegularGridInterpolator
 from scipy.spatial.transform import Rotation
 from scipy.special import sph_harm_y
@@ -31,7 +29,6 @@ from skimage import measure
 __all__ = ["POPULATIONS", "make_grain", "make_grains", "population_params"]
 
 POPULATIONS = ("ottawa", "cobble")
-_CONF = Path(__file__).resolve().parents[1] / "conf" / "data" / "synth"
 
 
 def population_params(kind: str, **overrides: Any) -> dict:
@@ -42,14 +39,23 @@ def population_params(kind: str, **overrides: Any) -> dict:
     ValueError
         For an unknown population or an override that names no knob.
     """
-    if kind not in POPULATIONS:
-        raise ValueError(f"unknown grain population {kind!r}; known: {', '.join(POPULATIONS)}")
-    params = OmegaConf.to_container(OmegaConf.load(_CONF / f"{kind}.yaml"), resolve=True)
+    params = _defaults(kind)
     unknown = sorted(set(overrides) - set(params))
     if unknown:
         raise ValueError(f"population {kind!r}: unknown generator knob(s) {unknown}; known: {sorted(params)}")
-    params.update({k: (OmegaConf.to_container(v) if OmegaConf.is_config(v) else v) for k, v in overrides.items()})
+    params.update(overrides)
     return params
+
+
+def _defaults(kind: str) -> dict:
+    """conf/data/synth/<kind>.yaml as plain values, composed and checked as in the app."""
+    if kind not in POPULATIONS:
+        raise ValueError(f"unknown grain population {kind!r}; known: {', '.join(POPULATIONS)}")
+    import dataclasses
+
+    from mbgen.config import group_defaults
+
+    return dataclasses.asdict(group_defaults("data/synth", kind))
 
 
 def make_grains(kind: str, count: int, *, seed: int | np.random.SeedSequence = 0, **overrides: Any) -> list[trimesh.Trimesh]:

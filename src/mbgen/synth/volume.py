@@ -19,10 +19,9 @@ from typing import Any, Sequence
 
 import numpy as np
 import trimesh
-from omegaconf import OmegaConf
 from scipy import ndimage
 
-from mbgen.synth.grains import _CONF, POPULATIONS, make_grains
+from mbgen.synth.grains import _defaults, make_grains
 from mbgen.synth.voxels import voxel_fraction, voxelize
 
 __all__ = ["make_volume", "pack_grains", "volume_params"]
@@ -30,9 +29,7 @@ __all__ = ["make_volume", "pack_grains", "volume_params"]
 
 def volume_params(kind: str, **overrides: Any) -> dict:
     """The `volume` block of conf/data/synth/<kind>.yaml with overrides (unknown keys fail)."""
-    if kind not in POPULATIONS:
-        raise ValueError(f"unknown grain population {kind!r}; known: {', '.join(POPULATIONS)}")
-    params = OmegaConf.to_container(OmegaConf.load(_CONF / f"{kind}.yaml").volume, resolve=True)
+    params = _defaults(kind)["volume"]
     unknown = sorted(set(overrides) - set(params))
     if unknown:
         raise ValueError(f"volume synthesis: unknown knob(s) {unknown}; known: {sorted(params)}")

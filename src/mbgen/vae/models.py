@@ -63,11 +63,6 @@ class VAEConfig:
         """Input dimension 4 n: (k, x, y, z) per control point."""
         return 4 * int(self.n_control)
 
-    @classmethod
-    def from_cfg(cls, cfg) -> "VAEConfig":
-        return cls(n_control=int(cfg.n_control), encoder=tuple(cfg.encoder), latent=int(cfg.latent),
-                   decoder=tuple(cfg.decoder), negative_slope=float(cfg.negative_slope))
-
     def to_dict(self) -> dict:
         return {**dataclasses.asdict(self), "encoder": list(self.encoder), "decoder": list(self.decoder)}
 

@@ -1,4 +1,4 @@
-"""Loss, training step, loop, checkpoints and the `train` stage of the style-learner (SPEC §3).
+"""Loss, training step, loop and checkpoints of the style-learner (SPEC §3; the stage is mbgen.stages.train).
 
 The step is a pure function ``train_step(state, batch, key) -> (state, metrics)`` of a
 `TrainState` (the NNX parameters split from their graph definition, the Optax state and the step
@@ -14,7 +14,6 @@ import dataclasses
 import hashlib
 import json
 import logging
-import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -24,7 +23,6 @@ import numpy as np
 import optax
 from flax import nnx
 
-from mbgen.metaball import AvatarSet
 from mbgen.io.files import atomic_write, read_npz, write_npz
 from mbgen.vae.data import Standardizer, as_descriptors, augment_rotations, canonical_descriptors, sample_batch, scale_avatars
 from mbgen.vae.models import VAE, VAEConfig
@@ -46,7 +44,6 @@ __all__ = [
     "save_model",
     "load_model",
     "active_units",
-    "run_train",
 ]
 
 CHECKPOINT_FORMAT = "mbgen.vae.checkpoint"
@@ -138,20 +135,6 @@ class TrainConfig:
         base = dict(steps=3000, size="joint", slots="sorted", condition="none", recon_weight=1.0,
                     augment=AugmentConfig(rotations=9, shuffle=True))
         return cls(**{**base, **changes})
-
-    @classmethod
-    def from_cfg(cls, cfg) -> "TrainConfig":
-        a, g = cfg.annealer, cfg.augment
-        return cls(
-            steps=int(cfg.steps), batch_size=int(cfg.batch_size), learning_rate=float(cfg.learning_rate),
-            seed=int(cfg.seed), standardize=str(cfg.standardize), size=str(cfg.size), slots=str(cfg.slots),
-            slot_radius=float(cfg.slot_radius), condition=str(cfg.condition),
-            condition_noise=float(cfg.condition_noise), recon_weight=float(cfg.recon_weight),
-            scan_steps=int(cfg.scan_steps), checkpoint_every=int(cfg.checkpoint_every),
-            annealer=AnnealerConfig(enabled=bool(a.enabled), steps=int(a.steps), schedule=str(a.schedule),
-                                    cycles=int(a.cycles), ratio=float(a.ratio)),
-            augment=AugmentConfig(rotations=int(g.rotations), shuffle=bool(g.shuffle)),
-        )
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -552,83 +535,3 @@ def write_history_csv(path: Path, history: dict[str, np.ndarray]) -> Path:
     text = ",".join(cols) + "\n" + "".join(f"{int(r[0])},{r[1]:.7g},{r[2]:.7g},{r[3]:.7g},{r[4]:.7g}\n" for r in rows)
     atomic_write(Path(path), lambda t: Path(t).write_text(text))
     return Path(path)
-
-
-def run_train(cfg, ctx) -> dict[str, float]:
-    """The `train` stage: serialize/avatars.npz → train/model/ (+ history.csv, training.png, checkpoint).
-
-    An interrupted stage resumes from ``train/checkpoint.npz``.
-    """
-    from mbgen import plots
-
-    src = ctx.artefact("serialize", "avatars.npz")
-    avatars = AvatarSet.load(src)
-    vcfg = VAEConfig.from_cfg(cfg.model)
-    tcfg = TrainConfig.from_cfg(cfg.train)
-    desc = as_descriptors(avatars, n_control=vcfg.n_control, where=str(src))
-    out = ctx.stage_dir
-    t0 = time.time()
-    trainer, state, history = fit(
-        desc, vcfg, tcfg, checkpoint=out / "checkpoint.npz", progress_enabled=bool(cfg.progress)
-    )
-    seconds = time.time() - t0
-    model = trainer.model(state)
-    mu, logvar = encode(model, trainer.standardizer, desc)
-    # the parents as the model sees them (slots matched, if so), at physical size: the decoder's
-    # slot order is the prepared one, not canonical_descriptors' sorted one
-    prepared, parent_reach = trainer.standardizer.prepare(canonical_descriptors(desc))
-    factored = tcfg.size == "factored"
-    parent_cond = trainer.standardizer.conditions(desc)
-    x_hat = decode(model, trainer.standardizer, mu, parent_reach if factored else None, parent_cond)
-    target = scale_avatars(prepared, parent_reach) if factored else prepared
-    recon_phys = float(np.mean((x_hat - target) ** 2))
-    au = active_units(mu)
-    meta = {
-        "units": avatars.units,
-        "source": str(src),
-        "parents": len(avatars),
-        "train": tcfg.to_dict(),
-        "steps_done": int(state.step),
-        "final": {key: float(history[key][-1]) for key in ("loss", "recon", "kl", "beta")},
-        "active_units": au,
-    }
-    # reach: each parent's size (ones for a joint model), for latent arithmetic at the parents' sizes
-    # cond: each parent's standardised conditions (conditional models; shape (N, 0) otherwise)
-    # desc: the parents' own descriptors (canonical frame, physical size), which generate's copy
-    # filter compares clones with: a conditional model's reconstructions sit too far from the
-    # parents to stand in for them (measured: 11 % copies of the real parents passed that filter)
-    latents = {"names": np.array(avatars.names, dtype=str), "mu": mu, "logvar": logvar, "reach": parent_reach,
-               "cond": parent_cond, "desc": canonical_descriptors(desc).astype(np.float32)}
-    # the model goes to a temporary folder first, then is renamed: no half-written model
-    tmp = out / ".model.tmp"
-    if tmp.exists():
-        import shutil
-
-        shutil.rmtree(tmp)
-    save_model(tmp, model, trainer.standardizer, meta, latents)
-    final = out / "model"
-    if final.exists():
-        import shutil
-
-        shutil.rmtree(final)
-    tmp.rename(final)
-    write_history_csv(out / "history.csv", history)
-    plots.loss_curves(history, out / "training.png", title="training with the distribution annealer" if tcfg.annealer.enabled else "training without annealer (β = 1)")
-    if ctx.tracker is not None and hasattr(ctx.tracker, "log_curve"):
-        for key in ("recon", "kl", "beta", "loss"):
-            ctx.tracker.log_curve(f"train/{key}", history[key], history["step"])
-    for p in (out / "history.csv", out / "training.png"):
-        ctx.log_artifact(p)
-    metrics = {
-        "recon": meta["final"]["recon"],
-        "kl": meta["final"]["kl"],
-        "beta": meta["final"]["beta"],
-        "recon_parents_physical": recon_phys,
-        "active_units": float(au),
-        "steps": float(state.step),
-        "seconds": seconds,
-        # steps run in this call (fewer than `steps` after a resume), compile time included
-        "steps_per_s": trainer.steps_run / max(seconds, 1e-9),
-    }
-    ctx.log_metrics(metrics)
-    return metrics

@@ -1,4 +1,4 @@
-"""The segment stage: whatever the data set is, hand serialize one file of grains (segment/grains.npz).
+"""Stage `segment`: whatever the data set is, hand serialize one file of grains (segment/grains.npz).
 
 - ``data.source: synthetic``: make the population's grains (mbgen.synth) from the seed; each grain
   keeps its true closed mesh.
@@ -12,17 +12,16 @@ failure leaves no partial output.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
-from omegaconf import DictConfig, OmegaConf
 
+from mbgen.config import SOURCES, AppConfig
 from mbgen.io.files import atomic_write
 
-SOURCES = ("synthetic", "volume", "meshes", "clouds", "labels")
 
-
-def run_segment(cfg: DictConfig, ctx) -> dict[str, float]:
+def run(cfg: AppConfig, ctx) -> dict[str, float]:
     """Write segment/grains.npz (and, for volumes, labels.npy and grains.csv); returns metrics."""
     from mbgen.io.grains import GrainSet
 
@@ -58,17 +57,16 @@ def _save_npy(tmp, array):
         np.save(fh, array)
 
 
-def _synthetic_grains(cfg):
+def _synthetic_grains(cfg: AppConfig):
     from mbgen.io.grains import Grain
-    from mbgen.synth import make_grains, population_params
+    from mbgen.synth import make_grains
 
     data = cfg.data
-    knobs = OmegaConf.to_container(data.synth, resolve=True) if "synth" in data else {}
-    params = population_params(str(data.population), **knobs)
-    if params["units"] != str(data.units):
+    knobs = dataclasses.asdict(data.synth)
+    if knobs["units"] != str(data.units):
         raise ValueError(
-            f"data.units is {data.units!r} but population {data.population!r} is made in {params['units']!r}; "
-            f"set data.units={params['units']}"
+            f"data.units is {data.units!r} but population {data.population!r} is made in {knobs['units']!r}; "
+            f"set data.units={knobs['units']}"
         )
     meshes = make_grains(str(data.population), int(data.count), seed=int(data.seed), **knobs)
     # marching-cubes vertices of the implicit field are spread evenly over the surface
@@ -79,7 +77,7 @@ def _synthetic_grains(cfg):
     ]
 
 
-def _segment_scan(cfg):
+def _segment_scan(cfg: AppConfig):
     from mbgen.io.grains import grains_from_labels
     from mbgen.io.volumes import read_volume
     from mbgen.progress import progress
@@ -90,9 +88,9 @@ def _segment_scan(cfg):
         raise ValueError("data.source=volume needs data.path (a TIFF stack, slice folder, .npy, raw or .mat)")
     raw = data.raw
     vol = read_volume(data.path, raw_shape=raw.shape, raw_dtype=raw.dtype, raw_order=str(raw.order))
-    opts = OmegaConf.to_container(seg, resolve=True)
     result = segment_volume(vol, voxel_size=float(data.voxel_size), name=str(data.path),
-                            progress=lambda it, desc: progress(it, desc=desc, enabled=cfg.progress), **opts)
+                            progress=lambda it, desc: progress(it, desc=desc, enabled=cfg.progress),
+                            **dataclasses.asdict(seg))
     if result.report["grains"] == 0:
         raise ValueError(f"{data.path}: no grain is left after dropping border and small grains ({result.report})")
     grains = grains_from_labels(result.labels, float(data.voxel_size), units=str(data.units),

@@ -1,16 +1,18 @@
-"""The serialize stage: every grain of segment/grains.npz -> a metaball avatar (paper Appendix A).
+"""Stage `serialize`: every grain of segment/grains.npz -> a metaball avatar (paper Appendix A).
 
-Grains are fitted `batch` at a time (vectorised over grains in one jitted GA/GS) and, with
-`workers` > 1, batches run in parallel processes. Each grain's result is written as soon as its
-batch finishes (serialize/parts/<name>.npz, atomically), so an interrupted run resumes and skips
-finished grains. `shard`/`num_shards` split a data set for a cluster launcher: shard i fits grains
-i, i + N, i + 2N, ... and writes its own avatars file when N > 1.
+Grains are fitted `batch` at a time (vectorised over grains in one jitted GA/GS,
+`mbgen.serialize.fit.fit_grains`) and, with `workers` > 1, batches run in parallel processes.
+Each grain's result is written as soon as its batch finishes (serialize/parts/<name>.npz,
+atomically), so an interrupted run resumes and skips finished grains. `shard`/`num_shards` split a
+data set for a cluster launcher: shard i fits grains i, i + N, i + 2N, ... and writes its own
+avatars file when N > 1.
 """
 
 from __future__ import annotations
 
 import concurrent.futures as cf
 import csv
+import dataclasses
 import json
 import logging
 import multiprocessing as mp
@@ -18,50 +20,19 @@ import time
 from pathlib import Path
 
 import numpy as np
-from omegaconf import DictConfig, OmegaConf
 
-from mbgen.metaball import AvatarSet
+from mbgen.config import AppConfig
 from mbgen.io.files import atomic_write
+from mbgen.metaball import AvatarSet
+from mbgen.serialize.fit import fit_grains
 
 log = logging.getLogger(__name__)
-
-__all__ = ["run_serialize", "fit_grains"]
 
 METRIC_KEYS = ("rms", "iou", "vol_err", "area_err", "dist_mean", "dist_max", "active", "F_ga", "F_gs", "gs_fallback", "evals", "seconds")
 
 
 def _part_path(parts: Path, name: str) -> Path:
     return parts / f"{name}.npz"
-
-
-def fit_grains(grains, scfg, *, seed: int = 0) -> list[dict]:
-    """Fit a batch of grains at once; returns per grain k, centers (fitting frame), hull frame, metrics.
-
-    A grain's result depends on its points, its name (its random stream) and the settings, not
-    on the other grains of the batch: experiments call this to get exactly the stage's fit.
-    """
-    from mbgen.serialize.fit import _to_input_frame, fit_hulls, grain_id, hull_from_config
-    from mbgen.serialize.metrics import fit_metrics
-
-    t0 = time.perf_counter()
-    hulls = [hull_from_config(g.points, scfg, normals=g.normals, seed=seed, name=g.name) for g in grains]
-    res = fit_hulls(hulls, scfg, seed=seed, grain_ids=[grain_id(g.name) for g in grains])
-    per = (time.perf_counter() - t0) / len(grains)
-    out = []
-    for g, h, r in zip(grains, hulls, res):
-        mb = _to_input_frame(h, r["k"], r["centers"])
-        met = fit_metrics(mb, h.from_frame(h.points), mesh=g.mesh, resolution=int(scfg.metrics.resolution),
-                          iou_grid=int(scfg.metrics.iou_grid))
-        met.update(F_ga=r["F_ga"], F_gs=r["F_gs"], gs_fallback=float(r["gs_fallback"]), evals=float(r["evals"]), seconds=per)
-        out.append(dict(name=g.name, k=r["k"], centers=r["centers"], translation=h.translation, scale=h.scale,
-                        metrics=met))
-    return out
-
-
-def _worker(args):
-    grains, scfg_yaml, seed = args
-    scfg = OmegaConf.create(scfg_yaml)
-    return fit_grains(grains, scfg, seed=seed)
 
 
 def _fingerprint(grain, plain: dict) -> str:
@@ -109,8 +80,8 @@ def _load_part(path: Path) -> dict:
                     metrics=json.loads(str(z["metrics"])))
 
 
-def run_serialize(cfg: DictConfig, ctx) -> dict[str, float]:
-    """Stage entry point: reads segment/grains.npz, writes serialize/avatars.npz and fit_report.csv.
+def run(cfg: AppConfig, ctx) -> dict[str, float]:
+    """Read segment/grains.npz, writes serialize/avatars.npz and fit_report.csv.
 
     Returns
     -------
@@ -132,7 +103,7 @@ def run_serialize(cfg: DictConfig, ctx) -> dict[str, float]:
         raise ValueError("segment/grains.npz: grain names are not unique; per-grain results would collide")
     parts = ctx.stage_dir / "parts"
     parts.mkdir(parents=True, exist_ok=True)
-    plain = OmegaConf.to_container(scfg, resolve=True)
+    plain = dataclasses.asdict(scfg)
     prints = {g.name: _fingerprint(g, plain) for g in grains}
     todo = [g for g in grains if not _part_done(parts, g, plain)]
     log.info("serialize: %d grains, %d already fitted", len(grains), len(grains) - len(todo))
@@ -148,7 +119,7 @@ def run_serialize(cfg: DictConfig, ctx) -> dict[str, float]:
     else:
         # spawn: JAX's thread pools do not survive fork
         with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
-            futs = {ex.submit(_worker, (b, plain, seed)): b for b in batches}
+            futs = {ex.submit(fit_grains, b, scfg, seed=seed): b for b in batches}
             for fut in cf.as_completed(futs):
                 for r in fut.result():
                     _save_part(parts, {**r, "fingerprint": prints[r["name"]]})
