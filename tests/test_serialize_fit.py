@@ -184,3 +184,24 @@ def test_bad_occupancy_config_is_a_clear_error():
                      ({"steps": -1}, "occupancy.steps must be >= 0")]:
         with pytest.raises(ValueError, match=msg):
             fit_metaball(mesh.vertices, n=6, metrics=False, m=150, occupancy=bad)
+
+
+def test_a_registered_global_optimizer_is_selectable_by_name(monkeypatch):
+    import dataclasses
+
+    from mbgen.serialize import fit as F
+
+    class FirstOfPopulation(F.GlobalOptimizer):
+        """The start population's first member: a global stage that does nothing."""
+
+        def search(self, cfg, start):
+            return start.k0[:, 0], start.c0[:, 0], np.zeros((1, len(start.hulls))), [0] * len(start.hulls)
+
+    monkeypatch.setitem(F.GLOBAL_OPTIMIZERS, "first", FirstOfPopulation)
+    cfg = serializer_config("default", {"n": 4, "m": 100, "init": "random", "gs": {"rounds": 0},
+                                        "occupancy": {"enabled": False}})
+    h = prepare_hull(_ellipsoid().vertices, m=100, rng=0)
+    r = fit_hulls([h], dataclasses.replace(cfg, optimizer=dataclasses.replace(cfg.optimizer, name="first")))[0]
+    assert r["evals"] == 0 and r["k"].shape == (4,)
+    with pytest.raises(ValueError, match="serializer.optimizer.name must be one of ga, nlopt, first"):
+        fit_hulls([h], dataclasses.replace(cfg, optimizer=dataclasses.replace(cfg.optimizer, name="nope")))

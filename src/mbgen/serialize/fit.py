@@ -8,6 +8,7 @@ Every constant comes from conf/serializer/<name>.yaml; `fit_metaball` is the one
 
 from __future__ import annotations
 
+import abc
 import copy
 import dataclasses
 import functools
@@ -188,14 +189,15 @@ class GlobalStart:
     c0: Any
 
 
-class GlobalOptimizer:
+class GlobalOptimizer(abc.ABC):
     """A global stage of the fit (serializer.optimizer.name): `search` returns per grain the best
     avatar (kb (G, n), cb (G, n, 3)), the best objective per iteration (hist (T,) or (T, G)) and the
     objective evaluations spent (evals, G ints). A new one is a subclass registered under a name
     plus a conf/serializer/<choice>.yaml that selects it."""
 
+    @abc.abstractmethod
     def search(self, cfg: SerializerConfig, start: GlobalStart):
-        raise NotImplementedError
+        """(kb, cb, hist, evals) for the grains of `start`."""
 
 
 GLOBAL_OPTIMIZERS: dict[str, type[GlobalOptimizer]] = {}
