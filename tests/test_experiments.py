@@ -7,7 +7,6 @@ parsed by Hydra's override parser and crossed by its basic sweeper.
 import os
 import subprocess
 import sys
-from pathlib import Path
 
 import pytest
 from hydra._internal.core_plugins.basic_sweeper import BasicSweeper

@@ -8,7 +8,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mbgen.serialize.gradient import GSParams, clean_anomalies, descend, gradient_search
+from mbgen.serialize.gradient import GSParams, switch_off_stray_points, descend, gradient_search
 from mbgen.serialize.hull import prepare_hull
 
 R = 1.3
@@ -31,15 +31,15 @@ def _start():
     return jnp.array([[START_K]], jnp.float32), jnp.array([[START_C]], jnp.float32)
 
 
-def test_clean_anomalies_zeroes_outside_and_negative_points_only(sphere):
+def test_switch_off_stray_points_zeroes_outside_and_negative_points_only(sphere):
     eq = sphere["eq"]
     k = jnp.array([[0.4, -0.2, 0.3, 0.5, 0.0]], jnp.float32)
     c = jnp.array([[[0.0, 0, 0], [0.2, 0, 0], [5.0, 0, 0], [0, 0.9 * R, 0], [0, 0, 0.1]]], jnp.float32)
-    out = np.asarray(clean_anomalies(k, c, eq))
+    out = np.asarray(switch_off_stray_points(k, c, eq))
     # negative k (sign abnormality) and a centre far outside (overflow) go to 0; the rest are kept as they are
     np.testing.assert_array_equal(out, np.float32([[0.4, 0.0, 0.0, 0.5, 0.0]]))
     # one grain without the leading axis: the same answer
-    np.testing.assert_array_equal(np.asarray(clean_anomalies(k[0], c[0], eq[0])), out[0])
+    np.testing.assert_array_equal(np.asarray(switch_off_stray_points(k[0], c[0], eq[0])), out[0])
 
 
 @pytest.mark.parametrize("loss", ["radial", "mse", "piecewise"])

@@ -507,8 +507,6 @@ class AvatarSet:
             centers=np.take_along_axis(self.centers, order[..., None], axis=1),
         )
 
-    canonical = sorted_by_weight  # the serialize stage's name for it
-
     def in_scan_frame(self, i: int) -> Metaball:
         """Avatar i placed back in scan coordinates (undoing centring and scaling)."""
         s = self.scale[i]

@@ -124,7 +124,6 @@ def orient_descriptors(desc) -> np.ndarray:
     return np.take_along_axis(out, order[..., None], axis=1)
 
 
-canonical_descriptors = orient_descriptors  # the train stage's name for it
 
 
 def principal_aspects(desc) -> np.ndarray:
