@@ -13,6 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from mbgen import AvatarSet, Metaball
 from mbgen.io.export import (
+from mbgen.pipeline import write_manifest
     clump_spheres,
     export_avatars,
     read_metaball_file,
@@ -182,9 +183,7 @@ def test_surface_mesh_names_the_avatar():
 def _finished(run_dir, stage, avatars, name):
     (run_dir / stage).mkdir(parents=True)
     avatars.save(run_dir / stage / name)
-    (run_dir / stage / "DONE.json").write_text("{}")
-
-
+    write_manifest(run_dir, stage)
 def test_export_stage_reads_clones_and_parents(avatars, tmp_path):
     from omegaconf import OmegaConf
 

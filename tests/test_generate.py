@@ -8,6 +8,7 @@ from mbgen.vae import data as D
 from mbgen.vae import train as T
 
 from vae_helpers import fake_stage, small_cfg, toy_avatars
+from mbgen.pipeline import write_manifest
 
 
 def _sphere(n, k0=0.25, at=(0.0, 0.0, 0.0)):
@@ -68,7 +69,7 @@ def test_generate_stage_end_to_end(tmp_path):
     av = toy_avatars(N=10)
     fake_stage(tmp_path, "serialize", {"avatars.npz": av.save})
     T.run_train(cfg, StageContext(run_dir=tmp_path, stage="train"))
-    (tmp_path / "train" / "DONE.json").write_text("{}")
+    write_manifest(tmp_path, "train")
     m = G.run_generate(cfg, StageContext(run_dir=tmp_path, stage="generate"))
     clones = AvatarSet.load(tmp_path / "generate" / "clones.npz")
     assert len(clones) == m["clones"] and m["clones"] + m["rejected"] == 60
@@ -89,7 +90,7 @@ def test_generate_refuses_a_model_of_another_size(tmp_path):
     cfg = small_cfg("train.steps=100")
     fake_stage(tmp_path, "serialize", {"avatars.npz": toy_avatars(N=6).save})
     T.run_train(cfg, StageContext(run_dir=tmp_path, stage="train"))
-    (tmp_path / "train" / "DONE.json").write_text("{}")
+    write_manifest(tmp_path, "train")
     with pytest.raises(ValueError, match="sizes"):
         G.run_generate(small_cfg("model.latent=4"), StageContext(run_dir=tmp_path, stage="generate"))
 
@@ -126,7 +127,7 @@ def test_factored_model_draws_sizes_from_the_parents(tmp_path):
     av = toy_avatars(N=12)
     fake_stage(tmp_path, "serialize", {"avatars.npz": av.save})
     T.run_train(cfg, StageContext(run_dir=tmp_path, stage="train"))
-    (tmp_path / "train" / "DONE.json").write_text("{}")
+    write_manifest(tmp_path, "train")
     _, st, _ = T.load_model(tmp_path / "train" / "model")
     log_r = np.log(reach(av.physical().k))
     assert st.size == "factored" and st.log_reach == pytest.approx((log_r.mean(), log_r.std()), rel=1e-5)
@@ -172,7 +173,7 @@ def test_conditional_model_draws_aspects_and_decodes_what_it_is_given(tmp_path):
     av = toy_avatars(N=12)
     fake_stage(tmp_path, "serialize", {"avatars.npz": av.save})
     T.run_train(cfg, StageContext(run_dir=tmp_path, stage="train"))
-    (tmp_path / "train" / "DONE.json").write_text("{}")
+    write_manifest(tmp_path, "train")
     model, st, _ = T.load_model(tmp_path / "train" / "model")
     assert st.condition == "aspect" and model.cfg.condition == 2
     desc = av.physical().vectors().reshape(12, -1, 4)

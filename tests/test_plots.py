@@ -8,6 +8,7 @@ import pytest
 
 from mbgen import AvatarSet, Metaball
 from mbgen.plots import gallery, loss_curves, make_gallery, mesh_strip
+from mbgen.pipeline import write_manifest
 
 
 @pytest.fixture(scope="module")
@@ -56,7 +57,7 @@ def test_make_gallery(tmp_path):
     for stage, name, n in (("serialize", "avatars.npz", 3), ("generate", "clones.npz", 5)):
         (tmp_path / stage).mkdir()
         AvatarSet(k=rng.uniform(0.2, 0.5, (n, 3)), centers=rng.normal(0, 0.3, (n, 3, 3))).save(tmp_path / stage / name)
-        (tmp_path / stage / "DONE.json").write_text("{}")
+        write_manifest(tmp_path, stage)
     path = make_gallery(tmp_path, count=4, resolution=12, panel=1.0, dpi=50)
     assert path == tmp_path / "gallery.png"
     _check_png(path, 200, 100)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from mbgen.prior import chance_threshold, check_prior, gaussian_kl, moment_estimate
+from mbgen.pipeline import write_manifest
 
 N, D = 290, 16
 FAST = dict(chains=2, warmup=200, samples=200, seed=3)
@@ -161,24 +162,23 @@ def _cfg(overrides):
 
 
 def test_stage_writes_verdict_table_and_plots(tmp_path, monkeypatch):
-    import json
-
     import pandas as pd
 
     import mbgen.prior as prior
     from mbgen.metaball import AvatarSet
-    from mbgen.pipeline import read_manifest, run_stage, write_summary
+    from mbgen.pipeline import load_manifest, run_stage, write_summary
 
     # a mismatched latent space, so the flags must reach the metrics (the pass case is covered above)
     loc, std, verdict = 0.5, 2.0, "location mismatch, scale mismatch"
     grains, dims = 200, 6
     rng = np.random.default_rng(5)
-    for stage in ("serialize", "train"):
-        (tmp_path / stage).mkdir()
-        (tmp_path / stage / "DONE.json").write_text(json.dumps({"stage": stage}))
-    (tmp_path / "train" / "model").mkdir()
+    (tmp_path / "serialize").mkdir()
+    (tmp_path / "train" / "model").mkdir(parents=True)
+    (tmp_path / "train" / "model" / "config.json").write_text("{}")  # the decoder and encoder are faked below
     AvatarSet(k=rng.uniform(0.5, 1.5, (grains, 1)), centers=np.zeros((grains, 1, 3))).save(
         tmp_path / "serialize" / "avatars.npz")
+    for stage in ("serialize", "train"):
+        write_manifest(tmp_path, stage)
     seen = {}
 
     def fake_encode(model_dir, x):
@@ -204,7 +204,7 @@ def test_stage_writes_verdict_table_and_plots(tmp_path, monkeypatch):
     assert "V" in set(ppc["feature"]) and ppc["ks"].between(0, 1).all()
     for png in ("intervals.png", "kl.png"):
         assert (out / png).read_bytes()[:4] == b"\x89PNG"
-    assert "verdict.md" in read_manifest(tmp_path, "prior_check")["files"]
+    assert "verdict.md" in load_manifest(tmp_path, "prior_check")["files"]
     assert f"**Verdict: {verdict}**" in write_summary(tmp_path, {"prior_check": metrics}).read_text()
 
 
@@ -248,7 +248,6 @@ def test_stage_on_a_trained_vae(tmp_path):
     """serialize (toy avatars) -> the real train stage -> prior_check; the two active-unit counts agree."""
     pytest.importorskip("mbgen.vae.train", reason="mbgen.vae is not on this branch yet")
     pytest.importorskip("mbgen.generate", reason="mbgen.generate is not on this branch yet")
-    import json
 
     from mbgen.metaball import AvatarSet
     from mbgen.pipeline import run_stage
@@ -262,7 +261,7 @@ def test_stage_on_a_trained_vae(tmp_path):
     (tmp_path / "serialize").mkdir()
     AvatarSet(k=np.broadcast_to(0.12 * size[..., 0] ** 2, (N, n)).copy(), centers=centers).save(
         tmp_path / "serialize" / "avatars.npz")
-    (tmp_path / "serialize" / "DONE.json").write_text(json.dumps({"stage": "serialize"}))
+    write_manifest(tmp_path, "serialize")
     cfg = _cfg(["model.n_control=8", "model.encoder=[64,32]", "model.latent=8", "model.decoder=[32,64]",
                 "train.steps=600", "train.batch_size=32", "train.learning_rate=1e-3", "train.annealer.steps=200",
                 "train.augment.rotations=1", "prior_check.chains=2", "prior_check.warmup=200",

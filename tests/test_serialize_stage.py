@@ -10,6 +10,7 @@ from omegaconf import OmegaConf
 from mbgen.metaball import AvatarSet
 from mbgen.pipeline import StageContext, run_stage
 from mbgen.serialize.fit import load_serializer_config
+from mbgen.pipeline import write_manifest
 
 
 def _grain_module():
@@ -63,7 +64,7 @@ def test_stage_writes_avatars_report_and_resumes(tmp_path, monkeypatch):
                               mesh=mesh, units="mm"))
     (tmp_path / "segment").mkdir()
     g.GrainSet(grains=grains, source="test", units="mm").save(tmp_path / "segment" / "grains.npz")
-    (tmp_path / "segment" / "DONE.json").write_text("{}")
+    write_manifest(tmp_path, "segment")
     s = load_serializer_config("default", {"n": 6, "m": 150, "batch": 2, "ga": {"population": 8, "generations": 4},
                                            "gs": {"steps": 60}, "metrics": {"resolution": 24, "iou_grid": 32}})
     cfg = OmegaConf.create({"serializer": OmegaConf.to_container(s), "progress": False, "seed": 0})

@@ -1,4 +1,6 @@
+import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -10,12 +12,13 @@ import pytest
 import toy_stages
 
 from conftest import compose
+from mbgen.config import validate
 from mbgen.pipeline import run_pipeline
-from mbgen.tracking import check_reachable, flatten
+from mbgen.tracking import StoreError, check_reachable, flatten
 
 
 def _tracked_cfg(tmp_path, *overrides):
-    return compose(["stages=[producer,consumer]", "progress=false", "seed=1", *overrides], work_dir=tmp_path)
+    return validate(compose(["stages=[producer,consumer]", "progress=false", "seed=1", *overrides], work_dir=tmp_path))
 
 
 def _read_back(uri, experiment="mbgen"):
@@ -53,6 +56,23 @@ def test_embedded_store(monkeypatch, tmp_path):
     _check_runs(*_read_back(f"sqlite:///{tmp_path / 'mlflow.db'}"))
 
 
+def test_corrupt_store_names_the_file(monkeypatch, tmp_path):
+    toy_stages.register(monkeypatch)
+    (tmp_path / "mlflow.db").write_bytes(b"not a database" * 100)
+    with pytest.raises(StoreError, match=r"mlflow.db: not a readable MLflow store \(file is not a database\); move it away"):
+        run_pipeline(_tracked_cfg(tmp_path), tmp_path / "run")
+    assert not (tmp_path / "run" / "producer").exists()
+
+
+def test_interrupted_runs_are_marked_killed(monkeypatch, tmp_path):
+    toy_stages.register(monkeypatch)
+    with pytest.raises(KeyboardInterrupt):
+        run_pipeline(_tracked_cfg(tmp_path, "stages=[producer,interrupt]"), tmp_path / "run")
+    client, (parent,), children = _read_back(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    assert parent.info.status == "KILLED" and children["interrupt"].info.status == "KILLED"
+    assert children["producer"].info.status == "FINISHED"
+
+
 def _free_port():
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -69,7 +89,7 @@ def mlflow_server(tmp_path):
         [str(exe), "server", "--host", "127.0.0.1", "--port", str(port), "--workers", "1",
          "--backend-store-uri", f"sqlite:///{tmp_path / 'server.db'}",
          "--artifacts-destination", str(tmp_path / "server-artifacts")],
-        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
     )
     uri = f"http://127.0.0.1:{port}"
     try:
@@ -85,8 +105,13 @@ def mlflow_server(tmp_path):
             pytest.fail("mlflow server did not answer within 120 s")
         yield uri
     finally:
-        proc.terminate()
-        proc.wait(timeout=30)
+        # the server's workers are in its session; on a busy machine they may not stop in time
+        os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
 
 
 def test_remote_server_over_http(monkeypatch, tmp_path, mlflow_server):

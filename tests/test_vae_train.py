@@ -94,6 +94,9 @@ def test_resume_gives_the_same_result(tmp_path):
         T.fit(desc[::-1].copy(), SMALL_V, tcfg, checkpoint=tmp_path / "b.npz")
     with pytest.raises(ValueError, match="different settings"):
         T.fit(desc, SMALL_V, _tcfg(learning_rate=3e-4), checkpoint=tmp_path / "b.npz")
+    # fewer steps than the checkpoint holds: refused, not the longer-trained model handed back
+    with pytest.raises(ValueError, match=r"checkpoint at step 600 > train.steps=400; delete"):
+        T.fit(desc, SMALL_V, _tcfg(steps=400), checkpoint=tmp_path / "b.npz")
 
 
 def test_bad_training_sets():

@@ -6,6 +6,7 @@ import numpy as np
 from hydra import compose, initialize_config_dir
 
 from mbgen.metaball import AvatarSet
+from mbgen.pipeline import write_manifest
 
 CONF = Path(__file__).resolve().parents[1] / "src" / "mbgen" / "conf"
 
@@ -49,4 +50,4 @@ def fake_stage(run_dir: Path, stage: str, files: dict) -> None:
     d.mkdir(parents=True, exist_ok=True)
     for name, writer in files.items():
         writer(d / name)
-    (d / "DONE.json").write_text('{"stage": "%s"}' % stage)
+    write_manifest(run_dir, stage)

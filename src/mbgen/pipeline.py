@@ -1,9 +1,11 @@
 """Stage registry, run-folder layout and the hand-over of artefacts between stages.
 
 A run folder holds one sub-folder per stage. A stage writes its files there and, last of all,
-``<stage>/DONE.json`` (its manifest: metrics, outputs, finishing time). A stage folder without
-that manifest is unfinished: later stages refuse to read it, and re-running the stage resumes or
-redoes it. So an interrupted run never leaves output that looks complete.
+``<stage>/DONE.json``: its manifest, with the sha256 of every file it wrote and of every earlier
+stage's file it read. A stage counts as finished only while its manifest parses and every file
+still has the recorded content; a later stage whose recorded inputs no longer match the earlier
+stage's files (checked back through the chain) is stale. So a run folder never vouches for
+files that an interrupted run, a failed rerun or a rerun of an earlier stage changed.
 
 Stage functions have the signature ``run(cfg, ctx) -> dict[str, float]`` and live in their own
 modules; they are imported only when the stage runs, so ``import mbgen`` stays light.
@@ -12,20 +14,23 @@ modules; they are imported only when the stage runs, so ``import mbgen`` stays l
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import importlib
 import json
 import logging
+import os
 import time
 from pathlib import Path
 from typing import Any, Callable
-
-from omegaconf import DictConfig, OmegaConf
 
 from mbgen.io.files import atomic_write
 
 log = logging.getLogger(__name__)
 
-__all__ = ["STAGES", "StageContext", "StageNotImplemented", "run_pipeline", "stage_done"]
+__all__ = [
+    "STAGES", "StageContext", "NotFinished", "StaleStage", "run_pipeline", "run_stage", "stage_done",
+    "load_manifest", "write_manifest",
+]
 
 # name -> (module:function, stages whose artefacts it reads)
 STAGES: dict[str, tuple[str, tuple[str, ...]]] = {
@@ -39,19 +44,33 @@ STAGES: dict[str, tuple[str, tuple[str, ...]]] = {
 }
 
 MANIFEST = "DONE.json"
+MANIFEST_VERSION = 1
 
 
-class StageNotImplemented(NotImplementedError):
-    """A stage whose code has not landed yet."""
+class NotFinished(FileNotFoundError):
+    """A stage without a manifest that holds: none, unreadable, or its files changed since."""
+
+
+class StaleStage(ValueError):
+    """A finished stage whose inputs changed after it ran; `stages` lists what to rerun, in order."""
+
+    def __init__(self, message: str, stages: list[str]):
+        super().__init__(message)
+        self.stages = stages
 
 
 @dataclasses.dataclass
 class StageContext:
-    """What a stage needs besides the config: where to write, where earlier artefacts are, the tracker."""
+    """What a stage needs besides the config: where to write, where earlier artefacts are, the tracker.
+
+    Every artefact a stage reads through `artefact` is recorded with its fingerprint in `inputs`,
+    which goes into the stage's manifest.
+    """
 
     run_dir: Path
     stage: str
     tracker: Any = None
+    inputs: dict[str, dict[str, str]] = dataclasses.field(default_factory=dict)
 
     @property
     def stage_dir(self) -> Path:
@@ -60,16 +79,22 @@ class StageContext:
         return d
 
     def artefact(self, stage: str, name: str) -> Path:
-        """Path of a finished earlier stage's file; a clear error if that stage has not finished."""
-        if not stage_done(self.run_dir, stage):
-            raise FileNotFoundError(
-                f"{self.run_dir / stage}: stage '{stage}' has not finished in this run folder "
-                f"(no {MANIFEST}); run it first, e.g. `mbgen stages=[{stage},{self.stage}] run_dir={self.run_dir}`"
-            )
-        path = self.run_dir / stage / name
-        if not path.exists():
-            raise FileNotFoundError(f"{path}: stage '{stage}' finished but did not write '{name}'")
-        return path
+        """Path of a finished earlier stage's file (or folder); a clear error if that stage has not
+        finished or is stale."""
+        try:
+            manifest = load_manifest(self.run_dir, stage)
+        except NotFinished as exc:
+            raise NotFinished(
+                f"{exc}; run it first, e.g. `mbgen stages=[{stage},{self.stage}] run_dir={self.run_dir}`"
+            ) from None
+        stale = stale_stages(self.run_dir, [stage])
+        if stale:
+            raise _stale_error(self.run_dir, stale, [self.stage])
+        files = {f: h for f, h in manifest["files"].items() if f == name or f.startswith(name + "/")}
+        if not files:
+            raise FileNotFoundError(f"{self.run_dir / stage / name}: stage '{stage}' finished but did not write '{name}'")
+        self.inputs.setdefault(stage, {}).update(files)
+        return self.run_dir / stage / name
 
     def log_metrics(self, metrics: dict, step: int | None = None) -> None:
         if self.tracker is not None:
@@ -80,37 +105,150 @@ class StageContext:
             self.tracker.log_artifact(path, subdir or self.stage)
 
 
+# sha256 by (path, inode, size, mtime): a stage's artefacts are checked each time they are read
+# and the large ones (models, meshes) must not be hashed again while unchanged
+_HASHES: dict[tuple, str] = {}
+
+
+def file_sha256(path: Path) -> str:
+    st = os.stat(path)
+    key = (str(path), st.st_ino, st.st_size, st.st_mtime_ns)
+    if key not in _HASHES:
+        with open(path, "rb") as fh:
+            _HASHES[key] = hashlib.file_digest(fh, "sha256").hexdigest()
+    return _HASHES[key]
+
+
+def load_manifest(run_dir: Path, stage: str) -> dict:
+    """The stage's manifest once it is checked: it parses, has the schema, and every file it lists
+    still has the recorded sha256. Anything else raises `NotFinished` naming the file and why."""
+    folder = Path(run_dir) / stage
+    path = folder / MANIFEST
+    if not path.exists():
+        raise NotFinished(f"{folder}: stage '{stage}' has not finished in this run folder (no {MANIFEST})")
+    try:
+        m = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise NotFinished(f"{path}: not a readable manifest ({exc}); stage '{stage}' counts as not finished") from None
+    problem = _schema_problem(m, stage)
+    if problem:
+        raise NotFinished(f"{path}: {problem}; stage '{stage}' counts as not finished")
+    for name, digest in m["files"].items():
+        f = folder / name
+        if not f.is_file():
+            raise NotFinished(f"{f}: listed in {path} but missing; stage '{stage}' counts as not finished")
+        if file_sha256(f) != digest:
+            raise NotFinished(f"{f}: changed since stage '{stage}' finished (sha256 differs from {path}); "
+                              f"stage '{stage}' counts as not finished")
+    return m
+
+
+def _schema_problem(m, stage: str) -> str | None:
+    if not isinstance(m, dict):
+        return "not a JSON object"
+    if m.get("version") != MANIFEST_VERSION:
+        return f"manifest version {m.get('version')!r}, expected {MANIFEST_VERSION} (written by another mbgen?)"
+    if m.get("stage") != stage:
+        return f"manifest of stage {m.get('stage')!r}, expected {stage!r}"
+    for key in ("files", "inputs", "metrics"):
+        if not isinstance(m.get(key), dict):
+            return f"'{key}' is missing or not an object"
+    if not all(isinstance(h, str) and len(h) == 64 for h in m["files"].values()):
+        return "'files' must map each file to its sha256"
+    if not all(isinstance(v, dict) and all(isinstance(h, str) for h in v.values()) for v in m["inputs"].values()):
+        return "'inputs' must map each earlier stage to {file: sha256}"
+    return None
+
+
 def stage_done(run_dir: Path, stage: str) -> bool:
-    return (Path(run_dir) / stage / MANIFEST).exists()
+    try:
+        load_manifest(run_dir, stage)
+    except NotFinished:
+        return False
+    return True
 
 
-def read_manifest(run_dir: Path, stage: str) -> dict:
-    return json.loads((Path(run_dir) / stage / MANIFEST).read_text())
+def stale_stages(run_dir: Path, stages: list[str]) -> list[tuple[str, str]]:
+    """(stage, why) for every stage in `stages` and their recorded inputs, back through the chain,
+    whose inputs changed after it ran; upstream first. The listed stages themselves must be finished."""
+    out: dict[str, str] = {}
+    seen: set[str] = set()
+
+    def visit(stage: str) -> bool:  # True when `stage` is stale (or its manifest does not hold)
+        if stage in seen:
+            return stage in out
+        seen.add(stage)
+        try:
+            m = load_manifest(run_dir, stage)
+        except NotFinished as exc:
+            out[stage] = str(exc)
+            return True
+        why = None
+        for up, files in m["inputs"].items():
+            if visit(up):
+                why = why or f"it read stage '{up}', which must be rerun first"
+                continue
+            now = load_manifest(run_dir, up)["files"]
+            for name, digest in files.items():
+                if now.get(name) != digest:
+                    why = why or (f"it read {up}/{name} (sha256 {digest[:12]}), which has changed since "
+                                  f"({(now.get(name) or 'gone')[:12]})")
+        if why:
+            out[stage] = why
+        return why is not None
+
+    for s in stages:
+        visit(s)
+    order = list(STAGES)
+    return sorted(out.items(), key=lambda kv: order.index(kv[0]) if kv[0] in order else len(order))
+
+
+def _stale_error(run_dir: Path, stale: list[tuple[str, str]], then: list[str]) -> StaleStage:
+    redo = [s for s, _ in stale] + [s for s in then if s not in dict(stale)]
+    lines = "; ".join(f"'{s}' is out of date: {why}" for s, why in stale)
+    return StaleStage(
+        f"{run_dir}: {lines}. Rerun `mbgen stages=[{','.join(redo)}] run_dir={run_dir}` "
+        "(or add on_stale=rerun)", redo
+    )
+
+
+def write_manifest(run_dir: Path, stage: str, *, metrics: dict | None = None, inputs: dict | None = None,
+                   seconds: float = 0.0) -> Path:
+    """Mark `stage` finished with the files now in its folder (their sha256) and the inputs it read."""
+    from mbgen import __version__
+
+    folder = Path(run_dir) / stage
+    path = folder / MANIFEST
+    record = {
+        "version": MANIFEST_VERSION,
+        "stage": stage,
+        "mbgen": __version__,
+        "seconds": seconds,
+        "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        "metrics": {a: _plain(b) for a, b in (metrics or {}).items()},
+        "files": {
+            p.relative_to(folder).as_posix(): file_sha256(p)
+            for p in sorted(folder.rglob("*")) if p.is_file() and p != path
+        },
+        "inputs": inputs or {},
+    }
+    atomic_write(path, lambda t: Path(t).write_text(json.dumps(record, indent=1, default=str)))
+    return path
 
 
 def _resolve(stage: str) -> Callable:
-    _resolve_name_only(stage)
-    target, _ = STAGES[stage]
-    mod_name, fn_name = target.split(":")
-    try:
-        mod = importlib.import_module(mod_name)
-    except ModuleNotFoundError as exc:
-        if exc.name and (exc.name == mod_name or mod_name.startswith(exc.name + ".")):
-            raise StageNotImplemented(f"stage '{stage}' is not implemented yet ({mod_name} is missing)") from exc
-        raise
-    fn = getattr(mod, fn_name, None)
-    if fn is None:
-        raise StageNotImplemented(f"stage '{stage}' is not implemented yet ({target} is missing)")
-    return fn
+    _check_name(stage)
+    mod_name, fn_name = STAGES[stage][0].split(":")
+    return getattr(importlib.import_module(mod_name), fn_name)
 
 
-def run_stage(cfg: DictConfig, run_dir: Path, stage: str, tracker=None) -> dict:
-    """Run one stage and write its manifest last; returns the stage's metrics."""
+def run_stage(cfg, run_dir: Path, stage: str, tracker=None) -> dict:
+    """Run one stage and write its manifest last; returns the stage's metrics.
+
+    A stage that fails leaves the earlier manifest in place: it vouches only for files whose
+    content the failed run left as they were (see `load_manifest`).
+    """
     fn = _resolve(stage)
-    manifest = Path(run_dir) / stage / MANIFEST
-    # re-running a finished stage redoes it: the old manifest must not vouch for new files
-    # (missing_ok: the shards of an array job start together)
-    manifest.unlink(missing_ok=True)
     ctx = StageContext(run_dir=Path(run_dir), stage=stage, tracker=tracker)
     t0 = time.time()
     metrics = fn(cfg, ctx) or {}
@@ -119,14 +257,7 @@ def run_stage(cfg: DictConfig, run_dir: Path, stage: str, tracker=None) -> dict:
         # a stage that did only part of its work (one shard) leaves no manifest
         log.info("stage %s did part of its work (a shard); no %s written", stage, MANIFEST)
         return {**metrics, "seconds": seconds}
-    record = {
-        "stage": stage,
-        "seconds": seconds,
-        "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-        "metrics": {a: _plain(b) for a, b in metrics.items()},
-        "files": sorted(str(p.relative_to(ctx.stage_dir)) for p in ctx.stage_dir.rglob("*") if p.is_file()),
-    }
-    atomic_write(manifest, lambda t: Path(t).write_text(json.dumps(record, indent=1, default=str)))
+    write_manifest(run_dir, stage, metrics=metrics, inputs=ctx.inputs, seconds=seconds)
     return {**metrics, "seconds": seconds}
 
 
@@ -137,22 +268,53 @@ def _plain(x):
         return x
 
 
-def run_pipeline(cfg: DictConfig, run_dir: Path) -> dict[str, dict]:
-    """Run `cfg.stages` in order in `run_dir`, tracked as one parent run with a child per stage."""
+def plan(run_dir: Path, stages: list[str], on_stale: str = "fail") -> list[str]:
+    """The stages to run, in order: `stages`, after checking that every earlier stage they read
+    and do not run themselves has finished and is up to date. A stale one is an error naming the
+    command to rerun, or (on_stale="rerun") is put in the plan before the stages that read it."""
+    if on_stale not in ("fail", "rerun"):
+        raise ValueError(f"on_stale={on_stale!r}: must be 'fail' or 'rerun'")
+    for s in stages:
+        _check_name(s)
+    read = []
+    for i, s in enumerate(stages):
+        for dep in STAGES[s][1]:
+            if dep in stages[:i] or dep in read:
+                continue
+            try:
+                load_manifest(run_dir, dep)
+            except NotFinished as exc:
+                raise NotFinished(f"{exc}; run it first, e.g. `mbgen stages=[{dep},{s}] run_dir={run_dir}`") from None
+            read.append(dep)
+    stale = stale_stages(run_dir, read)
+    if not stale:
+        return list(stages)
+    if on_stale == "fail":
+        raise _stale_error(run_dir, stale, stages)
+    log.warning("rerunning stale stages: %s", "; ".join(f"{s} ({why})" for s, why in stale))
+    order = list(STAGES)
+    extra = [s for s, _ in stale if s not in stages]
+    return sorted(extra + list(stages), key=order.index)
+
+
+def run_pipeline(cfg, run_dir: Path) -> dict[str, dict]:
+    """Run `cfg.stages` in `run_dir` (see `plan`), tracked as one parent run with a child per stage.
+
+    `cfg` is the validated config (`mbgen.config.validate`)."""
     from mbgen import tracking
+    from mbgen.config import to_dict
 
     run_dir = Path(run_dir)
+    on_stale = str(cfg.on_stale)
+    stages = plan(run_dir, list(cfg.stages), on_stale)
     run_dir.mkdir(parents=True, exist_ok=True)
-    stages = list(cfg.stages)
-    for s in stages:
-        _resolve_name_only(s)
     results: dict[str, dict] = {}
-    with tracking.pipeline_run(cfg, run_dir) as tracker:
+    with tracking.pipeline_run(to_dict(cfg), run_dir) as tracker:
         for s in stages:
-            log.info("stage %s", s)
-            with tracker.stage(s) as child:
-                results[s] = run_stage(cfg, run_dir, s, tracker=child)
-                child.log_metrics({f"{s}/{a}": b for a, b in results[s].items() if _is_number(b)})
+            # an earlier stage of this run may have changed what a later one read before
+            for again in [x for x in plan(run_dir, [s], on_stale) if x != s]:
+                results[again] = _tracked_stage(cfg, run_dir, again, tracker)
+            results[s] = _tracked_stage(cfg, run_dir, s, tracker)
         if "generate" in stages and stage_done(run_dir, "serialize") and stage_done(run_dir, "generate"):
             from mbgen.plots import make_gallery
 
@@ -166,7 +328,15 @@ def run_pipeline(cfg: DictConfig, run_dir: Path) -> dict[str, dict]:
     return results
 
 
-def _resolve_name_only(stage: str) -> None:
+def _tracked_stage(cfg, run_dir: Path, stage: str, tracker) -> dict:
+    log.info("stage %s", stage)
+    with tracker.stage(stage) as child:
+        result = run_stage(cfg, run_dir, stage, tracker=child)
+        child.log_metrics({f"{stage}/{a}": b for a, b in result.items() if _is_number(b)})
+    return result
+
+
+def _check_name(stage: str) -> None:
     if stage not in STAGES:
         raise ValueError(f"unknown stage '{stage}'; known stages: {', '.join(STAGES)}")
 
@@ -189,7 +359,3 @@ def write_summary(run_dir: Path, results: dict[str, dict]) -> Path:
     path = Path(run_dir) / "summary.md"
     atomic_write(path, lambda t: Path(t).write_text("\n".join(lines) + "\n"))
     return path
-
-
-def config_to_dict(cfg: DictConfig) -> dict:
-    return OmegaConf.to_container(cfg, resolve=True)  # type: ignore[return-value]

@@ -12,18 +12,19 @@ import contextlib
 import logging
 import os
 import subprocess
-import tempfile
 import time
 import urllib.error
 import urllib.request
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
-from omegaconf import DictConfig, OmegaConf
-
 log = logging.getLogger(__name__)
 
-__all__ = ["Tracker", "NullTracker", "pipeline_run", "flatten", "check_reachable"]
+__all__ = ["Tracker", "NullTracker", "StoreError", "pipeline_run", "flatten", "check_reachable"]
+
+
+class StoreError(RuntimeError):
+    """The tracking store cannot be opened or read (a corrupt SQLite file, a bad URI)."""
 
 
 def flatten(d: Mapping, prefix: str = "") -> dict[str, str]:
@@ -138,12 +139,22 @@ class Tracker:
             self.experiment_id, run_name=name, tags={MLFLOW_PARENT_RUN_ID: self.run_id, "stage": name}
         )
         child = Tracker(self.client, run.info.run_id, self.experiment_id)
-        status = "FAILED"
-        try:
+        with _terminated(self.client, child.run_id):
             yield child
-            status = "FINISHED"
-        finally:
-            self.client.set_terminated(child.run_id, status)
+
+
+@contextlib.contextmanager
+def _terminated(client, run_id: str):
+    """End the run as FINISHED, FAILED (an error) or KILLED (Ctrl-C, SIGTERM, exit) however the block ends."""
+    status = "KILLED"
+    try:
+        yield
+        status = "FINISHED"
+    except Exception:
+        status = "FAILED"
+        raise
+    finally:
+        client.set_terminated(run_id, status)
 
 
 def _metric_key(key: str) -> str:
@@ -164,58 +175,63 @@ def _local_uri(work_dir: Path) -> str:
 
 
 @contextlib.contextmanager
-def pipeline_run(cfg: DictConfig, run_dir: Path) -> Iterator[Tracker | NullTracker]:
-    """Open the parent run for one pipeline run; children come from `.stage(name)`."""
-    tcfg = cfg.tracking
-    if not tcfg.enabled:
+def pipeline_run(cfg: Mapping, run_dir: Path) -> Iterator[Tracker | NullTracker]:
+    """Open the parent run for one pipeline run; children come from `.stage(name)`.
+
+    `cfg` is the resolved config as a plain dict (`mbgen.config.to_dict`).
+    """
+    tcfg = cfg["tracking"]
+    if not tcfg["enabled"]:
         yield NullTracker()
         return
-    from mlflow.tracking import MlflowClient
-
-    uri = str(tcfg.uri)
+    uri = str(tcfg["uri"])
     try:
-        check_reachable(uri, float(tcfg.connect_timeout))
+        check_reachable(uri, float(tcfg["connect_timeout"]))
     except ConnectionError as exc:
-        if not tcfg.fallback_to_local:
+        if not tcfg["fallback_to_local"]:
             raise
-        uri = _local_uri(Path(cfg.paths.work_dir))
+        uri = _local_uri(Path(cfg["paths"]["work_dir"]))
         log.warning("%s -- falling back to the local store %s", exc, uri)
-    # MLflow logs noisy alembic migrations on first use of a SQLite store
-    logging.getLogger("alembic").setLevel(logging.WARNING)
-    with _store_lock(uri):
-        client = MlflowClient(tracking_uri=uri)
-        exp = client.get_experiment_by_name(str(tcfg.experiment))
-        if exp is None:
-            location = None
-            if not uri.startswith(("http://", "https://")) and tcfg.get("artifact_location"):
-                location = Path(str(tcfg.artifact_location)).resolve().as_uri()
-            exp_id = client.create_experiment(str(tcfg.experiment), artifact_location=location)
-        else:
-            exp_id = exp.experiment_id
-    resolved = OmegaConf.to_container(cfg, resolve=True)
+    client, exp_id = _open_store(uri, str(tcfg["experiment"]), tcfg.get("artifact_location"))
     tags = {
-        "data": str(cfg.data.name),
-        "git_commit": _git_commit(Path(cfg.paths.work_dir)),
+        "data": str(cfg["data"]["name"]),
+        "git_commit": _git_commit(Path(cfg["paths"]["work_dir"])),
         "run_dir": str(run_dir),
-        "stages": ",".join(cfg.stages),
-        **{str(k): str(v) for k, v in (tcfg.tags or {}).items()},
+        "stages": ",".join(cfg["stages"]),
+        **{str(k): str(v) for k, v in (tcfg.get("tags") or {}).items()},
     }
-    sweep = _sweep_id()
-    if sweep:
-        tags.update(sweep)
+    tags.update(_sweep_id())
     run = client.create_run(exp_id, run_name=Path(run_dir).name, tags=tags)
     tracker = Tracker(client, run.info.run_id, exp_id)
-    tracker.log_params(flatten(resolved))
-    with tempfile.TemporaryDirectory() as tmp:
-        p = Path(tmp) / "config.yaml"
-        p.write_text(OmegaConf.to_yaml(cfg, resolve=True))
-        tracker.log_artifact(p, None)
-    status = "FAILED"
-    try:
+    with _terminated(client, tracker.run_id):
+        tracker.log_params(flatten(cfg))
+        client.log_dict(tracker.run_id, dict(cfg), "config.yaml")
         yield tracker
-        status = "FINISHED"
-    finally:
-        client.set_terminated(tracker.run_id, status)
+
+
+def _open_store(uri: str, experiment: str, artifact_location) -> tuple[Any, str]:
+    """The client and experiment id; a `StoreError` naming the store when it cannot be read."""
+    from mlflow.tracking import MlflowClient
+
+    # MLflow logs noisy alembic migrations on first use of a SQLite store
+    logging.getLogger("alembic").setLevel(logging.WARNING)
+    try:
+        with _store_lock(uri):
+            client = MlflowClient(tracking_uri=uri)
+            exp = client.get_experiment_by_name(experiment)
+            if exp is not None:
+                return client, exp.experiment_id
+            location = None
+            if not uri.startswith(("http://", "https://")) and artifact_location:
+                location = Path(str(artifact_location)).resolve().as_uri()
+            return client, client.create_experiment(experiment, artifact_location=location)
+    except Exception as exc:  # SQLAlchemy, sqlite3 and MLflow each raise their own kinds
+        cause = str(getattr(exc, "orig", None) or exc).splitlines()[0]
+        where = uri[len("sqlite:///"):] if uri.startswith("sqlite:///") else uri
+        raise StoreError(
+            f"{where}: not a readable MLflow store ({cause}); move it away or set tracking.uri=... "
+            "(or tracking.enabled=false)"
+        ) from exc
 
 
 @contextlib.contextmanager

@@ -21,14 +21,54 @@ stages: [segment, serialize, train, generate, evaluate, prior_check]
 run_dir: null
 seed: 0
 progress: true
+# a stage whose inputs changed after it ran (an earlier stage was rerun since): fail, naming the
+# command that reruns it, or rerun it before the stages that read it
+on_stale: fail
 
 # run folders go under outputs/ in the folder mbgen starts in (relative: the sweep's parent process
-# resolves these before any job's runtime paths exist)
+# resolves these before any job's runtime paths exist). The `mbgen` command replaces both with a
+# folder it makes itself, so that no two runs can share one (mbgen.cli.new_folder).
 hydra:
   run:
-    dir: outputs/runs/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/runs/${now:%Y-%m-%d_%H-%M-%S-%f}
   sweep:
-    dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S}
+    dir: outputs/multirun/${now:%Y-%m-%d_%H-%M-%S-%f}
     subdir: ${hydra.job.num}
   job:
     chdir: false
+  # log lines go to stderr, so that stdout carries the run summary alone
+  job_logging:
+    handlers:
+      console:
+        stream: ext://sys.stderr
+  help:
+    app_name: mbgen
+    template: |
+      mbgen: metaball avatars of soil grains, a VAE that learns their style, and new grains from it.
+
+      Usage:
+        mbgen [key=value ...]            run the stages in `stages` in a new run folder
+        mbgen STAGE [key=value ...]      run one stage; bare keys belong to its group
+                                         (mbgen export format=vtk run_dir=R)
+        mbgen -m key=a,b [key=value ...] a sweep: one run per combination
+        mbgen --cfg job [key=value ...]  print the composed config instead of running
+        -v, --verbose                    full tracebacks on errors (or HYDRA_FULL_ERROR=1)
+
+      Stages, in run order, and the stages whose artefacts each reads:
+      ${mbgen.stages:}
+
+      Top-level keys:
+        stages=[...]       the stages to run (default: segment,serialize,train,generate,evaluate,prior_check)
+        run_dir=R          run in (or continue) the run folder R instead of a new one
+        on_stale=fail      what to do when an earlier stage changed after a later one ran: fail | rerun
+        seed=0  progress=true
+
+      Config groups (group=option):
+      $APP_CONFIG_GROUPS
+      Examples:
+        mbgen data=cobble_20
+        mbgen stages=[segment] data.count=2 tracking=off
+        mbgen stages=[train,generate] run_dir=outputs/runs/FOLDER train.steps=5000
+        mbgen -m hydra/launcher=local_parallel seed=1,2,3
+
+      Hydra's own options: mbgen --hydra-help

@@ -399,6 +399,14 @@ def fit(
     state, history = trainer.init_state(), {}
     if checkpoint is not None and Path(checkpoint).exists():
         state, history = load_checkpoint(Path(checkpoint), trainer)
+        # refused rather than retrained: a model cannot be wound back, and silently starting
+        # afresh would throw away what may be hours of training the user meant to keep
+        if int(state.step) > tcfg.steps:
+            raise ValueError(
+                f"{checkpoint}: checkpoint at step {int(state.step)} > train.steps={tcfg.steps}; delete "
+                f"{Path(checkpoint).parent} (or the checkpoint) to train {tcfg.steps} steps afresh, "
+                f"or set train.steps>={int(state.step)}"
+            )
         log.info("resuming from %s at step %d", checkpoint, int(state.step))
     total = tcfg.steps if stop_at is None else min(tcfg.steps, int(stop_at))
     start = int(state.step)
