@@ -145,8 +145,10 @@ def run_folder_overrides(argv: list[str]) -> list[str]:
 
 def main() -> None:
     """Console entry point (see `stage_shorthand` for `mbgen STAGE args...`)."""
+    from mbgen.config import register_schema
     from mbgen.pipeline import STAGES
 
+    register_schema()
     argv = stage_shorthand(sys.argv[1:], STAGES)
     if any(a in VERBOSE for a in argv):
         os.environ["HYDRA_FULL_ERROR"] = "1"
