@@ -110,3 +110,16 @@ def test_ctrl_c_is_one_line(tmp_path):
             proc.kill()
     assert proc.returncode == 130 and "Traceback" not in err, err[-3000:]
     assert "interrupted; rerun the same command with run_dir=" in err.splitlines()[-1]
+
+
+def test_bad_config_stops_before_anything_runs(tmp_path):
+    run = tmp_path / "R"
+    assert _mbgen(tmp_path, "stages=[producer]", f"run_dir={run}", "tracking.enabled=false").returncode == 0
+    for bad, key in (("train.steps=-1", "train.steps"), ("train.steps=abc", "train.steps"), ("+trian.steps=10", "trian")):
+        out = _mbgen(tmp_path, "stages=[producer]", f"run_dir={run}", "tracking.enabled=false", bad)
+        assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr[-3000:]
+        (line,) = out.stderr.strip().splitlines()
+        assert key in line
+        # the finished stage is untouched, and no run folder was made for the failed call
+        assert pipeline.stage_done(run, "producer")
+        assert not (tmp_path / "outputs").exists() and not list((run / ".hydra").glob("*/"))

@@ -143,6 +143,26 @@ def run_folder_overrides(argv: list[str]) -> list[str]:
     return out
 
 
+def _check_config(argv: list[str]) -> None:
+    """Compose and validate the whole config before Hydra starts the job, so that a bad key or
+    value ends in one line and exit code 2 and leaves no run folder behind.
+
+    Sweeps (`-m`, whose values are lists) and Hydra's printing flags are left to Hydra.
+    """
+    from mbgen.config import ConfigError, compose, validate
+
+    if "-m" in argv or "--multirun" in argv or any(a.split("=", 1)[0] in NO_JOB for a in argv):
+        return
+    overrides = [a for a in argv if not a.startswith("-") and not a.lstrip("+~").startswith(("hydra.", "hydra/"))]
+    try:
+        validate(compose(overrides))
+    except ConfigError as exc:
+        if _verbose():
+            raise
+        print(f"mbgen: {exc}", file=sys.stderr)
+        sys.exit(2)
+
+
 def main() -> None:
     """Console entry point (see `stage_shorthand` for `mbgen STAGE args...`)."""
     from mbgen.config import register_schema
@@ -153,6 +173,7 @@ def main() -> None:
     if any(a in VERBOSE for a in argv):
         os.environ["HYDRA_FULL_ERROR"] = "1"
         argv = [a for a in argv if a not in VERBOSE]
+    _check_config(argv)
     sys.argv[1:] = argv + run_folder_overrides(argv)
     signal.signal(signal.SIGTERM, _on_sigterm)
     try:
