@@ -13,13 +13,13 @@ from scipy.spatial.transform import Rotation
 
 from mbgen import AvatarSet, Metaball
 from mbgen.io.export import (
-from mbgen.pipeline import write_manifest
     clump_spheres,
     export_avatars,
     read_metaball_file,
     signed_distance_grid,
     surface_mesh,
 )
+from mbgen.pipeline import write_manifest
 
 
 @pytest.fixture(scope="module")

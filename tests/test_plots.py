@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 
 from mbgen import AvatarSet, Metaball
-from mbgen.plots import gallery, loss_curves, make_gallery, mesh_strip
 from mbgen.pipeline import write_manifest
+from mbgen.plots import gallery, loss_curves, make_gallery, mesh_strip
 
 
 @pytest.fixture(scope="module")

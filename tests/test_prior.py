@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mbgen.prior import chance_threshold, check_prior, gaussian_kl, moment_estimate
 from mbgen.pipeline import write_manifest
+from mbgen.prior import chance_threshold, check_prior, gaussian_kl, moment_estimate
 
 N, D = 290, 16
 FAST = dict(chains=2, warmup=200, samples=200, seed=3)

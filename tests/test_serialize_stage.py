@@ -8,9 +8,8 @@ import trimesh
 from omegaconf import OmegaConf
 
 from mbgen.metaball import AvatarSet
-from mbgen.pipeline import StageContext, run_stage
+from mbgen.pipeline import StageContext, run_stage, write_manifest
 from mbgen.serialize.fit import load_serializer_config
-from mbgen.pipeline import write_manifest
 
 
 def _grain_module():
