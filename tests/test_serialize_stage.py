@@ -8,7 +8,7 @@ import trimesh
 from omegaconf import OmegaConf
 
 from mbgen.metaball import AvatarSet
-from mbgen.pipeline import StageContext, run_stage, write_manifest
+from mbgen.pipeline import StageContext, run_stage, stage_done, write_manifest
 from mbgen.serialize.fit import load_serializer_config
 
 
@@ -88,15 +88,16 @@ def test_stage_writes_avatars_report_and_resumes(tmp_path, monkeypatch):
     cfg.serializer.gs.steps = 30
     run_stage(cfg, tmp_path, "serialize")
     assert sorted(refitted) == ["g0", "g1", "g2"]
-    # a shard does part of the stage: it leaves no manifest; the plain run after it merges
+    # a shard does part of the stage: it writes no manifest, and the one before no longer holds
+    # (the shard refitted its grains); the plain run after it merges
     cfg.serializer.gs.steps = 20
     cfg.serializer.num_shards, cfg.serializer.shard = 2, 0
     run_stage(cfg, tmp_path, "serialize")
-    assert not (tmp_path / "serialize" / "DONE.json").exists()
+    assert not stage_done(tmp_path, "serialize")
     refitted.clear()
     cfg.serializer.num_shards, cfg.serializer.shard = 1, 0
     run_stage(cfg, tmp_path, "serialize")
-    assert refitted == ["g1"] and (tmp_path / "serialize" / "DONE.json").exists()
+    assert refitted == ["g1"] and stage_done(tmp_path, "serialize")
 
 
 def test_bad_shard_is_an_error(tmp_path):
