@@ -19,6 +19,7 @@ from mbgen.io.export import (
     signed_distance_grid,
     surface_mesh,
 )
+from mbgen.pipeline import write_manifest
 
 
 @pytest.fixture(scope="module")
@@ -182,9 +183,7 @@ def test_surface_mesh_names_the_avatar():
 def _finished(run_dir, stage, avatars, name):
     (run_dir / stage).mkdir(parents=True)
     avatars.save(run_dir / stage / name)
-    (run_dir / stage / "DONE.json").write_text("{}")
-
-
+    write_manifest(run_dir, stage)
 def test_export_stage_reads_clones_and_parents(avatars, tmp_path):
     from mbgen.config import AppConfig
     from mbgen.pipeline import run_stage
