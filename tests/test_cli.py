@@ -115,7 +115,8 @@ def test_ctrl_c_is_one_line(tmp_path):
 def test_bad_config_stops_before_anything_runs(tmp_path):
     run = tmp_path / "R"
     assert _mbgen(tmp_path, "stages=[producer]", f"run_dir={run}", "tracking.enabled=false").returncode == 0
-    for bad, key in (("train.steps=-1", "train.steps"), ("train.steps=abc", "train.steps"), ("+trian.steps=10", "trian")):
+    for bad, key in (("train.steps=-1", "train.steps"), ("train.steps=abc", "train.steps"), ("+trian.steps=10", "trian"),
+                     ("no_such_key=1", "no_such_key")):
         out = _mbgen(tmp_path, "stages=[producer]", f"run_dir={run}", "tracking.enabled=false", bad)
         assert out.returncode == 2 and "Traceback" not in out.stderr, out.stderr[-3000:]
         (line,) = out.stderr.strip().splitlines()

@@ -1,16 +1,15 @@
 import numpy as np
 import pytest
+from vae_helpers import fake_stage, small_cfg, toy_avatars
 
 from mbgen import generate as G
 from mbgen.features import shape_features
 from mbgen.metaball import AvatarSet
 from mbgen.pipeline import StageContext, write_manifest
-from mbgen.vae import data as D
 from mbgen.stages.generate import run as generate_stage
 from mbgen.stages.train import run as train_stage
+from mbgen.vae import data as D
 from mbgen.vae import train as T
-
-from vae_helpers import fake_stage, small_cfg, toy_avatars
 
 
 def _sphere(n, k0=0.25, at=(0.0, 0.0, 0.0)):

@@ -7,7 +7,15 @@ import toy_stages
 
 from mbgen import pipeline
 from mbgen.config import validate
-from mbgen.pipeline import NotFinished, StaleStage, load_manifest, run_pipeline, run_stage, stage_done, write_manifest
+from mbgen.pipeline import (
+    NotFinished,
+    StaleStage,
+    load_manifest,
+    run_pipeline,
+    run_stage,
+    stage_done,
+    write_manifest,
+)
 
 
 @pytest.fixture
@@ -139,17 +147,6 @@ def test_default_config_composes(make_cfg):
     assert list(cfg.stages) == ["segment", "serialize", "train", "generate", "evaluate", "prior_check"]
     assert cfg.serializer.n == 40 and cfg.model.latent == 128 and cfg.on_stale == "fail"
 
-
-
-def test_unknown_key_fails_with_hydras_message(tmp_path):
-    out = subprocess.run(
-        [sys.executable, "-m", "mbgen.cli", "no_such_key=1", "tracking.enabled=false"],
-        capture_output=True, text=True, cwd=tmp_path, timeout=120,
-    )
-    assert out.returncode != 0
-    # the schema (mbgen.config.AppConfig) names itself where an untyped config said "struct"
-    assert "no_such_key" in out.stderr and "not in 'AppConfig'" in out.stderr
-    assert not (tmp_path / "outputs").exists() or not any((tmp_path / "outputs").rglob("DONE.json"))
 
 
 def test_stage_shorthand():

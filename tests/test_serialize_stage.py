@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 import trimesh
-from mbgen.config import AppConfig
 
+from mbgen.config import AppConfig
 from mbgen.io.grains import Grain, GrainSet
 from mbgen.metaball import AvatarSet
 from mbgen.pipeline import StageContext, run_stage, stage_done, write_manifest
