@@ -44,6 +44,9 @@ class Grain:
     mesh : trimesh.Trimesh or None
         The closed solid, when known (mesh inputs, labelled volumes, synthetic grains).
     units : str
+    truth_note : str
+        What was done to the true solid's file to make it one outward shell (`outer_shell`);
+        "" when nothing was.
     """
 
     name: str
@@ -51,6 +54,7 @@ class Grain:
     normals: np.ndarray | None = None
     mesh: trimesh.Trimesh | None = None
     units: str = "m"
+    truth_note: str = ""
 
     def __post_init__(self):
         self.points = np.asarray(self.points, dtype=np.float64)
@@ -125,6 +129,7 @@ class GrainSet:
             vertex_offsets=np.cumsum([0] + [len(v) for v in verts]),
             faces=np.concatenate(faces).astype(np.int64),
             face_offsets=np.cumsum([0] + [len(f) for f in faces]),
+            truth_notes=np.array([x.truth_note for x in g], dtype=str),
         )
         return write_npz(path, arrays, header, compressed=True)
 
@@ -145,6 +150,7 @@ class GrainSet:
                     normals=d["normals"][po[i] : po[i + 1]] if d["has_normals"][i] else None,
                     mesh=mesh,
                     units=header.get("units", "m"),
+                    truth_note=str(d["truth_notes"][i]) if "truth_notes" in d else "",
                 )
             )
         return cls(grains=grains, source=header.get("source", ""), units=header.get("units", "m"), meta=header.get("meta", {}))
@@ -224,7 +230,42 @@ def _attach_truth(grains: list[Grain], folder: Path, scale: float) -> None:
     by_name = {g.name: g for g in grains}
     for path in sorted(folder.iterdir()):
         if path.stem in by_name and path.suffix.lower() in (".stl", ".obj", ".ply", ".off"):
-            by_name[path.stem].mesh = read_mesh(path, scale=scale)
+            grain = by_name[path.stem]
+            grain.mesh, grain.truth_note = outer_shell(read_mesh(path, scale=scale), where=str(path))
+
+
+def outer_shell(mesh: trimesh.Trimesh, *, where: str = "mesh") -> tuple[trimesh.Trimesh, str]:
+    """The outer closed shell of a grain's mesh, wound outward, and a note of what was changed.
+
+    A scanned solid's mesh may hold closed inner shells (cavities no surface scan sees) and may be
+    wound inside-out; the grain's true solid, the one its surface scan can be compared with, is
+    the outer shell alone, with a positive volume. Inner shells are the connected bodies that lie
+    inside the largest one; a body outside it is a second solid and a clear error.
+
+    Returns
+    -------
+    (trimesh.Trimesh, str)
+        The outer shell and a note ("" when the mesh was already one outward shell), e.g.
+        "outer shell kept, 3 inner shells (cavities, 4.1 % of its volume) dropped; re-wound outward".
+    """
+    bodies = mesh.split(only_watertight=False)
+    notes = []
+    if len(bodies) > 1:
+        bodies = sorted(bodies, key=lambda b: -abs(b.volume))
+        outer, inner = bodies[0], bodies[1:]
+        probe = np.array([b.vertices[0] for b in inner])
+        inside = np.asarray(outer.contains(probe), dtype=bool)
+        if not np.all(inside):
+            raise ValueError(f"{where}: holds {int(np.sum(~inside)) + 1} separate solids; one grain per file")
+        share = sum(abs(b.volume) for b in inner) / abs(outer.volume)
+        notes.append(f"outer shell kept, {len(inner)} inner shell{'s' * (len(inner) > 1)} "
+                     f"(cavities, {100 * share:.1f} % of its volume) dropped")
+        mesh = outer
+    if mesh.volume < 0:
+        mesh = mesh.copy()
+        mesh.invert()
+        notes.append("re-wound outward (the file's faces point inward)")
+    return mesh, "; ".join(notes)
 
 
 def _load_one(path: Path, voxel_size, units, scale, max_points, min_voxels, rng) -> list[Grain]:
@@ -257,9 +298,9 @@ def _load_one(path: Path, voxel_size, units, scale, max_points, min_voxels, rng)
     # meshes, and PLY files trimesh reads (binary, or with faces)
     obj = _read_geometry(path)
     if isinstance(obj, trimesh.Trimesh) and len(obj.faces):
-        mesh = read_mesh(path, scale=scale, obj=obj)
+        mesh, note = outer_shell(read_mesh(path, scale=scale, obj=obj), where=str(path))
         pts, fidx = trimesh.sample.sample_surface_even(mesh, max_points, seed=int(rng.integers(2**31)))
-        return [Grain(name=path.stem, points=pts, normals=mesh.face_normals[fidx], mesh=mesh, units=units)]
+        return [Grain(name=path.stem, points=pts, normals=mesh.face_normals[fidx], mesh=mesh, units=units, truth_note=note)]
     verts = np.asarray(getattr(obj, "vertices", np.zeros((0, 3))), dtype=np.float64)
     normals = _ply_normals(obj) if ext == ".ply" else None
     return [_cloud(path, verts * scale, normals, units, max_points, rng)]

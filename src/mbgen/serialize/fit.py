@@ -317,7 +317,7 @@ def fit_metaball(
     mb = _to_input_frame(hull, res["k"], res["centers"])
     rep = {"seconds": seconds, "F_ga": res["F_ga"], "F_gs": res["F_gs"], "gs_fallback": float(res["gs_fallback"])}
     if metrics:
-        rep.update(fit_metrics(mb, hull.from_frame(hull.points), mesh=mesh,
+        rep.update(fit_metrics(mb, hull.from_frame(hull.points), normals=hull.normals, mesh=mesh,
                                resolution=int(cfg.metrics.resolution), iou_grid=int(cfg.metrics.iou_grid)))
     return FitResult(metaball=mb, metrics=rep, hull=hull,
                      history={"ga": res["history_ga"], "gs": res["history_gs"]})

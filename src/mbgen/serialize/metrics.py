@@ -14,9 +14,15 @@ import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
 
+from mbgen.features import FEATURES, shape_features
 from mbgen.metaball import Metaball
 
-__all__ = ["mesh_occupancy", "fit_metrics"]
+__all__ = ["FEATURE_ERRORS", "CLOUD_METRICS", "mesh_occupancy", "feature_errors", "cloud_agreement", "fit_metrics"]
+
+# relative signed error of each shape feature of the avatar against the true solid: err_<key>
+FEATURE_ERRORS: tuple[str, ...] = tuple(f"err_{key}" for key in FEATURES)
+# agreement with the scanned cloud itself, for grains with no true solid (and with one, too)
+CLOUD_METRICS: tuple[str, ...] = ("cloud_dist_mean", "cloud_dist_p95", "normal_cos")
 
 
 def mesh_occupancy(mesh: trimesh.Trimesh, origin, spacing: float, shape) -> np.ndarray:
@@ -68,13 +74,61 @@ def mesh_occupancy(mesh: trimesh.Trimesh, origin, spacing: float, shape) -> np.n
     return (np.cumsum(occ, axis=2) % 2).astype(bool)
 
 
+def feature_errors(avatar: trimesh.Trimesh, truth: trimesh.Trimesh, **options) -> dict[str, float]:
+    """Relative signed error of each shape feature of `avatar` against `truth`: err_A, err_V, ...
+
+    Both are closed meshes in the same units; `options` go to `mbgen.shape_features` for both, so
+    the two are measured alike. err_phi = +0.05 means the avatar is 5 % more spherical.
+    """
+    fa = shape_features(avatar, **options)
+    ft = shape_features(truth, **options)
+    return {f"err_{key}": float(fa[key] / ft[key] - 1.0) for key in FEATURES}
+
+
+def cloud_agreement(metaball: Metaball, points, normals=None, *, surface: np.ndarray, d_eq: float) -> dict[str, float]:
+    """How well the avatar's surface follows the scanned points themselves (no true solid needed).
+
+    Parameters
+    ----------
+    metaball : Metaball
+    points : ndarray of shape (m, 3)
+        The scanned surface points (input units).
+    normals : ndarray of shape (m, 3) or None
+        Their outward unit normals; without them normal_cos is NaN.
+    surface : ndarray of shape (s, 3)
+        Dense samples of the avatar's surface.
+    d_eq : float
+        Length the distances are divided by (the grain's equivalent diameter).
+
+    Returns
+    -------
+    dict with cloud_dist_mean and cloud_dist_p95 (point -> avatar surface distance / d_eq) and
+    normal_cos (mean cosine between each point's normal and the avatar's outward normal there,
+    -grad f / |grad f|; 1 is perfect agreement).
+    """
+    points = np.asarray(points, dtype=np.float64)
+    d, _ = cKDTree(surface).query(points)
+    out = {"cloud_dist_mean": float(d.mean() / d_eq), "cloud_dist_p95": float(np.percentile(d, 95) / d_eq),
+           "normal_cos": float("nan")}
+    if normals is not None:
+        g = -np.asarray(metaball.gradient(points), dtype=np.float64)
+        g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-300)
+        n = np.asarray(normals, dtype=np.float64)
+        n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        out["normal_cos"] = float(np.mean(np.sum(g * n, axis=1)))
+    return out
+
+
 def fit_metrics(
     metaball: Metaball,
     points: np.ndarray,
     *,
+    normals: np.ndarray | None = None,
     mesh: trimesh.Trimesh | None = None,
     resolution: int = 48,
     iou_grid: int = 64,
+    features: bool = True,
+    feature_options: dict | None = None,
 ) -> dict[str, float]:
     """Fit report of one avatar (input units).
 
@@ -84,30 +138,41 @@ def fit_metrics(
         The avatar in the points' coordinates.
     points : ndarray of shape (m, 3)
         Hull points the avatar was fitted to.
+    normals : ndarray of shape (m, 3) or None
+        Outward normals at `points`, for the normal agreement.
     mesh : closed trimesh.Trimesh or None
-        The true solid; without it IoU and volume/area errors are NaN.
+        The true solid (its outer shell, outward wound: `mbgen.io.grains.outer_shell`); without it
+        IoU, volume/area errors and the feature errors are NaN.
     resolution : int
         Marching-cubes resolution of the avatar mesh (area, volume, surface distance).
     iou_grid : int
         Grid nodes along the longest side of the joint box for the volume IoU.
+    features : bool
+        Also report the relative error of every shape feature against the true solid
+        (`feature_errors`; about 0.3 s per grain, a few seconds for a 80k-face scan).
+    feature_options : dict or None
+        Keyword options of `mbgen.shape_features` for those (directions, scanlines, ...).
 
     Returns
     -------
     dict with rms (RMS of f − 1 on H), iou, vol_err, area_err (relative, signed),
-    dist_mean, dist_max (symmetric surface distance / equivalent diameter), active (k > 0 count).
+    dist_mean, dist_max (symmetric surface distance / equivalent diameter), active (k > 0 count),
+    err_<feature> for each of `mbgen.features.FEATURES` (NaN without a true solid or with
+    features=False), and `CLOUD_METRICS` against the points.
     """
     points = np.asarray(points, dtype=np.float64)
     k, c = np.asarray(metaball.k, np.float64), np.asarray(metaball.centers, np.float64)
     f = np.asarray(metaball.field(points))
     out = {"rms": float(np.sqrt(np.mean((f - 1.0) ** 2))), "active": float(np.sum(k > 0))}
     nan = float("nan")
+    out.update({key: nan for key in (*FEATURE_ERRORS, *CLOUD_METRICS)})
     try:
         am = metaball.mesh(resolution)
     except ValueError:
         return {**out, "iou": 0.0 if mesh is not None else nan, "vol_err": nan, "area_err": nan,
                 "dist_mean": nan, "dist_max": nan}
     if mesh is not None:
-        if mesh.volume < 0:  # inward-wound (one of the eesd stones is): same solid, flipped faces
+        if mesh.volume < 0:  # inward-wound: same solid, flipped faces
             mesh = mesh.copy()
             mesh.invert()
         lo = np.minimum(mesh.bounds[0], am.bounds[0])
@@ -136,4 +201,10 @@ def fit_metrics(
     d = np.concatenate([d1, d2])
     out["dist_mean"] = float(d.mean() / d_eq)
     out["dist_max"] = float(d.max() / d_eq)
+    out.update(cloud_agreement(metaball, points, normals, surface=av_pts, d_eq=d_eq))
+    if mesh is not None and features:
+        try:
+            out.update(feature_errors(am, mesh, **(feature_options or {})))
+        except ValueError:  # an avatar mesh the feature code refuses (non-manifold) keeps NaN
+            pass
     return out

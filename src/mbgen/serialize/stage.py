@@ -21,13 +21,15 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from mbgen.metaball import AvatarSet
+from mbgen.serialize.metrics import CLOUD_METRICS, FEATURE_ERRORS
 from mbgen.io.files import atomic_write
 
 log = logging.getLogger(__name__)
 
 __all__ = ["run_serialize", "fit_grains"]
 
-METRIC_KEYS = ("rms", "iou", "vol_err", "area_err", "dist_mean", "dist_max", "active", "F_ga", "F_gs", "gs_fallback", "evals", "seconds")
+METRIC_KEYS = ("rms", "iou", "vol_err", "area_err", "dist_mean", "dist_max", *FEATURE_ERRORS, *CLOUD_METRICS, "active",
+               "F_ga", "F_gs", "gs_fallback", "evals", "seconds")
 
 
 def _part_path(parts: Path, name: str) -> Path:
@@ -50,7 +52,7 @@ def fit_grains(grains, scfg, *, seed: int = 0) -> list[dict]:
     out = []
     for g, h, r in zip(grains, hulls, res):
         mb = _to_input_frame(h, r["k"], r["centers"])
-        met = fit_metrics(mb, h.from_frame(h.points), mesh=g.mesh, resolution=int(scfg.metrics.resolution),
+        met = fit_metrics(mb, h.from_frame(h.points), normals=h.normals, mesh=g.mesh, resolution=int(scfg.metrics.resolution),
                           iou_grid=int(scfg.metrics.iou_grid))
         met.update(F_ga=r["F_ga"], F_gs=r["F_gs"], gs_fallback=float(r["gs_fallback"]), evals=float(r["evals"]), seconds=per)
         out.append(dict(name=g.name, k=r["k"], centers=r["centers"], translation=h.translation, scale=h.scale,
@@ -128,6 +130,7 @@ def run_serialize(cfg: DictConfig, ctx) -> dict[str, float]:
     if not grains:
         raise ValueError(f"shard {shard}/{num_shards} of {len(gset.grains)} grains is empty")
     names = [g.name for g in grains]
+    truth = {g.name: ("none" if g.mesh is None else (g.truth_note or "closed mesh as given")) for g in grains}
     if len(set(names)) != len(names):
         raise ValueError("segment/grains.npz: grain names are not unique; per-grain results would collide")
     parts = ctx.stage_dir / "parts"
@@ -170,9 +173,9 @@ def run_serialize(cfg: DictConfig, ctx) -> dict[str, float]:
     def write_csv(tmp):
         with open(tmp, "w", newline="") as fh:
             wr = csv.writer(fh)
-            wr.writerow(["name", *METRIC_KEYS])
+            wr.writerow(["name", *METRIC_KEYS, "truth"])
             for i, n in enumerate(names):
-                wr.writerow([n, *(f"{metrics[key][i]:.6g}" for key in METRIC_KEYS)])
+                wr.writerow([n, *(f"{metrics[key][i]:.6g}" for key in METRIC_KEYS), truth[n]])
 
     atomic_write(report, write_csv)
     ctx.log_artifact(path)
@@ -185,6 +188,14 @@ def run_serialize(cfg: DictConfig, ctx) -> dict[str, float]:
         "median_rms": float(np.median(metrics["rms"])),
         "seconds_per_grain": float(wall / done) if done else float(np.median(metrics["seconds"])),
     }
+    # the fit against the true solids, feature by feature: median |relative error| and median signed
+    for key in (*FEATURE_ERRORS, "vol_err", "area_err", *CLOUD_METRICS):
+        vals = metrics[key][np.isfinite(metrics[key])]
+        if len(vals):
+            summary[f"median_{key}"] = float(np.median(vals))
+            if key.startswith("err_"):
+                summary[f"median_abs_{key}"] = float(np.median(np.abs(vals)))
+    summary["truth_solids"] = float(np.sum(np.isfinite(metrics["iou"])))
     ctx.log_metrics(summary)
     # a shard is part of the stage: the stage is done when a plain run has merged all shards
     summary["complete"] = float(num_shards == 1)
