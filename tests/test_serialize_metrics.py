@@ -44,8 +44,14 @@ def test_cloud_agreement_on_the_avatars_own_surface():
     surface = trimesh.sample.sample_surface(ball.mesh(64), 20000, seed=0)[0]
     good = cloud_agreement(ball, pts, pts, surface=surface, d_eq=2.0)
     assert good["cloud_dist_mean"] < 0.01 and good["normal_cos"] == pytest.approx(1.0, abs=1e-6)
-    flipped = cloud_agreement(ball, pts, -pts, surface=surface, d_eq=2.0)
-    assert flipped["normal_cos"] == pytest.approx(-1.0, abs=1e-6)
+    # scanners export normals of either sign: a flipped normal agrees as well
+    flipped = cloud_agreement(ball, pts, np.where(pts[:, :1] > 0, pts, -pts), surface=surface, d_eq=2.0)
+    assert flipped["normal_cos"] == pytest.approx(1.0, abs=1e-6)
+    # normals tilted by 60 degrees agree by cos 60 = 0.5
+    t = np.cross(pts, np.array([0.3, 0.5, 0.8]))
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    tilted = cloud_agreement(ball, pts, 0.5 * pts + np.sqrt(0.75) * t, surface=surface, d_eq=2.0)
+    assert tilted["normal_cos"] == pytest.approx(0.5, abs=1e-6)
     off = cloud_agreement(ball, 1.2 * pts, None, surface=surface, d_eq=2.0)
     assert off["cloud_dist_mean"] == pytest.approx(0.1, abs=0.01) and np.isnan(off["normal_cos"])
 

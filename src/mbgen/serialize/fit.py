@@ -128,6 +128,11 @@ def _level_factor(f, w):
     return jnp.asarray(out)
 
 
+def _oriented_normals(hull: Hull):
+    """The scan's own normals turned outward as a whole (scanners export either sign), or None."""
+    return outward_normals(hull) if hull.normals is not None else None
+
+
 def grain_id(name: str) -> int:
     """A grain's random-stream id from its name (CRC-32, 31 bits): the same in every batch and shard."""
     return zlib.crc32(str(name).encode()) & 0x7FFFFFFF
@@ -317,7 +322,7 @@ def fit_metaball(
     mb = _to_input_frame(hull, res["k"], res["centers"])
     rep = {"seconds": seconds, "F_ga": res["F_ga"], "F_gs": res["F_gs"], "gs_fallback": float(res["gs_fallback"])}
     if metrics:
-        rep.update(fit_metrics(mb, hull.from_frame(hull.points), normals=hull.normals, mesh=mesh,
+        rep.update(fit_metrics(mb, hull.from_frame(hull.points), normals=_oriented_normals(hull), mesh=mesh,
                                resolution=int(cfg.metrics.resolution), iou_grid=int(cfg.metrics.iou_grid)))
     return FitResult(metaball=mb, metrics=rep, hull=hull,
                      history={"ga": res["history_ga"], "gs": res["history_gs"]})

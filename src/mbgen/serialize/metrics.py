@@ -103,19 +103,21 @@ def cloud_agreement(metaball: Metaball, points, normals=None, *, surface: np.nda
     Returns
     -------
     dict with cloud_dist_mean and cloud_dist_p95 (point -> avatar surface distance / d_eq) and
-    normal_cos (mean cosine between each point's normal and the avatar's outward normal there,
-    -grad f / |grad f|; 1 is perfect agreement).
+    normal_cos (mean |cosine| between each point's normal and the avatar's normal there,
+    grad f / |grad f|; 1 is perfect agreement). The sign is left out: scanners export normals of
+    either sign, even within one cloud (eesd stone 1: 64 % point outward), which says nothing of
+    the fit.
     """
     points = np.asarray(points, dtype=np.float64)
     d, _ = cKDTree(surface).query(points)
     out = {"cloud_dist_mean": float(d.mean() / d_eq), "cloud_dist_p95": float(np.percentile(d, 95) / d_eq),
            "normal_cos": float("nan")}
     if normals is not None:
-        g = -np.asarray(metaball.gradient(points), dtype=np.float64)
+        g = np.asarray(metaball.gradient(points), dtype=np.float64)
         g /= np.maximum(np.linalg.norm(g, axis=1, keepdims=True), 1e-300)
         n = np.asarray(normals, dtype=np.float64)
         n = n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-        out["normal_cos"] = float(np.mean(np.sum(g * n, axis=1)))
+        out["normal_cos"] = float(np.mean(np.abs(np.sum(g * n, axis=1))))
     return out
 
 

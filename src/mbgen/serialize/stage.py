@@ -42,7 +42,7 @@ def fit_grains(grains, scfg, *, seed: int = 0) -> list[dict]:
     A grain's result depends on its points, its name (its random stream) and the settings, not
     on the other grains of the batch: experiments call this to get exactly the stage's fit.
     """
-    from mbgen.serialize.fit import _to_input_frame, fit_hulls, grain_id, hull_from_config
+    from mbgen.serialize.fit import _oriented_normals, _to_input_frame, fit_hulls, grain_id, hull_from_config
     from mbgen.serialize.metrics import fit_metrics
 
     t0 = time.perf_counter()
@@ -52,7 +52,7 @@ def fit_grains(grains, scfg, *, seed: int = 0) -> list[dict]:
     out = []
     for g, h, r in zip(grains, hulls, res):
         mb = _to_input_frame(h, r["k"], r["centers"])
-        met = fit_metrics(mb, h.from_frame(h.points), normals=h.normals, mesh=g.mesh, resolution=int(scfg.metrics.resolution),
+        met = fit_metrics(mb, h.from_frame(h.points), normals=_oriented_normals(h), mesh=g.mesh, resolution=int(scfg.metrics.resolution),
                           iou_grid=int(scfg.metrics.iou_grid))
         met.update(F_ga=r["F_ga"], F_gs=r["F_gs"], gs_fallback=float(r["gs_fallback"]), evals=float(r["evals"]), seconds=per)
         out.append(dict(name=g.name, k=r["k"], centers=r["centers"], translation=h.translation, scale=h.scale,
