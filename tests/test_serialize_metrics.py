@@ -5,7 +5,6 @@ import pytest
 import trimesh
 
 from mbgen import Metaball
-from mbgen.features import FEATURES
 from mbgen.io.grains import outer_shell
 from mbgen.serialize.metrics import CLOUD_METRICS, FEATURE_ERRORS, cloud_agreement, feature_errors, fit_metrics
 

@@ -3,9 +3,8 @@
 from pathlib import Path
 
 import numpy as np
-from hydra import compose, initialize_config_dir
-
 from mbgen.metaball import AvatarSet
+from mbgen.pipeline import write_manifest
 
 CONF = Path(__file__).resolve().parents[1] / "src" / "mbgen" / "conf"
 
@@ -39,8 +38,10 @@ SMALL = [
 
 
 def small_cfg(*extra):
-    with initialize_config_dir(config_dir=str(CONF), version_base=None):
-        return compose(config_name="config", overrides=[*SMALL, *extra])
+    """The typed config (mbgen.config.AppConfig) with the small sizes above and `extra` overrides."""
+    from mbgen.config import compose, validate
+
+    return validate(compose([*SMALL, *extra]))
 
 
 def fake_stage(run_dir: Path, stage: str, files: dict) -> None:
@@ -49,4 +50,4 @@ def fake_stage(run_dir: Path, stage: str, files: dict) -> None:
     d.mkdir(parents=True, exist_ok=True)
     for name, writer in files.items():
         writer(d / name)
-    (d / "DONE.json").write_text('{"stage": "%s"}' % stage)
+    write_manifest(run_dir, stage)

@@ -31,7 +31,10 @@ __all__ = [
     "Metaball",
     "field",
     "field_gradient",
+    "grid_mesh",
     "mesh_metaball",
+    "occupied_box",
+    "radius_field_on_grid",
 ]
 
 AVATAR_FORMAT = "mbgen.avatars"
@@ -90,9 +93,28 @@ def _radius_field(k, centers, points):
     return jax.lax.rsqrt(field(k, centers, points))
 
 
-def _grid_values(k, centers, origin, spacing, shape):
-    """Evaluate f^(-1/2) on a regular grid of `shape` nodes starting at `origin`.
+def radius_field_on_grid(k, centers, origin, spacing, shape) -> np.ndarray:
+    """f^(-1/2) of one metaball on a regular grid: the one grid evaluation of the field.
 
+    Meshing (`mesh_metaball`), generation's validity check (`mbgen.generate.solid_grids`) and the
+    exports' signed-distance grids all read the solid from it; the solid is the nodes with
+    values <= 1.
+
+    Parameters
+    ----------
+    k : ndarray of shape (n,)
+    centers : ndarray of shape (n, 3)
+    origin : (3,) float
+        Position of node (0, 0, 0); node (i, j, l) sits at origin + spacing · (i, j, l).
+    spacing : float
+    shape : (3,) int
+
+    Returns
+    -------
+    ndarray of float32, shape `shape`
+
+    Notes
+    -----
     The grid is separable: |x - x_i|² = (x - x_i)² + (y - y_i)² + (z - z_i)², each term a 1-D
     array, so one pass per control point costs two broadcast adds and a divide on the grid, with
     no (points × n × 3) temporaries. In NumPy this runs about 7x faster than the jitted
@@ -153,26 +175,33 @@ def mesh_metaball(k, centers, *, resolution: int = 64, coarse: int = 24) -> trim
     lo, hi = cc.min(axis=0) - reach, cc.max(axis=0) + reach
     h = float((hi - lo).max()) / coarse
     shape = tuple(int(np.ceil((hi[i] - lo[i]) / h)) + 1 for i in range(3))
-    vals = _grid_values(kk, cc, lo, h, shape)
-    inside = np.argwhere(vals <= 1.0)
-    if len(inside) == 0:
+    vals = radius_field_on_grid(kk, cc, lo, h, shape)
+    box = occupied_box(vals, lo, h)
+    if box is None:
         # the solid can be smaller than one coarse cell: fall back to the control points' extent
-        near = np.argwhere(vals <= np.min(vals) * 1.0001)
-        inside = near
-    lo2 = lo + (inside.min(axis=0) - 1) * h
-    hi2 = lo + (inside.max(axis=0) + 1) * h
+        box = occupied_box(vals, lo, h, level=np.min(vals) * 1.0001)
+    lo2, hi2 = box
     h2 = float((hi2 - lo2).max()) / resolution
     pad = 2
     n = resolution + 1 + 2 * pad
     # a cube grid of fixed size keeps one compiled kernel per resolution
     center = 0.5 * (lo2 + hi2)
     origin = center - h2 * (n - 1) / 2.0
-    vals = _grid_values(kk, cc, origin, h2, (n, n, n))
+    vals = radius_field_on_grid(kk, cc, origin, h2, (n, n, n))
     if not np.any(vals <= 1.0):
         raise ValueError(
             f"metaball solid is empty or thinner than the grid spacing {h2:.3g} at resolution {resolution}"
         )
     return grid_mesh(vals, origin, h2)
+
+
+def occupied_box(values, origin, spacing, level: float = 1.0):
+    """Corners (low, high) of the grid's nodes with values <= `level`, one cell added on every
+    side: the box that holds the solid, for a finer grid; None when no node is inside."""
+    inside = np.argwhere(values <= level)
+    if len(inside) == 0:
+        return None
+    return origin + (inside.min(axis=0) - 1) * spacing, origin + (inside.max(axis=0) + 1) * spacing
 
 
 def grid_mesh(values, origin, spacing: float, level: float = 1.0) -> trimesh.Trimesh:
@@ -291,28 +320,48 @@ def scale_avatars(desc, factor) -> np.ndarray:
 
 
 # the four proper rotations that keep a set of principal axes (up to their signs): the frames
-# `principal_frame` cannot tell apart
+# `centers_in_principal_frame` cannot tell apart
 PRINCIPAL_FLIPS = np.array([[1, 1, 1], [1, -1, -1], [-1, 1, -1], [-1, -1, 1]], dtype=float)
 
 
-def principal_frame(k, centers) -> np.ndarray:
-    """Control points of each avatar in its own principal frame, shape (N, n, 3).
+def control_point_spread(k, centers) -> tuple[np.ndarray, np.ndarray]:
+    """Control points about their weighted centroid and their weighted covariance.
 
-    Centred on the k^(3/2)-weighted centroid (sqrt(k) is a control sphere's radius, k^(3/2) its
-    volume; k <= 0 weighs nothing) and rotated, by a proper rotation, onto the weighted principal
-    axes, largest spread first. The axes' signs are left as the eigensolver gives them.
+    The weights are k^(3/2), normalised per avatar (sqrt(k) is a control sphere's radius, k^(3/2)
+    its volume; k <= 0 weighs nothing).
 
     Parameters
     ----------
     k : ndarray of shape (N, n)
     centers : ndarray of shape (N, n, 3)
+
+    Returns
+    -------
+    offsets : ndarray of shape (N, n, 3)
+        Centres minus each avatar's weighted centroid.
+    cov : ndarray of shape (N, 3, 3)
     """
     k = np.asarray(k, dtype=np.float64)
     x = np.asarray(centers, dtype=np.float64)
     w = np.clip(k, 0.0, None) ** 1.5
     w = w / np.maximum(w.sum(axis=1, keepdims=True), np.finfo(float).tiny)
     d = x - np.einsum("ni,nij->nj", w, x)[:, None, :]
-    cov = np.einsum("ni,nij,nik->njk", w, d, d)
+    return d, np.einsum("ni,nij,nik->njk", w, d, d)
+
+
+def centers_in_principal_frame(k, centers) -> np.ndarray:
+    """Control points of each avatar in its own principal frame, shape (N, n, 3).
+
+    Centred on the weighted centroid and rotated, by a proper rotation, onto the weighted
+    principal axes (`control_point_spread`), largest spread first. The axes' signs are left as
+    the eigensolver gives them.
+
+    Parameters
+    ----------
+    k : ndarray of shape (N, n)
+    centers : ndarray of shape (N, n, 3)
+    """
+    d, cov = control_point_spread(k, centers)
     _, vecs = np.linalg.eigh(cov)  # ascending eigenvalues; columns are axes
     axes = vecs[..., ::-1]
     axes[..., 2] *= np.sign(np.linalg.det(axes))[:, None]
@@ -401,6 +450,31 @@ class AvatarSet:
     def n(self) -> int:
         return int(self.k.shape[1])
 
+    @classmethod
+    def from_descriptors(cls, desc, **kwargs) -> "AvatarSet":
+        """A set from descriptors of shape (N, n, 4), rows (k, x, y, z); `kwargs` as in the constructor."""
+        desc = np.asarray(desc)
+        if desc.ndim != 3 or desc.shape[-1] != 4:
+            raise ValueError(f"AvatarSet.from_descriptors: need shape (N, n, 4) of (k, x, y, z), got {desc.shape}")
+        return cls(k=desc[..., 0], centers=desc[..., 1:], **kwargs)
+
+    def take(self, index) -> "AvatarSet":
+        """The avatars at `index` (integer indices or a boolean mask of length N), with their names,
+        frames and per-avatar metrics; units, source and meta are kept."""
+        index = np.asarray(index)
+        if index.dtype == bool and index.shape != (len(self),):
+            raise ValueError(f"AvatarSet.take: a mask of shape {index.shape} for {len(self)} avatars")
+        idx = np.flatnonzero(index) if index.dtype == bool else index.reshape(-1).astype(np.int64)
+        return dataclasses.replace(
+            self,
+            k=self.k[idx],
+            centers=self.centers[idx],
+            names=[self.names[i] for i in idx],
+            translation=self.translation[idx],
+            scale=self.scale[idx],
+            metrics={key: val[idx] for key, val in self.metrics.items()},
+        )
+
     def __getitem__(self, i: int) -> Metaball:
         return Metaball(k=self.k[i], centers=self.centers[i])
 
@@ -419,7 +493,7 @@ class AvatarSet:
             self, k=self.k * s[:, None] ** 2, centers=self.centers * s[:, None, None], scale=np.ones_like(s)
         )
 
-    def canonical(self) -> "AvatarSet":
+    def sorted_by_weight(self) -> "AvatarSet":
         """The same avatars with each one's control points sorted by k, largest first.
 
         The order of control points does not change a solid, but the VAE reads a descriptor as a

@@ -1,4 +1,4 @@
-"""Loss, training step, loop, checkpoints and the `train` stage of the style-learner (SPEC §3).
+"""Loss, training step, loop and checkpoints of the style-learner (SPEC §3; the stage is mbgen.stages.train).
 
 The step is a pure function ``train_step(state, batch, key) -> (state, metrics)`` of a
 `TrainState` (the NNX parameters split from their graph definition, the Optax state and the step
@@ -14,7 +14,6 @@ import dataclasses
 import hashlib
 import json
 import logging
-import time
 from pathlib import Path
 from typing import Any, Callable
 
@@ -24,15 +23,16 @@ import numpy as np
 import optax
 from flax import nnx
 
-from mbgen.metaball import AvatarSet
 from mbgen.io.files import atomic_write, read_npz, write_npz
-from mbgen.vae.data import Standardizer, as_descriptors, augment_rotations, canonical_descriptors, sample_batch, scale_avatars
+from mbgen.vae.data import (Standardizer, as_descriptors, augment_rotations, orient_descriptors,
+                            sample_batch, scale_avatars)
 from mbgen.vae.models import VAE, VAEConfig
 
 log = logging.getLogger(__name__)
 
 __all__ = [
     "AnnealerConfig",
+    "AugmentConfig",
     "TrainConfig",
     "TrainState",
     "Trainer",
@@ -45,7 +45,6 @@ __all__ = [
     "save_model",
     "load_model",
     "active_units",
-    "run_train",
 ]
 
 CHECKPOINT_FORMAT = "mbgen.vae.checkpoint"
@@ -53,9 +52,11 @@ MODEL_FORMAT = "mbgen.vae.model"
 FORMAT_VERSION = 1
 
 
-@dataclasses.dataclass(frozen=True)
+# not frozen: these are the schema of the `train` group (mbgen.config), and Hydra merges the YAML
+# into the schema, which a read-only (frozen) node refuses
+@dataclasses.dataclass
 class AnnealerConfig:
-    """Distribution annealer: the weight β of the KL term (paper §2.2).
+    """Distribution annealer: the weight β of the KL term (paper §2.2; conf/train/default.yaml).
 
     enabled=False keeps β = 1 from the first step (the ablation). `schedule` "linear" rises from 0
     to 1 over `steps`; "cyclical" repeats `cycles` ramps within `steps`, each rising over the first
@@ -77,26 +78,43 @@ class AnnealerConfig:
             raise ValueError(f"train.annealer: cycles must be >= 1 and 0 < ratio <= 1, got {self.cycles}, {self.ratio}")
 
 
-@dataclasses.dataclass(frozen=True)
-class TrainConfig:
-    """Optimisation settings (conf/train/default.yaml)."""
+@dataclasses.dataclass
+class AugmentConfig:
+    """Training-set augmentation (conf/train/default.yaml, `augment` block).
 
-    steps: int = 3000
+    rotations: random rotations per grain of the control-point coordinates (9: the paper's x10
+    data; 0: off). shuffle: a fresh random permutation of the control points each time a sample
+    is drawn (paper §3.2).
+    """
+
+    rotations: int = 0
+    shuffle: bool = False
+
+    def __post_init__(self):
+        if self.rotations < 0:
+            raise ValueError(f"train.augment.rotations must be >= 0, got {self.rotations}")
+
+
+@dataclasses.dataclass
+class TrainConfig:
+    """Optimisation settings; the defaults are conf/train/default.yaml's (see there for why), and
+    `TrainConfig.paper()` gives the paper's (§3.1)."""
+
+    steps: int = 20000
     batch_size: int = 64
     learning_rate: float = 1e-4
     seed: int = 0
     standardize: str = "channel"
-    size: str = "joint"
-    slots: str = "sorted"
+    size: str = "factored"
+    slots: str = "matched"
     slot_radius: float = 0.0
-    condition: str = "none"
+    condition: str = "aspect"
     condition_noise: float = 0.0
+    recon_weight: float = 1000.0
     scan_steps: int = 100
-    rotations: int = 9
-    shuffle: bool = True
     checkpoint_every: int = 1000
-    recon_weight: float = 1.0
-    annealer: AnnealerConfig = AnnealerConfig()
+    annealer: AnnealerConfig = dataclasses.field(default_factory=AnnealerConfig)
+    augment: AugmentConfig = dataclasses.field(default_factory=AugmentConfig)
 
     def __post_init__(self):
         for name in ("steps", "batch_size", "scan_steps"):
@@ -112,28 +130,12 @@ class TrainConfig:
             raise ValueError(f"train.condition_noise must be >= 0, got {self.condition_noise}")
 
     @classmethod
-    def from_cfg(cls, cfg) -> "TrainConfig":
-        a = cfg.annealer
-        return cls(
-            steps=int(cfg.steps),
-            batch_size=int(cfg.batch_size),
-            learning_rate=float(cfg.learning_rate),
-            seed=int(cfg.seed),
-            standardize=str(cfg.standardize),
-            size=str(cfg.size),
-            slots=str(cfg.slots),
-            slot_radius=float(cfg.slot_radius),
-            condition=str(cfg.condition),
-            condition_noise=float(cfg.condition_noise),
-            scan_steps=int(cfg.scan_steps),
-            rotations=int(cfg.augment.rotations),
-            shuffle=bool(cfg.augment.shuffle),
-            checkpoint_every=int(cfg.checkpoint_every),
-            recon_weight=float(cfg.recon_weight),
-            annealer=AnnealerConfig(
-                enabled=bool(a.enabled), steps=int(a.steps), schedule=str(a.schedule), cycles=int(a.cycles), ratio=float(a.ratio)
-            ),
-        )
+    def paper(cls, **changes) -> "TrainConfig":
+        """The paper's training (§3.1, §3.2): 3000 steps, physical sizes, sorted slots, no condition,
+        Eq. 2 unweighted, 9 extra rotations and shuffling; `changes` replace any of these."""
+        base = dict(steps=3000, size="joint", slots="sorted", condition="none", recon_weight=1.0,
+                    augment=AugmentConfig(rotations=9, shuffle=True))
+        return cls(**{**base, **changes})
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -244,7 +246,7 @@ class Trainer:
     def batch_and_key(self, step):
         """The batch and noise key of step `step` (deterministic in the seed and the step)."""
         k_batch, k_eps = jax.random.split(jax.random.fold_in(self.train_key, step))
-        x, c = sample_batch(k_batch, self.data, self.tcfg.batch_size, shuffle=self.tcfg.shuffle, mean=self.mean, std=self.std,
+        x, c = sample_batch(k_batch, self.data, self.tcfg.batch_size, shuffle=self.tcfg.augment.shuffle, mean=self.mean, std=self.std,
                             cond=self.cond)
         if self.tcfg.condition_noise > 0:
             # a noisy condition cannot name its parent, so z must still carry the shape (a key of
@@ -354,11 +356,11 @@ def active_units(mu, threshold: float = 0.01) -> int:
 
 
 def build_trainer(desc, vcfg: VAEConfig, tcfg: TrainConfig) -> Trainer:
-    """The parents → the trainer `fit` runs: canonical frame, rotations, standardiser (size, slots,
-    conditions) fitted on them, and the model's condition size set from it."""
-    desc = canonical_descriptors(as_descriptors(desc, n_control=vcfg.n_control))
+    """The parents → the trainer `fit` runs: principal frame (`orient_descriptors`), rotations,
+    standardiser (size, slots, conditions) fitted on them, and the model's condition size set from it."""
+    desc = orient_descriptors(as_descriptors(desc, n_control=vcfg.n_control))
     aug_key = jax.random.fold_in(jax.random.key(tcfg.seed), 1)
-    data = augment_rotations(desc, aug_key, tcfg.rotations)
+    data = augment_rotations(desc, aug_key, tcfg.augment.rotations)
     standardizer = Standardizer.fit(data, mode=tcfg.standardize, size=tcfg.size, slots=tcfg.slots, slot_radius=tcfg.slot_radius,
                                     condition=tcfg.condition)
     # the condition's size follows from the standardizer (train.condition), not from model.*
@@ -399,6 +401,14 @@ def fit(
     state, history = trainer.init_state(), {}
     if checkpoint is not None and Path(checkpoint).exists():
         state, history = load_checkpoint(Path(checkpoint), trainer)
+        # refused rather than retrained: a model cannot be wound back, and silently starting
+        # afresh would throw away what may be hours of training the user meant to keep
+        if int(state.step) > tcfg.steps:
+            raise ValueError(
+                f"{checkpoint}: checkpoint at step {int(state.step)} > train.steps={tcfg.steps}; delete "
+                f"{Path(checkpoint).parent} (or the checkpoint) to train {tcfg.steps} steps afresh, "
+                f"or set train.steps>={int(state.step)}"
+            )
         log.info("resuming from %s at step %d", checkpoint, int(state.step))
     total = tcfg.steps if stop_at is None else min(tcfg.steps, int(stop_at))
     start = int(state.step)
@@ -426,11 +436,11 @@ def fit(
 def encode(model: VAE, standardizer: Standardizer, desc) -> tuple[np.ndarray, np.ndarray]:
     """Posterior (μ, log σ²) of descriptors (N, n, 4), each of shape (N, latent).
 
-    Descriptors are first put in canonical form (`canonical_descriptors`) and, for a size-factored
+    Descriptors are first put in their principal frame (`orient_descriptors`) and, for a size-factored
     model, at unit reach, and for a slot-matched one with slots matched to the template, as in
     training (`Standardizer.prepare`, which also gives their reaches).
     """
-    x, _ = standardizer.prepare(canonical_descriptors(desc))
+    x, _ = standardizer.prepare(orient_descriptors(desc))
     x = standardizer.transform(np.asarray(x, np.float32).reshape(len(desc), -1))
     mu, logvar = _encode_jit(model, jnp.asarray(x))
     return np.asarray(mu), np.asarray(logvar)
@@ -534,83 +544,3 @@ def write_history_csv(path: Path, history: dict[str, np.ndarray]) -> Path:
     text = ",".join(cols) + "\n" + "".join(f"{int(r[0])},{r[1]:.7g},{r[2]:.7g},{r[3]:.7g},{r[4]:.7g}\n" for r in rows)
     atomic_write(Path(path), lambda t: Path(t).write_text(text))
     return Path(path)
-
-
-def run_train(cfg, ctx) -> dict[str, float]:
-    """The `train` stage: serialize/avatars.npz → train/model/ (+ history.csv, training.png, checkpoint).
-
-    An interrupted stage resumes from ``train/checkpoint.npz``.
-    """
-    from mbgen import plots
-
-    src = ctx.artefact("serialize", "avatars.npz")
-    avatars = AvatarSet.load(src)
-    vcfg = VAEConfig.from_cfg(cfg.model)
-    tcfg = TrainConfig.from_cfg(cfg.train)
-    desc = as_descriptors(avatars, n_control=vcfg.n_control, where=str(src))
-    out = ctx.stage_dir
-    t0 = time.time()
-    trainer, state, history = fit(
-        desc, vcfg, tcfg, checkpoint=out / "checkpoint.npz", progress_enabled=bool(cfg.progress)
-    )
-    seconds = time.time() - t0
-    model = trainer.model(state)
-    mu, logvar = encode(model, trainer.standardizer, desc)
-    # the parents as the model sees them (slots matched, if so), at physical size: the decoder's
-    # slot order is the prepared one, not canonical_descriptors' sorted one
-    prepared, parent_reach = trainer.standardizer.prepare(canonical_descriptors(desc))
-    factored = tcfg.size == "factored"
-    parent_cond = trainer.standardizer.conditions(desc)
-    x_hat = decode(model, trainer.standardizer, mu, parent_reach if factored else None, parent_cond)
-    target = scale_avatars(prepared, parent_reach) if factored else prepared
-    recon_phys = float(np.mean((x_hat - target) ** 2))
-    au = active_units(mu)
-    meta = {
-        "units": avatars.units,
-        "source": str(src),
-        "parents": len(avatars),
-        "train": tcfg.to_dict(),
-        "steps_done": int(state.step),
-        "final": {key: float(history[key][-1]) for key in ("loss", "recon", "kl", "beta")},
-        "active_units": au,
-    }
-    # reach: each parent's size (ones for a joint model), for latent arithmetic at the parents' sizes
-    # cond: each parent's standardised conditions (conditional models; shape (N, 0) otherwise)
-    # desc: the parents' own descriptors (canonical frame, physical size), which generate's copy
-    # filter compares clones with: a conditional model's reconstructions sit too far from the
-    # parents to stand in for them (measured: 11 % copies of the real parents passed that filter)
-    latents = {"names": np.array(avatars.names, dtype=str), "mu": mu, "logvar": logvar, "reach": parent_reach,
-               "cond": parent_cond, "desc": canonical_descriptors(desc).astype(np.float32)}
-    # the model goes to a temporary folder first, then is renamed: no half-written model
-    tmp = out / ".model.tmp"
-    if tmp.exists():
-        import shutil
-
-        shutil.rmtree(tmp)
-    save_model(tmp, model, trainer.standardizer, meta, latents)
-    final = out / "model"
-    if final.exists():
-        import shutil
-
-        shutil.rmtree(final)
-    tmp.rename(final)
-    write_history_csv(out / "history.csv", history)
-    plots.loss_curves(history, out / "training.png", title="training with the distribution annealer" if tcfg.annealer.enabled else "training without annealer (β = 1)")
-    if ctx.tracker is not None and hasattr(ctx.tracker, "log_curve"):
-        for key in ("recon", "kl", "beta", "loss"):
-            ctx.tracker.log_curve(f"train/{key}", history[key], history["step"])
-    for p in (out / "history.csv", out / "training.png"):
-        ctx.log_artifact(p)
-    metrics = {
-        "recon": meta["final"]["recon"],
-        "kl": meta["final"]["kl"],
-        "beta": meta["final"]["beta"],
-        "recon_parents_physical": recon_phys,
-        "active_units": float(au),
-        "steps": float(state.step),
-        "seconds": seconds,
-        # steps run in this call (fewer than `steps` after a resume), compile time included
-        "steps_per_s": trainer.steps_run / max(seconds, 1e-9),
-    }
-    ctx.log_metrics(metrics)
-    return metrics
