@@ -89,3 +89,16 @@ def test_truth_notes_round_trip(tmp_path):
     g = Grain(name="a", points=m.vertices, mesh=m, truth_note="re-wound outward")
     back = GrainSet.load(GrainSet(grains=[g, Grain(name="b", points=m.vertices)]).save(tmp_path / "g.npz"))
     assert [x.truth_note for x in back.grains] == ["re-wound outward", ""]
+
+
+def test_fit_summary_lists_medians_and_what_was_done_to_the_truth():
+    from mbgen.serialize.metrics import fit_summary_markdown
+
+    nan = np.nan
+    cols = {key: np.array([nan, nan, nan]) for key in (*FEATURE_ERRORS, *CLOUD_METRICS)}
+    cols.update(rms=np.array([0.1, 0.1, 0.1]), iou=np.array([0.9, 0.95, nan]),
+                err_phi=np.array([0.02, 0.06, nan]), cloud_dist_mean=np.array([0.01, 0.02, 0.03]))
+    md = fit_summary_markdown(cols, {"a": "re-wound outward", "b": ""})
+    assert "2 of 3 grains have a true solid" in md and "median 0.925" in md
+    assert "+4.0 % | 4.0 % | +6.0 %" in md and "2.00 % of the equivalent diameter" in md
+    assert "a: re-wound outward" in md and "b:" not in md

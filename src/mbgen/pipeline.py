@@ -355,10 +355,13 @@ def _is_number(x) -> bool:
 
 
 def write_summary(run_dir: Path, results: dict[str, dict]) -> Path:
-    """Markdown summary of the run: per-stage seconds and, when evaluate ran, the feature table."""
+    """Markdown summary of the run: per-stage seconds, the fit report's medians, the feature table and the prior check."""
     lines = ["# mbgen run summary", "", f"run folder: `{run_dir}`", "", "| stage | seconds |", "|---|---|"]
     for s, m in results.items():
         lines.append(f"| {s} | {m.get('seconds', float('nan')):.1f} |")
+    fit = Path(run_dir) / "serialize" / "fit_summary.md"
+    if fit.exists():
+        lines += ["", "## Fit of the avatars against the grains", "", fit.read_text()]
     table = Path(run_dir) / "evaluate" / "comparison.md"
     if table.exists():
         lines += ["", "## Parents vs clones", "", table.read_text()]

@@ -17,7 +17,8 @@ from scipy.spatial import cKDTree
 from mbgen.features import FEATURES, shape_features
 from mbgen.metaball import Metaball
 
-__all__ = ["FEATURE_ERRORS", "CLOUD_METRICS", "mesh_occupancy", "feature_errors", "cloud_agreement", "fit_metrics"]
+__all__ = ["FEATURE_ERRORS", "CLOUD_METRICS", "mesh_occupancy", "feature_errors", "cloud_agreement", "fit_metrics",
+           "fit_summary_markdown"]
 
 # relative signed error of each shape feature of the avatar against the true solid: err_<key>
 FEATURE_ERRORS: tuple[str, ...] = tuple(f"err_{key}" for key in FEATURES)
@@ -210,3 +211,39 @@ def fit_metrics(
         except ValueError:  # an avatar mesh the feature code refuses (non-manifold) keeps NaN
             pass
     return out
+
+
+def fit_summary_markdown(metrics: dict[str, np.ndarray], notes: dict[str, str] | None = None) -> str:
+    """The fit report's medians over grains as Markdown (the run summary's "Fit" section).
+
+    Parameters
+    ----------
+    metrics : dict of str -> ndarray of shape (N,)
+        Per-grain `fit_metrics` columns (NaN where a grain has no true solid).
+    notes : dict of grain name -> str, optional
+        What was done to each true solid's file (`mbgen.io.grains.outer_shell`); listed when not "".
+    """
+    from mbgen.features import feature_label
+
+    iou = metrics["iou"][np.isfinite(metrics["iou"])]
+    n = len(metrics["rms"])
+    lines = [f"{len(iou)} of {n} grains have a true solid (closed mesh, outer shell)."]
+    if len(iou):
+        lines += ["", f"Volume IoU: median {np.median(iou):.3f}, p10 {np.percentile(iou, 10):.3f}, min {iou.min():.3f}.",
+                  "", "| feature | median error | median abs. error | worst |", "|---|---|---|---|"]
+        for key in FEATURES:
+            v = metrics[f"err_{key}"][np.isfinite(metrics[f"err_{key}"])]
+            if len(v):
+                worst = v[np.argmax(np.abs(v))]
+                lines.append(f"| {feature_label(key)} | {100 * np.median(v):+.1f} % | {100 * np.median(np.abs(v)):.1f} % "
+                             f"| {100 * worst:+.1f} % |")
+    d = metrics["cloud_dist_mean"][np.isfinite(metrics["cloud_dist_mean"])]
+    c = metrics["normal_cos"][np.isfinite(metrics["normal_cos"])]
+    if len(d):
+        lines += ["", f"Against the scanned points ({len(d)} grains): median distance to the avatar surface "
+                  f"{100 * np.median(d):.2f} % of the equivalent diameter"
+                  + (f", median normal agreement |cos| {np.median(c):.3f}" if len(c) else "") + "."]
+    changed = {a: b for a, b in (notes or {}).items() if b}
+    if changed:
+        lines += ["", "True solids as read: " + "; ".join(f"{a}: {b}" for a, b in changed.items()) + "."]
+    return "\n".join(lines) + "\n"

@@ -22,10 +22,10 @@ from pathlib import Path
 import numpy as np
 
 from mbgen.config import AppConfig
-from mbgen.io.files import atomic_write
+from mbgen.io.files import atomic_write, atomic_write_text
 from mbgen.metaball import AvatarSet
 from mbgen.serialize.fit import fit_grains
-from mbgen.serialize.metrics import CLOUD_METRICS, FEATURE_ERRORS
+from mbgen.serialize.metrics import CLOUD_METRICS, FEATURE_ERRORS, fit_summary_markdown
 
 log = logging.getLogger(__name__)
 
@@ -151,6 +151,9 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     atomic_write(report, write_csv)
     ctx.log_artifact(path)
     ctx.log_artifact(report)
+    if num_shards == 1:
+        md = fit_summary_markdown(metrics, {g.name: g.truth_note for g in grains})
+        ctx.log_artifact(atomic_write_text(ctx.stage_dir / "fit_summary.md", md))
     done = len(todo)
     summary = {
         "grains": float(len(names)),
