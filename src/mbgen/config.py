@@ -262,10 +262,11 @@ class OccupancyConfig:
 
 @dataclass
 class FitMetricsConfig:
-    """serializer.metrics: meshing and IoU grid of the fit report."""
+    """serializer.metrics: meshing and IoU grid of the fit report, and its feature errors."""
 
     resolution: int = 48
     iou_grid: int = 64
+    features: bool = True
 
 
 @dataclass

@@ -158,6 +158,11 @@ def _level_factor(f, w):
     return jnp.asarray(out)
 
 
+def _oriented_normals(hull: Hull):
+    """The scan's own normals turned outward as a whole (scanners export either sign), or None."""
+    return outward_normals(hull) if hull.normals is not None else None
+
+
 def grain_id(name: str) -> int:
     """A grain's random-stream id from its name (CRC-32, 31 bits): the same in every batch and shard."""
     return zlib.crc32(str(name).encode()) & 0x7FFFFFFF
@@ -388,8 +393,9 @@ def fit_grains(grains, scfg: SerializerConfig, *, seed: int = 0) -> list[dict]:
     out = []
     for g, h, r in zip(grains, hulls, res):
         mb = _to_input_frame(h, r["k"], r["centers"])
-        met = fit_metrics(mb, h.from_frame(h.points), mesh=g.mesh, resolution=int(scfg.metrics.resolution),
-                          iou_grid=int(scfg.metrics.iou_grid))
+        met = fit_metrics(mb, h.from_frame(h.points), normals=_oriented_normals(h), mesh=g.mesh,
+                          resolution=int(scfg.metrics.resolution),
+                          iou_grid=int(scfg.metrics.iou_grid), features=bool(scfg.metrics.features))
         met.update(F_ga=r["F_ga"], F_gs=r["F_gs"], gs_fallback=float(r["gs_fallback"]), evals=float(r["evals"]), seconds=per)
         out.append(dict(name=g.name, k=r["k"], centers=r["centers"], translation=h.translation, scale=h.scale,
                         metrics=met))
@@ -449,7 +455,8 @@ def fit_metaball(
     mb = _to_input_frame(hull, res["k"], res["centers"])
     rep = {"seconds": seconds, "F_ga": res["F_ga"], "F_gs": res["F_gs"], "gs_fallback": float(res["gs_fallback"])}
     if metrics:
-        rep.update(fit_metrics(mb, hull.from_frame(hull.points), mesh=mesh,
-                               resolution=int(cfg.metrics.resolution), iou_grid=int(cfg.metrics.iou_grid)))
+        rep.update(fit_metrics(mb, hull.from_frame(hull.points), normals=_oriented_normals(hull), mesh=mesh,
+                               resolution=int(cfg.metrics.resolution), iou_grid=int(cfg.metrics.iou_grid),
+                               features=bool(cfg.metrics.features)))
     return FitResult(metaball=mb, metrics=rep, hull=hull,
                      history={"ga": res["history_ga"], "gs": res["history_gs"]})

@@ -22,13 +22,15 @@ from pathlib import Path
 import numpy as np
 
 from mbgen.config import AppConfig
-from mbgen.io.files import atomic_write
+from mbgen.io.files import atomic_write, atomic_write_text
 from mbgen.metaball import AvatarSet
 from mbgen.serialize.fit import fit_grains
+from mbgen.serialize.metrics import CLOUD_METRICS, FEATURE_ERRORS, fit_summary_markdown
 
 log = logging.getLogger(__name__)
 
-METRIC_KEYS = ("rms", "iou", "vol_err", "area_err", "dist_mean", "dist_max", "active", "F_ga", "F_gs", "gs_fallback", "evals", "seconds")
+METRIC_KEYS = ("rms", "iou", "vol_err", "area_err", "dist_mean", "dist_max", *FEATURE_ERRORS, *CLOUD_METRICS, "active",
+               "F_ga", "F_gs", "gs_fallback", "evals", "seconds")
 
 
 def _part_path(parts: Path, name: str) -> Path:
@@ -99,6 +101,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     if not grains:
         raise ValueError(f"shard {shard}/{num_shards} of {len(gset.grains)} grains is empty")
     names = [g.name for g in grains]
+    truth = {g.name: ("none" if g.mesh is None else (g.truth_note or "closed mesh as given")) for g in grains}
     if len(set(names)) != len(names):
         raise ValueError("segment/grains.npz: grain names are not unique; per-grain results would collide")
     parts = ctx.stage_dir / "parts"
@@ -141,13 +144,16 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     def write_csv(tmp):
         with open(tmp, "w", newline="") as fh:
             wr = csv.writer(fh)
-            wr.writerow(["name", *METRIC_KEYS])
+            wr.writerow(["name", *METRIC_KEYS, "truth"])
             for i, n in enumerate(names):
-                wr.writerow([n, *(f"{metrics[key][i]:.6g}" for key in METRIC_KEYS)])
+                wr.writerow([n, *(f"{metrics[key][i]:.6g}" for key in METRIC_KEYS), truth[n]])
 
     atomic_write(report, write_csv)
     ctx.log_artifact(path)
     ctx.log_artifact(report)
+    if num_shards == 1:
+        md = fit_summary_markdown(metrics, {g.name: g.truth_note for g in grains})
+        ctx.log_artifact(atomic_write_text(ctx.stage_dir / "fit_summary.md", md))
     done = len(todo)
     summary = {
         "grains": float(len(names)),
@@ -156,6 +162,14 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
         "median_rms": float(np.median(metrics["rms"])),
         "seconds_per_grain": float(wall / done) if done else float(np.median(metrics["seconds"])),
     }
+    # the fit against the true solids, feature by feature: median |relative error| and median signed
+    for key in (*FEATURE_ERRORS, "vol_err", "area_err", *CLOUD_METRICS):
+        vals = metrics[key][np.isfinite(metrics[key])]
+        if len(vals):
+            summary[f"median_{key}"] = float(np.median(vals))
+            if key.startswith("err_"):
+                summary[f"median_abs_{key}"] = float(np.median(np.abs(vals)))
+    summary["truth_solids"] = float(np.sum(np.isfinite(metrics["iou"])))
     ctx.log_metrics(summary)
     # a shard is part of the stage: the stage is done when a plain run has merged all shards
     summary["complete"] = float(num_shards == 1)

@@ -78,9 +78,13 @@ occupancy:
   neighbours: 8
   # weight of the radial surface loss added to the occupancy loss (0: occupancy only)
   surface_weight: 0.0
+# the fit report: avatar meshed at `resolution`, volume IoU on `iou_grid` nodes along the longest side;
+# features: the relative error of every shape feature against the true solid, where there is one
+# (err_A ... err_C in fit_report.csv; ~0.3 s per grain, a few s for an 80k-face scan)
 metrics:
   resolution: 48
   iou_grid: 64
+  features: true
 # grains fitted at once (vectorised) and worker processes
 batch: 8
 workers: 1
