@@ -141,3 +141,81 @@ def test_stage_synthetic_and_volume(make_cfg, tmp_path, packed):
 
     table = pd.read_csv(out / "grains.csv")
     assert labels.max() == len(table) == m["grains"] == len(GrainSet.load(out / "grains.npz"))
+
+
+def _grey(solid):
+    """A noiseless scan of a solid: grains bright on a dark background."""
+    return np.where(solid, 30000, 10000).astype(np.uint16)
+
+
+def _grid(shape):
+    return np.stack(np.meshgrid(*[np.arange(n, dtype=float) for n in shape], indexing="ij"), axis=-1)
+
+
+def test_dumbbell_of_two_touching_spheres_gives_two_grains():
+    x = _grid((64, 40, 40))
+    r = 10.0
+    a = np.linalg.norm(x - (21.0, 20, 20), axis=-1) < r
+    b = np.linalg.norm(x - (40.0, 20, 20), axis=-1) < r  # centres 1.9 r apart: a neck of radius 0.44 r
+    res = segment_volume(_grey(a | b), min_voxels=50)
+    assert res.report["grains"] == 2, res.report
+    sizes = sorted(res.table.voxels)
+    assert abs(sizes[0] - sizes[1]) < 0.05 * sizes[1]
+
+
+def test_long_rod_gives_one_grain():
+    x = _grid((72, 24, 24))
+    along = np.clip(x[..., 0], 12, 60)
+    # a bumpy rod, 12 to 14 voxels thick, 6 times as long (necks of 0.88 of the bulges; 0.85 merges)
+    radius = 6.5 + 0.4 * np.cos(2 * np.pi * x[..., 0] / 16)
+    rod = np.sqrt((x[..., 0] - along) ** 2 + (x[..., 1] - 12) ** 2 + (x[..., 2] - 12) ** 2) < radius
+    res = segment_volume(_grey(rod), min_voxels=50)
+    assert res.report["markers"] > 1  # each bulge gives a watershed marker ...
+    assert res.report["grains"] == 1, res.report  # ... whose regions are merged back
+    assert res.table.voxels[0] == rod.sum()
+
+
+def test_hollow_sphere_gives_one_grain_with_its_porosity():
+    x = _grid((40, 40, 40))
+    d = np.linalg.norm(x - 19.5, axis=-1)
+    shell = (d < 15) & (d >= 9)
+    res = segment_volume(_grey(shell), min_voxels=50)
+    assert res.report["grains"] == 1, res.report
+    t = res.table.iloc[0]
+    assert t.voxels == int((d < 15).sum())  # the surface is the outer one
+    assert t.porosity == pytest.approx(1 - shell.sum() / (d < 15).sum(), abs=1e-9)
+    solid_only = segment_volume(_grey(shell), min_voxels=50, fill_pores=False)
+    assert solid_only.table.voxels[0] == shell.sum() and solid_only.table.porosity[0] == 0
+
+
+def test_grain_cut_by_the_border_is_dropped_whole():
+    x = _grid((64, 40, 40))
+    # a rod leaving through the face x = 0 (it splits into several regions) beside a whole sphere
+    along = np.clip(x[..., 0], -10, 34)
+    radius = 6 + 0.4 * np.cos(2 * np.pi * x[..., 0] / 16)
+    rod = np.sqrt((x[..., 0] - along) ** 2 + (x[..., 1] - 10) ** 2 + (x[..., 2] - 10) ** 2) < radius
+    ball = np.linalg.norm(x - (40.0, 28, 28), axis=-1) < 9
+    res = segment_volume(_grey(rod | ball), min_voxels=50)
+    assert res.report["grains"] == 1 and res.report["dropped_border"] == 1, res.report
+    assert res.table.voxels[0] == ball.sum()
+    # without the merge, the rod's inner pieces would be kept but for the fragment check
+    pieces = segment_volume(_grey(rod | ball), min_voxels=50, merge=False)
+    assert pieces.report["fragments"] >= 1 and pieces.report["grains"] == 1, pieces.report
+
+
+def test_all_solid_scan_raises_naming_the_file():
+    v = np.random.default_rng(0).integers(20000, 30000, (12, 12, 12)).astype(np.uint16)
+    with pytest.raises(ValueError, match="solid.tif: threshold 1000 leaves no background .* all solid"):
+        segment_volume(v, threshold=1000, name="solid.tif")
+    with pytest.raises(ValueError, match="void.tif: threshold 40000 leaves no grain voxels"):
+        segment_volume(v, threshold=40000, name="void.tif")
+
+
+def test_binary_mask_given_as_labels_warns(tmp_path):
+    from mbgen.io.grains import load_grains
+
+    mask = np.zeros((24, 24, 24), np.uint8)
+    mask[4:20, 4:20, 4:20] = 1
+    np.save(tmp_path / "mask.npy", mask)
+    with pytest.warns(UserWarning, match=r"mask.npy: .* looks like a binary mask .* data.source=volume"):
+        load_grains(tmp_path / "mask.npy")

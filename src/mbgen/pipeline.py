@@ -183,6 +183,9 @@ def write_summary(run_dir: Path, results: dict[str, dict]) -> Path:
     table = Path(run_dir) / "evaluate" / "comparison.md"
     if table.exists():
         lines += ["", "## Parents vs clones", "", table.read_text()]
+    segmented = Path(run_dir) / "segment" / "report.md"
+    if segmented.exists():
+        lines += ["", segmented.read_text()]
     verdict = Path(run_dir) / "prior_check" / "verdict.md"
     if verdict.exists():
         lines += ["", "## Prior check", "", verdict.read_text()]

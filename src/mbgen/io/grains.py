@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import re
+import warnings
 from pathlib import Path
 from typing import Sequence
 
@@ -383,8 +384,14 @@ def _as_labels(vol: np.ndarray, path: Path) -> np.ndarray:
             raise ValueError(f"{path}: a labelled volume must hold integers (0 = background), got {vol.dtype}; greyscale scans go through the segment stage")
     if vol.min() < 0:
         raise ValueError(f"{path}: labels must be >= 0")
-    if vol.max() == 0:
+    top = vol.max()
+    if top == 0:
         raise ValueError(f"{path}: labelled volume has no grains (all zero)")
+    if not ((vol == 0) | (vol == top)).all() or (vol == top).sum() < 0.05 * vol.size:
+        return vol
+    warnings.warn(f"{path}: the labelled volume holds only 0 and {top}: it looks like a binary mask (one huge "
+                  f"label for all the solid), not one label per grain; to split it into grains, read it with "
+                  f"data.source=volume", stacklevel=3)
     return vol
 
 

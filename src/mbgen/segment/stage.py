@@ -18,6 +18,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from mbgen.io.files import atomic_write
+from mbgen.segment.steps import report_markdown
 
 SOURCES = ("synthetic", "volume", "meshes", "clouds", "labels")
 
@@ -40,6 +41,7 @@ def run_segment(cfg: DictConfig, ctx) -> dict[str, float]:
         metrics.update({k: float(v) for k, v in report.items()})
         extra["labels.npy"] = lambda tmp: _save_npy(tmp, labels)
         extra["grains.csv"] = lambda tmp: table.to_csv(tmp, index=False)
+        extra["report.md"] = lambda tmp: Path(tmp).write_text(report_markdown(report, str(data.units)))
     else:
         from mbgen.io.datasets import load_dataset
 

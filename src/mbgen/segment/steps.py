@@ -1,16 +1,30 @@
-"""Greyscale XRCT volume → labelled grains (SPEC §1), with scikit-image and SciPy.
+"""Greyscale XRCT volume → labelled whole grains (SPEC §1), with scikit-image, SciPy and PoreSpy.
 
 Steps: denoise (none / Gaussian / median / non-local means) → threshold (Otsu or a value; grains
 bright) → fill holes → remove specks → split touching grains by a marker-controlled watershed on
-the Euclidean distance transform (markers: h-maxima of the distance with h in physical units, or
-peak_local_max with a minimum spacing in physical units) → drop grains cut by the volume border
-and grains under a minimum voxel count (both counted in the report) → sequential labels.
+the Euclidean distance transform → merge regions the watershed cut out of one grain
+(mbgen.segment.regions) → drop grains cut by the volume border, whole → fill each grain's own
+pores → drop fragments (grains whose boundary lies against deep solid) and small grains → sequential
+labels. Every drop is counted in the report.
+
+Markers, scale-free by default (``markers="snow"``): local maxima of the lightly smoothed distance
+map in a 9³ window, thinned by PoreSpy's `trim_nearby_peaks` (a peak nearer to another peak than to
+void goes: each peak's own depth is its spacing), as in PoreSpy's SNOW algorithm. The marker
+spacing therefore follows the grains; the report gives the median marker depth it worked with.
+``peak_local_max`` (a minimum spacing in physical units, or estimated as that median depth when
+`min_distance` is None) and ``h_maxima`` (height in physical units) remain. PoreSpy's own
+`find_peaks` (a spherical maximum filter on float64, 3 GiB more at 512³) and `trim_saddle_points`
+(a Python loop over every peak) are not used: the merge step removes what they would.
+
+The previous pipeline (no merge, no pore filling, no fragment check, peak_local_max markers) is
+``segment_volume(..., markers="peak_local_max", min_distance=..., merge=False, fill_pores=False,
+drop_fragments=False)``; the bench runs it as the baseline.
 
 Memory (a 512³ uint16 scan is 256 MiB): the volume is never copied to float64. Denoising writes
-float32; the mask is bool (1 byte/voxel); the distance transform is computed once and kept as
-float32 (SciPy's EDT needs a transient int32 feature transform, 12 bytes/voxel, freed at once);
-labels are int32. Measured peak at 512³: 7.1 GiB for the whole process, more than these arrays
-add up to (`python -m mbgen.bench segment`, experiments/segment).
+float32; the mask is bool (1 byte/voxel); the distance transform is computed once, in voxels, and
+kept as float32 (SciPy's EDT needs a transient int32 feature transform, 12 bytes/voxel, freed at
+once); labels are int32; region adjacency is counted from face pairs (`np.bincount`), never from
+per-grain masks of the whole volume (`python -m mbgen.bench segment`, experiments/segment).
 """
 
 from __future__ import annotations
@@ -21,10 +35,13 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
-__all__ = ["SegmentResult", "grain_table", "match_labels", "segment_volume"]
+from mbgen.segment.regions import fill_pores as _fill_pores
+from mbgen.segment.regions import fragment_share, merge_regions
+
+__all__ = ["SegmentResult", "grain_table", "match_labels", "report_markdown", "segment_volume"]
 
 DENOISERS = ("none", "gaussian", "median", "nl_means")
-MARKERS = ("h_maxima", "peak_local_max")
+MARKERS = ("snow", "h_maxima", "peak_local_max")
 
 
 @dataclasses.dataclass
@@ -46,15 +63,21 @@ def segment_volume(
     fill_holes: bool = True,
     min_speck_voxels: int = 64,
     watershed: bool = True,
-    markers: str = "h_maxima",
+    markers: str = "snow",
     h: float = 1.0,
-    min_distance: float = 20.0,
+    min_distance: float | None = None,
+    merge: bool = True,
+    merge_ratio: float = 0.85,
+    fill_pores: bool = True,
+    fragment_depth: float = 3.0,
+    fragment_share_max: float = 0.05,
+    drop_fragments: bool = True,
     drop_border: bool = True,
     min_voxels: int = 100,
     name: str = "volume",
     progress=None,
 ) -> SegmentResult:
-    """Segment a greyscale volume of bright grains on a dark background.
+    """Segment a greyscale volume of bright grains on a dark background into whole grains.
 
     Parameters
     ----------
@@ -69,27 +92,47 @@ def segment_volume(
     threshold : "otsu" or float
         Grain voxels are those above it (in the volume's grey units).
     fill_holes : bool
+        Fill voids enclosed by solid before splitting (a hollow grain then splits like a full one).
     min_speck_voxels : int
         Connected pieces of the mask with fewer voxels are removed before splitting.
     watershed : bool
         Split touching grains; False labels connected pieces.
-    markers : {"h_maxima", "peak_local_max"}
+    markers : {"snow", "peak_local_max", "h_maxima"}
+        Watershed markers (see the module docstring); "snow" needs no length.
     h : float
         h-maxima height of the distance map, physical units.
-    min_distance : float
-        peak_local_max spacing between markers, physical units.
+    min_distance : float or None
+        peak_local_max spacing between markers, physical units; None estimates it from the volume.
+    merge : bool
+        Merge regions cut out of one grain (mbgen.segment.regions.merge_regions).
+    merge_ratio : float
+        Merge neighbours when their cut's distance value is ≥ this share of the thinner one's
+        largest distance value (dimensionless; a contact neck is far thinner than its grains).
+    fill_pores : bool
+        Give each grain the voids it encloses (its surface is then the outer one) and report its
+        intra-particle porosity; False keeps only the solid voxels in the labels.
+    fragment_depth : float
+        Voxels from void beyond which solid counts as deep, for the fragment check.
+    fragment_share_max : float
+        A grain with more than this share of its boundary against deep solid is a fragment.
+    drop_fragments : bool
+        Drop fragments (they are counted either way).
     drop_border : bool
-        Drop grains touching a face of the volume (cut by the field of view).
+        Drop grains touching a face of the volume (cut by the field of view), after merging, so
+        no piece of a border grain is kept.
     min_voxels : int
         Drop grains with fewer voxels.
     name : str
         Names the input in error messages (e.g. its file).
     progress : callable, optional
-        ``progress(iterable, desc=...)`` wrapper, e.g. mbgen.pipeline.progress.
+        ``progress(iterable, desc=...)`` wrapper, e.g. mbgen.progress.progress.
 
     Returns
     -------
     SegmentResult
+        ``report`` holds the threshold, solid fraction, markers and their median depth (physical
+        units), marker spacing used by peak_local_max, regions merged, and the counts found /
+        dropped (border, fragments, small) / kept; the table adds porosity and fragment share.
 
     Raises
     ------
@@ -106,11 +149,13 @@ def segment_volume(
         raise ValueError(f"{name}: unknown markers {markers!r}; choose one of {MARKERS}")
     if not voxel_size > 0:
         raise ValueError(f"{name}: voxel_size must be > 0, got {voxel_size}")
+    if not 0 < merge_ratio:
+        raise ValueError(f"{name}: merge_ratio must be > 0, got {merge_ratio}")
     lo, hi = volume.min(), volume.max()
     if lo == hi:
         raise ValueError(f"{name}: volume is constant ({lo}); nothing to segment")
 
-    steps = ["denoise", "threshold", "clean", "split", "filter"]
+    steps = ["denoise", "threshold", "clean", "split", "merge", "filter"]
     it = iter(progress(steps, desc=f"segment {name}") if progress else steps)
     report: dict[str, float] = {}
 
@@ -131,34 +176,69 @@ def segment_volume(
     report["threshold"] = t
     n_fg = int(mask.sum())
     if n_fg == 0:
-        raise ValueError(f"{name}: threshold {t:g} leaves no grain voxels (values span {lo}..{hi})")
+        raise ValueError(f"{name}: threshold {t:g} leaves no grain voxels (values span {lo}..{hi}); is there any solid in the scan?")
     if n_fg == mask.size:
-        raise ValueError(f"{name}: threshold {t:g} leaves no background (values span {lo}..{hi})")
+        raise ValueError(f"{name}: threshold {t:g} leaves no background (values span {lo}..{hi}); the scan is all solid")
 
     next(it)
-    if fill_holes:
-        mask = ndimage.binary_fill_holes(mask)
     if min_speck_voxels > 1:
         from skimage.morphology import remove_small_objects
 
         mask = remove_small_objects(mask, max_size=int(min_speck_voxels) - 1)
-    report["solid_fraction"] = float(mask.mean())
     if not mask.any():
         raise ValueError(f"{name}: nothing is left after removing specks under {min_speck_voxels} voxels")
+    # the solid as scanned, for porosity (binary_fill_holes returns a new mask to split)
+    solid = mask
+    if fill_holes:
+        mask = ndimage.binary_fill_holes(mask)
+    report["solid_fraction"] = float(mask.mean())
 
     next(it)
+    dist = ndimage.distance_transform_edt(mask).astype(np.float32)
     if watershed:
-        labels = _split(mask, float(voxel_size), markers, float(h), float(min_distance))
+        labels, seeds = _split(mask, dist, float(voxel_size), markers, float(h), min_distance, report)
+        report["markers"] = float(seeds)
     else:
         labels = ndimage.label(mask)[0].astype(np.int32)
-    del mask
+
+    next(it)
+    merged = 0
+    if watershed and merge:
+        labels, merged = merge_regions(labels, dist, float(merge_ratio))
+    report["merged"] = float(merged)
 
     next(it)
     for _ in it:
         pass
-    labels, counts = _filter(labels, drop_border, int(min_voxels))
+    labels, counts = _filter(labels, drop_border, 1)
+    porosity = np.zeros(int(labels.max()) + 1)
+    if fill_pores:
+        porosity = _fill_pores(labels, solid)
+    elif fill_holes:
+        labels[~solid] = 0
+    # without pore filling a grain's pores are void to it, not solid of another grain
+    share = fragment_share(labels, mask if fill_pores else solid, dist, float(fragment_depth))
+    del dist
+    fragment = share > float(fragment_share_max)
+    fragment[0] = False
+    n = int(labels.max())
+    sizes = np.bincount(labels.ravel(), minlength=n + 1)
+    small = sizes < int(min_voxels)
+    small[0] = False
+    drop = small | (fragment if drop_fragments else False)
+    keep = np.flatnonzero(~drop)
+    lut = np.zeros(n + 1, dtype=np.int32)
+    lut[keep] = np.arange(len(keep), dtype=np.int32)
+    labels = lut[labels]
     report.update(counts)
+    report["fragments"] = int(fragment.sum())
+    report["dropped_fragments"] = int(fragment.sum()) if drop_fragments else 0
+    report["dropped_small"] = int((small & ~(fragment if drop_fragments else False)).sum())
+    report["grains"] = int(labels.max())
     table = grain_table(labels, voxel_size)
+    table["porosity"] = porosity[keep[1:]]
+    table["fragment_share"] = share[keep[1:]]
+    table["fragment"] = fragment[keep[1:]]
     return SegmentResult(labels=labels, table=table, report=report)
 
 
@@ -178,24 +258,51 @@ def _denoise(volume, method, sigma):
                             fast_mode=True, preserve_range=True).astype(np.float32)
 
 
-def _split(mask, voxel_size, markers, h, min_distance):
+def _snow_peaks(mask, dist):
+    """Marker coordinates as PoreSpy's SNOW picks them (see the module docstring)."""
+    from porespy.filters import trim_nearby_peaks
+
+    # SNOW smooths the distance map by σ = 0.4 voxel so that voxel noise does not make peaks
+    smooth = ndimage.gaussian_filter(dist, sigma=0.4, output=np.float32)
+    # a cube window (separable, float32) where PoreSpy's find_peaks takes a ball on float64
+    peaks = ndimage.maximum_filter(smooth, size=9) == smooth
+    peaks &= mask
+    del smooth
+    peaks = trim_nearby_peaks(peaks, dist)
+    # a plateau peak is one marker
+    seeds, count = ndimage.label(peaks, structure=np.ones((3, 3, 3)))
+    depth = np.asarray(ndimage.maximum(dist, seeds, np.arange(1, count + 1))) if count else np.zeros(0)
+    return seeds.astype(np.int32, copy=False), count, depth
+
+
+def _split(mask, dist, voxel_size, markers, h, min_distance, report):
     from skimage.segmentation import watershed
 
-    dist = ndimage.distance_transform_edt(mask, sampling=voxel_size).astype(np.float32)
     if markers == "h_maxima":
         from skimage.morphology import h_maxima
 
-        peaks = h_maxima(dist, h).astype(bool)
-        seeds = ndimage.label(peaks & mask)[0]
-    else:
+        peaks = h_maxima(dist, h / voxel_size).astype(bool)
+        seeds, count = ndimage.label(peaks & mask)
+        del peaks
+    elif markers == "snow" or min_distance is None:
+        seeds, count, depth = _snow_peaks(mask, dist)
+        report["marker_depth_median"] = float(np.median(depth) * voxel_size) if count else 0.0
+    if markers == "peak_local_max":
         from skimage.feature import peak_local_max
 
-        spacing = max(1, int(round(min_distance / voxel_size)))
+        if min_distance is None:
+            spacing = max(1, int(round(report["marker_depth_median"] / voxel_size)))
+        else:
+            spacing = max(1, int(round(float(min_distance) / voxel_size)))
+        report["marker_spacing"] = float(spacing * voxel_size)
         coords = peak_local_max(dist, min_distance=spacing, labels=ndimage.label(mask)[0], exclude_border=False)
+        count = len(coords)
         seeds = np.zeros(mask.shape, dtype=np.int32)
-        seeds[tuple(coords.T)] = np.arange(1, len(coords) + 1)
+        seeds[tuple(coords.T)] = np.arange(1, count + 1)
     np.negative(dist, out=dist)
-    return watershed(dist, seeds, mask=mask).astype(np.int32, copy=False)
+    labels = watershed(dist, seeds, mask=mask).astype(np.int32, copy=False)
+    np.negative(dist, out=dist)
+    return labels, count
 
 
 def _filter(labels, drop_border, min_voxels):
@@ -287,3 +394,23 @@ def match_labels(truth: np.ndarray, pred: np.ndarray) -> np.ndarray:
     with np.errstate(divide="ignore", invalid="ignore"):
         iou = np.where(union > 0, pair / union, 0.0)
     return iou[1:, 1:].max(axis=1) if npred else np.zeros(nt)
+
+
+def report_markdown(report: dict, units: str = "") -> str:
+    """The segmentation report as Markdown: what the markers were chosen from and what was dropped."""
+    u = f" {units}" if units else ""
+    lines = ["## Segmentation", "", f"- threshold {report['threshold']:g}; solid fraction {report['solid_fraction']:.3f}"]
+    if "markers" in report:
+        line = f"- {int(report['markers'])} watershed markers"
+        if "marker_depth_median" in report:
+            line += f", median marker depth (distance to void) {report['marker_depth_median']:.4g}{u}"
+        if "marker_spacing" in report:
+            line += f", spacing {report['marker_spacing']:.4g}{u}"
+        lines.append(line)
+    lines += [
+        f"- {int(report.get('merged', 0))} regions merged into a neighbour they were cut from",
+        f"- {report['grains_found']} grains found; dropped: {report['dropped_border']} at the border (whole), "
+        f"{report['dropped_fragments']} fragments ({report['fragments']} flagged), {report['dropped_small']} small",
+        f"- **{report['grains']} grains kept**",
+    ]
+    return "\n".join(lines) + "\n"

@@ -30,7 +30,7 @@ from skimage import measure
 
 __all__ = ["POPULATIONS", "make_grain", "make_grains", "population_params"]
 
-POPULATIONS = ("ottawa", "cobble")
+POPULATIONS = ("ottawa", "cobble", "rod", "plate", "shell")
 _CONF = Path(__file__).resolve().parents[1] / "conf" / "data" / "synth"
 
 
@@ -57,8 +57,9 @@ def make_grains(kind: str, count: int, *, seed: int | np.random.SeedSequence = 0
 
     Parameters
     ----------
-    kind : {"ottawa", "cobble"}
-        Population: Ottawa-like sand (µm, equivalent diameter ≈ 503 µm) or cobble-like stones (m).
+    kind : {"ottawa", "cobble", "rod", "plate", "shell"}
+        Population: Ottawa-like sand (µm, equivalent diameter ≈ 503 µm), cobble-like stones (m),
+        or the rods, plates and hollow / perforated / open shells of mbgen.synth.shapes (µm).
     count : int
         Number of grains.
     seed : int or numpy.random.SeedSequence
@@ -130,6 +131,10 @@ def _smooth_min(a, b, k):
 
 def make_grain(params: Mapping[str, Any], rng: np.random.Generator) -> trimesh.Trimesh:
     """One grain from a knob dictionary (see `population_params`) and a random generator."""
+    if params.get("shape", "rough") != "rough":
+        from mbgen.synth.shapes import make_shaped_grain
+
+        return make_shaped_grain(params, rng)
     d_eq = _clipped_normal(rng, params["diameter_mean"], params["diameter_std"], params["diameter_min"], params["diameter_max"])
     lo = float(params["ratio_min"])
     elong = _clipped_normal(rng, params["elongation_mean"], params["elongation_std"], lo, 1.0)

@@ -3,13 +3,23 @@
 denoise: gaussian      # none | gaussian | median | nl_means
 denoise_sigma: 1.0     # voxels (Gaussian σ; median size 2·round(σ)+1)
 threshold: otsu        # otsu | a grey value; grains are the voxels above it
-fill_holes: true
+fill_holes: true       # fill voids enclosed by solid before splitting (hollow grains split like full ones)
 min_speck_voxels: 64   # connected pieces with fewer voxels are removed before splitting
 watershed: true
-# markers of the distance-transform watershed; peak_local_max splits touching synthetic Ottawa
-# grains best (experiments/segment), h_maxima is the classic alternative
-markers: peak_local_max  # h_maxima | peak_local_max
+# markers of the distance-transform watershed: snow (PoreSpy's SNOW peaks, scale-free: each
+# marker's depth is its spacing), peak_local_max (spacing min_distance) or h_maxima (height h)
+markers: snow          # snow | peak_local_max | h_maxima
 h: 60.0                # h-maxima height of the distance map, in `data.units`
-min_distance: 120.0    # peak_local_max spacing between markers, in `data.units` (~ half a grain radius)
-drop_border: true      # drop grains cut by the volume's faces
+min_distance: null     # peak_local_max spacing, in `data.units`; null: the median SNOW marker depth
+# merge regions the watershed cut out of one grain: neighbours whose cut is at least this share
+# as deep as the thinner of them (a contact neck is much thinner than its grains); dimensionless
+merge: true
+merge_ratio: 0.85
+fill_pores: true       # each grain keeps the voids it encloses; grains.csv reports its porosity
+# fragment check: a grain with more than fragment_share_max of its boundary against solid at
+# least fragment_depth voxels from void is a piece of a grain (counted; dropped if drop_fragments)
+fragment_depth: 3.0
+fragment_share_max: 0.05
+drop_fragments: true
+drop_border: true      # drop grains cut by the volume's faces, whole (after merging)
 min_voxels: ${data.min_voxels}

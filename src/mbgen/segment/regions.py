@@ -1,0 +1,181 @@
+"""Region adjacency of a label volume: merging over-split grains, the fragment check, pore filling.
+
+A marker-controlled watershed cuts a grain wherever its distance map has two maxima: along an
+elongated or plate-like grain, around a shell, through a pore. What tells such a cut from a real
+contact between two grains is the distance map on the cut itself (its saddle): a contact between
+two grains is a neck, much thinner than either grain, while a cut through one grain runs where the
+grain is about as thick as at its thickest. So neighbours are merged, most saddle-like cut first,
+while the cut's depth is at least `ratio` × the thinner region's depth (region depth = its
+distance-map maximum). The ratio is dimensionless, so no grain size is needed; it is the relative
+form of the h-maxima "dynamics" criterion (Kong & Fonseca 2018 refine markers per region by the
+same comparison of a saddle with the peaks beside it).
+
+The adjacency is computed from face-neighbour pairs with NumPy (no region-adjacency library is
+among the dependencies: skimage.graph's RAG builds a Python object per voxel pair, far too slow at
+512³; spam's label tools need spam's compiled extension and a GMSH/SimpleITK stack).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy import ndimage
+
+__all__ = ["adjacency", "fill_pores", "fragment_share", "merge_regions"]
+
+
+def adjacency(labels: np.ndarray, dist: np.ndarray):
+    """Face-adjacent label pairs, each with its interface size and saddle depth.
+
+    Parameters
+    ----------
+    labels : ndarray of int, shape (n0, n1, n2)
+        0 = background.
+    dist : ndarray of float, same shape
+        The solid's distance map.
+
+    Returns
+    -------
+    pairs : ndarray of int64, shape (m, 2)
+        Label pairs (a < b) that share at least one voxel face.
+    faces : ndarray of int64, shape (m,)
+        Voxel faces they share.
+    saddle : ndarray of float32, shape (m,)
+        Largest distance value along the interface (the lower of the two voxels of each face).
+    """
+    n = int(labels.max())
+    keys, depth = [], []
+    for axis in range(labels.ndim):
+        lo = [slice(None)] * labels.ndim
+        hi = [slice(None)] * labels.ndim
+        lo[axis], hi[axis] = slice(None, -1), slice(1, None)
+        a, b = labels[tuple(lo)], labels[tuple(hi)]
+        cut = (a != b) & (a > 0) & (b > 0)
+        la, lb = a[cut].astype(np.int64), b[cut].astype(np.int64)
+        keys.append(np.minimum(la, lb) * (n + 1) + np.maximum(la, lb))
+        depth.append(np.minimum(dist[tuple(lo)][cut], dist[tuple(hi)][cut]).astype(np.float32))
+        del a, b, cut, la, lb
+    keys, depth = np.concatenate(keys), np.concatenate(depth)
+    if keys.size == 0:
+        return np.zeros((0, 2), np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32)
+    order = np.argsort(keys, kind="stable")
+    keys, depth = keys[order], depth[order]
+    starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
+    uniq = keys[starts]
+    faces = np.diff(np.r_[starts, keys.size])
+    saddle = np.maximum.reduceat(depth, starts)
+    return np.stack([uniq // (n + 1), uniq % (n + 1)], axis=1), faces, saddle
+
+
+def merge_regions(labels: np.ndarray, dist: np.ndarray, ratio: float) -> tuple[np.ndarray, int]:
+    """Merge neighbours whose shared cut is nearly as deep as the thinner of them (see module doc).
+
+    Parameters
+    ----------
+    labels : ndarray of int32
+        Watershed regions, 0 = background; relabelled in place.
+    dist : ndarray of float
+        The solid's distance map (any length unit; only ratios are used).
+    ratio : float
+        Merge when saddle ≥ ratio × min(depth of the two regions); > 1 never merges.
+
+    Returns
+    -------
+    labels : ndarray of int32
+        Merged regions (labels of the merged groups, not sequential).
+    merged : int
+        Regions absorbed into a neighbour.
+    """
+    n = int(labels.max())
+    if n < 2:
+        return labels, 0
+    pairs, _, saddle = adjacency(labels, dist)
+    peak = np.zeros(n + 1, dtype=np.float64)
+    peak[1:] = ndimage.maximum(dist, labels, index=np.arange(1, n + 1))
+    parent = np.arange(n + 1)
+
+    def root(i):
+        while parent[i] != i:
+            parent[i] = parent[parent[i]]
+            i = parent[i]
+        return i
+
+    merged = 0
+    # deepest cuts first, as a flooding would remove them; a group's depth is its deepest member's
+    for k in np.argsort(-saddle, kind="stable"):
+        ra, rb = root(pairs[k, 0]), root(pairs[k, 1])
+        if ra != rb and saddle[k] >= ratio * min(peak[ra], peak[rb]):
+            keep, gone = (ra, rb) if peak[ra] >= peak[rb] else (rb, ra)
+            parent[gone] = keep
+            merged += 1
+    lut = np.array([root(i) for i in range(n + 1)], dtype=np.int32)
+    lut[0] = 0
+    return lut[labels], merged
+
+
+def fragment_share(labels: np.ndarray, solid: np.ndarray, dist: np.ndarray, depth: float) -> np.ndarray:
+    """Per label, the share of its boundary faces that lie against deep solid of another region.
+
+    A whole grain is bounded by void, except at contacts, which are necks near void; a piece of a
+    grain cut by the segmentation (or a piece kept beside a dropped border grain) has a cut face
+    inside solid, far from void.
+
+    Parameters
+    ----------
+    labels : ndarray of int, shape (n0, n1, n2)
+        Grains, 0 = not a grain (void, or solid of dropped regions).
+    solid : ndarray of bool, same shape
+    dist : ndarray of float, same shape
+        The solid's distance map in voxels.
+    depth : float
+        Solid at least this many voxels from void counts as deep.
+
+    Returns
+    -------
+    ndarray of float64, shape (labels.max() + 1,)
+        Share in [0, 1] (index 0 unused).
+    """
+    n = int(labels.max())
+    boundary = np.zeros(n + 1, dtype=np.int64)
+    deep = np.zeros(n + 1, dtype=np.int64)
+    for axis in range(labels.ndim):
+        lo = [slice(None)] * labels.ndim
+        hi = [slice(None)] * labels.ndim
+        lo[axis], hi[axis] = slice(None, -1), slice(1, None)
+        for here, there in ((tuple(lo), tuple(hi)), (tuple(hi), tuple(lo))):
+            a, b = labels[here], labels[there]
+            face = (a > 0) & (a != b)
+            boundary += np.bincount(a[face], minlength=n + 1)
+            face &= solid[there] & (dist[there] >= depth)
+            deep += np.bincount(a[face], minlength=n + 1)
+            del a, b, face
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(boundary > 0, deep / np.maximum(boundary, 1), 0.0)
+
+
+def fill_pores(labels: np.ndarray, solid: np.ndarray) -> np.ndarray:
+    """Give each grain its enclosed voids, and return each grain's intra-particle porosity.
+
+    Parameters
+    ----------
+    labels : ndarray of int32, shape (n0, n1, n2)
+        Sequential grain labels; voids each grain encloses by itself are set to its label in place.
+    solid : ndarray of bool, same shape
+        The thresholded solid before any hole filling (pores are what it lacks inside a grain).
+
+    Returns
+    -------
+    ndarray of float64, shape (labels.max() + 1,)
+        Pore voxels / (solid + pore voxels) per grain (index 0 unused).
+    """
+    n = int(labels.max())
+    porosity = np.zeros(n + 1)
+    for lab, sl in enumerate(ndimage.find_objects(labels), start=1):
+        if sl is None:
+            continue
+        own = labels[sl] == lab
+        filled = ndimage.binary_fill_holes(own)
+        labels[sl][filled & (labels[sl] == 0)] = lab
+        total = int(filled.sum())
+        pores = total - int((filled & solid[sl]).sum())
+        porosity[lab] = pores / total if total else 0.0
+    return porosity
