@@ -189,18 +189,22 @@ def test_hollow_sphere_gives_one_grain_with_its_porosity():
 
 
 def test_grain_cut_by_the_border_is_dropped_whole():
-    x = _grid((64, 40, 40))
-    # a rod leaving through the face x = 0 (it splits into several regions) beside a whole sphere
-    along = np.clip(x[..., 0], -10, 34)
-    radius = 6 + 0.4 * np.cos(2 * np.pi * x[..., 0] / 16)
-    rod = np.sqrt((x[..., 0] - along) ** 2 + (x[..., 1] - 10) ** 2 + (x[..., 2] - 10) ** 2) < radius
-    ball = np.linalg.norm(x - (40.0, 28, 28), axis=-1) < 9
+    x = _grid((64, 48, 48))
+    # a bumpy rod leaving through the face x = 0 (it splits into several regions) beside a whole ball
+    along = np.clip(x[..., 0], -10, 30)
+    radius = 9 + 0.6 * np.cos(2 * np.pi * x[..., 0] / 20)
+    rod = np.sqrt((x[..., 0] - along) ** 2 + (x[..., 1] - 11) ** 2 + (x[..., 2] - 11) ** 2) < radius
+    ball = np.linalg.norm(x - (44.0, 34, 34), axis=-1) < 9
     res = segment_volume(_grey(rod | ball), min_voxels=50)
     assert res.report["grains"] == 1 and res.report["dropped_border"] == 1, res.report
     assert res.table.voxels[0] == ball.sum()
-    # without the merge, the rod's inner pieces would be kept but for the fragment check
-    pieces = segment_volume(_grey(rod | ball), min_voxels=50, merge=False)
-    assert pieces.report["fragments"] >= 1 and pieces.report["grains"] == 1, pieces.report
+    # a cut too shallow to merge (merge_ratio 0.95) still joins the inner piece to the border piece
+    pieces = segment_volume(_grey(rod | ball), min_voxels=50, merge_ratio=0.95)
+    assert pieces.report["grains"] == 1 and pieces.report["dropped_beside_border"] >= 1, pieces.report
+    # ... which otherwise is kept, though flagged: its cut face lies in deep solid
+    kept = segment_volume(_grey(rod | ball), min_voxels=50, merge_ratio=0.95, border_ratio=0.95,
+                          fragment_share_max=0.03, drop_fragments=False)
+    assert kept.report["grains"] == 2 and kept.report["fragments"] == 1 and kept.table.fragment.sum() == 1
 
 
 def test_all_solid_scan_raises_naming_the_file():

@@ -179,3 +179,41 @@ def fill_pores(labels: np.ndarray, solid: np.ndarray) -> np.ndarray:
         pores = total - int((filled & solid[sl]).sum())
         porosity[lab] = pores / total if total else 0.0
     return porosity
+
+
+def joined_to(labels: np.ndarray, dist: np.ndarray, start: np.ndarray, ratio: float) -> np.ndarray:
+    """Labels reachable from `start` through cuts at least `ratio` as deep as the thinner side.
+
+    With `start` the regions touching the volume's faces, these are the regions a border grain may
+    have been split into (cuts below the merge ratio but deeper than a contact neck is likely to
+    be), so that no piece of a grain cut by the field of view is kept.
+
+    Parameters
+    ----------
+    labels : ndarray of int
+    dist : ndarray of float
+    start : ndarray of bool, shape (labels.max() + 1,)
+    ratio : float
+
+    Returns
+    -------
+    ndarray of bool, shape (labels.max() + 1,)
+        `start` and every region joined to it.
+    """
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    n = int(labels.max())
+    reach = start.copy()
+    if n < 2 or not start.any():
+        return reach
+    pairs, _, saddle = adjacency(labels, dist)
+    peak = np.zeros(n + 1)
+    peak[1:] = ndimage.maximum(dist, labels, index=np.arange(1, n + 1))
+    deep = saddle >= ratio * np.minimum(peak[pairs[:, 0]], peak[pairs[:, 1]])
+    a, b = pairs[deep, 0], pairs[deep, 1]
+    graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(n + 1, n + 1))
+    _, comp = connected_components(graph, directed=False)
+    reach |= np.isin(comp, comp[start])
+    reach[0] = False
+    return reach

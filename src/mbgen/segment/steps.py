@@ -36,7 +36,7 @@ import numpy as np
 from scipy import ndimage
 
 from mbgen.segment.regions import fill_pores as _fill_pores
-from mbgen.segment.regions import fragment_share, merge_regions
+from mbgen.segment.regions import fragment_share, joined_to, merge_regions
 
 __all__ = ["SegmentResult", "grain_table", "match_labels", "report_markdown", "segment_volume"]
 
@@ -68,6 +68,7 @@ def segment_volume(
     min_distance: float | None = None,
     merge: bool = True,
     merge_ratio: float = 0.85,
+    border_ratio: float = 0.6,
     fill_pores: bool = True,
     fragment_depth: float = 3.0,
     fragment_share_max: float = 0.05,
@@ -108,6 +109,10 @@ def segment_volume(
     merge_ratio : float
         Merge neighbours when their cut's distance value is ≥ this share of the thinner one's
         largest distance value (dimensionless; a contact neck is far thinner than its grains).
+    border_ratio : float
+        With `drop_border`, a region joined to a border region by a cut at least this share as deep
+        as the thinner of them (deeper than a contact neck, not deep enough to merge) is dropped
+        with it, and so on from there: it is likely a piece of the border grain.
     fill_pores : bool
         Give each grain the voids it encloses (its surface is then the outer one) and report its
         intra-particle porosity; False keeps only the solid voxels in the labels.
@@ -210,7 +215,7 @@ def segment_volume(
     next(it)
     for _ in it:
         pass
-    labels, counts = _filter(labels, drop_border, 1)
+    labels, counts = _filter(labels, drop_border, 1, dist if (watershed and merge) else None, float(border_ratio))
     porosity = np.zeros(int(labels.max()) + 1)
     if fill_pores:
         porosity = _fill_pores(labels, solid)
@@ -305,18 +310,19 @@ def _split(mask, dist, voxel_size, markers, h, min_distance, report):
     return labels, count
 
 
-def _filter(labels, drop_border, min_voxels):
+def _filter(labels, drop_border, min_voxels, dist=None, border_ratio=1.0):
     from skimage.segmentation import relabel_sequential
 
     n = int(labels.max())
     counts = np.bincount(labels.ravel(), minlength=n + 1)
     border = _border_labels(labels, n)
     found = counts[1:] > 0
+    joined = joined_to(labels, dist, border, border_ratio) if (drop_border and dist is not None) else border
     drop = np.zeros(n + 1, dtype=bool)
     small = np.zeros(n + 1, dtype=bool)
     small[1:] = counts[1:] < min_voxels
     if drop_border:
-        drop |= border
+        drop |= joined
     drop |= small
     drop[0] = False
     lut = np.where(drop, 0, np.arange(n + 1)).astype(np.int32)
@@ -324,8 +330,9 @@ def _filter(labels, drop_border, min_voxels):
     labels = relabel_sequential(labels)[0].astype(np.int32, copy=False)
     report = {
         "grains_found": int(found.sum()),
-        "dropped_border": int((border[1:] & found).sum()) if drop_border else 0,
-        "dropped_small": int((small[1:] & found & ~(border[1:] if drop_border else False)).sum()),
+        "dropped_border": int((joined[1:] & found).sum()) if drop_border else 0,
+        "dropped_beside_border": int(((joined & ~border)[1:] & found).sum()) if drop_border else 0,
+        "dropped_small": int((small[1:] & found & ~(joined[1:] if drop_border else False)).sum()),
         "grains": int(labels.max()),
     }
     return labels, report
@@ -409,7 +416,8 @@ def report_markdown(report: dict, units: str = "") -> str:
         lines.append(line)
     lines += [
         f"- {int(report.get('merged', 0))} regions merged into a neighbour they were cut from",
-        f"- {report['grains_found']} grains found; dropped: {report['dropped_border']} at the border (whole), "
+        f"- {report['grains_found']} grains found; dropped: {report['dropped_border']} at the border (whole: "
+        f"{report.get('dropped_beside_border', 0)} of them pieces joined to a border region), "
         f"{report['dropped_fragments']} fragments ({report['fragments']} flagged), {report['dropped_small']} small",
         f"- **{report['grains']} grains kept**",
     ]

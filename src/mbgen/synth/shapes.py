@@ -112,6 +112,10 @@ def make_shaped_grain(params: Mapping[str, Any], rng: np.random.Generator) -> tr
     mesh = trimesh.Trimesh(verts - box, faces, process=True)
     if mesh.volume < 0:
         mesh.invert()
+    if shape == "shell" and drawn["style"] != "closed":
+        # a hole grazing the wall leaves slivers beside the shell; a closed shell's inner surface
+        # is a body of its own and must stay
+        mesh = max(mesh.split(only_watertight=False), key=lambda m: abs(m.volume))
     if not (mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0):
         raise RuntimeError(f"synthetic {shape} mesh is not closed ({drawn}, watertight {mesh.is_watertight}, winding {mesh.is_winding_consistent}, volume {mesh.volume}); raise `resolution`")  # pragma: no cover
     envelope = float(np.sum(_envelope(f, shape)) * np.prod(spacing))

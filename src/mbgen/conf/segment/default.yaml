@@ -22,4 +22,5 @@ fragment_depth: 3.0
 fragment_share_max: 0.05
 drop_fragments: true
 drop_border: true      # drop grains cut by the volume's faces, whole (after merging)
+border_ratio: 0.6      # ... and regions joined to them by a cut this deep (a share of the thinner side)
 min_voxels: ${data.min_voxels}
