@@ -33,14 +33,13 @@ def test_recovers_synthetic_grains(packed):
 def test_border_and_small_grains_are_dropped_and_counted(packed):
     vol, truth, _ = packed
     cut = vol[:, :, 20:]  # a field of view that cuts grains
-    keep = segment_volume(cut, voxel_size=VOXEL, denoise="gaussian", markers="peak_local_max",
-                          min_distance=9 * VOXEL, drop_border=False, min_voxels=1)
-    drop = segment_volume(cut, voxel_size=VOXEL, denoise="gaussian", markers="peak_local_max",
-                          min_distance=9 * VOXEL, drop_border=True, min_voxels=1)
-    assert keep.table.touches_border.sum() == drop.report["dropped_border"] > 0
+    opts = dict(voxel_size=VOXEL, denoise="gaussian", drop_fragments=False)
+    keep = segment_volume(cut, drop_border=False, min_voxels=1, **opts)
+    drop = segment_volume(cut, drop_border=True, min_voxels=1, **opts)
+    cut_by_face = drop.report["dropped_border"] - drop.report["dropped_beside_border"]
+    assert keep.table.touches_border.sum() == cut_by_face > 0
     assert drop.report["grains"] == keep.report["grains"] - drop.report["dropped_border"]
-    big = segment_volume(cut, voxel_size=VOXEL, denoise="gaussian", markers="peak_local_max",
-                         min_distance=9 * VOXEL, drop_border=False, min_voxels=3000)
+    big = segment_volume(cut, drop_border=False, min_voxels=3000, **opts)
     assert big.report["dropped_small"] == int((keep.table.voxels < 3000).sum())
 
 

@@ -22,9 +22,10 @@ CONF = Path(__file__).parent / "conf"
 
 
 # ---------------------------------------------------------------------------------------------
-# segment (issue 3): seconds and peak memory of segment_volume on uint16 volumes of n³ voxels,
-# beside Otsu + connected-component labelling of the same volume (the least a segmenter does).
-# Each size runs in a fresh process so that its peak resident memory is its own.
+# segment: seconds and peak memory of segment_volume (its defaults: whole grains) on uint16 volumes
+# of n³ voxels, beside the previous pipeline (peak_local_max markers, no merge, no pore filling,
+# no fragment check) and Otsu + connected-component labelling (the least a segmenter does), on the
+# same volume. Each size and method runs in a fresh process so that its peak memory is its own.
 # ---------------------------------------------------------------------------------------------
 
 _SEGMENT_CHILD = r"""
@@ -41,10 +42,14 @@ vol = np.ascontiguousarray(np.tile(tile, (reps, reps, reps))[:n, :n, :n])
 del tile
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 t = time.perf_counter()
-if which == "baseline":
+if which == "label":
     lab, count = ndimage.label(vol > threshold_otsu(vol))
+elif which == "previous":
+    res = segment_volume(vol, voxel_size=16.0, denoise="gaussian", markers="peak_local_max", min_distance=140.0,
+                         merge=False, fill_pores=False, drop_fragments=False, border_ratio=1.0)
+    count = res.report["grains"]
 else:
-    res = segment_volume(vol, voxel_size=16.0, denoise="gaussian", markers="peak_local_max", min_distance=140.0)
+    res = segment_volume(vol, voxel_size=16.0, denoise="gaussian")
     count = res.report["grains"]
 sec = time.perf_counter() - t
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
@@ -53,10 +58,10 @@ print(json.dumps({"n": n, "which": which, "seconds": sec, "peak_gib": peak / 2**
 
 
 def bench_segment(*, sizes=(256, 512)) -> list[dict]:
-    """Segment seconds and peak resident memory (GiB) for n³ uint16 volumes, ours vs baseline."""
+    """Segment seconds and peak resident memory (GiB) for n³ uint16 volumes, ours vs the previous pipeline."""
     rows = []
     for n in (sizes,) if isinstance(sizes, int) else sizes:
-        for which in ("baseline", "segment"):
+        for which in ("label", "previous", "ours"):
             out = subprocess.run([sys.executable, "-c", _SEGMENT_CHILD, str(n), which], capture_output=True, text=True, check=True)
             rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
             r = rows[-1]
