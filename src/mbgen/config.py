@@ -168,15 +168,28 @@ class SegmentConfig:
     fill_holes: bool = True
     min_speck_voxels: int = 64
     watershed: bool = True
-    markers: str = "peak_local_max"
+    markers: str = "snow"
     h: float = 60.0
-    min_distance: float = 120.0
+    # None: the median SNOW marker depth
+    min_distance: Optional[float] = None
+    merge: bool = True
+    merge_ratio: float = 0.85
+    fill_pores: bool = True
+    fragment_depth: float = 3.0
+    fragment_share_max: float = 0.05
+    drop_fragments: bool = True
     drop_border: bool = True
+    border_ratio: float = 0.6
     min_voxels: int = 100
 
     def __post_init__(self):
         _one_of(self.denoise, "segment.denoise", ("none", "gaussian", "median", "nl_means"))
-        _one_of(self.markers, "segment.markers", ("h_maxima", "peak_local_max"))
+        _one_of(self.markers, "segment.markers", ("snow", "h_maxima", "peak_local_max"))
+        _check(self.min_distance is None or self.min_distance > 0, "segment.min_distance",
+               f"must be > 0 or null (estimated from the volume); got {self.min_distance}")
+        for key in ("merge_ratio", "border_ratio", "fragment_share_max"):
+            _check(getattr(self, key) > 0, f"segment.{key}", f"must be > 0; got {getattr(self, key)}")
+        _check(self.fragment_depth >= 0, "segment.fragment_depth", f"must be >= 0; got {self.fragment_depth}")
         if isinstance(self.threshold, str):
             _one_of(self.threshold, "segment.threshold", ("otsu",))
         else:
