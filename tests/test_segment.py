@@ -48,15 +48,16 @@ def test_snow_scan_gives_plausible_table(shared_data):
 
     Bounds: ~57 % of the volume is ice after Otsu; with grains of 8-20 voxels in diameter
     (270-4,200 voxels each) that is 130-2,000 grains, most of them cut by the faces of so
-    small a field of view, so the kept interior grains number tens to a few hundred.
+    small a field of view (and dropped whole, with the pieces joined to them), so the kept
+    interior grains number tens to a few hundred. The defaults need no grain size.
     """
     vol = read_volume(shared_data / "xrct" / "snow.tif")
     assert vol.shape == (100, 100, 100) and vol.dtype == np.uint16
-    res = segment_volume(vol, voxel_size=1.0, denoise="gaussian", markers="peak_local_max", min_distance=4)
+    res = segment_volume(vol, voxel_size=1.0, denoise="gaussian")
     t = res.table
     assert 0.4 < res.report["solid_fraction"] < 0.75
-    assert 50 <= len(t) <= 400
-    assert res.report["dropped_border"] > 0 and not t.touches_border.any()
+    assert 30 <= len(t) <= 400
+    assert res.report["dropped_border"] > 0 and not t.touches_border.any() and not t.fragment.any()
     assert 8 <= t.equivalent_diameter.median() <= 20
     # no giant under-segmented blob: the largest grain is a small part of the ice
     assert t.voxels.max() < 0.05 * res.report["solid_fraction"] * vol.size

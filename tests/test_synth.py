@@ -114,3 +114,29 @@ def test_packed_volume_has_contacts_and_truth():
     again, labels2, _ = make_volume("ottawa", 14, seed=2, shape=[64, 64, 64], voxel_size=30.0)
     np.testing.assert_array_equal(again, vol)
     np.testing.assert_array_equal(labels2, labels)
+
+
+@pytest.mark.parametrize("kind", ["rod", "plate", "shell"])
+def test_elongated_and_shelly_grains_are_closed_and_sized(kind):
+    from mbgen.synth import make_grains, population_params
+
+    p = population_params(kind)
+    meshes = make_grains(kind, 3, seed=2, resolution=48)
+    for m in meshes:
+        assert m.is_watertight and m.volume > 0 and m.metadata["shape"] == kind
+        # the length drawn is tip to tip along the grain's longest extent
+        assert p["length_min"] * 0.9 <= np.ptp(m.vertices @ _principal(m), axis=0).max() <= p["length_max"] * 1.05
+        assert m.metadata["envelope_volume"] >= 0.97 * m.volume  # grid-counted, within a few %
+
+
+def test_a_closed_shell_is_hollow():
+    from mbgen.synth import make_grains
+
+    m = make_grains("shell", 1, seed=0, resolution=48, style_probability=[1.0, 0.0, 0.0])[0]
+    assert m.metadata["style"] == "closed" and len(m.split(only_watertight=False)) == 2
+    assert m.volume < 0.9 * m.metadata["envelope_volume"]
+
+
+def _principal(mesh):
+    v = mesh.vertices - mesh.vertices.mean(axis=0)
+    return np.linalg.svd(v, full_matrices=False)[2].T

@@ -6,7 +6,7 @@ Each volume is made by mbgen.synth.volume.make_volume with its population's `vol
 plate, shell: 160³ at 10 µm; Ottawa: the README's 128³ at 19 µm with 160 grains offered) and
 cached under --cache. Scores (mbgen.segment.segmentation_scores) compare the true labels with the
 kept grains restricted to the thresholded solid (a filled hollow grain is compared on its solid).
-Prints one JSON line per (kind, seed, method).
+Prints one JSON line per (kind, seed, method): score_* are the scores, the rest the report.
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ def main() -> None:
                 scores = segmentation_scores(truth, res.labels * solid)
                 print(json.dumps({"kind": kind, "seed": seed, "method": method, "shape": list(vol.shape),
                                   "voxel_size": h, "synth_s": round(t_synth, 1), "segment_s": round(sec, 1),
-                                  **{k: round(v, 4) for k, v in scores.items()},
+                                  **{f"score_{k}": round(v, 4) for k, v in scores.items()},
                                   **{k: round(float(v), 3) for k, v in res.report.items()}}), flush=True)
 
 

@@ -20,7 +20,20 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-__all__ = ["adjacency", "fill_pores", "fragment_share", "merge_regions"]
+__all__ = ["adjacency", "fill_pores", "fragment_share", "joined_to", "label_max", "merge_regions"]
+
+
+def label_max(values: np.ndarray, labels: np.ndarray) -> np.ndarray:
+    """Largest of `values` (≥ 0) per label, index 0 included.
+
+    One bounding box per label (``find_objects``) rather than ``scipy.ndimage.maximum``, which
+    argsorts the whole volume, or ``np.maximum.at`` (5 and 3 of the 23 seconds of a 128³ run).
+    """
+    peak = np.zeros(int(labels.max()) + 1, dtype=np.float64)
+    for lab, sl in enumerate(ndimage.find_objects(labels), start=1):
+        if sl is not None:
+            peak[lab] = values[sl][labels[sl] == lab].max()
+    return peak
 
 
 def adjacency(labels: np.ndarray, dist: np.ndarray):
@@ -89,8 +102,7 @@ def merge_regions(labels: np.ndarray, dist: np.ndarray, ratio: float) -> tuple[n
     if n < 2:
         return labels, 0
     pairs, _, saddle = adjacency(labels, dist)
-    peak = np.zeros(n + 1, dtype=np.float64)
-    peak[1:] = ndimage.maximum(dist, labels, index=np.arange(1, n + 1))
+    peak = label_max(dist, labels)
     parent = np.arange(n + 1)
 
     def root(i):
@@ -153,12 +165,13 @@ def fragment_share(labels: np.ndarray, solid: np.ndarray, dist: np.ndarray, dept
 
 
 def fill_pores(labels: np.ndarray, solid: np.ndarray) -> np.ndarray:
-    """Give each grain its enclosed voids, and return each grain's intra-particle porosity.
+    """Give each grain the voids it alone encloses, and return each grain's intra-particle porosity.
 
     Parameters
     ----------
     labels : ndarray of int32, shape (n0, n1, n2)
-        Sequential grain labels; voids each grain encloses by itself are set to its label in place.
+        Sequential grain labels; an enclosed void that borders a single grain is set to its label,
+        in place (voids held between several grains stay void).
     solid : ndarray of bool, same shape
         The thresholded solid before any hole filling (pores are what it lacks inside a grain).
 
@@ -168,16 +181,25 @@ def fill_pores(labels: np.ndarray, solid: np.ndarray) -> np.ndarray:
         Pore voxels / (solid + pore voxels) per grain (index 0 unused).
     """
     n = int(labels.max())
-    porosity = np.zeros(n + 1)
-    for lab, sl in enumerate(ndimage.find_objects(labels), start=1):
-        if sl is None:
-            continue
-        own = labels[sl] == lab
-        filled = ndimage.binary_fill_holes(own)
-        labels[sl][filled & (labels[sl] == 0)] = lab
-        total = int(filled.sum())
-        pores = total - int((filled & solid[sl]).sum())
-        porosity[lab] = pores / total if total else 0.0
+    grains = labels > 0
+    holes = ndimage.binary_fill_holes(grains)
+    holes &= ~grains
+    del grains
+    if holes.any():
+        pockets, count = ndimage.label(holes)
+        del holes
+        for k, sl in enumerate(ndimage.find_objects(pockets), start=1):
+            grown = tuple(slice(max(s.start - 1, 0), s.stop + 1) for s in sl)
+            pocket = pockets[grown] == k
+            rim = labels[grown][ndimage.binary_dilation(pocket) & ~pocket]
+            owners = np.unique(rim[rim > 0])
+            if len(owners) == 1:
+                labels[grown][pocket] = owners[0]
+    total = np.bincount(labels.ravel(), minlength=n + 1)
+    pores = np.bincount(labels[~solid].ravel(), minlength=n + 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        porosity = np.where(total > 0, pores / np.maximum(total, 1), 0.0)
+    porosity[0] = 0.0
     return porosity
 
 
@@ -208,8 +230,7 @@ def joined_to(labels: np.ndarray, dist: np.ndarray, start: np.ndarray, ratio: fl
     if n < 2 or not start.any():
         return reach
     pairs, _, saddle = adjacency(labels, dist)
-    peak = np.zeros(n + 1)
-    peak[1:] = ndimage.maximum(dist, labels, index=np.arange(1, n + 1))
+    peak = label_max(dist, labels)
     deep = saddle >= ratio * np.minimum(peak[pairs[:, 0]], peak[pairs[:, 1]])
     a, b = pairs[deep, 0], pairs[deep, 1]
     graph = coo_matrix((np.ones(len(a)), (a, b)), shape=(n + 1, n + 1))

@@ -36,7 +36,7 @@ import numpy as np
 from scipy import ndimage
 
 from mbgen.segment.regions import fill_pores as _fill_pores
-from mbgen.segment.regions import fragment_share, joined_to, merge_regions
+from mbgen.segment.regions import fragment_share, joined_to, label_max, merge_regions
 
 __all__ = ["SegmentResult", "grain_table", "match_labels", "report_markdown", "segment_volume"]
 
@@ -276,7 +276,7 @@ def _snow_peaks(mask, dist):
     peaks = trim_nearby_peaks(peaks, dist)
     # a plateau peak is one marker
     seeds, count = ndimage.label(peaks, structure=np.ones((3, 3, 3)))
-    depth = np.asarray(ndimage.maximum(dist, seeds, np.arange(1, count + 1))) if count else np.zeros(0)
+    depth = label_max(dist, seeds)[1:]
     return seeds.astype(np.int32, copy=False), count, depth
 
 
