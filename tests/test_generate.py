@@ -1,13 +1,15 @@
 import numpy as np
 import pytest
+from vae_helpers import fake_stage, small_cfg, toy_avatars
 
 from mbgen import generate as G
+from mbgen.features import shape_features
 from mbgen.metaball import AvatarSet
-from mbgen.pipeline import StageContext
+from mbgen.pipeline import StageContext, write_manifest
+from mbgen.stages.generate import run as generate_stage
+from mbgen.stages.train import run as train_stage
 from mbgen.vae import data as D
 from mbgen.vae import train as T
-
-from vae_helpers import fake_stage, small_cfg, toy_avatars
 
 
 def _sphere(n, k0=0.25, at=(0.0, 0.0, 0.0)):
@@ -33,19 +35,41 @@ def test_check_solids_counts_empty_and_split_avatars():
     assert valid.tolist() == [True, False, True, True] and reasons["pieces"] == 0
 
 
+def test_solid_grid_of_one_point_is_the_distance_over_the_radius():
+    desc = _sphere(3, k0=0.49, at=(0.3, -0.2, 0.1))[None]
+    values, origin, spacing = G.solid_grids(desc, resolution=16, coarse=8)
+    r = values.shape[1]
+    axes = [origin[0, i] + spacing[0] * np.arange(r) for i in range(3)]
+    nodes = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
+    np.testing.assert_allclose(values[0], np.linalg.norm(nodes - [0.3, -0.2, 0.1], axis=-1) / 0.7, rtol=1e-5)
+    # the fine grid spans the sphere's diameter plus the coarse pass's margin, in `resolution` cells
+    assert 1.4 / 16 * (1 - 1e-6) <= spacing[0] < 1.4 * 2 / 16
+
+
 def test_grid_mesh_of_a_sphere_matches_closed_form():
     desc = _sphere(3, k0=0.49)[None]  # radius 0.7
     _, _, (vals, org, sp) = G.check_solids(desc, resolution=32)
     mesh = G.grid_mesh(vals[0], org[0], sp[0])
     assert mesh.is_watertight
     np.testing.assert_allclose(mesh.volume, 4 / 3 * np.pi * 0.7**3, rtol=0.02)
-    f = G.grain_features(mesh, ["phi", "V"])
-    assert 0.95 < f["phi"] <= 1.01
+    assert 0.95 < shape_features(mesh)["phi"] <= 1.01
 
 
-def test_clean_anomalies_and_arithmetic_closed_forms():
+def test_targeted_ranges_take_feature_keys_and_aliases():
+    assert G._feature_ranges({"sphericity": [0.5, 1], "V": (1, 2)}) == {"phi": (0.5, 1.0), "V": (1.0, 2.0)}
+    with pytest.raises(ValueError, match=r"ranges.roundness: unknown feature 'roundness'.*phi \(sphericity\)"):
+        G.targeted_generation(None, None, None, {"roundness": [0, 1]}, parent_mu=np.zeros((2, 3)), parent_desc=None,
+                              count=1, max_candidates=1, batch=1, strength=0.0, quantile=0.25, resolution=8, coarse=8,
+                              max_pieces=1)
+    with pytest.raises(ValueError, match="given twice"):
+        G._feature_ranges({"phi": [0, 1], "sphericity": [0, 1]})
+    with pytest.raises(ValueError, match="low <= high"):
+        G._feature_ranges({"C": [1, 0]})
+
+
+def test_clip_negative_weights_and_arithmetic_closed_forms():
     d = np.array([[[-0.1, 1, 2, 3], [0.2, 0, 0, 0]]], np.float32)
-    c = G.clean_anomalies(d)
+    c = G.clip_negative_weights(d)
     assert c[0, 0, 0] == 0 and c[0, 1, 0] == np.float32(0.2) and d[0, 0, 0] < 0
     z1, z2, z3 = np.zeros(3), np.ones(3), np.full(3, 5.0)
     np.testing.assert_allclose(G.interpolate_latents(z1, z2, [0, 0.5, 1]), [[0] * 3, [0.5] * 3, [1] * 3])
@@ -67,9 +91,9 @@ def test_generate_stage_end_to_end(tmp_path):
     )
     av = toy_avatars(N=10)
     fake_stage(tmp_path, "serialize", {"avatars.npz": av.save})
-    T.run_train(cfg, StageContext(run_dir=tmp_path, stage="train"))
-    (tmp_path / "train" / "DONE.json").write_text("{}")
-    m = G.run_generate(cfg, StageContext(run_dir=tmp_path, stage="generate"))
+    train_stage(cfg, StageContext(run_dir=tmp_path, stage="train"))
+    write_manifest(tmp_path, "train")
+    m = generate_stage(cfg, StageContext(run_dir=tmp_path, stage="generate"))
     clones = AvatarSet.load(tmp_path / "generate" / "clones.npz")
     assert len(clones) == m["clones"] and m["clones"] + m["rejected"] == 60
     assert m["rejected"] == m["rejected_empty"] + m["rejected_pieces"] + m["rejected_copies"]
@@ -88,10 +112,10 @@ def test_generate_stage_end_to_end(tmp_path):
 def test_generate_refuses_a_model_of_another_size(tmp_path):
     cfg = small_cfg("train.steps=100")
     fake_stage(tmp_path, "serialize", {"avatars.npz": toy_avatars(N=6).save})
-    T.run_train(cfg, StageContext(run_dir=tmp_path, stage="train"))
-    (tmp_path / "train" / "DONE.json").write_text("{}")
+    train_stage(cfg, StageContext(run_dir=tmp_path, stage="train"))
+    write_manifest(tmp_path, "train")
     with pytest.raises(ValueError, match="sizes"):
-        G.run_generate(small_cfg("model.latent=4"), StageContext(run_dir=tmp_path, stage="generate"))
+        generate_stage(small_cfg("model.latent=4"), StageContext(run_dir=tmp_path, stage="generate"))
 
 
 def test_unmeasurable_candidate_is_not_accepted(monkeypatch):
@@ -125,12 +149,12 @@ def test_factored_model_draws_sizes_from_the_parents(tmp_path):
                     "generate.validate.resolution=16", "generate.validate.max_pieces=null", "generate.mesh_resolution=16")
     av = toy_avatars(N=12)
     fake_stage(tmp_path, "serialize", {"avatars.npz": av.save})
-    T.run_train(cfg, StageContext(run_dir=tmp_path, stage="train"))
-    (tmp_path / "train" / "DONE.json").write_text("{}")
+    train_stage(cfg, StageContext(run_dir=tmp_path, stage="train"))
+    write_manifest(tmp_path, "train")
     _, st, _ = T.load_model(tmp_path / "train" / "model")
     log_r = np.log(reach(av.physical().k))
     assert st.size == "factored" and st.log_reach == pytest.approx((log_r.mean(), log_r.std()), rel=1e-5)
-    G.run_generate(cfg, StageContext(run_dir=tmp_path, stage="generate"))
+    generate_stage(cfg, StageContext(run_dir=tmp_path, stage="generate"))
     clones = AvatarSet.load(tmp_path / "generate" / "clones.npz")
     got = np.log(clones.metrics["reach"])
     # 200 draws of N(m, s) (fewer after rejection): the mean within 4 standard errors, the spread within 25 %
@@ -171,8 +195,8 @@ def test_conditional_model_draws_aspects_and_decodes_what_it_is_given(tmp_path):
                     "generate.validate.max_pieces=null", "generate.mesh_resolution=16")
     av = toy_avatars(N=12)
     fake_stage(tmp_path, "serialize", {"avatars.npz": av.save})
-    T.run_train(cfg, StageContext(run_dir=tmp_path, stage="train"))
-    (tmp_path / "train" / "DONE.json").write_text("{}")
+    train_stage(cfg, StageContext(run_dir=tmp_path, stage="train"))
+    write_manifest(tmp_path, "train")
     model, st, _ = T.load_model(tmp_path / "train" / "model")
     assert st.condition == "aspect" and model.cfg.condition == 2
     desc = av.physical().vectors().reshape(12, -1, 4)
@@ -187,7 +211,7 @@ def test_conditional_model_draws_aspects_and_decodes_what_it_is_given(tmp_path):
     assert other < own and abs(other - truth[flat]) < abs(own - truth[flat])
     with pytest.raises(ValueError, match="train.condition"):
         T.decode(model, st, mu[:1], r[:1])
-    G.run_generate(cfg, StageContext(run_dir=tmp_path, stage="generate"))
+    generate_stage(cfg, StageContext(run_dir=tmp_path, stage="generate"))
     clones = AvatarSet.load(tmp_path / "generate" / "clones.npz")
     assert len(clones) > 100
     # interpolation runs from parent 0 as it is to parent 1 as it is (z, size and aspects)

@@ -4,6 +4,7 @@ from pathlib import Path
 
 import numpy as np
 from mbgen.metaball import AvatarSet
+from mbgen.pipeline import write_manifest
 
 CONF = Path(__file__).resolve().parents[1] / "src" / "mbgen" / "conf"
 
@@ -37,9 +38,10 @@ SMALL = [
 
 
 def small_cfg(*extra):
-    from mbgen.config import compose
+    """The typed config (mbgen.config.AppConfig) with the small sizes above and `extra` overrides."""
+    from mbgen.config import compose, validate
 
-    return compose([*SMALL, *extra])
+    return validate(compose([*SMALL, *extra]))
 
 
 def fake_stage(run_dir: Path, stage: str, files: dict) -> None:
@@ -48,4 +50,4 @@ def fake_stage(run_dir: Path, stage: str, files: dict) -> None:
     d.mkdir(parents=True, exist_ok=True)
     for name, writer in files.items():
         writer(d / name)
-    (d / "DONE.json").write_text('{"stage": "%s"}' % stage)
+    write_manifest(run_dir, stage)

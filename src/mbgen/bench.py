@@ -138,7 +138,7 @@ def _compose(overrides: list[str] | None = None):
     return validate(compose(list(overrides or [])))
 
 
-# --- VAE training and generation (issue 6) -------------------------------------------------------
+# --- VAE training and generation ---------------------------------------------------------------
 
 
 def bench_vae(*, settings: str = "default", n_parents: int = 24, chunk: int = 200, plain_steps: int = 100, repeat: int = 3,
@@ -147,7 +147,7 @@ def bench_vae(*, settings: str = "default", n_parents: int = 24, chunk: int = 20
 
     `settings`: "default" trains as the train stage does by default (conf/train/default.yaml:
     unit-reach shapes, matched slots, the aspect-conditioned decoder); "paper" as the paper
-    (`TrainConfig()`: 9 rotations, shuffling, physical sizes, unconditional). Model sizes are
+    (`TrainConfig.paper()`: 9 rotations, shuffling, physical sizes, unconditional). Model sizes are
     conf/model/vae.yaml's (160-1024-512-256-128, latent 128) either way. Three ways to run the same
     step: the textbook ``nnx.jit`` step with ``nnx.Optimizer`` and a host-drawn batch (the
     baseline), our pure jitted step called once per step, and `chunk` steps folded into one
@@ -160,14 +160,14 @@ def bench_vae(*, settings: str = "default", n_parents: int = 24, chunk: int = 20
     from flax import nnx
 
     from mbgen.generate import check_solids, decode_latents, sample_factors, sample_latents
-    from mbgen.vae.models import VAE, VAEConfig
+    from mbgen.vae.models import VAE
     from mbgen.vae.train import TrainConfig, build_trainer, vae_loss
 
     if settings not in ("default", "paper"):
         raise ValueError(f"bench vae: settings must be 'default' or 'paper', got '{settings}'")
     cfg = _compose()
-    vcfg = VAEConfig.from_cfg(cfg.model)
-    tcfg = TrainConfig.from_cfg(cfg.train) if settings == "default" else TrainConfig(batch_size=64)
+    vcfg = cfg.model
+    tcfg = cfg.train if settings == "default" else TrainConfig.paper(batch_size=64)
     tcfg = dataclasses.replace(tcfg, steps=20_000, scan_steps=chunk)
     rng = np.random.default_rng(0)
     n = vcfg.n_control
@@ -175,7 +175,7 @@ def bench_vae(*, settings: str = "default", n_parents: int = 24, chunk: int = 20
     trainer = build_trainer(desc, vcfg, tcfg)
     vcfg, st = trainer.vcfg, trainer.standardizer
     out = {"settings": settings, "size": tcfg.size, "slots": tcfg.slots, "condition_dim": vcfg.condition,
-           "rotations": tcfg.rotations, "shuffle": int(tcfg.shuffle)}
+           "rotations": tcfg.augment.rotations, "shuffle": int(tcfg.augment.shuffle)}
 
     # baseline: nnx.jit + nnx.Optimizer, a batch drawn on the host each step
     model = VAE(vcfg, rngs=nnx.Rngs(0))
@@ -246,7 +246,7 @@ def _cpu() -> float:
 
 
 # ---------------------------------------------------------------------------------------------
-# evaluate: shape features and metaball meshing (issue 5)
+# evaluate: shape features and metaball meshing
 # ---------------------------------------------------------------------------------------------
 
 
@@ -310,7 +310,7 @@ def bench_mesh_grid(count: int = 20, resolution: int = 48) -> dict:
     base = (time.perf_counter() - t0) / count
     t0 = time.perf_counter()
     for a in avatars:
-        mb._grid_values(a.k, a.centers, origin, h, (n, n, n))
+        mb.radius_field_on_grid(a.k, a.centers, origin, h, (n, n, n))
     ours = (time.perf_counter() - t0) / count
     print(f"metaball field on a {n}^3 grid, n={avatars.n} control points")
     print(f"  ours: separable NumPy        {1e3 * ours:7.1f} ms/grid")
@@ -393,7 +393,7 @@ def bench_evaluate(clones: int = 1000, parents: int = 100, workers: int = 2) -> 
     return {"seconds": ours, "baseline_seconds": feats + nov}
 
 
-# ---------------------------------------------------------------- serialize (issue 4) ----------
+# ---------------------------------------------------------------- serialize ----------------------
 
 
 def _best_of(fn, repeat: int = 3) -> float:
@@ -447,13 +447,13 @@ def bench_serialize_grain(names=("2", "3", "9", "10"), batch: int = 4) -> dict:
     from pathlib import Path
 
     from mbgen.io.grains import load_grains
-    from mbgen.serialize.fit import fit_hulls, hull_from_config, load_serializer_config
+    from mbgen.serialize.fit import fit_hulls, hull_from_config, serializer_config
 
     data = Path(os.environ.get("MBGEN_DATA", Path(__file__).resolve().parents[2] / ".." / "shared" / "data"))
     folder = data / "stones-eesd20"
     if not folder.exists():
         return {"skipped": f"{folder} absent"}
-    cfg = load_serializer_config("default")
+    cfg = serializer_config("default")
     grains = [g for g in load_grains(folder) if g.name in names][:batch]
     t = time.perf_counter()
     hulls = [hull_from_config(g.points, cfg, normals=g.normals, name=g.name) for g in grains]
@@ -467,7 +467,7 @@ def bench_serialize_grain(names=("2", "3", "9", "10"), batch: int = 4) -> dict:
 
 
 def bench_serialize_alone(count: int = 10, seed: int = 0) -> dict:
-    """Median seconds per grain fitted alone (the issue's measure) on Ottawa-like grains of `mbgen.synth`.
+    """Median seconds per grain fitted alone on Ottawa-like grains of `mbgen.synth`.
 
     Each grain is fitted by itself (hull preparation + `fit_hulls`, as the stage's `fit_grains`
     times it), compile excluded (one warm-up grain per facet bucket); the fit only, not the
@@ -476,13 +476,13 @@ def bench_serialize_alone(count: int = 10, seed: int = 0) -> dict:
     the same load.
     """
     from mbgen.io.grains import Grain
-    from mbgen.serialize.fit import fit_hulls, grain_id, hull_from_config, load_serializer_config
+    from mbgen.serialize.fit import fit_hulls, grain_id, hull_from_config, serializer_config
     from mbgen.synth import make_grains
 
     grains = [Grain(name=f"ottawa_{i:05d}", points=m.vertices.copy(), normals=m.vertex_normals.copy(), mesh=m, units="um")
               for i, m in enumerate(make_grains("ottawa", count, seed=0))]
-    cfgs = {"default": load_serializer_config("default"),
-            "no_polish": load_serializer_config("default", {"occupancy": {"enabled": False}})}
+    cfgs = {"default": serializer_config("default"),
+            "no_polish": serializer_config("default", {"occupancy": {"enabled": False}})}
 
     def fit(g, cfg):
         t = time.perf_counter()
