@@ -33,14 +33,13 @@ def test_recovers_synthetic_grains(packed):
 def test_border_and_small_grains_are_dropped_and_counted(packed):
     vol, truth, _ = packed
     cut = vol[:, :, 20:]  # a field of view that cuts grains
-    keep = segment_volume(cut, voxel_size=VOXEL, denoise="gaussian", markers="peak_local_max",
-                          min_distance=9 * VOXEL, drop_border=False, min_voxels=1)
-    drop = segment_volume(cut, voxel_size=VOXEL, denoise="gaussian", markers="peak_local_max",
-                          min_distance=9 * VOXEL, drop_border=True, min_voxels=1)
-    assert keep.table.touches_border.sum() == drop.report["dropped_border"] > 0
+    opts = dict(voxel_size=VOXEL, denoise="gaussian", drop_fragments=False)
+    keep = segment_volume(cut, drop_border=False, min_voxels=1, **opts)
+    drop = segment_volume(cut, drop_border=True, min_voxels=1, **opts)
+    cut_by_face = drop.report["dropped_border"] - drop.report["dropped_beside_border"]
+    assert keep.table.touches_border.sum() == cut_by_face > 0
     assert drop.report["grains"] == keep.report["grains"] - drop.report["dropped_border"]
-    big = segment_volume(cut, voxel_size=VOXEL, denoise="gaussian", markers="peak_local_max",
-                         min_distance=9 * VOXEL, drop_border=False, min_voxels=3000)
+    big = segment_volume(cut, drop_border=False, min_voxels=3000, **opts)
     assert big.report["dropped_small"] == int((keep.table.voxels < 3000).sum())
 
 
@@ -49,15 +48,16 @@ def test_snow_scan_gives_plausible_table(shared_data):
 
     Bounds: ~57 % of the volume is ice after Otsu; with grains of 8-20 voxels in diameter
     (270-4,200 voxels each) that is 130-2,000 grains, most of them cut by the faces of so
-    small a field of view, so the kept interior grains number tens to a few hundred.
+    small a field of view (and dropped whole, with the pieces joined to them), so the kept
+    interior grains number tens to a few hundred. The defaults need no grain size.
     """
     vol = read_volume(shared_data / "xrct" / "snow.tif")
     assert vol.shape == (100, 100, 100) and vol.dtype == np.uint16
-    res = segment_volume(vol, voxel_size=1.0, denoise="gaussian", markers="peak_local_max", min_distance=4)
+    res = segment_volume(vol, voxel_size=1.0, denoise="gaussian")
     t = res.table
     assert 0.4 < res.report["solid_fraction"] < 0.75
-    assert 50 <= len(t) <= 400
-    assert res.report["dropped_border"] > 0 and not t.touches_border.any()
+    assert 30 <= len(t) <= 400
+    assert res.report["dropped_border"] > 0 and not t.touches_border.any() and not t.fragment.any()
     assert 8 <= t.equivalent_diameter.median() <= 20
     # no giant under-segmented blob: the largest grain is a small part of the ice
     assert t.voxels.max() < 0.05 * res.report["solid_fraction"] * vol.size
@@ -141,3 +141,85 @@ def test_stage_synthetic_and_volume(make_cfg, tmp_path, packed):
 
     table = pd.read_csv(out / "grains.csv")
     assert labels.max() == len(table) == m["grains"] == len(GrainSet.load(out / "grains.npz"))
+
+
+def _grey(solid):
+    """A noiseless scan of a solid: grains bright on a dark background."""
+    return np.where(solid, 30000, 10000).astype(np.uint16)
+
+
+def _grid(shape):
+    return np.stack(np.meshgrid(*[np.arange(n, dtype=float) for n in shape], indexing="ij"), axis=-1)
+
+
+def test_dumbbell_of_two_touching_spheres_gives_two_grains():
+    x = _grid((64, 40, 40))
+    r = 10.0
+    a = np.linalg.norm(x - (21.0, 20, 20), axis=-1) < r
+    b = np.linalg.norm(x - (40.0, 20, 20), axis=-1) < r  # centres 1.9 r apart: a neck of radius 0.44 r
+    res = segment_volume(_grey(a | b), min_voxels=50)
+    assert res.report["grains"] == 2, res.report
+    sizes = sorted(res.table.voxels)
+    assert abs(sizes[0] - sizes[1]) < 0.05 * sizes[1]
+
+
+def test_long_rod_gives_one_grain():
+    x = _grid((72, 24, 24))
+    along = np.clip(x[..., 0], 12, 60)
+    # a bumpy rod, 12 to 14 voxels thick, 6 times as long (necks of 0.88 of the bulges; 0.85 merges)
+    radius = 6.5 + 0.4 * np.cos(2 * np.pi * x[..., 0] / 16)
+    rod = np.sqrt((x[..., 0] - along) ** 2 + (x[..., 1] - 12) ** 2 + (x[..., 2] - 12) ** 2) < radius
+    res = segment_volume(_grey(rod), min_voxels=50)
+    assert res.report["markers"] > 1  # each bulge gives a watershed marker ...
+    assert res.report["grains"] == 1, res.report  # ... whose regions are merged back
+    assert res.table.voxels[0] == rod.sum()
+
+
+def test_hollow_sphere_gives_one_grain_with_its_porosity():
+    x = _grid((40, 40, 40))
+    d = np.linalg.norm(x - 19.5, axis=-1)
+    shell = (d < 15) & (d >= 9)
+    res = segment_volume(_grey(shell), min_voxels=50)
+    assert res.report["grains"] == 1, res.report
+    t = res.table.iloc[0]
+    assert t.voxels == int((d < 15).sum())  # the surface is the outer one
+    assert t.porosity == pytest.approx(1 - shell.sum() / (d < 15).sum(), abs=1e-9)
+    solid_only = segment_volume(_grey(shell), min_voxels=50, fill_pores=False)
+    assert solid_only.table.voxels[0] == shell.sum() and solid_only.table.porosity[0] == 0
+
+
+def test_grain_cut_by_the_border_is_dropped_whole():
+    x = _grid((64, 48, 48))
+    # a bumpy rod leaving through the face x = 0 (it splits into several regions) beside a whole ball
+    along = np.clip(x[..., 0], -10, 30)
+    radius = 9 + 0.6 * np.cos(2 * np.pi * x[..., 0] / 20)
+    rod = np.sqrt((x[..., 0] - along) ** 2 + (x[..., 1] - 11) ** 2 + (x[..., 2] - 11) ** 2) < radius
+    ball = np.linalg.norm(x - (44.0, 34, 34), axis=-1) < 9
+    res = segment_volume(_grey(rod | ball), min_voxels=50)
+    assert res.report["grains"] == 1 and res.report["dropped_border"] == 1, res.report
+    assert res.table.voxels[0] == ball.sum()
+    # a cut too shallow to merge (merge_ratio 0.95) still joins the inner piece to the border piece
+    pieces = segment_volume(_grey(rod | ball), min_voxels=50, merge_ratio=0.95)
+    assert pieces.report["grains"] == 1 and pieces.report["dropped_beside_border"] >= 1, pieces.report
+    # ... which otherwise is kept, though flagged: its cut face lies in deep solid
+    kept = segment_volume(_grey(rod | ball), min_voxels=50, merge_ratio=0.95, border_ratio=0.95,
+                          fragment_share_max=0.03, drop_fragments=False)
+    assert kept.report["grains"] == 2 and kept.report["fragments"] == 1 and kept.table.fragment.sum() == 1
+
+
+def test_all_solid_scan_raises_naming_the_file():
+    v = np.random.default_rng(0).integers(20000, 30000, (12, 12, 12)).astype(np.uint16)
+    with pytest.raises(ValueError, match="solid.tif: threshold 1000 leaves no background .* all solid"):
+        segment_volume(v, threshold=1000, name="solid.tif")
+    with pytest.raises(ValueError, match="void.tif: threshold 40000 leaves no grain voxels"):
+        segment_volume(v, threshold=40000, name="void.tif")
+
+
+def test_binary_mask_given_as_labels_warns(tmp_path):
+    from mbgen.io.grains import load_grains
+
+    mask = np.zeros((24, 24, 24), np.uint8)
+    mask[4:20, 4:20, 4:20] = 1
+    np.save(tmp_path / "mask.npy", mask)
+    with pytest.warns(UserWarning, match=r"mask.npy: .* looks like a binary mask .* data.source=volume"):
+        load_grains(tmp_path / "mask.npy")

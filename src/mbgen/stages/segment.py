@@ -19,6 +19,7 @@ import numpy as np
 
 from mbgen.config import SOURCES, AppConfig
 from mbgen.io.files import atomic_write
+from mbgen.segment.steps import report_markdown
 
 
 def run(cfg: AppConfig, ctx) -> dict[str, float]:
@@ -39,6 +40,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
         metrics.update({k: float(v) for k, v in report.items()})
         extra["labels.npy"] = lambda tmp: _save_npy(tmp, labels)
         extra["grains.csv"] = lambda tmp: table.to_csv(tmp, index=False)
+        extra["report.md"] = lambda tmp: Path(tmp).write_text(report_markdown(report, str(data.units)))
     else:
         from mbgen.io.datasets import load_dataset
 
