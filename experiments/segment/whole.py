@@ -20,7 +20,7 @@ import numpy as np
 from scipy import ndimage
 
 from mbgen.segment import segment_volume, segmentation_scores
-from mbgen.synth.volume import make_volume, volume_params
+from mbgen.synth.volume import make_volume
 
 # the previous pipeline: peak_local_max markers 0.28 × 503 µm apart (experiments/segment/README.md),
 # no merge, no pore filling, no fragment check
