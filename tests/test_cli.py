@@ -67,19 +67,23 @@ def test_run_dir_keeps_its_record_and_user_errors_are_one_line(tmp_path):
     assert out.returncode != 0 and "Traceback" in out.stderr and "NotFinished" in out.stderr
 
 
+def _start_until_sleeping(tmp_path, *args):
+    """`mbgen ARGS` (toy stages) in the background, returned once its sleeper stage has started."""
+    proc = subprocess.Popen([sys.executable, str(RUN_CLI), *args], cwd=tmp_path, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    for _ in range(600):
+        if list(tmp_path.glob("outputs/runs/*/sleeper/started")) or proc.poll() is not None:
+            break
+        time.sleep(0.5)
+    assert proc.poll() is None, proc.stderr.read()[-3000:]
+    return proc
+
+
 def test_sigterm_marks_the_runs_killed(tmp_path):
     from mlflow.tracking import MlflowClient
 
-    proc = subprocess.Popen(
-        [sys.executable, str(RUN_CLI), "stages=[producer,sleeper]", "progress=false"],
-        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
+    proc = _start_until_sleeping(tmp_path, "stages=[producer,sleeper]", "progress=false")
     try:
-        for _ in range(600):
-            if list(tmp_path.glob("outputs/runs/*/sleeper/started")) or proc.poll() is not None:
-                break
-            time.sleep(0.5)
-        assert proc.poll() is None, proc.stderr.read()[-3000:]
         proc.send_signal(signal.SIGTERM)
         _, err = proc.communicate(timeout=120)
     finally:
@@ -94,15 +98,8 @@ def test_sigterm_marks_the_runs_killed(tmp_path):
 
 
 def test_ctrl_c_is_one_line(tmp_path):
-    proc = subprocess.Popen(
-        [sys.executable, str(RUN_CLI), "stages=[sleeper]", "tracking.enabled=false", "progress=false"],
-        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
+    proc = _start_until_sleeping(tmp_path, "stages=[sleeper]", "tracking.enabled=false", "progress=false")
     try:
-        for _ in range(600):
-            if list(tmp_path.glob("outputs/runs/*/sleeper/started")) or proc.poll() is not None:
-                break
-            time.sleep(0.5)
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=120)
     finally:
