@@ -111,6 +111,24 @@ class SynthConfig:
     resolution: int = 56
     table_rows: int = 48
     volume: SynthVolumeConfig = field(default_factory=SynthVolumeConfig)
+    # rough: the rounded populations above (ottawa, cobble); rod | plate | shell: mbgen.synth.shapes,
+    # whose knobs follow (None for the rough populations, which do not read them)
+    shape: str = "rough"
+    length_mean: Optional[float] = None
+    length_std: Optional[float] = None
+    length_min: Optional[float] = None
+    length_max: Optional[float] = None
+    aspect: Optional[list[float]] = None
+    breadth: Optional[list[float]] = None
+    thickness: Optional[list[float]] = None
+    height: Optional[list[float]] = None
+    wall: Optional[list[float]] = None
+    style_probability: Optional[list[float]] = None
+    holes: Optional[list[int]] = None
+    hole_radius: Optional[list[float]] = None
+
+    def __post_init__(self):
+        _one_of(self.shape, "data.synth.shape", ("rough", "rod", "plate", "shell"))
 
 
 @dataclass
