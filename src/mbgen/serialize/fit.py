@@ -109,11 +109,9 @@ def _hydra_value(val) -> str:
 
 
 def _params(cfg) -> tuple[GAParams, GSParams]:
-    g, s = cfg.ga, cfg.gs
-    ga = GAParams(int(g.population), int(g.generations), float(g.c_m), float(g.c_c), float(g.sigma_x),
-                  float(g.sigma_k), float(g.k_init_max), int(g.chunk))
-    gs = GSParams(int(s.steps), float(s.lr), str(s.optimizer), str(s.loss), str(s.reduction), int(s.rounds), str(s.schedule),
-                  float(s.offset), float(s.offset_weight))
+    # the typed config's ga/gs blocks carry the NamedTuples' fields under the same names and types
+    ga = GAParams(**{f: getattr(cfg.ga, f) for f in GAParams._fields})
+    gs = GSParams(**{f: getattr(cfg.gs, f) for f in GSParams._fields})
     if gs.loss not in LOSSES:
         raise ValueError(f"serializer.gs.loss must be one of {', '.join(LOSSES)}; got '{gs.loss}'")
     if gs.optimizer not in ("sgd", "adam"):
