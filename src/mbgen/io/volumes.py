@@ -1,8 +1,9 @@
 """Reading greyscale and labelled volumes: multi-page TIFF, a folder of 2-D TIFF slices, .npy, raw, .mat.
 
 Every reader returns an array with axes (plane, row, column) and checks what it read: a clear
-ValueError naming the file when the volume is empty, not 3-D, has NaN/inf voxels or (raw) does not
-match the given shape and dtype. Nothing is written.
+ValueError naming the file when the volume is empty, not 3-D, holds no real numbers (text, Python
+objects, complex values), has NaN/inf voxels or (raw) does not match the given shape and dtype.
+Nothing is written.
 """
 
 from __future__ import annotations
@@ -12,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["VOLUME_SUFFIXES", "check_volume", "read_volume"]
+__all__ = ["VOLUME_SUFFIXES", "check_numeric", "check_volume", "read_npy", "read_volume"]
 
 VOLUME_SUFFIXES = (".tif", ".tiff", ".npy", ".raw", ".bin", ".mat")
 
@@ -61,15 +62,17 @@ def read_volume(
 
                 vol = tifffile.imread(path)
             elif suffix == ".npy":
-                vol = np.load(path, mmap_mode="r" if mmap else None, allow_pickle=False)
+                vol = read_npy(path, mmap=mmap)
             elif suffix == ".mat":
                 vol = _read_mat(path, mat_key)
             elif raw_shape is not None or suffix in (".raw", ".bin"):
                 vol = _read_raw(path, raw_shape, raw_dtype, raw_order, mmap)
             else:
                 raise ValueError(f"{path}: unknown volume format {suffix!r}; expected one of {', '.join(VOLUME_SUFFIXES)}")
-        except ValueError:
-            raise
+        except ValueError as exc:
+            if str(exc).startswith(str(path)):
+                raise
+            raise ValueError(f"{path}: cannot read volume ({exc})") from exc
         except Exception as exc:  # a truncated or corrupt file: say which and why
             raise ValueError(f"{path}: cannot read volume ({type(exc).__name__}: {exc})") from exc
     return check_volume(vol, str(path))
@@ -84,13 +87,44 @@ def check_volume(vol: np.ndarray, name: str = "volume") -> np.ndarray:
         raise ValueError(f"{name}: expected a 3-D volume (planes, rows, columns), got shape {vol.shape}")
     if vol.size == 0:
         raise ValueError(f"{name}: volume is empty (shape {vol.shape})")
-    if vol.dtype.kind not in "biuf":
-        raise ValueError(f"{name}: volume has non-numeric dtype {vol.dtype}")
+    check_numeric(vol, name)
     if vol.dtype.kind == "f":
         bad = _count_nonfinite(vol)
         if bad:
             raise ValueError(f"{name}: volume has {bad} NaN or infinite voxels")
     return vol
+
+
+_KINDS = {"c": "complex numbers", "U": "text", "S": "text (bytes)", "O": "Python objects",
+          "V": "structured records", "M": "dates", "m": "time spans"}
+
+
+def check_numeric(array: np.ndarray, name: str = "array") -> np.ndarray:
+    """Check an array holds real numbers (bool, integer or float); returns it unchanged."""
+    kind = array.dtype.kind
+    if kind not in "biuf":
+        raise ValueError(f"{name}: holds {_KINDS.get(kind, 'values that are not numbers')} (dtype {array.dtype}); "
+                         f"a grain or volume file must hold real numbers (integers or floats)")
+    return array
+
+
+def read_npy(path: str | os.PathLike, *, mmap: bool = False) -> np.ndarray:
+    """A .npy file's array, never unpickling; ValueError naming the file when it cannot be read."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            version = np.lib.format.read_magic(fh)
+            read_header = np.lib.format.read_array_header_1_0 if version == (1, 0) else np.lib.format.read_array_header_2_0
+            dtype = read_header(fh)[2]
+    except Exception as exc:  # numpy raises several types for a file that is not a .npy
+        raise ValueError(f"{path}: unreadable or truncated .npy ({type(exc).__name__}: {exc})") from exc
+    if dtype.hasobject:
+        raise ValueError(f"{path}: holds Python objects (dtype {dtype}), which are not read (unpickling runs "
+                         f"code); save the numbers themselves, e.g. numpy.save(path, array.astype(float))")
+    try:
+        return np.load(path, mmap_mode="r" if mmap else None, allow_pickle=False)
+    except Exception as exc:  # a truncated or corrupt file: say which and why
+        raise ValueError(f"{path}: unreadable or truncated .npy ({type(exc).__name__}: {exc})") from exc
 
 
 def _count_nonfinite(vol, chunk=64):
