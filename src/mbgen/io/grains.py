@@ -2,7 +2,11 @@
 
 `load_grains` reads a folder or a file of per-grain meshes (STL/OBJ/PLY/OFF), point clouds
 (PLY/XYZ/NPY) or a labelled volume (TIFF/NPY/.mat, integers, 0 = background) and gives each
-grain's surface points in physical units. `GrainSet` is what the segment stage hands to serialize.
+grain's surface points in physical units. It checks what it reads: a bad file is a ValueError
+naming it (or, with ``on_error="skip"``, a warning and a line in the skipped list), and what
+loads but looks wrong (re-wound faces, a binary mask or a greyscale scan given as labels, sizes
+implausible for soil grains in the declared units) is a warning naming the file.
+`GrainSet` is what the segment stage hands to serialize.
 """
 
 from __future__ import annotations
@@ -20,7 +24,8 @@ import trimesh
 from mbgen.metaball import grid_mesh
 from mbgen.io.files import read_npz, write_npz
 
-__all__ = ["Grain", "GrainSet", "load_grains", "grains_from_labels", "read_mesh", "read_ascii_ply_cloud", "GRAINS_FORMAT"]
+__all__ = ["Grain", "GrainSet", "load_grains", "grains_from_labels", "read_mesh", "read_ascii_ply_cloud", "GRAINS_FORMAT",
+           "LENGTH_UNITS", "ON_ERROR", "REPAIRS", "grain_size", "warn_implausible_sizes"]
 
 GRAINS_FORMAT = "mbgen.grains"
 GRAINS_FORMAT_VERSION = 1
@@ -29,6 +34,18 @@ CLOUD_EXT = {".xyz", ".txt", ".csv"}
 VOLUME_EXT = {".tif", ".tiff", ".mat"}
 # .ply and .npy can hold either kind; their content decides
 ALL_EXT = MESH_EXT | CLOUD_EXT | VOLUME_EXT | {".ply", ".npy"}
+# metres per length unit; None for "voxel", the unit of a scan whose voxel size is unknown
+LENGTH_UNITS = {"m": 1.0, "cm": 1e-2, "mm": 1e-3, "um": 1e-6, "µm": 1e-6, "nm": 1e-9, "voxel": None}
+# sizes (equivalent diameter, m) outside this are not soil grains: a unit mix-up, the size check's hint
+PLAUSIBLE_SIZE_M = (1e-6, 1.0)
+# a grain file that cannot be read: stop ("fail") or leave it out and go on ("skip")
+ON_ERROR = ("fail", "skip")
+# "largest_component": a mesh's largest closed piece (and the cavities inside it) is kept, other pieces dropped
+REPAIRS = ("none", "largest_component")
+
+
+class _RepairableMeshError(ValueError):
+    """A mesh with open or extra pieces, which ``repair="largest_component"`` may fix."""
 
 
 @dataclasses.dataclass
@@ -81,7 +98,7 @@ def _check_mesh(mesh: trimesh.Trimesh, where: str) -> None:
     if not np.all(np.isfinite(mesh.vertices)):
         raise ValueError(f"{where}: mesh has NaN or infinite vertex coordinates")
     if not mesh.is_watertight:
-        raise ValueError(f"{where}: mesh is not closed (not watertight); a grain must be a closed surface")
+        raise _RepairableMeshError(f"{where}: mesh is not closed (not watertight); a grain must be a closed surface")
 
 
 @dataclasses.dataclass
@@ -171,6 +188,9 @@ def load_grains(
     min_voxels: int = 100,
     seed: int = 0,
     truth_meshes: str | os.PathLike | None = None,
+    on_error: str = "fail",
+    repair: str = "none",
+    skipped: list | None = None,
 ) -> list[Grain]:
     """Read grains from a file or a folder of files.
 
@@ -182,11 +202,14 @@ def load_grains(
         (m, 6): one grain), a labelled volume (TIFF, NPY or .mat of integers, 0 = background:
         one grain per label), or a folder of such files (sorted naturally: 1, 2, ..., 10).
     voxel_size : float
-        Edge length of a voxel in `units` (labelled volumes only).
+        Edge length of a voxel (labelled volumes only), in the file's unit: times `scale` it
+        is in `units`.
     units : str
-        The length unit of the result (and of mesh / cloud coordinates after `scale`).
+        The length unit of the result, one of `LENGTH_UNITS`. Grains whose size is implausible
+        for soil grains in it (1 µm to 1 m) are named in a warning.
     scale : float
-        Multiplies mesh / cloud coordinates (e.g. 1e6 to read metres as µm).
+        Multiplies every length read (mesh / cloud coordinates and `voxel_size`) to give
+        `units`, e.g. 1e6 to read metres as µm.
     max_points : int
         Surface points kept per grain (even sampling of meshes; clouds larger than this are
         subsampled at random).
@@ -198,6 +221,17 @@ def load_grains(
         A folder of closed meshes (STL/OBJ/PLY/OFF) named like the grains (``9.stl`` for
         ``9.ply``), scaled by `scale`: each becomes its grain's true solid (`Grain.mesh`, used for
         the fit IoU). Grains without a mesh there keep none.
+    on_error : {"fail", "skip"}
+        A file that cannot be read as a grain (an open mesh, an unreadable or malformed file):
+        raise a ValueError naming it ("fail"), or leave it out with a warning naming it and go
+        on ("skip"; a bad truth mesh leaves its grain without one). An error either way when
+        no grain is left.
+    repair : {"none", "largest_component"}
+        "largest_component": a mesh with open pieces or a second solid beside the grain keeps
+        its largest closed piece (and the cavities inside it); a warning names the file and
+        what was dropped.
+    skipped : list, optional
+        With ``on_error="skip"``, one ``(file, reason)`` pair per file left out is appended here.
 
     Returns
     -------
@@ -208,31 +242,109 @@ def load_grains(
         raise FileNotFoundError(f"{path}: no such file or folder")
     if scale <= 0 or voxel_size <= 0:
         raise ValueError(f"{path}: scale ({scale}) and voxel_size ({voxel_size}) must be > 0")
+    if units not in LENGTH_UNITS:
+        raise ValueError(f"{path}: unknown length unit {units!r}; use one of {', '.join(LENGTH_UNITS)}")
+    if on_error not in ON_ERROR or repair not in REPAIRS:
+        raise ValueError(f"{path}: on_error must be one of {ON_ERROR} and repair one of {REPAIRS}; "
+                         f"got {on_error!r}, {repair!r}")
+    skipped = [] if skipped is None else skipped
     rng = np.random.default_rng(seed)
     if path.is_dir():
         files = sorted((p for p in path.iterdir() if p.is_file() and p.suffix.lower() in ALL_EXT), key=_natural_key)
         if not files:
             raise ValueError(f"{path}: folder holds no grain files ({', '.join(sorted(ALL_EXT))})")
-        out = []
-        for f in files:
-            out += _load_one(f, voxel_size, units, scale, max_points, min_voxels, rng)
     elif path.suffix.lower() not in ALL_EXT:
         raise ValueError(f"{path}: unknown grain file type '{path.suffix}' (known: {', '.join(sorted(ALL_EXT))})")
     else:
-        out = _load_one(path, voxel_size, units, scale, max_points, min_voxels, rng)
+        files = [path]
+    out, file_of = [], {}
+    first_skip = len(skipped)
+    for f in files:
+        try:
+            got = _load_one(f, voxel_size * scale, units, scale, max_points, min_voxels, rng, repair)
+        except ValueError as exc:
+            _skip_or_raise(exc, f, on_error, skipped, several=len(files) > 1)
+            continue
+        out += got
+        file_of.update((g.name, f.name) for g in got)
+    if not out:
+        raise ValueError(f"{path}: no grain is left: all {len(files)} files were skipped "
+                         f"(first: {skipped[first_skip][0]}: {skipped[first_skip][1]})")
     if truth_meshes is not None:
-        _attach_truth(out, Path(truth_meshes), scale)
+        _attach_truth(out, Path(truth_meshes), scale, on_error, repair, skipped)
+    warn_implausible_sizes(out, units, where=str(path), files=file_of)
     return out
 
 
-def _attach_truth(grains: list[Grain], folder: Path, scale: float) -> None:
+def _skip_or_raise(exc: ValueError, path: Path, on_error: str, skipped: list, *, several: bool) -> None:
+    """With on_error "skip", note the file and warn; otherwise raise `exc` with what to do about it."""
+    message = str(exc)
+    if on_error == "skip":
+        reason = message[len(str(path)) + 2:] if message.startswith(f"{path}: ") else message
+        skipped.append((str(path), reason))
+        warnings.warn(f"{path}: skipped (data.on_error=skip): {reason}", stacklevel=3)
+        return
+    fixes = ["data.on_error=skip leaves this file out and reads the rest"] if several else []
+    if isinstance(exc, _RepairableMeshError):
+        fixes.append("data.repair=largest_component keeps the mesh's largest closed piece")
+    if not fixes:
+        raise exc
+    raise ValueError(f"{message}; {', or '.join(fixes)}") from exc
+
+
+def _attach_truth(grains: list[Grain], folder: Path, scale: float, on_error: str = "fail", repair: str = "none",
+                  skipped: list | None = None) -> None:
     if not folder.is_dir():
         raise FileNotFoundError(f"{folder}: truth_meshes folder does not exist")
     by_name = {g.name: g for g in grains}
-    for path in sorted(folder.iterdir()):
-        if path.stem in by_name and path.suffix.lower() in (".stl", ".obj", ".ply", ".off"):
-            grain = by_name[path.stem]
-            grain.mesh, grain.truth_note = outer_shell(read_mesh(path, scale=scale), where=str(path))
+    files = [p for p in sorted(folder.iterdir()) if p.stem in by_name and p.suffix.lower() in (".stl", ".obj", ".ply", ".off")]
+    for path in files:
+        grain = by_name[path.stem]
+        try:
+            grain.mesh, grain.truth_note = outer_shell(read_mesh(path, scale=scale, repair=repair), where=str(path))
+        except ValueError as exc:
+            _skip_or_raise(exc, path, on_error, [] if skipped is None else skipped, several=len(files) > 1)
+
+
+def grain_size(grain: Grain) -> float:
+    """A grain's size in its units: the equivalent diameter (6V/π)^(1/3) of its solid when known,
+    else the longest side of its points' bounding box."""
+    if grain.mesh is not None:
+        return float((6.0 * abs(grain.mesh.volume) / np.pi) ** (1.0 / 3.0))
+    return float(np.ptp(grain.points, axis=0).max())
+
+
+def warn_implausible_sizes(grains: Sequence[Grain], units: str, *, where: str = "grains",
+                           files: dict[str, str] | None = None) -> list[str]:
+    """Warn, naming them, about grains whose size is not a soil grain's in `units` (1 µm to 1 m).
+
+    A size out of this range is nearly always a unit mix-up (a file in metres read as mm gives
+    0.2 mm "stones"); the warning says how to fix it. Grains in "voxel" units are not checked.
+
+    Parameters
+    ----------
+    files : dict, optional
+        The file each grain was read from, by grain name, for the message.
+
+    Returns
+    -------
+    list of str
+        The names of the grains warned about.
+    """
+    per_metre = LENGTH_UNITS.get(units)
+    if per_metre is None or not grains:
+        return []
+    lo, hi = (v / per_metre for v in PLAUSIBLE_SIZE_M)
+    bad = [(g.name, size) for g in grains if not lo <= (size := grain_size(g)) <= hi]
+    if bad:
+        files = files or {}
+        shown = ", ".join(f"{files.get(n, n)} ({s:.3g} {units})" for n, s in bad[:5]) + (" ..." if len(bad) > 5 else "")
+        warnings.warn(
+            f"{where}: {len(bad)} of {len(grains)} grains have a size implausible for soil grains in "
+            f"data.units={units} (expected {lo:g} to {hi:g} {units}, i.e. 1 µm to 1 m): {shown}. If the files "
+            f"are in another unit, set data.units to it or convert with data.scale (e.g. data.scale=1000 "
+            f"reads metres as mm)", stacklevel=2)
+    return [n for n, _ in bad]
 
 
 def outer_shell(mesh: trimesh.Trimesh, *, where: str = "mesh") -> tuple[trimesh.Trimesh, str]:
@@ -257,7 +369,7 @@ def outer_shell(mesh: trimesh.Trimesh, *, where: str = "mesh") -> tuple[trimesh.
         probe = np.array([b.vertices[0] for b in inner])
         inside = np.asarray(outer.contains(probe), dtype=bool)
         if not np.all(inside):
-            raise ValueError(f"{where}: holds {int(np.sum(~inside)) + 1} separate solids; one grain per file")
+            raise _RepairableMeshError(f"{where}: holds {int(np.sum(~inside)) + 1} separate solids; one grain per file")
         share = sum(abs(b.volume) for b in inner) / abs(outer.volume)
         notes.append(f"outer shell kept, {len(inner)} inner shell{'s' * (len(inner) > 1)} "
                      f"(cavities, {100 * share:.1f} % of its volume) dropped")
@@ -266,19 +378,22 @@ def outer_shell(mesh: trimesh.Trimesh, *, where: str = "mesh") -> tuple[trimesh.
         mesh = mesh.copy()
         mesh.invert()
         notes.append("re-wound outward (the file's faces point inward)")
+        warnings.warn(f"{where}: the mesh's faces point inward (inverted normals); re-wound outward", stacklevel=2)
     return mesh, "; ".join(notes)
 
 
-def _load_one(path: Path, voxel_size, units, scale, max_points, min_voxels, rng) -> list[Grain]:
+def _load_one(path: Path, voxel_size, units, scale, max_points, min_voxels, rng, repair="none") -> list[Grain]:
+    from mbgen.io.volumes import check_numeric, check_volume, read_npy, read_volume
+
     ext = path.suffix.lower()
     if ext in VOLUME_EXT:
-        from mbgen.io.volumes import read_volume
-
-        return grains_from_labels(_as_labels(read_volume(path, mmap=False), path), voxel_size, units=units, min_voxels=min_voxels, prefix=path.stem)
+        labels = _as_labels(read_volume(path, mmap=False), path, min_voxels)
+        return grains_from_labels(labels, voxel_size, units=units, min_voxels=min_voxels, prefix=path.stem)
     if ext == ".npy":
-        arr = _np_load(path)
+        arr = check_numeric(read_npy(path), str(path))
         if arr.ndim == 3:
-            return grains_from_labels(_as_labels(arr, path), voxel_size, units=units, min_voxels=min_voxels, prefix=path.stem)
+            labels = _as_labels(check_volume(arr, str(path)), path, min_voxels)
+            return grains_from_labels(labels, voxel_size, units=units, min_voxels=min_voxels, prefix=path.stem)
         if arr.ndim == 2 and arr.shape[1] in (3, 6):
             return [_cloud(path, arr[:, :3] * scale, arr[:, 3:] if arr.shape[1] == 6 else None, units, max_points, rng)]
         raise ValueError(f"{path}: .npy must be a point cloud (m, 3)/(m, 6) or a labelled volume (3-D); got shape {arr.shape}")
@@ -299,7 +414,7 @@ def _load_one(path: Path, voxel_size, units, scale, max_points, min_voxels, rng)
     # meshes, and PLY files trimesh reads (binary, or with faces)
     obj = _read_geometry(path)
     if isinstance(obj, trimesh.Trimesh) and len(obj.faces):
-        mesh, note = outer_shell(read_mesh(path, scale=scale, obj=obj), where=str(path))
+        mesh, note = outer_shell(read_mesh(path, scale=scale, obj=obj, repair=repair), where=str(path))
         pts, fidx = trimesh.sample.sample_surface_even(mesh, max_points, seed=int(rng.integers(2**31)))
         return [Grain(name=path.stem, points=pts, normals=mesh.face_normals[fidx], mesh=mesh, units=units, truth_note=note)]
     verts = np.asarray(getattr(obj, "vertices", np.zeros((0, 3))), dtype=np.float64)
@@ -372,8 +487,12 @@ def _read_geometry(path: Path):
     return obj
 
 
-def read_mesh(path: str | os.PathLike, *, scale: float = 1.0, obj=None) -> trimesh.Trimesh:
-    """A closed triangle mesh from a file, scaled; ValueError naming the file if it is not one."""
+def read_mesh(path: str | os.PathLike, *, scale: float = 1.0, obj=None, repair: str = "none") -> trimesh.Trimesh:
+    """A closed, consistently wound triangle mesh from a file, scaled; ValueError naming the file if it is not one.
+
+    Faces wound against their neighbours are re-wound (trimesh.repair.fix_winding) with a
+    warning; ``repair="largest_component"`` keeps the largest closed piece (see `load_grains`).
+    """
     path = Path(path)
     obj = _read_geometry(path) if obj is None else obj
     if not isinstance(obj, trimesh.Trimesh) or not len(obj.faces):
@@ -383,15 +502,47 @@ def read_mesh(path: str | os.PathLike, *, scale: float = 1.0, obj=None) -> trime
         raise ValueError(f"{path}: mesh has NaN or infinite vertex coordinates")
     mesh.merge_vertices()
     mesh.apply_scale(scale)
+    if repair == "largest_component":
+        mesh = _largest_closed_piece(mesh, str(path))
     _check_mesh(mesh, str(path))
+    if not mesh.is_winding_consistent:
+        before = mesh.faces.copy()
+        trimesh.repair.fix_winding(mesh)
+        flipped = np.any(mesh.faces != before, axis=1)
+        if mesh.volume < 0:  # fix_winding follows the first face; the wrong ones were the others
+            mesh.invert()
+            flipped = ~flipped
+        warnings.warn(f"{path}: {int(flipped.sum())} of {len(before)} faces were wound against their neighbours "
+                      f"(inverted normals); re-wound outward", stacklevel=3)
     return mesh
 
 
-def _np_load(path: Path) -> np.ndarray:
-    try:
-        return np.load(path, allow_pickle=False)
-    except Exception as exc:
-        raise ValueError(f"{path}: unreadable or truncated .npy ({exc})") from exc
+def _largest_closed_piece(mesh: trimesh.Trimesh, where: str) -> trimesh.Trimesh:
+    """The mesh's largest closed piece and the closed pieces inside it (cavities, for `outer_shell`); warns what went."""
+    if mesh.is_watertight and mesh.body_count == 1:
+        return mesh
+    pieces = mesh.split(only_watertight=False)
+    closed = sorted((p for p in pieces if p.is_watertight), key=lambda p: -abs(p.volume))
+    if not closed:
+        raise ValueError(f"{where}: no closed piece to keep ({len(pieces)} open piece{'s' * (len(pieces) > 1)}, "
+                         f"{len(mesh.faces)} faces); data.repair=largest_component drops extra pieces but does not "
+                         f"fill holes")
+    keep, rest = closed[0], [p for p in pieces if p is not closed[0]]
+    inner = [p for p in rest if p.is_watertight and bool(keep.contains(p.vertices[:1])[0])]
+    dropped = [p for p in rest if not any(p is q for q in inner)]
+    if not dropped:
+        return mesh
+    n_open = sum(not p.is_watertight for p in dropped)
+    n_closed = len(dropped) - n_open
+    what = []
+    if n_open:
+        what.append(f"{n_open} open piece{'s' * (n_open > 1)} ({sum(len(p.faces) for p in dropped if not p.is_watertight)} faces)")
+    if n_closed:
+        share = sum(abs(p.volume) for p in dropped if p.is_watertight) / abs(keep.volume)
+        what.append(f"{n_closed} separate closed solid{'s' * (n_closed > 1)} ({100 * share:.1f} % of the kept volume)")
+    warnings.warn(f"{where}: data.repair=largest_component kept the largest closed piece ({len(keep.faces)} faces) "
+                  f"and dropped {' and '.join(what)}", stacklevel=4)
+    return trimesh.util.concatenate([keep, *inner]) if inner else keep
 
 
 def _ply_normals(obj) -> np.ndarray | None:
@@ -417,23 +568,66 @@ def _cloud(path: Path, pts, normals, units, max_points, rng) -> Grain:
     return Grain(name=path.stem, points=pts, normals=normals, mesh=None, units=units)
 
 
-def _as_labels(vol: np.ndarray, path: Path) -> np.ndarray:
-    if not np.issubdtype(vol.dtype, np.integer):
-        if np.issubdtype(vol.dtype, np.floating) and np.all(np.isfinite(vol)) and np.all(vol == np.round(vol)):
-            vol = vol.astype(np.int64)
-        else:
-            raise ValueError(f"{path}: a labelled volume must hold integers (0 = background), got {vol.dtype}; greyscale scans go through the segment stage")
+def _as_labels(vol: np.ndarray, path: Path, min_voxels: int = 100) -> np.ndarray:
+    """`vol` as integer labels, checked: errors for what cannot be labels, warnings for what looks like a mix-up."""
+    if vol.dtype.kind == "b":
+        vol = vol.astype(np.uint8)
+    elif vol.dtype.kind == "f":
+        if not (np.all(np.isfinite(vol)) and np.all(vol == np.round(vol))):
+            raise ValueError(f"{path}: a labelled volume must hold integers (0 = background), got {vol.dtype} values "
+                             f"that are not whole numbers; greyscale scans go through the segment stage (data.source=volume)")
+        stored, vol = vol.dtype, vol.astype(np.int64)
+        warnings.warn(f"{path}: the labelled volume is stored as {stored} floats, read as integer labels; a label "
+                      f"volume is normally an integer type, and a float one may be a greyscale scan or a probability "
+                      f"map (segment those with data.source=volume)", stacklevel=3)
     if vol.min() < 0:
         raise ValueError(f"{path}: labels must be >= 0")
     top = vol.max()
     if top == 0:
-        raise ValueError(f"{path}: labelled volume has no grains (all zero)")
-    if not ((vol == 0) | (vol == top)).all() or (vol == top).sum() < 0.05 * vol.size:
+        raise ValueError(f"{path}: labelled volume has no grains (all zero): no solid voxel")
+    background = int(np.count_nonzero(vol == 0))
+    if background == 0:
+        raise ValueError(f"{path}: labelled volume has no background (no voxel is 0): all solid. Labels need 0 = "
+                         f"background; a greyscale scan goes through the segment stage (data.source=volume)")
+    solid = vol.size - background
+    if np.count_nonzero(vol == top) == solid:
+        if solid >= 0.05 * vol.size:
+            warnings.warn(f"{path}: the labelled volume holds only 0 and {top}: it looks like a binary mask (one huge "
+                          f"label for all the solid), not one label per grain; to split it into grains, read it with "
+                          f"data.source=volume", stacklevel=3)
         return vol
-    warnings.warn(f"{path}: the labelled volume holds only 0 and {top}: it looks like a binary mask (one huge "
-                  f"label for all the solid), not one label per grain; to split it into grains, read it with "
-                  f"data.source=volume", stacklevel=3)
+    why = _greyscale_signs(vol, solid, min_voxels)
+    if why:
+        warnings.warn(f"{path}: the labelled volume looks like a greyscale scan, not one label per grain: {why}; "
+                      f"to segment a scan use data.source=volume", stacklevel=3)
     return vol
+
+
+def _greyscale_signs(vol: np.ndarray, solid: int, min_voxels: int) -> str:
+    """Why `vol` looks like grey values rather than labels ("" when it does not).
+
+    A label volume is made of solid blocks of one value, few labels for its size; grey values
+    are noisy, so neighbouring voxels seldom share one, and a scan has far more distinct values
+    than grains of `min_voxels` voxels could fill.
+    """
+    signs = []
+    top = int(vol.max())
+    # bincount is linear in the voxels (and grains_from_labels makes it anyway); unique sorts
+    n_labels = int(np.count_nonzero(np.bincount(vol.ravel().astype(np.intp, copy=False))[1:])) if top < 2**26 else int(np.unique(vol).size) - 1
+    if n_labels * max(min_voxels, 1) > solid:
+        signs.append(f"{n_labels} distinct labels in {solid} solid voxels, more than grains of "
+                     f"data.min_voxels={min_voxels} voxels could fill")
+    # a central block of at most 64³ is enough to see the texture, at little cost for a 1024³ scan
+    block = vol[tuple(slice(max(0, (n - 64) // 2), max(0, (n - 64) // 2) + 64) for n in vol.shape)]
+    same = pairs = 0
+    for axis in range(3):
+        a = np.moveaxis(block, axis, 0)
+        both = (a[1:] != 0) & (a[:-1] != 0)
+        pairs += int(both.sum())
+        same += int((both & (a[1:] == a[:-1])).sum())
+    if pairs >= 1000 and same < 0.5 * pairs:
+        signs.append(f"only {100 * same / pairs:.0f} % of neighbouring solid voxels share a label")
+    return "; ".join(signs)
 
 
 def grains_from_labels(
