@@ -388,12 +388,12 @@ def _load_one(path: Path, voxel_size, units, scale, max_points, min_voxels, rng,
     ext = path.suffix.lower()
     if ext in VOLUME_EXT:
         labels = _as_labels(read_volume(path, mmap=False), path, min_voxels)
-        return grains_from_labels(labels, voxel_size, units=units, min_voxels=min_voxels, prefix=path.stem)
+        return grains_from_labels(labels, voxel_size, units=units, min_voxels=min_voxels, prefix=path.stem, where=str(path))
     if ext == ".npy":
         arr = check_numeric(read_npy(path), str(path))
         if arr.ndim == 3:
             labels = _as_labels(check_volume(arr, str(path)), path, min_voxels)
-            return grains_from_labels(labels, voxel_size, units=units, min_voxels=min_voxels, prefix=path.stem)
+            return grains_from_labels(labels, voxel_size, units=units, min_voxels=min_voxels, prefix=path.stem, where=str(path))
         if arr.ndim == 2 and arr.shape[1] in (3, 6):
             return [_cloud(path, arr[:, :3] * scale, arr[:, 3:] if arr.shape[1] == 6 else None, units, max_points, rng)]
         raise ValueError(f"{path}: .npy must be a point cloud (m, 3)/(m, 6) or a labelled volume (3-D); got shape {arr.shape}")
@@ -637,6 +637,7 @@ def grains_from_labels(
     units: str = "m",
     min_voxels: int = 100,
     prefix: str = "grain",
+    where: str | None = None,
     origin: Sequence[float] = (0.0, 0.0, 0.0),
 ) -> list[Grain]:
     """One grain per label: the closed marching-cubes surface of its mask, in physical units.
@@ -649,6 +650,10 @@ def grains_from_labels(
         Voxel edge in `units`.
     min_voxels : int
         Labels with fewer voxels are skipped (too small to describe a shape).
+    prefix : str
+        Grains are named ``{prefix}_{label:05d}``.
+    where : str, optional
+        The file the labels came from, for error messages (default: `prefix`).
     origin : (3,) float
         Physical position of voxel (0, 0, 0).
     """
@@ -668,5 +673,5 @@ def grains_from_labels(
             Grain(name=f"{prefix}_{lab:05d}", points=mesh.vertices.copy(), normals=mesh.vertex_normals.copy(), mesh=mesh, units=units)
         )
     if not grains:
-        raise ValueError(f"{prefix}: no label has at least {min_voxels} voxels")
+        raise ValueError(f"{where or prefix}: no label has at least {min_voxels} voxels")
     return grains
