@@ -164,11 +164,26 @@ class DataConfig:
     # closed meshes of (some of) the grains, the ground truth for fit IoU
     truth_meshes: Optional[str] = None
     synth: SynthConfig = field(default_factory=SynthConfig)
+    # multiplies every length read from files (mesh / cloud coordinates, voxel_size) to give `units`
+    scale: float = 1.0
+    # a grain file that cannot be read: stop ("fail") or leave it out, listed in segment/skipped.csv ("skip")
+    on_error: str = "fail"
+    # none | largest_component: a mesh with open or extra pieces keeps its largest closed piece
+    repair: str = "none"
 
     def __post_init__(self):
+        from mbgen.io.grains import LENGTH_UNITS, ON_ERROR, REPAIRS
+
         _one_of(self.source, "data.source", SOURCES)
         _check(self.count >= 0, "data.count", f"must be >= 0; got {self.count}")
         _check(self.voxel_size > 0, "data.voxel_size", f"must be > 0; got {self.voxel_size}")
+        _one_of(self.units, "data.units", LENGTH_UNITS)
+        _check(self.scale > 0, "data.scale", f"must be > 0; got {self.scale}")
+        _check(self.scale == 1.0 or self.source != "synthetic", "data.scale",
+               f"applies to lengths read from files; synthetic grains are made in data.synth.units "
+               f"({self.synth.units}); got {self.scale}")
+        _one_of(self.on_error, "data.on_error", ON_ERROR)
+        _one_of(self.repair, "data.repair", REPAIRS)
 
 
 # --------------------------------------------------------------------------------------------

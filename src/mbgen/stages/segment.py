@@ -4,7 +4,8 @@
   keeps its true closed mesh.
 - ``data.source: volume``: read a greyscale scan, segment it (mbgen.segment.steps), write the label
   volume (labels.npy), the per-grain table (grains.csv) and each grain's marching-cubes surface.
-- ``meshes`` / ``clouds`` / ``labels``: read them (mbgen.io.grains.load_grains).
+- ``meshes`` / ``clouds`` / ``labels``: read them (mbgen.io.grains.load_grains); with
+  ``data.on_error: skip`` the files left out are listed in skipped.csv (file, reason).
 
 Everything is computed before anything is written, and each file is written atomically, so a
 failure leaves no partial output.
@@ -33,6 +34,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     out = ctx.stage_dir
     metrics: dict[str, float] = {}
     extra: dict[str, callable] = {}
+    meta = {"data": str(data.name), "scale": float(data.scale)}
     if source == "synthetic":
         grains = _synthetic_grains(cfg)
     elif source == "volume":
@@ -44,8 +46,15 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     else:
         from mbgen.io.datasets import load_dataset
 
-        grains = load_dataset(data).grains
-    gs = GrainSet(grains=grains, source=source, units=str(data.units), meta={"data": str(data.name)})
+        loaded = load_dataset(data)
+        grains, meta = loaded.grains, loaded.meta
+        if data.on_error == "skip":
+            import pandas as pd
+
+            skipped = pd.DataFrame(meta["skipped"], columns=["file", "reason"])
+            extra["skipped.csv"] = lambda tmp: skipped.to_csv(tmp, index=False)
+            metrics["skipped"] = float(len(skipped))
+    gs = GrainSet(grains=grains, source=source, units=str(data.units), meta=meta)
     for name, write in extra.items():
         atomic_write(out / name, write)
     gs.save(out / "grains.npz")
@@ -80,7 +89,7 @@ def _synthetic_grains(cfg: AppConfig):
 
 
 def _segment_scan(cfg: AppConfig):
-    from mbgen.io.grains import grains_from_labels
+    from mbgen.io.grains import grains_from_labels, warn_implausible_sizes
     from mbgen.io.volumes import read_volume
     from mbgen.progress import progress
     from mbgen.segment.steps import segment_volume
@@ -90,11 +99,13 @@ def _segment_scan(cfg: AppConfig):
         raise ValueError("data.source=volume needs data.path (a TIFF stack, slice folder, .npy, raw or .mat)")
     raw = data.raw
     vol = read_volume(data.path, raw_shape=raw.shape, raw_dtype=raw.dtype, raw_order=str(raw.order))
-    result = segment_volume(vol, voxel_size=float(data.voxel_size), name=str(data.path),
+    voxel_size = float(data.voxel_size) * float(data.scale)
+    result = segment_volume(vol, voxel_size=voxel_size, name=str(data.path),
                             progress=lambda it, desc: progress(it, desc=desc, enabled=cfg.progress),
                             **dataclasses.asdict(seg))
     if result.report["grains"] == 0:
         raise ValueError(f"{data.path}: no grain is left after dropping border and small grains ({result.report})")
-    grains = grains_from_labels(result.labels, float(data.voxel_size), units=str(data.units),
+    grains = grains_from_labels(result.labels, voxel_size, units=str(data.units),
                                 min_voxels=int(seg.min_voxels), prefix=Path(str(data.path)).stem)
+    warn_implausible_sizes(grains, str(data.units), where=str(data.path))
     return grains, result.labels, result.table, result.report

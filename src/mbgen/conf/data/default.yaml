@@ -26,3 +26,11 @@ min_voxels: 100
 # surface points kept per grain when reading meshes and clouds (serialize subsamples to serializer.m)
 max_points: 20000
 seed: ${seed}
+# multiplies every length read from files (mesh / cloud coordinates, voxel_size) to give `units`,
+# e.g. 1000 to read files in metres as mm; recorded in segment/grains.npz
+scale: 1.0
+# a grain file that cannot be read (an open mesh, a malformed file): stop (fail) or leave it out
+# with a warning and a line in segment/skipped.csv (skip)
+on_error: fail
+# none | largest_component: a mesh with open pieces or a second solid keeps its largest closed piece
+repair: none
