@@ -626,7 +626,7 @@ def _greyscale_signs(vol: np.ndarray, solid: int, min_voxels: int) -> str:
         pairs += int(both.sum())
         same += int((both & (a[1:] == a[:-1])).sum())
     if pairs >= 1000 and same < 0.5 * pairs:
-        signs.append(f"only {100 * same / pairs:.0f} % of neighbouring solid voxels share a label")
+        signs.append(f"only {100 * same / pairs:.1f} % of neighbouring solid voxels share a label")
     return "; ".join(signs)
 
 
