@@ -504,8 +504,39 @@ class SdfConfig:
 @dataclass
 class ClumpConfig:
     cells: int = 40
-    max_volume_error: float = 0.15
-    max_spheres: int = 300
+    check_cells: int = 80
+    max_volume_error: float = 0.03
+    max_inertia_error: float = 0.05
+    max_spheres: int = 400
+
+
+@dataclass
+class ExportSelectConfig:
+    first: Optional[int] = None
+    indices: Optional[list[int]] = None
+    feature: Optional[str] = None
+    range: Optional[list[float]] = None
+
+
+@dataclass
+class LiggghtsConfig:
+    atom_type: int = 1
+    ntry: int = 1000000
+
+
+@dataclass
+class YadeConfig:
+    discretization: int = 30
+
+
+@dataclass
+class LsdemConfig:
+    cells: int = 40
+    padding: int = 2
+    points: int = 1000
+    kn: float = 30000.0
+    ks: float = 27000.0
+    mu: float = 0.4
 
 
 @dataclass
@@ -521,17 +552,26 @@ class ExportConfig:
     # one format name, or a list of them
     format: Any = "stl"
     which: str = "clones"
-    frame: str = "centred"
+    frame: str = "body"
+    units: str = "m"
+    density: float = 2650.0
     resolution: int = 64
     overwrite: bool = False
+    size_bins: int = 10
+    select: ExportSelectConfig = field(default_factory=ExportSelectConfig)
     sdf: SdfConfig = field(default_factory=SdfConfig)
     clump: ClumpConfig = field(default_factory=ClumpConfig)
+    liggghts: LiggghtsConfig = field(default_factory=LiggghtsConfig)
+    yade: YadeConfig = field(default_factory=YadeConfig)
+    lsdem: LsdemConfig = field(default_factory=LsdemConfig)
     gallery: GalleryConfig = field(default_factory=GalleryConfig)
 
     def __post_init__(self):
         _one_of(self.which, "export.which", ("clones", "parents", "both"))
-        _one_of(self.frame, "export.frame", ("centred", "scan"))
+        _one_of(self.frame, "export.frame", ("body", "scan"))
         _check(self.resolution >= 8, "export.resolution", f"must be >= 8; got {self.resolution}")
+        _check(self.density > 0, "export.density", f"must be > 0 (kg/m³); got {self.density}")
+        _check(self.size_bins >= 1, "export.size_bins", f"must be >= 1; got {self.size_bins}")
 
 
 # --------------------------------------------------------------------------------------------

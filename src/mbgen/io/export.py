@@ -2,79 +2,92 @@
 
 `export_avatars(avatars, folder, format=...)` writes one folder per (avatar set, format), through a
 temporary folder that is renamed into place only when every file is written, so a failed export
-leaves nothing that looks complete. Every length is physical: the avatar's centred coordinates
-times its `scale` (and, with ``frame="scan"``, plus its `translation`, i.e. back where the grain sat
-in the scan, `AvatarSet.in_scan_frame`). Each folder holds ``export.json``: what was written, with
-the per-avatar volumes and, for clumps, the volume errors.
+leaves nothing that looks complete.
+
+Units and frame
+---------------
+Every length is physical, in ``units`` (default ``m``: SI, as LIGGGHTS, YADE and LS-DEM expect);
+the avatars' own unit is converted (µm data is written in metres unless ``units="um"``). Masses are
+``density`` (kg/m³) times the volume, in kg; inertias in kg·units². One frame serves every format:
+the grain's **body frame**, origin at its centre of mass, axes along its principal axes of inertia
+(ascending moments, right-handed), as DEM codes define a particle. ``grains.csv`` says where each
+grain sat in the scan: scan point = centre + R(q) · body point. With ``frame="scan"`` the meshes, level
+sets and clump lists are written at that place instead; the DEM templates (``metaball``,
+``liggghts``, ``yade``, ``lsdem``, ``comflusom``) are always in the body frame, which is what those
+codes take. Each file says its units and frame in its header (or, for formats that have no room for
+one, in ``export.json``).
+
+Every folder holds, besides the format's files:
+
+``grains.csv``
+    One row per grain: name, file stem, volume, mass, equivalent diameter (6V/π)^(1/3), centre of
+    mass in the scan (x, y, z), the body-to-scan quaternion (qw, qx, qy, qz), principal moments of
+    inertia I1 ≤ I2 ≤ I3 (kg·units², about the centre of mass). Units are in the column names.
+``size_distribution.csv``
+    ``size_bins`` geometric bins of equivalent diameter: bounds, grain count, mass, mass fraction
+    and cumulative mass fraction passing (finer than the upper bound), as an insertion script or a
+    grading curve needs.
+``export.json``
+    What was written, the settings, units, frame, and per-grain records (clump errors included).
 
 Formats
 -------
 ``stl``, ``obj``
-    One closed triangle mesh of the f = 1 surface per avatar (``<name>.stl`` binary STL,
-    ``<name>.obj``), marching cubes at ``resolution`` cells along the grain's longest side
-    (`mbgen.metaball.mesh_metaball`). A mesh that is not watertight is refused, not written.
+    One closed triangle mesh of the f = 1 surface per avatar, marching cubes at ``resolution`` cells
+    along the grain's longest side (`mbgen.metaball.mesh_metaball`). A mesh that is not watertight
+    is refused, not written.
 ``vtk``, ``vtu``
-    The same meshes for ParaView: legacy binary ``<name>.vtk`` or XML ``<name>.vtu`` (zlib), written
-    with meshio; cell data ``particle`` holds the avatar's index in the set.
+    The same meshes for ParaView (meshio); cell data ``particle`` holds the avatar's index.
 ``metaball``
-    The particles for a metaball DEM code, in the layout of the ComFluSoM code's metaball particles
-    (its ``MetaP0``/``MetaK`` arrays: control points in the body frame and their weights, with the
-    particle's centre ``X`` and orientation quaternion ``Q``). Two files with the same content:
-
-    ``metaballs.txt``, plain text, ``#`` starts a comment; then ``units U`` and ``particles N``, then
-    per particle::
-
-        particle NAME
-        n n_i                       # active control points (k > 0); switched-off ones are dropped
-        centre cx cy cz             # centre of mass of the solid, frame coordinates
-        quaternion qw qx qy qz      # unit quaternion, body frame -> frame: x = centre + R(q) p
-        volume V                    # of the solid f >= 1 (length^3), from its mesh
-        inertia I1 I2 I3            # principal moments per unit density (length^5), ascending
-        metaP                       # n_i lines: x y z of each control point in the body frame
-        metaK                       # n_i lines: k of each control point (length^2)
-        end
-
-    The body frame has its origin at the centre of mass and its axes along the principal axes of
-    inertia (ascending moments; right-handed), as DEM codes integrate rotations in that frame. The
-    field is f(x) = Σ_i k_i / |x − (centre + R p_i)|² and the solid is f ≥ 1 (paper Eq. 7).
-
-    ``metaballs.npz``: ``names`` (N,), ``centre`` (N, 3), ``quaternion`` (N, 4) as (w, x, y, z),
-    ``volume`` (N,), ``inertia`` (N, 3), and the control points of all particles concatenated,
-    ``metaP`` (T, 3) and ``metaK`` (T,), particle i owning rows ``offsets[i]:offsets[i+1]``;
-    ``units`` and ``format_version`` as 0-d strings. `read_metaball_file` reads either back.
+    ``metaballs.txt`` / ``metaballs.npz``: per particle its control points ``metaP`` (body frame)
+    and weights ``metaK``, centre, quaternion, volume and inertia per unit density, in the layout of
+    ComFluSoM's metaball particles (see `read_metaball_file`).
+``comflusom``
+    ``comflusom_grains.h``: a C++ header for ComFluSoM's DEM, one call per grain of
+    ``DEM::AddMetaball(int tag, double dis, vector<Vector3d>& metaP, VectorXd& metaK, double rho)``
+    (its signature in peizhang-cn/ComFluSoM, Library/DEM/DEM.h; ``DEM_PARTICLE::SetMetaball``
+    meshes the field f = Σ k/|x − p|² itself and moves the particle to its own principal frame,
+    which the body frame already is). ComFluSoM has no file reader; this header is the glue.
 ``sdf``
-    A level-set grid per avatar for level-set DEM, ``<name>.npz`` with ``phi`` (nx, ny, nz), the
-    grid ``origin`` (3,) (the node phi[0, 0, 0]) and ``spacing`` (scalar), ``units``. Node (i, j, l)
-    sits at origin + spacing · (i, j, l). Convention: phi is the Euclidean signed distance to the
-    surface, negative inside, zero on the surface, in length units (|∇phi| = 1), which is what
-    LS-DEM codes interpolate for penetration depth and normals. Why not a function of the field
-    itself: f^(-1/2) − 1 is a distance only for a single control point (there it equals
-    (r − √k)/√k); for a general metaball its slope varies over the surface, so penetrations read
-    from it would depend on where two grains touch. The sign comes from the field (f ≥ 1 is
-    inside, exactly); the magnitude is the exact point-to-triangle distance to the f = 1 mesh at
-    ``resolution``, with candidate triangles taken from the nearest mesh vertices (a KD-tree), which
-    is what makes it fast enough for thousands of grains (trimesh's general closest-point query
-    took 13 s for 20,000 nodes on a 24 k-face mesh on the development machine; this takes 1-4 s for
-    166,000); nodes far from the surface take the closest point of the nearest near-surface node.
-    The grid spans the solid's bounding box
-    plus ``sdf_padding`` nodes, with ``sdf_cells`` cells along its longest side.
+    A level-set grid per avatar, ``<name>.npz`` with ``phi`` (nx, ny, nz), ``origin``, ``spacing``,
+    ``units``, ``frame``: the Euclidean signed distance to the surface, negative inside. The sign
+    comes from the field (exact), the magnitude is the point-to-triangle distance to the f = 1 mesh,
+    with candidate triangles from the nearest mesh vertices (a KD-tree), fast enough for thousands
+    of grains. The grid spans the solid's box plus ``sdf_padding`` nodes, ``sdf_cells`` cells along
+    its longest side.
+``lsdem``
+    LS-DEM grain files: ``grainproperty<i>.dat`` per grain and ``morphologyIDs.dat`` (count, then one
+    morphology id per line), in the line layout LS-DEM's ``generateGrainsFromFiles`` reads
+    (readInputFile.h of the LS-DEM codes: mass; principal moments of inertia; centre of mass in
+    level-set grid coordinates; number of surface points; the points on one line; bounding-sphere
+    radius; level-set dimensions; the level-set values on one line, x fastest; kn; ks; mu), in 3-D.
+    The level set is the signed distance above on a grid of ``lsdem_cells`` cells; its spacing is
+    in ``export.json`` and ``lsdem_grid.csv``.
 ``clump``
-    A multi-sphere clump per avatar for codes that only take spheres: ``<name>.txt`` (``#`` comment
-    header, then one ``x y z r`` line per sphere, frame coordinates) and ``clumps.csv`` (name,
-    spheres, volume, clump volume, relative volume error). Spheres are inscribed: on a grid with
-    ``clump_cells`` cells along the longest side, each sphere is centred on the uncovered inside
-    node farthest from the surface, with that distance as radius (the signed-distance grid above);
-    spheres are added until the clump's volume is within ``clump_max_error`` of the solid's
-    (both measured by counting the grid's nodes), or refused if that takes more than
-    ``clump_max_spheres``. The error is negative (inscribed spheres never fill the solid) and is
-    reported per avatar.
+    A multi-sphere clump per avatar: ``<name>.txt`` (``#`` header, then ``x y z r`` per sphere) and
+    ``clumps.csv`` (spheres, solid and union volume, volume and inertia errors, whether the bounds
+    were met). See `clump_spheres` for how the spheres are chosen and measured.
+``liggghts``
+    ``liggghts_templates.in``: one ``fix ... particletemplate/multisphere`` per grain (its spheres,
+    ``type`` k, and the grain's own ``mass`` and ``inertia_tensor`` with ``use_density``, so LIGGGHTS
+    takes the solid's mass properties rather than its Monte-Carlo estimate of the union) and one
+    ``fix ... particledistribution/discrete`` with the grains' mass fractions, following the
+    LIGGGHTS-PUBLIC docs of both commands (a one-sphere clump is a ``particletemplate/sphere``:
+    multisphere templates need at least two spheres).
+``yade``
+    ``yade_clumps.py``: a YADE script with the clumps and ``add_grain(i, position, material)``,
+    which calls ``O.bodies.appendClumped([sphere(c, r, material=...), ...], discretization=...)``
+    and then sets the clump's ``state.mass`` and ``state.inertia`` to the grain's (YADE sums
+    overlapping spheres unless told otherwise); run as a script, it places every grain in a row.
 """
 
 from __future__ import annotations
 
 import csv
+import dataclasses
 import io
 import json
+import logging
 import os
 import re
 import shutil
@@ -85,27 +98,63 @@ from typing import Sequence
 import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
-from scipy.spatial.transform import Rotation
 
+from mbgen.io import dem_files
+from mbgen.io.dem_files import quaternion_wxyz
 from mbgen.metaball import AvatarSet, Metaball, radius_field_on_grid
 
 __all__ = [
     "FORMATS",
+    "FRAMES",
     "MIN_RESOLUTION",
+    "BodyGrain",
     "avatar_metaball",
+    "body_frame_grain",
     "clump_spheres",
+    "convert_units",
     "export_avatars",
     "inertia_frame",
     "read_metaball_file",
+    "select_avatars",
     "signed_distance_grid",
     "surface_mesh",
 ]
 
-FORMATS = ("stl", "obj", "vtk", "vtu", "metaball", "sdf", "clump")
-FRAMES = ("centred", "scan")
+log = logging.getLogger(__name__)
+
+FORMATS = ("stl", "obj", "vtk", "vtu", "metaball", "sdf", "clump", "liggghts", "yade", "lsdem", "comflusom")
+FRAMES = ("body", "scan")
+# formats whose files hold particles defined in their own body frame, whatever `frame` says
+_TEMPLATE_FORMATS = ("metaball", "liggghts", "yade", "lsdem", "comflusom")
 # mesh_metaball's own floor: below 8 cells the marching-cubes box cannot hold a closed surface
 MIN_RESOLUTION = 8
-METABALL_FILE_VERSION = 1
+METABALL_FILE_VERSION = 2
+# metres per unit, for the units DEM users meet; any other unit is only kept as it is
+_METRES = {"m": 1.0, "cm": 1e-2, "mm": 1e-3, "um": 1e-6, "µm": 1e-6, "micron": 1e-6, "nm": 1e-9}
+
+
+def convert_units(avatars: AvatarSet, units: str) -> AvatarSet:
+    """The set with its lengths in `units` (scale and translation multiplied by the factor).
+
+    Raises ValueError naming both units when the set's unit is not one of m, cm, mm, um (µm,
+    micron), nm and differs from `units`: an avatar in voxels has no known length in metres.
+    """
+    src, dst = str(avatars.units), str(units)
+    if src == dst:
+        return avatars
+    if src not in _METRES or dst not in _METRES:
+        known = ", ".join(_METRES)
+        raise ValueError(
+            f"export.units='{dst}': cannot convert the avatars' unit '{src}' to it; known units are {known} "
+            f"(or export.units={src} to keep the avatars' own)"
+        )
+    f = _METRES[src] / _METRES[dst]
+    return dataclasses.replace(avatars, scale=avatars.scale * f, translation=avatars.translation * f, units=dst)
+
+
+def _kg_per_unit3(units: str) -> float:
+    """Mass of one units³ at density 1 kg/m³; 1 where the unit has no length in metres."""
+    return _METRES.get(str(units), 1.0) ** 3
 
 
 # --- geometry -------------------------------------------------------------------------------
@@ -312,77 +361,290 @@ def signed_distance_grid(
     return phi, origin, spacing
 
 
+@dataclasses.dataclass
+class BodyGrain:
+    """One avatar in its body frame, with what every format needs.
+
+    Attributes
+    ----------
+    name, stem : str
+        The avatar's name and its file-safe stem.
+    body : Metaball
+        Active control points in the body frame (origin at the centre of mass, principal axes).
+    mesh : trimesh.Trimesh
+        The f = 1 surface in the body frame.
+    centre : ndarray of shape (3,)
+        Centre of mass in scan coordinates.
+    rotation : ndarray of shape (3, 3)
+        Body to scan: scan point = centre + rotation @ body point.
+    moments : ndarray of shape (3,)
+        Principal moments per unit density (length^5), ascending.
+    volume, area : float
+    """
+
+    name: str
+    stem: str
+    body: Metaball
+    mesh: trimesh.Trimesh
+    centre: np.ndarray
+    rotation: np.ndarray
+    moments: np.ndarray
+    volume: float
+    area: float
+
+    def to_scan(self, points) -> np.ndarray:
+        """Body-frame points (n, 3) in scan coordinates."""
+        return self.centre + np.asarray(points, dtype=float) @ self.rotation.T
+
+    def in_frame(self, frame: str) -> tuple[Metaball, trimesh.Trimesh]:
+        """The metaball and mesh in `frame` ("body" or "scan")."""
+        if frame == "body":
+            return self.body, self.mesh
+        mesh = self.mesh.copy()
+        mesh.vertices = self.to_scan(self.mesh.vertices)
+        return Metaball(k=self.body.k, centers=self.to_scan(self.body.centers)), mesh
+
+
+def body_frame_grain(avatars: AvatarSet, i: int, *, resolution: int, stem: str | None = None) -> BodyGrain:
+    """Avatar i of `avatars` (in its own units) moved into its body frame; see `BodyGrain`."""
+    name = avatars.names[i]
+    mb = avatar_metaball(avatars, i, frame="centred")
+    mesh = surface_mesh(mb, resolution=resolution, name=name)
+    centre, rotation, moments = inertia_frame(mesh)
+    k, c = np.asarray(mb.k, dtype=float), np.asarray(mb.centers, dtype=float)
+    active = k > 0
+    body = Metaball(k=k[active], centers=(c[active] - centre) @ rotation)  # p = Rᵀ (x − centre), row-wise
+    body_mesh = mesh.copy()
+    body_mesh.vertices = (np.asarray(mesh.vertices) - centre) @ rotation  # a rotation keeps the winding
+    return BodyGrain(
+        name=name, stem=stem or name, body=body, mesh=body_mesh,
+        centre=np.asarray(avatars.translation[i], dtype=float) + centre, rotation=rotation, moments=moments,
+        volume=float(mesh.volume), area=float(mesh.area),
+    )
+
+
+def _mass_properties(mask: np.ndarray, axes, cell_volume: float):
+    """Volume, centre and principal moments (ascending, per unit density) of the cells in `mask`
+    (a 3-D boolean grid whose cell centres are on `axes`), from sums along the grid's axes."""
+    sxy, sxz, syz = mask.sum(axis=2), mask.sum(axis=1), mask.sum(axis=0)
+    n = int(sxy.sum())
+    if n == 0:
+        return 0.0, np.zeros(3), np.zeros(3)
+    X, Y, Z = (np.asarray(a, dtype=float) for a in axes)
+    cx, cy, cz = sxy.sum(axis=1), sxy.sum(axis=0), sxz.sum(axis=0)
+    first = np.array([X @ cx, Y @ cy, Z @ cz]) / n
+    raw = np.empty((3, 3))
+    raw[0, 0], raw[1, 1], raw[2, 2] = (X**2) @ cx, (Y**2) @ cy, (Z**2) @ cz
+    raw[0, 1] = raw[1, 0] = X @ sxy @ Y
+    raw[0, 2] = raw[2, 0] = X @ sxz @ Z
+    raw[1, 2] = raw[2, 1] = Y @ syz @ Z
+    second = (raw / n - np.outer(first, first)) * n * cell_volume  # ∫ r rᵀ dV about the centre
+    tensor = np.trace(second) * np.eye(3) - second
+    return n * cell_volume, first, np.linalg.eigvalsh(tensor)
+
+
 def clump_spheres(
     metaball: Metaball,
     *,
     cells: int = 40,
-    max_error: float = 0.15,
-    max_spheres: int = 300,
+    check_cells: int = 80,
+    max_volume_error: float = 0.03,
+    max_inertia_error: float = 0.05,
+    max_spheres: int = 400,
     resolution: int = 64,
     mesh: trimesh.Trimesh | None = None,
     name: str = "avatar",
 ):
-    """Multi-sphere approximation by greedy largest inscribed spheres.
+    """Multi-sphere clump whose union matches the solid's volume and principal inertia.
+
+    Sphere centres are inside cells of a lattice with ``cells`` cells along the longest side, taken
+    greedily: each new sphere sits on the not yet covered cell farthest from the surface (scipy's
+    Euclidean distance transform), with that distance as its radius (so it is inscribed). Inscribed
+    spheres leave a thin shell under the surface unfilled, which fills only slowly (random blobs:
+    -23 % with 2 spheres, -15 % with about 60), so after each sphere every radius is grown by one
+    common amount δ, the smallest at which the union's volume reaches the solid's. The union is
+    measured as a union, not summed: the solid and the union are both sampled at the cell centres of
+    a finer grid (``check_cells`` along the longest side, the box padded by 10 %), and the union's
+    volume, centre and principal moments are those of the sampled cells inside any sphere. Spheres
+    are added until the volume error and the largest relative error of the three principal moments
+    are within their bounds, or ``max_spheres`` is reached (or no candidate node is left); then the
+    clump is returned with ``within_bounds = False`` (the caller warns and flags it).
 
     Parameters
     ----------
     metaball : Metaball
-    cells : int
-        Grid cells along the solid's longest side; sphere centres are grid nodes.
-    max_error : float
-        Stop when |clump volume − solid volume| / solid volume <= max_error.
+        In the frame the spheres should be in (the body frame for DEM templates).
+    cells, check_cells : int
+        Candidate-centre grid and measuring grid, cells along the solid's longest side.
+    max_volume_error, max_inertia_error : float
+        Bounds on |V_union / V_solid − 1| and max_k |I_k,union / I_k,solid − 1|.
     max_spheres : int
-        Refuse (ValueError) if the bound needs more spheres than this.
+        Sphere cap.
     resolution, mesh, name
-        As in `signed_distance_grid`.
+        The f = 1 mesh (made at `resolution` when not given) sets the box; `name` is for errors.
 
     Returns
     -------
     centres : ndarray of shape (s, 3)
     radii : ndarray of shape (s,)
+        Inscribed radius plus δ.
     report : dict
-        ``volume`` and ``clump_volume`` (node counts times spacing³, so their discretisation errors
-        cancel in the ratio), ``volume_error`` (clump/solid − 1, negative when the clump is smaller),
-        ``spheres``, ``spacing``.
+        ``spheres``; ``solid_volume`` and ``clump_volume`` (measuring grid); ``volume_error``;
+        ``moments`` and ``clump_moments`` (per unit density, ascending); ``inertia_error`` (max
+        relative); ``centre_offset`` (union's centre of mass from the solid's, over the equivalent
+        diameter); ``iou`` (sampled cells); ``inflation`` (δ over the equivalent diameter);
+        ``spacing`` (measuring grid); ``within_bounds``.
     """
-    if not 0.0 < max_error < 1.0:
-        raise ValueError(f"clump max_error must be in (0, 1), got {max_error}")
+    if not 0.0 < max_volume_error < 1.0:
+        raise ValueError(f"clump max_volume_error must be in (0, 1), got {max_volume_error}")
+    if not 0.0 < max_inertia_error < 1.0:
+        raise ValueError(f"clump max_inertia_error must be in (0, 1), got {max_inertia_error}")
     if max_spheres < 1:
         raise ValueError(f"clump max_spheres must be >= 1, got {max_spheres}")
-    phi, origin, h = signed_distance_grid(metaball, cells=cells, padding=1, resolution=resolution, mesh=mesh, name=name)
-    nodes = _grid_nodes(origin, h, phi.shape)
-    phi = phi.reshape(-1)
-    inside = phi < 0
-    n_inside = int(inside.sum())
-    if n_inside == 0:
-        raise ValueError(f"avatar '{name}': no grid node inside the solid at clump cells={cells}; raise it")
-    pts, radius = nodes[inside], -phi[inside]
-    covered_in = np.zeros(n_inside, dtype=bool)  # inside nodes under some sphere
-    covered_all = np.zeros(len(nodes), dtype=bool)  # any node under some sphere: the clump's volume
+    if check_cells < 8:
+        raise ValueError(f"clump check_cells must be >= 8, got {check_cells}")
+    if mesh is None:
+        mesh = surface_mesh(metaball, resolution=resolution, name=name)
+    lo, hi = np.asarray(mesh.bounds[0], float), np.asarray(mesh.bounds[1], float)
+    longest = float((hi - lo).max())
+    he = longest / check_cells
+    pad = 0.10 * longest
+    shape = tuple(int(n) for n in np.ceil((hi - lo + 2 * pad) / he))
+    start = lo - pad + 0.5 * he  # cell centres
+    axes = [start[d] + he * np.arange(shape[d]) for d in range(3)]
+    k, c = np.asarray(metaball.k, dtype=float), np.asarray(metaball.centers, dtype=float)
+    solid = (radius_field_on_grid(k[k > 0], c[k > 0], start, he, shape) <= 1.0).reshape(shape)
+    n_solid = int(solid.sum())
+    if n_solid == 0:
+        raise ValueError(f"avatar '{name}': no measuring cell inside the solid at clump check_cells={check_cells}")
+    cell = he**3
+    v_solid, c_solid, m_solid = _mass_properties(solid, axes, cell)
+    d_eq = (6.0 * v_solid / np.pi) ** (1.0 / 3.0)
+
+    # candidate centres: inside cells on a `cells` lattice; their inscribed radius is the distance
+    # to the nearest outside cell centre less half a cell (the surface lies between the two). The
+    # exact distance is not needed: the common growth below absorbs its error.
+    from scipy import ndimage
+
+    stride = max(1, int(round(check_cells / cells)))
+    depth = ndimage.distance_transform_edt(solid) * he - 0.5 * he
+    # the lattice goes through the deepest cell, so a sphere's centre is a candidate
+    deepest = np.unravel_index(int(np.argmax(np.where(solid, depth, -np.inf))), shape)
+    sub = tuple(slice(int(deepest[d]) % stride, None, stride) for d in range(3))
+    keep = solid[sub] & (depth[sub] > 0)
+    if not keep.any():
+        raise ValueError(f"avatar '{name}': no candidate sphere centre inside the solid at clump cells={cells}; raise it")
+    ci = np.nonzero(keep)
+    cand = np.stack([axes[d][sub[d]][ci[d]] for d in range(3)], axis=1)
+    cand_r = depth[sub][keep]
+
+    # gap(x) = min over spheres of |x − c_i| − r_i, kept only below `cap`: a growth δ that large
+    # would reach out of the measuring box, so larger gaps never matter and each sphere only
+    # touches the cells within r + cap of its centre
+    cap = pad - he
+    gap = np.full(shape, cap)
+    covered = np.zeros(len(cand), dtype=bool)
     centres, radii = [], []
-    error = -1.0
-    while abs(error) > max_error:
-        if len(radii) == max_spheres:
-            raise ValueError(
-                f"avatar '{name}': a clump of {max_spheres} spheres still has volume error {error:.3f}, "
-                f"beyond the bound {max_error}; raise clump max_spheres or loosen max_volume_error"
-            )
-        j = int(np.argmax(np.where(covered_in, -np.inf, radius)))
-        c, r = pts[j], float(radius[j])
-        covered_in |= np.sum((pts - c) ** 2, axis=1) <= r * r
-        covered_in[j] = True  # a node on the surface (r ~ 0) must not be picked again
-        covered_all |= np.sum((nodes - c) ** 2, axis=1) <= r * r
-        centres.append(c)
-        radii.append(r)
-        error = covered_all.sum() / n_inside - 1.0
-    report = {
-        "spheres": len(radii),
-        "volume": n_inside * h**3,
-        "clump_volume": float(covered_all.sum()) * h**3,
-        "volume_error": float(error),
-        "spacing": h,
-    }
-    return np.array(centres), np.array(radii), report
+    report: dict = {}
+    delta = 0.0
+    while True:
+        free = np.where(covered, -np.inf, cand_r)
+        j = int(np.argmax(free))
+        if not np.isfinite(free[j]):
+            break  # every candidate node is covered; no sphere left to add
+        cj, rj = cand[j], float(cand_r[j])
+        covered |= np.sum((cand - cj) ** 2, axis=1) <= rj * rj
+        covered[j] = True  # a node on the surface (r ~ 0) must not be picked again
+        box = []
+        for d in range(3):
+            i0 = max(int(np.floor((cj[d] - rj - cap - start[d]) / he)), 0)
+            i1 = min(int(np.ceil((cj[d] + rj + cap - start[d]) / he)) + 1, shape[d])
+            box.append(slice(i0, i1))
+        dx, dy, dz = (axes[d][box[d]] - cj[d] for d in range(3))
+        dist = np.sqrt(dx[:, None, None] ** 2 + dy[None, :, None] ** 2 + dz[None, None, :] ** 2) - rj
+        np.minimum(gap[tuple(box)], dist, out=gap[tuple(box)])
+        centres.append(cj)
+        radii.append(rj)
+        # the common growth that gives the union exactly the solid's number of cells; a radius
+        # may not shrink below half its inscribed value
+        delta = max(float(np.partition(gap.reshape(-1), n_solid - 1)[n_solid - 1]), -0.5 * min(radii))
+        union = gap <= delta
+        v_u, c_u, m_u = _mass_properties(union, axes, cell)
+        vol_err = v_u / v_solid - 1.0
+        inertia_err = float(np.max(np.abs(m_u / m_solid - 1.0)))
+        report = {
+            "spheres": len(radii),
+            "solid_volume": v_solid,
+            "clump_volume": v_u,
+            "volume_error": float(vol_err),
+            "moments": m_solid.tolist(),
+            "clump_moments": m_u.tolist(),
+            "inertia_error": inertia_err,
+            "centre_offset": float(np.linalg.norm(c_u - c_solid) / d_eq),
+            "iou": float(np.sum(union & solid) / np.sum(union | solid)),
+            "inflation": float(delta / d_eq),
+            "spacing": he,
+            # a growth up to the cap could reach out of the measuring box: not trusted
+            "within_bounds": bool(abs(vol_err) <= max_volume_error and inertia_err <= max_inertia_error and delta < cap),
+        }
+        if report["within_bounds"] or len(radii) >= max_spheres:
+            break
+    return np.array(centres), np.array(radii) + delta, report
+
+
+# --- selection ------------------------------------------------------------------------------
+
+
+def select_avatars(
+    avatars: AvatarSet,
+    *,
+    first: int | None = None,
+    indices: Sequence[int] | None = None,
+    feature: str | None = None,
+    range: Sequence[float] | None = None,
+    resolution: int = 64,
+) -> np.ndarray:
+    """Indices of the avatars to export: the first N, given indices, and/or a feature range.
+
+    Applied in that order, each to what the one before left. `feature` is a shape feature of
+    `mbgen.features` (key or alias), measured on the f = 1 mesh at `resolution` in the set's units;
+    `range` is its inclusive [low, high]. Raises ValueError naming the ``export.select`` key for an
+    index out of range, a range without a feature (or the reverse), or an empty selection.
+    """
+    from mbgen.features import feature_key, shape_features
+
+    idx = np.arange(len(avatars))
+    if first is not None:
+        if int(first) < 1:
+            raise ValueError(f"export.select.first must be >= 1, got {first}")
+        idx = idx[: int(first)]
+    if indices is not None:
+        want = np.asarray(list(indices), dtype=np.int64).reshape(-1)
+        bad = want[(want < 0) | (want >= len(idx))]
+        if len(bad):
+            raise ValueError(f"export.select.indices: {bad.tolist()} out of range for {len(idx)} avatars")
+        idx = idx[want]
+    if (feature is None) != (range is None):
+        raise ValueError("export.select.feature and export.select.range go together: give both or neither")
+    if feature is not None:
+        key = feature_key(feature, "export.select.feature")
+        lo_hi = [float(v) for v in range]
+        if len(lo_hi) != 2 or lo_hi[0] > lo_hi[1]:
+            raise ValueError(f"export.select.range must be [low, high] with low <= high, got {list(range)}")
+        values = []
+        for i in idx:
+            mesh = surface_mesh(avatar_metaball(avatars, int(i)), resolution=resolution, name=avatars.names[i])
+            if key in ("V", "A", "Dn"):  # no need for the projections
+                v = float(mesh.volume)
+                values.append({"V": v, "A": float(mesh.area), "Dn": (6.0 * v / np.pi) ** (1.0 / 3.0)}[key])
+            else:
+                values.append(shape_features(mesh)[key])
+        values = np.asarray(values)
+        idx = idx[(values >= lo_hi[0]) & (values <= lo_hi[1])]
+    if len(idx) == 0:
+        raise ValueError(f"export.select: no avatar left of {len(avatars)} (first={first}, indices={indices}, "
+                         f"feature={feature}, range={range}); nothing to export")
+    return idx
 
 
 # --- the export -----------------------------------------------------------------------------
@@ -393,48 +655,80 @@ def export_avatars(
     folder: str | os.PathLike,
     *,
     format: str,
+    units: str = "m",
+    density: float = 2650.0,
+    frame: str = "body",
     resolution: int = 64,
     overwrite: bool = False,
-    frame: str = "centred",
+    select: dict | None = None,
+    size_bins: int = 10,
     sdf_cells: int = 48,
     sdf_padding: int = 3,
     clump_cells: int = 40,
-    clump_max_error: float = 0.15,
-    clump_max_spheres: int = 300,
+    clump_check_cells: int = 80,
+    clump_max_error: float = 0.03,
+    clump_max_inertia_error: float = 0.05,
+    clump_max_spheres: int = 400,
+    liggghts_atom_type: int = 1,
+    liggghts_ntry: int = 1000000,
+    yade_discretization: int = 30,
+    lsdem_cells: int = 40,
+    lsdem_padding: int = 2,
+    lsdem_points: int = 1000,
+    lsdem_contact: tuple[float, float, float] = (30000.0, 27000.0, 0.4),
+    seed: int = 0,
     progress: bool = False,
 ) -> dict:
-    """Write every avatar of `avatars` to `folder` in one `format` (see the module docstring).
+    """Write the avatars of `avatars` to `folder` in one `format` (see the module docstring).
 
     Parameters
     ----------
     avatars : AvatarSet
     folder : path
         Created by this call; refused if it exists unless `overwrite`.
-    format : {"stl", "obj", "vtk", "vtu", "metaball", "sdf", "clump"}
+    format : str
+        One of `FORMATS`.
+    units : str
+        Length unit of the files (the set's lengths are converted, `convert_units`).
+    density : float
+        kg/m³, for masses and inertias.
+    frame : {"body", "scan"}
+        See the module docstring.
     resolution : int
         Marching-cubes cells along each grain's longest side (>= 8).
     overwrite : bool
         Replace an existing `folder` (only once the new one is complete).
-    frame : {"centred", "scan"}
-        Lengths are always physical; "scan" also puts each grain back where it was in the scan.
+    select : dict, optional
+        Keyword arguments of `select_avatars` (first, indices, feature, range).
+    size_bins : int
+        Bins of ``size_distribution.csv``.
     sdf_cells, sdf_padding
-        Level-set grid cells along the longest side, and extra nodes on each side.
-    clump_cells, clump_max_error, clump_max_spheres
-        Clump grid, volume-error bound, sphere budget.
+        Level-set grid of the ``sdf`` format.
+    clump_cells, clump_check_cells, clump_max_error, clump_max_inertia_error, clump_max_spheres
+        `clump_spheres` settings (``clump``, ``liggghts``, ``yade``).
+    liggghts_atom_type, liggghts_ntry
+        Atom type and Monte-Carlo tries of the LIGGGHTS templates.
+    yade_discretization : int
+        ``discretization`` of YADE's appendClumped.
+    lsdem_cells, lsdem_padding, lsdem_points, lsdem_contact
+        LS-DEM level-set grid, surface nodes per grain, and (kn, ks, mu).
+    seed : int
+        Seed of the LS-DEM surface-node sampling.
     progress : bool
         Show a progress bar.
 
     Returns
     -------
     dict
-        The manifest also written to ``folder/export.json``: format, frame, units, files, and per
-        avatar its volume (and, for clumps, spheres and volume error), plus summary numbers.
+        The manifest also written to ``folder/export.json``.
 
     Raises
     ------
     ValueError
-        Unknown format or frame, a resolution below 8, an empty set, or an avatar that cannot be
-        meshed closed at `resolution`; nothing is written.
+        Unknown format or frame, units that cannot be converted, a resolution below 8, an empty
+        set or selection, or an avatar that cannot be meshed closed at `resolution`; nothing is
+        written. A clump that misses its bounds is not an error: it is written, logged as a
+        warning naming the grain, and listed under ``clumps_out_of_bounds`` in the manifest.
     FileExistsError
         `folder` exists and `overwrite` is false.
     """
@@ -451,57 +745,108 @@ def export_avatars(
         raise ValueError(f"export needs an mbgen.AvatarSet, got {type(avatars).__name__}")
     if len(avatars) == 0:
         raise ValueError("export: the avatar set is empty; nothing to export")
+    if not density > 0:
+        raise ValueError(f"export density must be > 0 kg/m³, got {density}")
     if folder.exists() and not overwrite:
         raise FileExistsError(f"{folder}: already exists; pass overwrite=True (export.overwrite=true) to replace it")
-
+    avatars = convert_units(avatars, units)
+    chosen = select_avatars(avatars, resolution=resolution, **(select or {}))
+    avatars = avatars.take(chosen)
     names = _file_names(avatars.names)
+    kg = density * _kg_per_unit3(units)  # kg per units³
+    frame_of = "body" if fmt in _TEMPLATE_FORMATS else frame
+    clump_settings = dict(
+        cells=clump_cells, check_cells=clump_check_cells, max_volume_error=clump_max_error,
+        max_inertia_error=clump_max_inertia_error, max_spheres=clump_max_spheres, resolution=resolution,
+    )
+
     folder.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}.", suffix=".tmp"))
     try:
         records: list[dict] = []
+        grains: list[BodyGrain] = []
         files: list[str] = []
-        metaball_rows = []
+        rows = []  # per-format rows collected for the files written once at the end
         for i in progress_bar(range(len(avatars)), desc=f"export {fmt}", total=len(avatars), enabled=progress):
-            name = avatars.names[i]
-            mb = avatar_metaball(avatars, i, frame=frame)
-            mesh = surface_mesh(mb, resolution=resolution, name=name)
-            record = {"name": name, "file_stem": names[i], "volume": float(mesh.volume), "area": float(mesh.area)}
+            g = body_frame_grain(avatars, i, resolution=resolution, stem=names[i])
+            grains.append(g)
+            record = {"name": g.name, "file_stem": g.stem, "index": int(chosen[i]), "volume": g.volume, "area": g.area}
+            mb, mesh = g.in_frame(frame_of)
             if fmt in ("stl", "obj"):
-                path = tmp / f"{names[i]}.{fmt}"
+                path = tmp / f"{g.stem}.{fmt}"
                 mesh.export(path, file_type=fmt)
                 files.append(path.name)
             elif fmt in ("vtk", "vtu"):
-                files.append(_write_vtk(mesh, tmp / f"{names[i]}.{fmt}", i))
-            elif fmt == "metaball":
-                metaball_rows.append(_metaball_row(mb, mesh, name))
+                files.append(_write_vtk(mesh, tmp / f"{g.stem}.{fmt}", i))
+            elif fmt in ("metaball", "comflusom"):
+                rows.append(g)
             elif fmt == "sdf":
                 phi, origin, spacing = signed_distance_grid(
-                    mb, cells=sdf_cells, padding=sdf_padding, resolution=resolution, mesh=mesh, name=name
+                    mb, cells=sdf_cells, padding=sdf_padding, resolution=resolution, mesh=mesh, name=g.name
                 )
-                path = tmp / f"{names[i]}.npz"
+                path = tmp / f"{g.stem}.npz"
                 np.savez(
-                    path, phi=phi, origin=origin, spacing=np.array(spacing), units=np.array(avatars.units),
-                    convention=np.array("signed Euclidean distance to f=1, negative inside"),
+                    path, phi=phi, origin=origin, spacing=np.array(spacing), units=np.array(units),
+                    frame=np.array(_frame_text(frame_of)),
+                    convention=np.array("signed Euclidean distance to f=1, negative inside; node (i,j,l) at origin + spacing*(i,j,l)"),
                 )
                 files.append(path.name)
                 record.update(spacing=spacing, shape=list(phi.shape))
-            elif fmt == "clump":
-                centres, radii, rep = clump_spheres(
-                    mb, cells=clump_cells, max_error=clump_max_error, max_spheres=clump_max_spheres,
-                    resolution=resolution, mesh=mesh, name=name,
+            elif fmt == "lsdem":
+                phi, origin, spacing = signed_distance_grid(
+                    g.body, cells=lsdem_cells, padding=lsdem_padding, resolution=resolution, mesh=g.mesh, name=g.name
                 )
-                files.append(_write_clump(tmp / f"{names[i]}.txt", name, centres, radii, rep, avatars.units))
+                points = np.asarray(trimesh.sample.sample_surface_even(g.mesh, lsdem_points, seed=seed + i)[0])
+                files.append(dem_files.write_lsdem_grain(
+                    tmp / f"grainproperty{i}.dat", mass=g.volume * kg, moments=g.moments * kg, phi=phi,
+                    origin=origin, spacing=spacing, points=points, contact=lsdem_contact,
+                ))
+                record.update(spacing=spacing, shape=list(phi.shape), points=len(points), morphology_id=i)
+                rows.append({"id": i, "name": g.name, "spacing": spacing, "origin": origin, "shape": phi.shape})
+            elif fmt in ("clump", "liggghts", "yade"):
+                centres, radii, rep = clump_spheres(g.body, mesh=g.mesh, name=g.name, **clump_settings)
+                if not rep["within_bounds"]:
+                    log.warning(
+                        "export %s: grain '%s' clump of %d spheres (the cap is %d) misses its bounds: volume error "
+                        "%.3f (bound %.3f), inertia error %.3f (bound %.3f); written, and flagged in clumps.csv/export.json",
+                        fmt, g.name, rep["spheres"], clump_max_spheres, rep["volume_error"], clump_max_error,
+                        rep["inertia_error"], clump_max_inertia_error,
+                    )
                 record.update(rep)
+                if fmt == "clump":
+                    out_c = g.to_scan(centres) if frame_of == "scan" else centres
+                    files.append(_write_clump(tmp / f"{g.stem}.txt", g.name, out_c, radii, rep, units, frame_of))
+                rows.append((g, centres, radii))
             records.append(record)
         if fmt == "metaball":
-            files += _write_metaball_files(tmp, metaball_rows, avatars.units)
-        if fmt == "clump":
+            files += _write_metaball_files(tmp, rows, units)
+        elif fmt == "comflusom":
+            files.append(dem_files.write_comflusom(tmp / "comflusom_grains.h", rows, units=units, density=density))
+        elif fmt == "lsdem":
+            files += dem_files.write_lsdem_index(tmp, rows, units=units)
+        elif fmt == "clump":
             files.append(_write_clump_table(tmp / "clumps.csv", records))
+        elif fmt == "liggghts":
+            files.append(dem_files.write_liggghts(
+                tmp / "liggghts_templates.in", rows, units=units, density=density, kg=kg,
+                atom_type=liggghts_atom_type, ntry=liggghts_ntry,
+            ))
+        elif fmt == "yade":
+            files.append(dem_files.write_yade(
+                tmp / "yade_clumps.py", rows, units=units, density=density, kg=kg, discretization=yade_discretization,
+            ))
+        files.append(dem_files.write_grain_table(tmp / "grains.csv", grains, units=units, kg=kg))
+        files.append(dem_files.write_size_distribution(tmp / "size_distribution.csv", grains, units=units, kg=kg, bins=size_bins))
         settings = {
             "sdf": {"sdf_cells": sdf_cells, "sdf_padding": sdf_padding},
-            "clump": {"clump_cells": clump_cells, "clump_max_error": clump_max_error, "clump_max_spheres": clump_max_spheres},
+            "lsdem": {"lsdem_cells": lsdem_cells, "lsdem_padding": lsdem_padding, "lsdem_points": lsdem_points,
+                      "kn": lsdem_contact[0], "ks": lsdem_contact[1], "mu": lsdem_contact[2]},
+            "liggghts": {"atom_type": liggghts_atom_type, "ntry": liggghts_ntry},
+            "yade": {"discretization": yade_discretization},
         }.get(fmt, {})
-        manifest = _manifest(avatars, fmt, frame, resolution, files, records, settings)
+        if fmt in ("clump", "liggghts", "yade"):
+            settings["clump"] = clump_settings
+        manifest = _manifest(avatars, fmt, frame_of, resolution, files, records, settings, density=density, select=select)
         (tmp / "export.json").write_text(json.dumps(manifest, indent=1))
         _publish(tmp, folder, overwrite)
     except BaseException:
@@ -509,6 +854,12 @@ def export_avatars(
         raise
     manifest["folder"] = str(folder)
     return manifest
+
+
+def _frame_text(frame: str) -> str:
+    if frame == "body":
+        return "body frame: origin at the centre of mass, axes along the principal axes of inertia (ascending)"
+    return "scan frame: where the grain sat in the scan (scan point = centre + R(q) body point, grains.csv)"
 
 
 def _check_resolution(resolution, what: str) -> None:
@@ -565,56 +916,41 @@ def _write_vtk(mesh: trimesh.Trimesh, path: Path, index: int) -> str:
     return path.name
 
 
-def _metaball_row(mb: Metaball, mesh: trimesh.Trimesh, name: str) -> dict:
-    centre, rotation, moments = inertia_frame(mesh)
-    k, c = np.asarray(mb.k, dtype=float), np.asarray(mb.centers, dtype=float)
-    active = k > 0
-    body = (c[active] - centre) @ rotation  # p = Rᵀ (x − centre), row-wise
-    x, y, z, w = Rotation.from_matrix(rotation).as_quat()
-    return {
-        "name": name,
-        "centre": centre,
-        "quaternion": np.array([w, x, y, z]),
-        "volume": float(mesh.volume),
-        "inertia": moments,
-        "metaP": body,
-        "metaK": k[active],
-    }
-
-
 def _fmt(values) -> str:
     return " ".join(repr(float(v)) for v in np.ravel(values))
 
 
-def _write_metaball_files(folder: Path, rows: list[dict], units: str) -> list[str]:
+def _write_metaball_files(folder: Path, grains: list[BodyGrain], units: str) -> list[str]:
     buf = io.StringIO()
-    buf.write(f"# mbgen metaball particles, format version {METABALL_FILE_VERSION}\n")
+    buf.write(f"# mbgen metaball particles, format version {METABALL_FILE_VERSION}, lengths in {units}\n")
     buf.write("# field f(x) = sum_i metaK_i / |x - (centre + R(q) metaP_i)|^2; the solid is f >= 1\n")
     buf.write("# metaP: body frame (origin at the centre of mass, axes along the principal axes of inertia)\n")
-    buf.write("# quaternion (w, x, y, z) rotates body-frame vectors into the frame; inertia per unit density\n")
-    buf.write(f"units {units}\nparticles {len(rows)}\n")
-    for r in rows:
-        buf.write(f"particle {r['name']}\nn {len(r['metaK'])}\n")
-        buf.write(f"centre {_fmt(r['centre'])}\nquaternion {_fmt(r['quaternion'])}\n")
-        buf.write(f"volume {r['volume']!r}\ninertia {_fmt(r['inertia'])}\nmetaP\n")
-        buf.writelines(f"{_fmt(p)}\n" for p in r["metaP"])
+    buf.write("# centre: centre of mass in the scan; quaternion (w, x, y, z) rotates body-frame vectors into the scan\n")
+    buf.write("# volume in units^3; inertia: principal moments per unit density (units^5), ascending\n")
+    buf.write(f"units {units}\nparticles {len(grains)}\n")
+    for g in grains:
+        buf.write(f"particle {g.name}\nn {len(g.body.k)}\n")
+        buf.write(f"centre {_fmt(g.centre)}\nquaternion {_fmt(quaternion_wxyz(g.rotation))}\n")
+        buf.write(f"volume {g.volume!r}\ninertia {_fmt(g.moments)}\nmetaP\n")
+        buf.writelines(f"{_fmt(p)}\n" for p in g.body.centers)
         buf.write("metaK\n")
-        buf.writelines(f"{float(k)!r}\n" for k in r["metaK"])
+        buf.writelines(f"{float(k)!r}\n" for k in g.body.k)
         buf.write("end\n")
     (folder / "metaballs.txt").write_text(buf.getvalue())
-    offsets = np.concatenate([[0], np.cumsum([len(r["metaK"]) for r in rows])]).astype(np.int64)
+    offsets = np.concatenate([[0], np.cumsum([len(g.body.k) for g in grains])]).astype(np.int64)
     np.savez(
         folder / "metaballs.npz",
         format_version=np.array(METABALL_FILE_VERSION),
         units=np.array(units),
-        names=np.array([r["name"] for r in rows], dtype=str),
-        centre=np.array([r["centre"] for r in rows]),
-        quaternion=np.array([r["quaternion"] for r in rows]),
-        volume=np.array([r["volume"] for r in rows]),
-        inertia=np.array([r["inertia"] for r in rows]),
+        frame=np.array(_frame_text("body")),
+        names=np.array([g.name for g in grains], dtype=str),
+        centre=np.array([g.centre for g in grains]),
+        quaternion=np.array([quaternion_wxyz(g.rotation) for g in grains]),
+        volume=np.array([g.volume for g in grains]),
+        inertia=np.array([g.moments for g in grains]),
         offsets=offsets,
-        metaP=np.concatenate([r["metaP"] for r in rows]).reshape(-1, 3),
-        metaK=np.concatenate([r["metaK"] for r in rows]),
+        metaP=np.concatenate([np.asarray(g.body.centers) for g in grains]).reshape(-1, 3),
+        metaK=np.concatenate([np.asarray(g.body.k) for g in grains]),
     )
     return ["metaballs.txt", "metaballs.npz"]
 
@@ -673,42 +1009,59 @@ def read_metaball_file(path: str | os.PathLike) -> list[dict]:
     return out
 
 
-def _write_clump(path: Path, name: str, centres, radii, rep: dict, units: str) -> str:
+def _write_clump(path: Path, name: str, centres, radii, rep: dict, units: str, frame: str) -> str:
     head = (
         f"# mbgen multi-sphere clump of '{name}': {len(radii)} spheres, x y z r in {units}\n"
-        f"# volume error (clump/solid - 1) {rep['volume_error']:.5f} on a grid of spacing {rep['spacing']:.6g}\n"
+        f"# {_frame_text(frame)}\n"
+        f"# union (measured on a grid of spacing {rep['spacing']:.6g}, overlaps counted once): volume error "
+        f"{rep['volume_error']:.5f}, principal-inertia error {rep['inertia_error']:.5f}, "
+        f"within bounds: {'yes' if rep['within_bounds'] else 'NO'}\n"
     )
     body = "".join(f"{_fmt(c)} {float(r)!r}\n" for c, r in zip(centres, radii))
     path.write_text(head + body)
     return path.name
 
 
+_CLUMP_COLUMNS = ("spheres", "volume", "solid_volume", "clump_volume", "volume_error", "inertia_error", "centre_offset", "iou",
+                  "inflation", "within_bounds")
+
+
 def _write_clump_table(path: Path, records: list[dict]) -> str:
     with open(path, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(["name", "spheres", "volume", "clump_volume", "volume_error"])
+        w.writerow(["name", *_CLUMP_COLUMNS])
         for r in records:
-            w.writerow([r["name"], r["spheres"], repr(r["volume"]), repr(r["clump_volume"]), repr(r["volume_error"])])
+            w.writerow([r["name"], *(repr(r[c]) if isinstance(r[c], float) else r[c] for c in _CLUMP_COLUMNS)])
     return path.name
 
 
-def _manifest(avatars, fmt, frame, resolution, files, records, settings) -> dict:
+def _manifest(avatars, fmt, frame, resolution, files, records, settings, *, density, select) -> dict:
     summary = {"count": len(records), "volume_mean": float(np.mean([r["volume"] for r in records]))}
-    if fmt == "clump":
+    out_of_bounds = []
+    if fmt in ("clump", "liggghts", "yade"):
         err = np.array([r["volume_error"] for r in records])
+        ierr = np.array([r["inertia_error"] for r in records])
+        out_of_bounds = [r["name"] for r in records if not r["within_bounds"]]
         summary.update(
             clump_volume_error_mean=float(err.mean()),
             clump_volume_error_max_abs=float(np.abs(err).max()),
+            clump_inertia_error_mean=float(ierr.mean()),
+            clump_inertia_error_max=float(ierr.max()),
             clump_spheres_mean=float(np.mean([r["spheres"] for r in records])),
+            clumps_out_of_bounds=float(len(out_of_bounds)),
         )
     return {
         "format": fmt,
         "frame": frame,
+        "frame_definition": _frame_text(frame),
         "resolution": resolution,
         "units": avatars.units,
+        "density_kg_m3": float(density),
         "source": avatars.source,
+        "select": select or {},
         "settings": settings,
         "summary": summary,
+        "clumps_out_of_bounds": out_of_bounds,
         "files": files,
         "avatars": records,
     }
