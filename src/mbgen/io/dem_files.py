@@ -122,7 +122,7 @@ def write_liggghts(path: Path, clumps, *, units: str, density: float, kg: float,
         note = ""
     seeds = _primes_above(10000, len(clumps) + 1)
     buf = io.StringIO()
-    buf.write(f"# mbgen LIGGGHTS templates: {len(clumps)} grains; lengths in {units}, mass in kg, density {density!r} kg/m^3\n")
+    buf.write(f"# mbgen LIGGGHTS templates: {len(clumps)} grains; lengths in {units}, mass in kg, density {_num(density)} kg/m^3\n")
     buf.write("# spheres and inertia in each grain's body frame (origin at the centre of mass, principal axes)\n")
     buf.write("# needs 'fix ms all multisphere' (and atom_style sphere) before insertion; insert with e.g.\n")
     buf.write("#   fix ins all insert/pack seed 10007 distributiontemplate pdd1 ... (see the LIGGGHTS docs)\n")
@@ -132,21 +132,21 @@ def write_liggghts(path: Path, clumps, *, units: str, density: float, kg: float,
         fid = f"pts{n + 1}"
         ids.append(fid)
         masses.append(g.volume * kg)
-        buf.write(f"# grain '{g.name}': {len(radii)} spheres, volume {g.volume!r}\n")
+        buf.write(f"# grain '{g.stem}': {len(radii)} spheres, volume {_num(g.volume)}\n")
         if len(radii) == 1:
-            buf.write(f"fix {fid} all particletemplate/sphere {seeds[n]} atom_type {atom_type} density constant {density!r} "
+            buf.write(f"fix {fid} all particletemplate/sphere {seeds[n]} atom_type {atom_type} density constant {_num(density)} "
                       f"radius constant {float(radii[0])!r}\n")
             continue
         ms_type += 1
         I1, I2, I3 = g.moments * kg
-        buf.write(f"fix {fid} all particletemplate/multisphere {seeds[n]} atom_type {atom_type} density constant {density!r} &\n")
+        buf.write(f"fix {fid} all particletemplate/multisphere {seeds[n]} atom_type {atom_type} density constant {_num(density)} &\n")
         buf.write(f"  nspheres {len(radii)} ntry {int(ntry)} spheres &\n")
         for c, r in zip(centres, radii):
             buf.write(f"  {_nums(c)} {float(r)!r} &\n")
-        buf.write(f"  type {ms_type} mass {g.volume * kg!r} inertia_tensor {I1!r} 0.0 0.0 {I2!r} 0.0 {I3!r} use_density\n")
+        buf.write(f"  type {ms_type} mass {_num(g.volume * kg)} inertia_tensor {_num(I1)} 0.0 0.0 {_num(I2)} 0.0 {_num(I3)} use_density\n")
     total = float(np.sum(masses))
     buf.write(f"fix pdd1 all particledistribution/discrete {seeds[-1]} {len(ids)} &\n")
-    buf.write(" &\n".join(f"  {fid} {m / total!r}" for fid, m in zip(ids, masses)) + "\n")
+    buf.write(" &\n".join(f"  {fid} {_num(m / total)}" for fid, m in zip(ids, masses)) + "\n")
     Path(path).write_text(buf.getvalue())
     return Path(path).name
 
@@ -180,8 +180,8 @@ def write_yade(path: Path, clumps, *, units: str, density: float, kg: float, dis
     for g, centres, radii in clumps:
         spheres = ", ".join(f"(({_num(c[0])}, {_num(c[1])}, {_num(c[2])}), {float(r)!r})" for c, r in zip(centres, radii))
         I1, I2, I3 = g.moments * kg
-        lines.append(f"    {{'name': {g.name!r}, 'volume': {g.volume!r}, 'mass': {g.volume * kg!r}, "
-                     f"'inertia': ({I1!r}, {I2!r}, {I3!r}), 'radius': {float(np.max(np.linalg.norm(centres, axis=1) + radii))!r}, "
+        lines.append(f"    {{'name': {g.name!r}, 'volume': {_num(g.volume)}, 'mass': {_num(g.volume * kg)}, "
+                     f"'inertia': ({_num(I1)}, {_num(I2)}, {_num(I3)}), 'radius': {float(np.max(np.linalg.norm(centres, axis=1) + radii))!r}, "
                      f"'spheres': [{spheres}]}},")
     lines += [
         "]",
@@ -277,7 +277,7 @@ def write_comflusom(path: Path, grains, *, units: str, density: float) -> str:
     out.write(f"// mbgen metaball grains for ComFluSoM: {len(grains)} grains, lengths in {units}\n")
     out.write("// metaP in each grain's body frame (origin at the centre of mass, principal axes of inertia);\n")
     out.write("// field f(x) = sum_i metaK_i / |x - metaP_i|^2, solid f >= 1 (metaK in length^2).\n")
-    out.write(f"// mbgen's density was {density!r} kg/m^3; pass rho in your simulation's units.\n")
+    out.write(f"// mbgen's density was {_num(density)} kg/m^3; pass rho in your simulation's units.\n")
     out.write("// Use: #include <DEM.h> (ComFluSoM) then #include \"comflusom_grains.h\";\n")
     out.write("//      mbgen_grains::add_grain(dem, i, tag, dis, rho, Vector3d(x, y, z));\n")
     out.write("#pragma once\n#include <cstddef>\n#include <vector>\n\nnamespace mbgen_grains {\n\n")
@@ -287,7 +287,7 @@ def write_comflusom(path: Path, grains, *, units: str, density: float) -> str:
     out.write("    std::vector<Vector3d> metaP;\n    VectorXd metaK;\n    switch (i) {\n")
     for n, g in enumerate(grains):
         p, k = np.asarray(g.body.centers, float), np.asarray(g.body.k, float)
-        out.write(f"    case {n}:  // {g.name}, volume {g.volume!r}\n")
+        out.write(f"    case {n}:  // {g.stem}, volume {_num(g.volume)}\n")
         out.write("        metaP = {" + ", ".join(f"Vector3d({_num(a)}, {_num(b)}, {_num(c)})" for a, b, c in p) + "};\n")
         out.write(f"        metaK.resize({len(k)});\n")
         out.write("".join(f"        metaK({j}) = {float(v)!r};\n" for j, v in enumerate(k)))
