@@ -309,3 +309,13 @@ def test_export_stage_reads_clones_and_parents(avatars, tmp_path):
     cfg.export.overwrite = True
     cfg.export.format = "stl"
     run_stage(cfg, tmp_path, "export")
+
+
+def test_clump_shape_bound_adds_spheres():
+    rng = np.random.default_rng(5)
+    mb = Metaball(rng.uniform(0.05, 0.2, 10), rng.normal(0.0, 0.35, (10, 3)) * [1.0, 0.7, 0.5])
+    grain = body_frame_grain(AvatarSet(k=mb.k[None], centers=mb.centers[None]), 0, resolution=32)
+    _, loose, rep0 = clump_spheres(grain.body, mesh=grain.mesh, check_cells=48, cells=24)
+    _, tight, rep1 = clump_spheres(grain.body, mesh=grain.mesh, check_cells=48, cells=24, min_iou=0.93)
+    assert rep1["within_bounds"] and rep1["iou"] >= 0.93 and len(tight) > len(loose)
+    assert rep0["within_bounds"] and rep0["iou"] < rep1["iou"]

@@ -507,6 +507,7 @@ class ClumpConfig:
     check_cells: int = 80
     max_volume_error: float = 0.03
     max_inertia_error: float = 0.05
+    min_iou: float = 0.0
     max_spheres: int = 400
 
 

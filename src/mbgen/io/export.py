@@ -450,6 +450,7 @@ def clump_spheres(
     check_cells: int = 80,
     max_volume_error: float = 0.03,
     max_inertia_error: float = 0.05,
+    min_iou: float = 0.0,
     max_spheres: int = 400,
     resolution: int = 64,
     mesh: trimesh.Trimesh | None = None,
@@ -478,6 +479,10 @@ def clump_spheres(
         Candidate-centre grid and measuring grid, cells along the solid's longest side.
     max_volume_error, max_inertia_error : float
         Bounds on |V_union / V_solid − 1| and max_k |I_k,union / I_k,solid − 1|.
+    min_iou : float
+        Optional bound on the shape: the union's intersection over union with the solid (sampled
+        cells). The two bounds above are met with few spheres (a handful on sand-like grains, IoU
+        about 0.8); asking for 0.9 or more takes tens to hundreds.
     max_spheres : int
         Sphere cap.
     resolution, mesh, name
@@ -501,6 +506,8 @@ def clump_spheres(
         raise ValueError(f"clump max_inertia_error must be in (0, 1), got {max_inertia_error}")
     if max_spheres < 1:
         raise ValueError(f"clump max_spheres must be >= 1, got {max_spheres}")
+    if not 0.0 <= min_iou < 1.0:
+        raise ValueError(f"clump min_iou must be in [0, 1), got {min_iou}")
     if check_cells < 8:
         raise ValueError(f"clump check_cells must be >= 8, got {check_cells}")
     if mesh is None:
@@ -585,7 +592,10 @@ def clump_spheres(
             "inflation": float(delta / d_eq),
             "spacing": he,
             # a growth up to the cap could reach out of the measuring box: not trusted
-            "within_bounds": bool(abs(vol_err) <= max_volume_error and inertia_err <= max_inertia_error and delta < cap),
+            "within_bounds": bool(
+                abs(vol_err) <= max_volume_error and inertia_err <= max_inertia_error and delta < cap
+                and float(np.sum(union & solid) / np.sum(union | solid)) >= min_iou
+            ),
         }
         if report["within_bounds"] or len(radii) >= max_spheres:
             break
@@ -668,6 +678,7 @@ def export_avatars(
     clump_check_cells: int = 80,
     clump_max_error: float = 0.03,
     clump_max_inertia_error: float = 0.05,
+    clump_min_iou: float = 0.0,
     clump_max_spheres: int = 400,
     liggghts_atom_type: int = 1,
     liggghts_ntry: int = 1000000,
@@ -704,7 +715,7 @@ def export_avatars(
         Bins of ``size_distribution.csv``.
     sdf_cells, sdf_padding
         Level-set grid of the ``sdf`` format.
-    clump_cells, clump_check_cells, clump_max_error, clump_max_inertia_error, clump_max_spheres
+    clump_cells, clump_check_cells, clump_max_error, clump_max_inertia_error, clump_min_iou, clump_max_spheres
         `clump_spheres` settings (``clump``, ``liggghts``, ``yade``).
     liggghts_atom_type, liggghts_ntry
         Atom type and Monte-Carlo tries of the LIGGGHTS templates.
@@ -757,7 +768,8 @@ def export_avatars(
     frame_of = "body" if fmt in _TEMPLATE_FORMATS else frame
     clump_settings = dict(
         cells=clump_cells, check_cells=clump_check_cells, max_volume_error=clump_max_error,
-        max_inertia_error=clump_max_inertia_error, max_spheres=clump_max_spheres, resolution=resolution,
+        max_inertia_error=clump_max_inertia_error, min_iou=clump_min_iou, max_spheres=clump_max_spheres,
+        resolution=resolution,
     )
 
     folder.parent.mkdir(parents=True, exist_ok=True)

@@ -46,6 +46,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
                 clump_cells=int(ec.clump.cells), clump_check_cells=int(ec.clump.check_cells),
                 clump_max_error=float(ec.clump.max_volume_error),
                 clump_max_inertia_error=float(ec.clump.max_inertia_error),
+                clump_min_iou=float(ec.clump.min_iou),
                 clump_max_spheres=int(ec.clump.max_spheres), liggghts_atom_type=int(ec.liggghts.atom_type),
                 liggghts_ntry=int(ec.liggghts.ntry), yade_discretization=int(ec.yade.discretization),
                 lsdem_cells=int(ec.lsdem.cells), lsdem_padding=int(ec.lsdem.padding),

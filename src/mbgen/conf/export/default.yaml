@@ -29,6 +29,9 @@ clump:
   check_cells: 80        # finer grid on which the solid and the sphere union are measured (true union, not summed)
   max_volume_error: 0.03 # |union volume / solid volume - 1| a clump must meet
   max_inertia_error: 0.05 # largest |union principal moment / solid's - 1| a clump must meet
+  # the two bounds above are met with a handful of spheres on sand-like grains (default data: median
+  # 4.5, IoU with the solid about 0.82); a shape bound asks for more (IoU 0.9+: tens to hundreds)
+  min_iou: 0.0           # least intersection-over-union of the union with the solid (0: no shape bound)
   max_spheres: 400       # sphere cap: a grain that still misses a bound is written, warned about and flagged
 liggghts:
   atom_type: 1           # atom type of every sphere of the templates
