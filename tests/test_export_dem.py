@@ -341,3 +341,28 @@ def test_comflusom_header_compiles_and_passes_the_control_points(avatars, tmp_pa
         np.testing.assert_allclose(rows[:, 3], ref["metaK"], rtol=1e-15)
         pos += 1 + len(ref["metaK"])
     assert pos == len(lines)
+
+
+def test_mbgen_export_stage_writes_liggghts_and_yade_that_parse(avatars, tmp_path):
+    from mbgen.config import AppConfig
+    from mbgen.pipeline import run_stage, write_manifest
+
+    (tmp_path / "serialize").mkdir()
+    avatars.save(tmp_path / "serialize" / "avatars.npz")
+    write_manifest(tmp_path, "serialize")
+    cfg = AppConfig(progress=False)
+    cfg.export.which = "parents"
+    cfg.export.format = ["liggghts", "yade"]
+    cfg.export.resolution = 24
+    cfg.export.liggghts.ntry = 10000
+    metrics = run_stage(cfg, tmp_path, "export")
+    assert metrics["parents/liggghts/clumps_out_of_bounds"] == 0.0
+    folder = tmp_path / "export" / "parents"
+    commands = _liggghts_commands((folder / "liggghts" / "liggghts_templates.in").read_text())
+    templates = [_parse_multisphere(c) for c in commands if c[3] == "particletemplate/multisphere"]
+    assert [t["type"] for t in templates] == [1, 2] and all(t["ntry"] == 10000 for t in templates)
+    assert [c[3] for c in commands].count("particledistribution/discrete") == 1
+    O = _Omega()
+    exec(compile(ast.parse((folder / "yade" / "yade_clumps.py").read_text()), "yade_clumps.py", "exec"),
+         {"__name__": "__main__", "O": O, "sphere": _sphere, "Vector3": _Vector3})
+    assert sum(b.kind == "clump" for b in O.bodies) == 2
