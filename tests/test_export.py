@@ -59,7 +59,10 @@ def test_mesh_round_trip_volume(avatars, tmp_path, fmt):
         ref = avatars[i].volume(resolution=128)
         assert m.is_watertight and m.volume == pytest.approx(ref, rel=0.01)
     manifest = json.loads((tmp_path / fmt / "export.json").read_text())
-    assert manifest["units"] == "mm" and len(manifest["avatars"]) == 3
+    assert manifest["units"] == "mm" and len(manifest["avatars"]) == 3 and manifest["frame"] == "body"
+    raw = (tmp_path / fmt / f"pair.{fmt}").read_bytes()
+    head = raw[:80] if fmt == "stl" else raw.split(b"\n", 1)[0]
+    assert b"lengths in mm" in head and b"body frame" in head
 
 
 def test_scan_frame_puts_grains_back(avatars, tmp_path):
@@ -166,7 +169,7 @@ def test_clump_of_a_random_grain_meets_3_percent_measured_independently(seed):
 
 def test_clump_that_misses_its_bound_is_flagged_not_fatal(avatars, tmp_path, caplog):
     mb = Metaball(np.array([1.0, 0.5]), np.array([[0.0, 0, 0], [1.1, 0, 0]]))
-    centres, radii, rep = clump_spheres(mb, cells=32, max_inertia_error=0.001, max_spheres=2, resolution=32)
+    _, radii, rep = clump_spheres(mb, cells=32, max_inertia_error=0.001, max_spheres=2, resolution=32)
     assert len(radii) == 2 and not rep["within_bounds"] and rep["inertia_error"] > 0.001
     with caplog.at_level("WARNING", logger="mbgen.io.export"):
         out = export_avatars(avatars, tmp_path / "cl", format="clump", resolution=32, clump_max_spheres=1)
@@ -174,7 +177,8 @@ def test_clump_that_misses_its_bound_is_flagged_not_fatal(avatars, tmp_path, cap
     assert any("'pair'" in r.getMessage() and "misses its bounds" in r.getMessage() for r in caplog.records)
     assert (tmp_path / "cl" / "pair.txt").exists()  # written, and flagged in its header and the table
     assert "within bounds: NO" in (tmp_path / "cl" / "pair.txt").read_text()
-    assert ",False" in [ln for ln in (tmp_path / "cl" / "clumps.csv").read_text().splitlines() if ln.startswith("pair,")][0]
+    pair_row = next(ln for ln in (tmp_path / "cl" / "clumps.csv").read_text().splitlines() if ln.startswith("pair,"))
+    assert pair_row.endswith(",False")
 
 
 def test_units_are_si_by_default_and_converted(avatars, tmp_path):

@@ -533,7 +533,7 @@ def clump_spheres(
     # exact distance is not needed: the common growth below absorbs its error.
     from scipy import ndimage
 
-    stride = max(1, int(round(check_cells / cells)))
+    stride = max(1, round(check_cells / cells))
     depth = ndimage.distance_transform_edt(solid) * he - 0.5 * he
     # the lattice goes through the deepest cell, so a sphere's centre is a candidate
     deepest = np.unravel_index(int(np.argmax(np.where(solid, depth, -np.inf))), shape)
@@ -766,11 +766,11 @@ def export_avatars(
     names = _file_names(avatars.names)
     kg = density * _kg_per_unit3(units)  # kg per units³
     frame_of = "body" if fmt in _TEMPLATE_FORMATS else frame
-    clump_settings = dict(
-        cells=clump_cells, check_cells=clump_check_cells, max_volume_error=clump_max_error,
-        max_inertia_error=clump_max_inertia_error, min_iou=clump_min_iou, max_spheres=clump_max_spheres,
-        resolution=resolution,
-    )
+    clump_settings = {
+        "cells": clump_cells, "check_cells": clump_check_cells, "max_volume_error": clump_max_error,
+        "max_inertia_error": clump_max_inertia_error, "min_iou": clump_min_iou, "max_spheres": clump_max_spheres,
+        "resolution": resolution,
+    }
 
     folder.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(dir=folder.parent, prefix=f".{folder.name}.", suffix=".tmp"))
@@ -785,9 +785,7 @@ def export_avatars(
             record = {"name": g.name, "file_stem": g.stem, "index": int(chosen[i]), "volume": g.volume, "area": g.area}
             mb, mesh = g.in_frame(frame_of)
             if fmt in ("stl", "obj"):
-                path = tmp / f"{g.stem}.{fmt}"
-                mesh.export(path, file_type=fmt)
-                files.append(path.name)
+                files.append(_write_mesh(mesh, tmp / f"{g.stem}.{fmt}", g.name, units, frame_of))
             elif fmt in ("vtk", "vtu"):
                 files.append(_write_vtk(mesh, tmp / f"{g.stem}.{fmt}", i))
             elif fmt in ("metaball", "comflusom"):
@@ -911,6 +909,19 @@ def _publish(tmp: Path, folder: Path, overwrite: bool) -> None:
         shutil.rmtree(old)
     else:
         old.unlink()
+
+
+def _write_mesh(mesh: trimesh.Trimesh, path: Path, name: str, units: str, frame: str) -> str:
+    """STL or OBJ with the units and frame in the file: OBJ comment lines, or the 80-byte header of
+    a binary STL (which readers skip; it must not start with "solid", the ASCII STL keyword)."""
+    head = f"mbgen grain '{name}', lengths in {units}, {_frame_text(frame)}"
+    if path.suffix == ".obj":
+        path.write_text(f"# {head}\n" + mesh.export(file_type="obj"))
+    else:
+        data = bytearray(mesh.export(file_type="stl"))
+        data[:80] = head.encode("ascii", "replace")[:80].ljust(80, b" ")
+        path.write_bytes(bytes(data))
+    return path.name
 
 
 def _write_vtk(mesh: trimesh.Trimesh, path: Path, index: int) -> str:
