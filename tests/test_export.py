@@ -69,6 +69,13 @@ def test_scan_frame_puts_grains_back(avatars, tmp_path):
     export_avatars(avatars, tmp_path / "s", format="stl", resolution=32, frame="scan", units="mm")
     sphere = trimesh.load(tmp_path / "s" / "sphere.stl", force="mesh")
     np.testing.assert_allclose(sphere.center_mass, [10.0, 0, 0], atol=0.02)
+    # clump lists too; the DEM templates stay in the body frame whatever `frame` says
+    export_avatars(avatars, tmp_path / "c", format="clump", resolution=24, frame="scan", units="mm")
+    np.testing.assert_allclose(np.loadtxt(tmp_path / "c" / "sphere.txt", ndmin=2)[0, :3], [10.0, 0, 0], atol=0.05)
+    assert "scan frame" in (tmp_path / "c" / "sphere.txt").read_text()
+    out = export_avatars(avatars, tmp_path / "m", format="metaball", resolution=24, frame="scan", units="mm")
+    assert out["frame"] == "body"
+    np.testing.assert_allclose(read_metaball_file(tmp_path / "m" / "metaballs.txt")[0]["metaP"][0], 0.0, atol=1e-6)  # not at (10, 0, 0)
 
 
 @pytest.mark.parametrize("fmt", ["vtk", "vtu"])
