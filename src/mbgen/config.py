@@ -304,7 +304,12 @@ class FitMetricsConfig:
 class SerializerConfig:
     """conf/serializer/<name>.yaml: grain -> metaball avatar (paper Appendix A)."""
 
-    n: int = 40
+    # control points: an int, or "auto" (grow from n_min, doubling, to n_max until the fit is
+    # within `tolerance`; see mbgen.serialize.fit.fit_grains)
+    n: Any = 40
+    n_min: int = 20
+    n_max: int = 160
+    tolerance: float = 0.02
     m: int = 2000
     seed: int = 0
     calibrate: bool = True
@@ -324,7 +329,16 @@ class SerializerConfig:
     num_shards: int = 1
 
     def __post_init__(self):
-        _check(self.n >= 1, "serializer.n", f"must be >= 1; got {self.n}")
+        if isinstance(self.n, str) and self.n.strip().lower() == "auto":
+            self.n = "auto"
+        else:
+            _check(isinstance(self.n, int) and not isinstance(self.n, bool), "serializer.n",
+                   f"must be a whole number >= 1 or 'auto'; got {self.n!r}")
+            _check(self.n >= 1, "serializer.n", f"must be >= 1 (or 'auto'); got {self.n}")
+        _check(self.n_min >= 1, "serializer.n_min", f"must be >= 1; got {self.n_min}")
+        _check(self.n_max >= self.n_min, "serializer.n_max",
+               f"(the cap of n=auto) must be >= serializer.n_min={self.n_min}; got {self.n_max}")
+        _check(self.tolerance > 0, "serializer.tolerance", f"must be > 0 (a relative error, e.g. 0.02); got {self.tolerance}")
         _check(self.m >= 4, "serializer.m", f"must be >= 4 (hull points); got {self.m}")
         _one_of(self.init, "serializer.init", ("random", "interior"))
         _check(self.num_shards >= 1 and 0 <= self.shard < self.num_shards, "serializer.shard",
@@ -576,7 +590,17 @@ def register_schema() -> None:
     """Store `AppConfig` in Hydra's ConfigStore as ``base_config`` (conf/config.yaml's first default)."""
     from hydra.core.config_store import ConfigStore
 
+    from omegaconf import OmegaConf
+
     ConfigStore.instance().store(name=SCHEMA_NAME, node=AppConfig)
+    if not OmegaConf.has_resolver("mbgen.n_control"):
+        OmegaConf.register_new_resolver("mbgen.n_control", n_control)
+
+
+def n_control(n, n_max) -> int:
+    """The avatars' control-point count that a model trained on them sees: n, or the cap of
+    n=auto (adaptive avatars are padded with k = 0 to n_max)."""
+    return int(n_max) if str(n).strip().lower() == "auto" else int(n)
 
 
 def compose(overrides=(), *, work_dir=None):

@@ -578,14 +578,27 @@ class AvatarSet:
             out += [js, cs]
         return out
 
+    def padded(self, n: int) -> "AvatarSet":
+        """The same avatars with n control points each: the added points have k = 0 at the grain's
+        centroid, which changes no solid (the field is a sum of k / r²). Mixed-n avatars (the
+        serializer's n=auto) live in one set this way."""
+        extra = int(n) - self.n
+        if extra < 0:
+            raise ValueError(f"AvatarSet.padded: cannot pad {self.n} control points down to {n}")
+        if extra == 0:
+            return self
+        N = len(self)
+        return dataclasses.replace(self, k=np.concatenate([self.k, np.zeros((N, extra), self.k.dtype)], axis=1),
+                                   centers=np.concatenate([self.centers, np.zeros((N, extra, 3), self.centers.dtype)], axis=1))
+
     @classmethod
     def concatenate(cls, sets: Sequence["AvatarSet"], **kwargs) -> "AvatarSet":
-        """Join sets with the same n (e.g. shards of one data set)."""
+        """Join sets (e.g. shards of one data set); sets of different n are padded to the largest
+        (`padded`)."""
         if not sets:
             raise ValueError("no avatar sets to concatenate")
-        ns = {s.n for s in sets}
-        if len(ns) != 1:
-            raise ValueError(f"cannot join avatar sets with different n: {sorted(ns)}")
+        n = max(s.n for s in sets)
+        sets = [s.padded(n) for s in sets]
         keys = set.intersection(*(set(s.metrics) for s in sets))
         return cls(
             k=np.concatenate([s.k for s in sets]),

@@ -31,7 +31,7 @@ from mbgen.serialize.metrics import fit_metrics
 from mbgen.serialize.occupancy import box_iou, far_count, occupancy_labels, occupancy_params, occupancy_polish
 
 __all__ = ["FitResult", "GLOBAL_OPTIMIZERS", "GlobalOptimizer", "serializer_config", "grain_id", "fit_hulls", "fit_grains",
-           "fit_metaball", "hull_from_config"]
+           "fit_error", "pad_result", "fit_metaball", "hull_from_config"]
 
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf" / "serializer"
 
@@ -383,7 +383,57 @@ def fit_grains(grains, scfg: SerializerConfig, *, seed: int = 0) -> list[dict]:
 
     A grain's result depends on its points, its name (its random stream) and the settings, not
     on the other grains of the batch: the serialize stage and the experiments fit through this.
+    With ``scfg.n == "auto"`` each grain gets the fewest control points that fit it within
+    ``scfg.tolerance`` (`fit_error`), and every result is padded with k = 0 to ``scfg.n_max``.
     """
+    if scfg.n != "auto":
+        return _fit_fixed(grains, scfg, seed=seed)
+    if not bool(scfg.metrics.features):
+        raise ValueError("serializer.n=auto measures each fit's sphericity and area errors: it needs "
+                         "serializer.metrics.features=true")
+    n, pending, done = int(scfg.n_min), list(grains), {}
+    tried = 0.0
+    while pending:
+        res = _fit_fixed(pending, dataclasses.replace(scfg, n=n), seed=seed)
+        last = n >= int(scfg.n_max)
+        keep = []
+        for g, r in zip(pending, res):
+            err = fit_error(r["metrics"])
+            # seconds: what the grain cost over every n tried, not only the last
+            r["metrics"].update(n=float(n), fit_error=err, seconds=r["metrics"]["seconds"] + tried)
+            if err <= float(scfg.tolerance) or last:
+                done[g.name] = r
+            else:
+                keep.append(g)
+        tried += res[0]["metrics"]["seconds"] if res else 0.0
+        pending, n = keep, min(2 * n, int(scfg.n_max))
+    return [pad_result(done[g.name], int(scfg.n_max)) for g in grains]
+
+
+def fit_error(metrics: dict) -> float:
+    """The adaptive mode's stopping measure of one fit: max(|sphericity error|, |area error|)
+    against the true solid; for a grain with no true solid (a point cloud), the cloud's
+    95th-percentile distance to the avatar surface over the equivalent diameter. inf when the
+    avatar could not be measured (no surface at the level), so a larger n is tried."""
+    errs = [metrics.get("err_phi", np.nan), metrics.get("area_err", np.nan)]
+    if np.all(np.isfinite(errs)):
+        return float(np.max(np.abs(errs)))
+    d = metrics.get("cloud_dist_p95", np.nan)
+    return float(d) if np.isfinite(d) else float("inf")
+
+
+def pad_result(r: dict, n: int) -> dict:
+    """A fit result with k, centers padded to n control points (k = 0 at the grain's centroid,
+    which adds nothing to the field); a result with n or more points is returned as it is."""
+    k, c = np.asarray(r["k"]), np.asarray(r["centers"])
+    extra = n - len(k)
+    if extra <= 0:
+        return r
+    return {**r, "k": np.concatenate([k, np.zeros(extra, k.dtype)]),
+            "centers": np.concatenate([c, np.zeros((extra, 3), c.dtype)])}
+
+
+def _fit_fixed(grains, scfg: SerializerConfig, *, seed: int = 0) -> list[dict]:
     t0 = time.perf_counter()
     hulls = [hull_from_config(g.points, scfg, normals=g.normals, seed=seed, name=g.name) for g in grains]
     res = fit_hulls(hulls, scfg, seed=seed, grain_ids=[grain_id(g.name) for g in grains])
@@ -394,7 +444,8 @@ def fit_grains(grains, scfg: SerializerConfig, *, seed: int = 0) -> list[dict]:
         met = fit_metrics(mb, h.from_frame(h.points), normals=_oriented_normals(h), mesh=g.mesh,
                           resolution=int(scfg.metrics.resolution),
                           iou_grid=int(scfg.metrics.iou_grid), features=bool(scfg.metrics.features))
-        met.update(F_ga=r["F_ga"], F_gs=r["F_gs"], gs_fallback=float(r["gs_fallback"]), evals=float(r["evals"]), seconds=per)
+        met.update(F_ga=r["F_ga"], F_gs=r["F_gs"], gs_fallback=float(r["gs_fallback"]), evals=float(r["evals"]), seconds=per,
+                   n=float(scfg.n))
         out.append(dict(name=g.name, k=r["k"], centers=r["centers"], translation=h.translation, scale=h.scale,
                         metrics=met))
     return out
@@ -445,7 +496,10 @@ def fit_metaball(
     ----------
     Paper Eq. 7-12 and Algorithms 1-2.
     """
-    cfg = serializer_config(config, {"n": n, **overrides})
+    if not isinstance(n, (int, np.integer)) or isinstance(n, bool):
+        raise ValueError(f"fit_metaball: n must be a whole number >= 1, got {n!r} (n='auto' is for fit_grains and the "
+                         "serialize stage, which measure each fit against the grain's true solid)")
+    cfg = serializer_config(config, {"n": int(n), **overrides})
     t0 = time.perf_counter()
     hull = hull_from_config(points, cfg, normals=normals, seed=seed)
     res = fit_hulls([hull], cfg, seed=seed)[0]

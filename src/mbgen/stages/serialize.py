@@ -24,13 +24,13 @@ import numpy as np
 from mbgen.config import AppConfig
 from mbgen.io.files import atomic_write, atomic_write_text
 from mbgen.metaball import AvatarSet
-from mbgen.serialize.fit import fit_grains
+from mbgen.serialize.fit import fit_grains, pad_result
 from mbgen.serialize.metrics import CLOUD_METRICS, FEATURE_ERRORS, fit_summary_markdown
 
 log = logging.getLogger(__name__)
 
 METRIC_KEYS = ("rms", "iou", "vol_err", "area_err", "dist_mean", "dist_max", *FEATURE_ERRORS, *CLOUD_METRICS, "active",
-               "F_ga", "F_gs", "gs_fallback", "evals", "seconds")
+               "n", "fit_error", "F_ga", "F_gs", "gs_fallback", "evals", "seconds")
 
 
 def _part_path(parts: Path, name: str) -> Path:
@@ -130,6 +130,9 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     bar.close()
     wall = time.perf_counter() - t0
     res = [_load_part(_part_path(parts, n)) for n in names]
+    # n=auto gives each grain its own n: one set holds them padded with k = 0 to the largest
+    n_pad = max(len(r["k"]) for r in res)
+    res = [pad_result(r, n_pad) for r in res]
     metrics = {key: np.array([r["metrics"].get(key, np.nan) for r in res], dtype=np.float64) for key in METRIC_KEYS}
     avatars = AvatarSet(
         k=np.stack([r["k"] for r in res]), centers=np.stack([r["centers"] for r in res]), names=names,
@@ -170,6 +173,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
             if key.startswith("err_"):
                 summary[f"median_abs_{key}"] = float(np.median(np.abs(vals)))
     summary["truth_solids"] = float(np.sum(np.isfinite(metrics["iou"])))
+    summary["median_n"] = float(np.nanmedian(metrics["n"])) if np.any(np.isfinite(metrics["n"])) else float("nan")
     ctx.log_metrics(summary)
     # a shard is part of the stage: the stage is done when a plain run has merged all shards
     summary["complete"] = float(num_shards == 1)

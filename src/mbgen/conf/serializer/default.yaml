@@ -2,6 +2,13 @@
 # (experiments/serialize_ga_vs_nlopt/README.md): interior seed + short GA + 3 rounds of Adam on the
 # radial loss with anomaly cleaning between rounds + level calibration + occupancy polish.
 n: 40
+# serializer.n=auto: per grain, fit at n_min, then 2 n_min, ... up to n_max, and keep the first n
+# whose |sphericity error| and |area error| against the true solid are both <= tolerance (grains
+# with no true solid: the cloud's 95th-percentile distance to the surface <= tolerance * D_eq).
+# Each grain's n is in fit_report.csv; avatars are padded with k = 0 to n_max.
+n_min: 20
+n_max: 160
+tolerance: 0.02
 # most hull points per grain (farthest-point subsampling)
 m: 2000
 seed: ${seed}
