@@ -243,6 +243,12 @@ def fit_summary_markdown(metrics: dict[str, np.ndarray], notes: dict[str, str] |
         lines += ["", f"Against the scanned points ({len(d)} grains): median distance to the avatar surface "
                   f"{100 * np.median(d):.2f} % of the equivalent diameter"
                   + (f", median normal agreement |cos| {np.median(c):.3f}" if len(c) else "") + "."]
+    ns = metrics.get("n", np.array([]))
+    ns = ns[np.isfinite(ns)]
+    if len(ns) and ns.min() != ns.max():  # serializer.n=auto
+        vals, counts = np.unique(ns.astype(int), return_counts=True)
+        lines += ["", "Control points per grain (n=auto): " + ", ".join(f"n = {v}: {c}" for v, c in zip(vals, counts))
+                  + f"; median {np.median(ns):g}."]
     changed = {a: b for a, b in (notes or {}).items() if b}
     if changed:
         lines += ["", "True solids as read: " + "; ".join(f"{a}: {b}" for a, b in changed.items()) + "."]
