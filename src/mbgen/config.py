@@ -482,6 +482,18 @@ class PriorCheckConfig:
 # tracking, export
 
 
+HEADLINE = (
+    "serialize/grains", "serialize/median_*", "serialize/p10_iou", "serialize/truth_solids",
+    "train/recon", "train/kl", "train/active_units", "train/steps",
+    "generate/sampled", "generate/clones", "generate/rejected",
+    "evaluate/n", "evaluate/unmeasurable", "evaluate/*/mean_err", "evaluate/*/std_err", "evaluate/*/ks",
+    "evaluate/*/w1", "evaluate/mean_*", "evaluate/novelty/*",
+    "prior_check/collapse", "prior_check/location_mismatch", "prior_check/scale_mismatch",
+    "prior_check/not_converged", "prior_check/active_units",
+    "*/seconds",
+)
+
+
 @dataclass
 class TrackingConfig:
     """conf/tracking/<name>.yaml: MLflow."""
@@ -493,6 +505,12 @@ class TrackingConfig:
     fallback_to_local: bool = False
     connect_timeout: int = 10
     tags: dict[str, Any] = field(default_factory=dict)
+    # the `study` tag that `python -m mbgen.report --study NAME` reads back (settable without `+`)
+    study: Optional[str] = None
+    # the parent run's name; null: the command's overrides ("data=ottawa_10,train.beta=0.5"), or "default"
+    run_name: Optional[str] = None
+    # metrics (`<stage>/<name>`, `*` within one path part) that the parent run carries too
+    headline: list[str] = field(default_factory=lambda: list(HEADLINE))
 
 
 @dataclass

@@ -43,7 +43,20 @@ STAGES: dict[str, tuple[str, tuple[str, ...]]] = {
     "export": ("mbgen.stages.export:run", ("generate", "serialize")),
 }
 
+# name -> the config groups that hold its options (its child run's params)
+STAGE_GROUPS: dict[str, tuple[str, ...]] = {
+    "segment": ("data", "segment"),
+    "serialize": ("serializer",),
+    "train": ("model", "train"),
+    "generate": ("generate",),
+    "evaluate": ("evaluate",),
+    "prior_check": ("prior_check",),
+    "export": ("export",),
+}
+
 MANIFEST = "DONE.json"
+# the run's headline metrics and tags (what its parent MLflow run carries), for sweep summaries
+HEADLINE = "headline.json"
 MANIFEST_VERSION = 1
 
 
@@ -64,13 +77,17 @@ class StageContext:
     """What a stage needs besides the config: where to write, where earlier artefacts are, the tracker.
 
     Every artefact a stage reads through `artefact` is recorded with its fingerprint in `inputs`,
-    which goes into the stage's manifest.
+    which goes into the stage's manifest. Every final metric (logged without a step) is kept in
+    `metrics` and every tag in `tags`, under their full names, for the parent run's headline.
     """
 
     run_dir: Path
     stage: str
     tracker: Any = None
     inputs: dict[str, dict[str, str]] = dataclasses.field(default_factory=dict)
+    metrics: dict[str, float] = dataclasses.field(default_factory=dict)
+    tags: dict[str, str] = dataclasses.field(default_factory=dict)
+    logged: set[str] = dataclasses.field(default_factory=set)
 
     @property
     def stage_dir(self) -> Path:
@@ -97,8 +114,18 @@ class StageContext:
         return self.run_dir / stage / name
 
     def log_metrics(self, metrics: dict, step: int | None = None) -> None:
+        named = {f"{self.stage}/{a}": b for a, b in metrics.items()}
+        self.logged.update(named)
+        if step is None:
+            self.metrics.update({a: float(b) for a, b in named.items() if _is_number(b)})
         if self.tracker is not None:
-            self.tracker.log_metrics({f"{self.stage}/{a}": b for a, b in metrics.items()}, step=step)
+            self.tracker.log_metrics(named, step=step)
+
+    def set_tags(self, tags: dict) -> None:
+        """Tags of the stage's run; the parent run gets them as ``<stage>/<key>``."""
+        self.tags.update({f"{self.stage}/{a}": str(b) for a, b in tags.items()})
+        if self.tracker is not None:
+            self.tracker.set_tags({a: str(b) for a, b in tags.items()})
 
     def log_artifact(self, path: Path, subdir: str | None = None) -> None:
         if self.tracker is not None:
@@ -248,9 +275,13 @@ def run_stage(cfg, run_dir: Path, stage: str, tracker=None) -> dict:
     A stage that fails leaves the earlier manifest in place: it vouches only for files whose
     content the failed run left as they were (see `load_manifest`).
     """
+    return _run_stage(cfg, StageContext(run_dir=Path(run_dir), stage=stage, tracker=tracker))
+
+
+def _run_stage(cfg, ctx: StageContext) -> dict:
+    run_dir, stage = ctx.run_dir, ctx.stage
     fn = _resolve(stage)
     cfg = _typed(cfg)
-    ctx = StageContext(run_dir=Path(run_dir), stage=stage, tracker=tracker)
     t0 = time.time()
     metrics = fn(cfg, ctx) or {}
     seconds = time.time() - t0
@@ -318,12 +349,17 @@ def run_pipeline(cfg, run_dir: Path) -> dict[str, dict]:
     stages = plan(run_dir, list(cfg.stages), on_stale)
     run_dir.mkdir(parents=True, exist_ok=True)
     results: dict[str, dict] = {}
-    with tracking.pipeline_run(to_dict(cfg), run_dir) as tracker:
+    plain = to_dict(cfg)
+    headline = Headline(run_dir / HEADLINE, list(cfg.tracking.headline))
+    with tracking.pipeline_run(plain, run_dir) as tracker:
+        if tracker.run_id is not None:
+            headline.run = {"uri": tracker.uri, "run_id": tracker.run_id}
+        headline.write()
         for s in stages:
             # an earlier stage of this run may have changed what a later one read before
             for again in [x for x in plan(run_dir, [s], on_stale) if x != s]:
-                results[again] = _tracked_stage(cfg, run_dir, again, tracker)
-            results[s] = _tracked_stage(cfg, run_dir, s, tracker)
+                results[again] = _tracked_stage(cfg, plain, run_dir, again, tracker, headline)
+            results[s] = _tracked_stage(cfg, plain, run_dir, s, tracker, headline)
         if "generate" in stages and stage_done(run_dir, "serialize") and stage_done(run_dir, "generate"):
             from mbgen.plots import make_gallery
 
@@ -332,16 +368,70 @@ def run_pipeline(cfg, run_dir: Path) -> dict[str, dict]:
                 tracker.log_artifact(make_gallery(run_dir, count=int(g.count), resolution=int(g.resolution)), None)
             except ValueError as exc:  # a picture must not cost the run its summary
                 log.warning("gallery not drawn: %s", exc)
-        summary = write_summary(run_dir, results)
+        summary = write_summary(run_dir, results, headline.metrics)
         tracker.log_artifact(summary, None)
+        headline.complete = True
+        headline.write()
     return results
 
 
-def _tracked_stage(cfg, run_dir: Path, stage: str, tracker) -> dict:
+def stage_params(plain: dict, stage: str) -> dict[str, str]:
+    """The flattened options of a stage's config groups (`STAGE_GROUPS`; the group of its own name
+    otherwise) and the seed: its child run's params."""
+    from mbgen.tracking import flatten
+
+    groups = STAGE_GROUPS.get(stage, (stage,))
+    return {"seed": str(plain.get("seed")), **flatten({g: plain[g] for g in groups if isinstance(plain.get(g), dict)})}
+
+
+class Headline:
+    """The run's headline: the final metrics matching `patterns` and the stages' tags, kept in
+    ``headline.json`` (rewritten after each stage, so an interrupted run keeps what it had)."""
+
+    def __init__(self, path: Path, patterns: list[str]):
+        self.path, self.patterns = Path(path), patterns
+        self.metrics: dict[str, float] = {}
+        self.tags: dict[str, str] = {}
+        # where the parent run is ({uri, run_id}; empty with tracking off), and whether the
+        # pipeline got to its end
+        self.run: dict[str, str] = {}
+        self.complete = False
+        if self.path.exists():  # a rerun in the same folder keeps the stages it does not redo
+            try:
+                old = json.loads(self.path.read_text())
+                self.metrics, self.tags = dict(old["metrics"]), dict(old["tags"])
+            except (OSError, ValueError, KeyError, TypeError):
+                log.warning("%s: unreadable; starting a new headline", self.path)
+
+    def write(self) -> None:
+        record = {"metrics": self.metrics, "tags": self.tags, "run": self.run, "complete": self.complete}
+        atomic_write(self.path, lambda t: Path(t).write_text(json.dumps(record, indent=1, sort_keys=True)))
+
+    def add(self, stage: str, metrics: dict[str, float], tags: dict[str, str]) -> tuple[dict, dict]:
+        """Keep a finished stage's headline (replacing its earlier one); returns its (metrics, tags)."""
+        from mbgen.tracking import matches
+
+        self.metrics = {k: v for k, v in self.metrics.items() if not k.startswith(stage + "/")}
+        self.tags = {k: v for k, v in self.tags.items() if not k.startswith(stage + "/")}
+        new = {k: v for k, v in metrics.items() if matches(k, self.patterns)}
+        self.metrics.update(new)
+        self.tags.update(tags)
+        self.write()
+        return new, tags
+
+
+def _tracked_stage(cfg, plain: dict, run_dir: Path, stage: str, tracker, headline: Headline) -> dict:
     log.info("stage %s", stage)
-    with tracker.stage(stage) as child:
-        result = run_stage(cfg, run_dir, stage, tracker=child)
-        child.log_metrics({f"{stage}/{a}": b for a, b in result.items() if _is_number(b)})
+    with tracker.stage(stage, params=stage_params(plain, stage)) as child:
+        ctx = StageContext(run_dir=Path(run_dir), stage=stage, tracker=child)
+        result = _run_stage(cfg, ctx)
+        # what the stage returned and did not log itself (each key is logged once)
+        rest = {f"{stage}/{a}": b for a, b in result.items() if _is_number(b) and f"{stage}/{a}" not in ctx.logged}
+        child.log_metrics(rest)
+    # the child's own values win, so that parent and child show the same number under one name
+    metrics, tags = headline.add(stage, {**{k: float(v) for k, v in rest.items()}, **ctx.metrics}, ctx.tags)
+    tracker.log_metrics(metrics)
+    tracker.set_tags(tags)
     return result
 
 
@@ -354,11 +444,15 @@ def _is_number(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool)
 
 
-def write_summary(run_dir: Path, results: dict[str, dict]) -> Path:
-    """Markdown summary of the run: per-stage seconds, the fit report's medians, the feature table and the prior check."""
+def write_summary(run_dir: Path, results: dict[str, dict], headline: dict[str, float] | None = None) -> Path:
+    """Markdown summary of the run: per-stage seconds, the headline numbers (`headline`: the parent
+    run's metrics), the fit report's medians, the feature table and the prior check."""
     lines = ["# mbgen run summary", "", f"run folder: `{run_dir}`", "", "| stage | seconds |", "|---|---|"]
     for s, m in results.items():
         lines.append(f"| {s} | {m.get('seconds', float('nan')):.1f} |")
+    said = headline_lines(headline or {})
+    if said:
+        lines += ["", *said]
     fit = Path(run_dir) / "serialize" / "fit_summary.md"
     if fit.exists():
         lines += ["", "## Fit of the avatars against the grains", "", fit.read_text()]
@@ -374,3 +468,22 @@ def write_summary(run_dir: Path, results: dict[str, dict]) -> Path:
     path = Path(run_dir) / "summary.md"
     atomic_write(path, lambda t: Path(t).write_text("\n".join(lines) + "\n"))
     return path
+
+
+def headline_lines(h: dict[str, float]) -> list[str]:
+    """The headline numbers as sentences, one per stage that has them (the metric names are those
+    of `tracking.headline`)."""
+    out = []
+    if "serialize/median_iou" in h and h["serialize/median_iou"] == h["serialize/median_iou"]:
+        out.append(f"- fit: volume IoU of the avatars against the true solids median {h['serialize/median_iou']:.3f}"
+                   + (f", p10 {h['serialize/p10_iou']:.3f}" if "serialize/p10_iou" in h else "")
+                   + (f" ({h['serialize/truth_solids']:.0f} of {h['serialize/grains']:.0f} grains have one)"
+                      if "serialize/truth_solids" in h and "serialize/grains" in h else ""))
+    if "generate/clones" in h:
+        out.append(f"- generate: {h['generate/clones']:.0f} clones kept"
+                   + (f" of {h['generate/sampled']:.0f} drawn" if "generate/sampled" in h else ""))
+    errs = [f"{k} {100 * h[f'evaluate/{k}']:.1f} %" for k in ("mean_mean_err", "mean_std_err") if f"evaluate/{k}" in h]
+    if errs:
+        out.append("- evaluate: clones vs parents, over the features: " + ", ".join(errs)
+                   + (f", mean KS {h['evaluate/mean_ks']:.3f}" if "evaluate/mean_ks" in h else ""))
+    return out

@@ -310,8 +310,10 @@ def prior_kl(table, path) -> Path:
     ax.bar(dim, table["kl_grain"].to_numpy(), width=0.8, color="tab:blue", alpha=0.6,
            label="mean per-grain KL(q(z|x) ‖ N(0,1))")
     lo, mid, hi = (table[c].to_numpy() for c in ("kl_agg_lo", "kl_agg", "kl_agg_hi"))
-    ax.errorbar(dim, mid, yerr=[mid - lo, hi - mid], fmt="o", ms=2, lw=0.8, color="tab:red",
-                label="KL(q_agg ‖ N(0,1)), posterior interval")
+    # the point is the posterior mean of a skewed quantity: it may lie outside the quantile
+    # interval (few draws), which errorbar's yerr cannot show
+    ax.vlines(dim, lo, hi, lw=0.8, color="tab:red", label="KL(q_agg ‖ N(0,1)), posterior interval")
+    ax.plot(dim, mid, "o", ms=2, color="tab:red", label="KL(q_agg ‖ N(0,1)), posterior mean")
     ax.set_yscale("symlog", linthresh=1e-3)
     ax.set_xlabel("latent dimension")
     ax.set_ylabel("KL (nats)")

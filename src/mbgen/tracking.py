@@ -1,9 +1,12 @@
 """The one place that talks to MLflow.
 
-Layout: one parent run per pipeline run (tags: data set, git commit, sweep id; params: the
-flattened resolved config; artefacts: the resolved config and the summary) and one child run per
-stage (its metrics, step-wise curves and artefacts). Stage names prefix metric keys
-(``evaluate/phi/mean_err``) so that the dashboard sorts and compares them well.
+Layout: one parent run per pipeline run, named from the command's overrides (tags: data set,
+study, git commit, sweep id; params: the flattened resolved config; metrics: the headline numbers
+of every stage, `tracking.headline`; artefacts: the resolved config and the summary) and one
+child run per stage, named by the stage (the study and sweep tags, the stage's own config group
+as params, all its metrics, step-wise curves and artefacts). Stage names prefix metric keys
+(``evaluate/phi/mean_err``) on parent and child alike, so that the dashboard's columns line up
+and one table compares runs without expanding them.
 """
 
 from __future__ import annotations
@@ -11,6 +14,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
+import re
 import subprocess
 import time
 import urllib.error
@@ -20,7 +24,13 @@ from typing import Any, Iterator, Mapping
 
 log = logging.getLogger(__name__)
 
-__all__ = ["Tracker", "NullTracker", "StoreError", "pipeline_run", "flatten", "check_reachable"]
+__all__ = ["Tracker", "NullTracker", "StoreError", "pipeline_run", "flatten", "check_reachable", "run_name",
+           "matches"]
+
+# tags of the parent that its children carry too, so that a filter on one finds the other
+SHARED_TAGS = ("data", "study", "sweep_id", "sweep_job")
+# overrides that say where or how a run ran, not what it computed: left out of the run's name
+UNNAMED = ("run_dir", "progress", "on_stale", "hydra", "tracking")
 
 
 class StoreError(RuntimeError):
@@ -67,9 +77,13 @@ def _git_commit(folder: Path) -> str:
 class NullTracker:
     """Tracking switched off: every call does nothing."""
 
-    run_id = None
+    run_id = uri = None
+    tags: dict[str, str] = {}
 
     def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
+        pass
+
+    def log_curve(self, key: str, values, steps) -> None:
         pass
 
     def log_params(self, params: Mapping[str, Any]) -> None:
@@ -82,15 +96,19 @@ class NullTracker:
         pass
 
     @contextlib.contextmanager
-    def stage(self, name: str) -> Iterator["NullTracker"]:
+    def stage(self, name: str, *, params: Mapping[str, Any] | None = None) -> Iterator["NullTracker"]:
         yield self
 
 
 class Tracker:
-    """An MLflow run (parent or child) driven through `MlflowClient`, with no global state."""
+    """An MLflow run (parent or child) driven through `MlflowClient`, with no global state.
 
-    def __init__(self, client, run_id: str, experiment_id: str):
+    `tags` are the run's own tags as set at its start (the parent's pass on `SHARED_TAGS`)."""
+
+    def __init__(self, client, run_id: str, experiment_id: str, tags: Mapping[str, str] | None = None,
+                 uri: str | None = None):
         self.client, self.run_id, self.experiment_id = client, run_id, experiment_id
+        self.tags, self.uri = dict(tags or {}), uri
 
     def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
         from mlflow.entities import Metric
@@ -125,21 +143,25 @@ class Tracker:
             self.client.set_tag(self.run_id, k, str(v))
 
     def log_artifact(self, path: Path, subdir: str | None = None) -> None:
+        """A file, or a folder as ``<subdir>/<its name>/`` (a model folder stays one folder)."""
         path = Path(path)
         if path.is_dir():
-            self.client.log_artifacts(self.run_id, str(path), subdir)
+            self.client.log_artifacts(self.run_id, str(path), f"{subdir}/{path.name}" if subdir else path.name)
         elif path.exists():
             self.client.log_artifact(self.run_id, str(path), subdir)
 
     @contextlib.contextmanager
-    def stage(self, name: str) -> Iterator["Tracker"]:
+    def stage(self, name: str, *, params: Mapping[str, Any] | None = None) -> Iterator["Tracker"]:
+        """A child run named `name`, with the parent's shared tags and `params`."""
         from mlflow.utils.mlflow_tags import MLFLOW_PARENT_RUN_ID
 
-        run = self.client.create_run(
-            self.experiment_id, run_name=name, tags={MLFLOW_PARENT_RUN_ID: self.run_id, "stage": name}
-        )
-        child = Tracker(self.client, run.info.run_id, self.experiment_id)
+        tags = {**{k: v for k, v in self.tags.items() if k in SHARED_TAGS}, MLFLOW_PARENT_RUN_ID: self.run_id,
+                "stage": name}
+        run = self.client.create_run(self.experiment_id, run_name=name, tags=tags)
+        child = Tracker(self.client, run.info.run_id, self.experiment_id, tags, self.uri)
         with _terminated(self.client, child.run_id):
+            if params:
+                child.log_params(params)
             yield child
 
 
@@ -170,6 +192,39 @@ def _finite_number(v) -> bool:
     return f == f and f not in (float("inf"), float("-inf"))
 
 
+def matches(key: str, patterns) -> bool:
+    """Whether a metric key matches one of the glob `patterns`, where `*` stays within one
+    ``/``-separated part (fnmatch's `*` would let ``evaluate/*/ks`` match the baselines'
+    ``evaluate/gaussian/phi/ks`` too)."""
+    return any(re.fullmatch("[^/]*".join(map(re.escape, str(p).split("*"))), key) for p in patterns)
+
+
+def run_name(tcfg: Mapping) -> str:
+    """The parent run's name: `tracking.run_name`, else the overrides of the Hydra job that runs
+    (those of `UNNAMED` left out) joined by commas, else "default"."""
+    if tcfg.get("run_name"):
+        return str(tcfg["run_name"])
+    named = [o for o in _hydra_overrides() if o.split("=", 1)[0].lstrip("+~").split(".")[0].split("/")[0] not in UNNAMED]
+    return ",".join(named) or "default"
+
+
+def _hydra_overrides() -> list[str]:
+    try:
+        from hydra.core.hydra_config import HydraConfig
+
+        return [str(o) for o in HydraConfig.get().overrides.task]
+    except (ValueError, ImportError):  # not inside a Hydra app (a Python caller, a test)
+        return []
+
+
+def study_tag(tcfg: Mapping) -> dict[str, str]:
+    """{"study": NAME} from `tracking.study` or `tracking.tags.study`; an error when they disagree."""
+    given = {str(v) for v in (tcfg.get("study"), (tcfg.get("tags") or {}).get("study")) if v not in (None, "")}
+    if len(given) > 1:
+        raise ValueError(f"tracking.study and tracking.tags.study disagree ({' vs '.join(sorted(given))}); set one")
+    return {"study": given.pop()} if given else {}
+
+
 def _local_uri(work_dir: Path) -> str:
     return f"sqlite:///{Path(work_dir).resolve() / 'mlflow.db'}"
 
@@ -192,17 +247,22 @@ def pipeline_run(cfg: Mapping, run_dir: Path) -> Iterator[Tracker | NullTracker]
             raise
         uri = _local_uri(Path(cfg["paths"]["work_dir"]))
         log.warning("%s -- falling back to the local store %s", exc, uri)
+    study = study_tag(tcfg)
     client, exp_id = _open_store(uri, str(tcfg["experiment"]), tcfg.get("artifact_location"))
+    name = run_name(tcfg)
     tags = {
         "data": str(cfg["data"]["name"]),
         "git_commit": _git_commit(Path(cfg["paths"]["work_dir"])),
         "run_dir": str(run_dir),
         "stages": ",".join(cfg["stages"]),
+        "overrides": ",".join(_hydra_overrides()),
         **{str(k): str(v) for k, v in (tcfg.get("tags") or {}).items()},
+        **study,
     }
     tags.update(_sweep_id())
-    run = client.create_run(exp_id, run_name=Path(run_dir).name, tags=tags)
-    tracker = Tracker(client, run.info.run_id, exp_id)
+    # MLflow keeps names to 250 characters; the whole list is in the `overrides` tag
+    run = client.create_run(exp_id, run_name=name if len(name) <= 250 else name[:249] + "…", tags=tags)
+    tracker = Tracker(client, run.info.run_id, exp_id, tags, uri)
     with _terminated(client, tracker.run_id):
         tracker.log_params(flatten(cfg))
         client.log_dict(tracker.run_id, dict(cfg), "config.yaml")

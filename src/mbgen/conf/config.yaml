@@ -16,6 +16,7 @@ defaults:
   - tracking: default
   - export: default
   - experiment: null
+  - override hydra/callbacks: sweep_summary
   - _self_
 
 # stages run in this order, in one run folder
@@ -43,6 +44,10 @@ hydra:
     handlers:
       console:
         stream: ext://sys.stderr
+    loggers:
+      # JAX says at INFO on every CPU-only start that it found no TPU; its warnings still show
+      jax._src.xla_bridge:
+        level: WARNING
   help:
     app_name: mbgen
     template: |

@@ -64,6 +64,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
                             chains=pc.chains, samples=pc.samples, ppc=ppc, ppc_note=ppc_note)
     atomic_write(out / "verdict.md", lambda t: Path(t).write_text(text))
     log.info("prior check: %s", result.verdict)
+    ctx.set_tags({"verdict": result.verdict})
     ctx.log_metrics(metrics)
     for name in ("summary.csv", "verdict.md", "intervals.png", "kl.png"):
         ctx.log_artifact(out / name)

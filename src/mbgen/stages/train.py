@@ -74,7 +74,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     if ctx.tracker is not None and hasattr(ctx.tracker, "log_curve"):
         for key in ("recon", "kl", "beta", "loss"):
             ctx.tracker.log_curve(f"train/{key}", history[key], history["step"])
-    for p in (out / "history.csv", out / "training.png"):
+    for p in (out / "model", out / "history.csv", out / "training.png"):
         ctx.log_artifact(p)
     metrics = {
         "recon": meta["final"]["recon"],

@@ -9,3 +9,35 @@ fallback_to_local: false
 connect_timeout: 10
 # extra tags on the parent run (e.g. sweep: my-study)
 tags: {}
+# the `study` tag that `python -m mbgen.report --study NAME` reads back: mbgen -m tracking.study=NAME ...
+study: null
+# the parent run's name; null: the command's overrides (data=ottawa_10,train.beta=0.5), or "default"
+run_name: null
+# metrics (<stage>/<name>; `*` stays within one part) that the parent run carries beside its
+# children: the fit against the true solids, the clones' feature errors, the prior check, times
+headline:
+  - serialize/grains
+  - serialize/median_*
+  - serialize/p10_iou
+  - serialize/truth_solids
+  - train/recon
+  - train/kl
+  - train/active_units
+  - train/steps
+  - generate/sampled
+  - generate/clones
+  - generate/rejected
+  - evaluate/n
+  - evaluate/unmeasurable
+  - evaluate/*/mean_err
+  - evaluate/*/std_err
+  - evaluate/*/ks
+  - evaluate/*/w1
+  - evaluate/mean_*
+  - evaluate/novelty/*
+  - prior_check/collapse
+  - prior_check/location_mismatch
+  - prior_check/scale_mismatch
+  - prior_check/not_converged
+  - prior_check/active_units
+  - "*/seconds"
