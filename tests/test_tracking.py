@@ -1,3 +1,4 @@
+import json
 import os
 import shutil
 import signal
@@ -169,3 +170,88 @@ def test_parallel_multirun_makes_two_tracked_runs(tmp_path):
     assert sorted(p.data.tags["sweep_job"] for p in parents) == ["0", "1"]
     runs = client.search_runs([parents[0].info.experiment_id], filter_string="tags.stage = 'segment'")
     assert len(runs) == 2 and all(r.data.metrics["segment/grains"] == 2.0 for r in runs)
+
+
+def test_parent_carries_the_headline_and_children_their_stage(monkeypatch, tmp_path):
+    toy_stages.register(monkeypatch)
+    cfg = _tracked_cfg(tmp_path, "stages=[producer,headliner]", "tracking.study=toy",
+                       "tracking.headline=[headliner/*/mean_err,producer/count]")
+    run_pipeline(cfg, tmp_path / "run")
+    client, (parent,), children = _read_back(f"sqlite:///{tmp_path / 'mlflow.db'}")
+    # named from the overrides (none outside Hydra): "default"; the study tag set without `+`
+    assert parent.info.run_name == "default" and parent.data.tags["study"] == "toy"
+    # the headline, under the children's names; `*` stays within one part (no baseline), no curves
+    assert parent.data.metrics == {"headliner/phi/mean_err": 0.25, "producer/count": 4.0}
+    assert parent.data.tags["headliner/verdict"] == "pass"
+    head = children["headliner"]
+    assert head.info.run_name == "headliner" and head.data.tags["study"] == "toy" and head.data.tags["verdict"] == "pass"
+    assert head.data.params == {"seed": "1"}
+    # a metric the stage logged and returned is logged once; one only returned is logged by the pipeline
+    assert len(client.get_metric_history(head.info.run_id, "headliner/phi/mean_err")) == 1
+    assert head.data.metrics["headliner/extra"] == 3.0
+    assert [m.value for m in client.get_metric_history(head.info.run_id, "headliner/curve")] == [0.0, 1.0]
+    # the same headline in the run folder, for sweep summaries
+    record = json.loads((tmp_path / "run" / "headline.json").read_text())
+    assert record["complete"] and record["metrics"] == parent.data.metrics
+    assert record["run"]["run_id"] == parent.info.run_id
+
+
+def test_stage_params_are_the_stage_groups(make_cfg):
+    from mbgen.config import to_dict
+    from mbgen.pipeline import stage_params
+
+    plain = to_dict(validate(make_cfg("train.steps=7")))
+    params = stage_params(plain, "train")
+    assert params["train.steps"] == "7" and "model.latent" in params and params["seed"] == "0"
+    assert not any(k.startswith(("serializer.", "data.")) for k in params)
+    assert "data.name" in stage_params(plain, "segment") and "serializer.n" in stage_params(plain, "serialize")
+
+
+def test_run_name_and_study(monkeypatch):
+    import mbgen.tracking as T
+
+    assert T.matches("evaluate/phi/ks", ["evaluate/*/ks"]) and not T.matches("evaluate/gaussian/phi/ks", ["evaluate/*/ks"])
+    assert T.matches("train/seconds", ["*/seconds"]) and not T.matches("train/seconds_x", ["*/seconds"])
+    monkeypatch.setattr(T, "_hydra_overrides", lambda: ["data=ottawa_10", "train.beta=0.5", "run_dir=R",
+                                                          "progress=false", "tracking.study=s", "hydra/launcher=x"])
+    assert T.run_name({}) == "data=ottawa_10,train.beta=0.5"
+    assert T.run_name({"run_name": "mine"}) == "mine"
+    monkeypatch.setattr(T, "_hydra_overrides", lambda: [])
+    assert T.run_name({}) == "default"
+    assert T.study_tag({"study": "a", "tags": {"study": "a"}}) == {"study": "a"} and T.study_tag({"tags": {}}) == {}
+    with pytest.raises(ValueError, match="tracking.study and tracking.tags.study disagree"):
+        T.study_tag({"study": "a", "tags": {"study": "b"}})
+
+
+def test_default_run_parent_shows_the_feature_errors(monkeypatch, tmp_path):
+    """The real segment, serialize and evaluate stages (shrunk; jittered parents for clones): the
+    parent row has the fit's IoU and feature errors and the clones' errors, KS and W1."""
+    from mlflow.tracking import MlflowClient
+
+    from mbgen import pipeline
+    from mbgen.features import FEATURES
+
+    monkeypatch.setitem(pipeline.STAGES, "generate", ("toy_stages:jitter_clones", ("serialize",)))
+    cfg = _tracked_cfg(
+        tmp_path, "stages=[segment,serialize,generate,evaluate]", "data.count=3", "data.max_points=2000",
+        "serializer.m=200", "serializer.n=12", "serializer.init_grid=10", "serializer.ga.population=8",
+        "serializer.ga.generations=2", "serializer.gs.steps=5", "serializer.occupancy.enabled=false",
+        "serializer.metrics.resolution=16", "serializer.metrics.iou_grid=16", "model.n_control=12",
+        "evaluate.resolution=16", "evaluate.directions=16", "evaluate.refine_evals=5", "evaluate.scanlines=64",
+        "evaluate.workers=1", "evaluate.plots.formats=[png]", "evaluate.baselines.count=8",
+    )
+    run_pipeline(cfg, tmp_path / "run")
+    client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
+    (parent,) = [r for r in client.search_runs([client.get_experiment_by_name("mbgen").experiment_id])
+                 if "stage" not in r.data.tags]
+    m = parent.data.metrics
+    assert 0.0 < m["serialize/median_iou"] <= 1.0 and m["serialize/truth_solids"] == 3.0
+    for feat in FEATURES:
+        assert f"serialize/median_abs_err_{feat}" in m
+        for stat in ("mean_err", "std_err", "ks", "w1"):
+            assert f"evaluate/{feat}/{stat}" in m
+        assert f"evaluate/gaussian/{feat}/mean_err" not in m
+    assert m["generate/clones"] == 8.0 and "evaluate/mean_ks" in m
+    summary = (tmp_path / "run" / "summary.md").read_text()
+    assert f"volume IoU of the avatars against the true solids median {m['serialize/median_iou']:.3f}" in summary
+    assert "8 clones kept of 8 drawn" in summary

@@ -16,7 +16,7 @@ matplotlib.use("Agg")  # headless: no display on servers and CI
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mbgen.features import PLOTTED, feature_label
+from mbgen.features import FEATURES, PLOTTED, feature_label
 from mbgen.io.files import atomic_write
 
 
@@ -325,12 +325,17 @@ def prior_kl(table, path) -> Path:
 # evaluate: parents vs clones feature distributions (paper Figs. 13-16)
 # ---------------------------------------------------------------------------------------------
 
+# the paper's six panels, then the features it folds into D_ns (D_n, D_s): a clone population can
+# match D_ns while both diameters are off
+DENSITIES: tuple[str, ...] = PLOTTED + tuple(k for k in FEATURES if k not in PLOTTED)
+
+
 def feature_densities(
     parents,
     generated,
     stem,
     *,
-    features: Sequence[str] = PLOTTED,
+    features: Sequence[str] = DENSITIES,
     label: str = "clones",
     units: str = "",
     bins: int = 30,
@@ -348,7 +353,7 @@ def feature_densities(
     stem : path
         Output path without suffix; one file per format is written, atomically.
     features : sequence of str
-        Panels, in order (default: the paper's, `mbgen.features.PLOTTED`).
+        Panels, in order (default `DENSITIES`: the paper's, `mbgen.features.PLOTTED`, then D_n and D_s).
     label : str
         Legend name of the generated population.
     units : str

@@ -436,9 +436,27 @@ def compare_features(prior, aggregate):
 # ----------------------------------------------------------------------------------------------
 # the stage
 # ----------------------------------------------------------------------------------------------
+def decoded_units(model_dir) -> str:
+    """The length unit of the features of `load_decoder`'s avatars: the parents' unit for a joint
+    model, ``"reach"`` for a size-factored one (it decodes shapes at unit reach)."""
+    import json
+
+    path = Path(model_dir) / "config.json"
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: cannot read the saved model's units ({exc})") from None
+    if (meta.get("train") or {}).get("size") == "factored":
+        return "reach"
+    return str(meta.get("units") or "")
+
+
 def verdict_markdown(result: PriorCheck, *, interval_mass: float, active_threshold: float, chains: int,
-                     samples: int, ppc=None, ppc_note: str = "") -> str:
-    """The short Markdown verdict shown in the run summary."""
+                     samples: int, ppc=None, ppc_note: str = "", units: str = "") -> str:
+    """The short Markdown verdict shown in the run summary; `units` is the length unit of the
+    posterior-predictive features (`decoded_units`)."""
+    from mbgen.features import feature_unit
+
     c, f = result.counts, result.flags
     yes = lambda b: "**yes**" if b else "no"
     pct = f"{100 * interval_mass:g} %"
@@ -460,7 +478,12 @@ def verdict_markdown(result: PriorCheck, *, interval_mass: float, active_thresho
     if ppc is not None:
         lines += ["", "Posterior predictive: clones decoded from z ~ N(0, I) vs z ~ fitted aggregate"
                   + (f" ({ppc_note})" if ppc_note else ""), "",
-                  "| feature | prior mean | aggregate mean | rel. diff | KS |", "|---|---|---|---|---|"]
+                  "| feature | unit | prior mean | aggregate mean | rel. diff | KS |", "|---|---|---|---|---|---|"]
         for _, r in ppc.iterrows():
-            lines.append(f"| {r.feature} | {r.prior_mean:.4g} | {r.aggregate_mean:.4g} | {r.rel_mean_diff:+.3f} | {r.ks:.3f} |")
+            unit = feature_unit(r.feature, units) or "–"
+            lines.append(f"| {r.feature} | {unit} | {r.prior_mean:.4g} | {r.aggregate_mean:.4g} | {r.rel_mean_diff:+.3f} "
+                         f"| {r.ks:.3f} |")
+        if units == "reach":
+            lines += ["", "Lengths are in units of the grain's reach: a size-factored model (train.size=factored) "
+                      "decodes shapes at unit reach and draws sizes apart."]
     return "\n".join(lines) + "\n"

@@ -14,7 +14,7 @@ from mbgen import plots
 from mbgen.config import AppConfig
 from mbgen.io.files import atomic_write
 from mbgen.metaball import AvatarSet
-from mbgen.prior import (check_prior, clone_features, compare_features, encode_parents, load_decoder,
+from mbgen.prior import (check_prior, clone_features, compare_features, decoded_units, encode_parents, load_decoder,
                          posterior_predictive, verdict_markdown)
 
 log = logging.getLogger(__name__)
@@ -61,7 +61,8 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     plots.prior_intervals(result.table, out / "intervals.png", interval_mass=pc.interval_mass)
     plots.prior_kl(result.table, out / "kl.png")
     text = verdict_markdown(result, interval_mass=pc.interval_mass, active_threshold=pc.active_threshold,
-                            chains=pc.chains, samples=pc.samples, ppc=ppc, ppc_note=ppc_note)
+                            chains=pc.chains, samples=pc.samples, ppc=ppc, ppc_note=ppc_note,
+                            units=decoded_units(model_dir))
     atomic_write(out / "verdict.md", lambda t: Path(t).write_text(text))
     log.info("prior check: %s", result.verdict)
     ctx.set_tags({"verdict": result.verdict})

@@ -421,13 +421,17 @@ def fit(
     )
     chunks = [(a, b) for a, b in zip(bounds[:-1], bounds[1:]) if a >= start and b <= total]
     parts = {key: [np.asarray(val)] for key, val in history.items()}
-    for a, b in progress(chunks, desc="train", total=len(chunks), enabled=progress_enabled):
+    # the bar counts optimiser steps (a resumed run starts where it stopped), not chunks
+    bar = progress(None, desc="train", total=total, initial=start, unit="step", enabled=progress_enabled)
+    for a, b in chunks:
         state, metrics = trainer.run_chunk(state, b - a)
+        bar.update(b - a)
         parts.setdefault("step", []).append(np.arange(a, b))
         for key, val in metrics.items():
             parts.setdefault(key, []).append(np.asarray(val))
         if checkpoint is not None and ((tcfg.checkpoint_every > 0 and b % tcfg.checkpoint_every == 0) or b == total):
             save_checkpoint(Path(checkpoint), trainer, state, {key: np.concatenate(v) for key, v in parts.items()})
+    bar.close()
     history = {key: np.concatenate(v) for key, v in parts.items()}
     trainer.steps_run = int(state.step) - start
     return trainer, state, history
