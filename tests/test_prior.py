@@ -288,3 +288,26 @@ def test_unmeasurable_clone_counts_as_rejected(monkeypatch):
     v = np.array([[1.0, 0, 0, 0], [2.0, 0, 0, 0]])
     feats, rejected = clone_features(v, resolution=24, progress=False)
     assert rejected == 1 and len(feats) == 1
+
+
+def test_predictive_table_has_units(tmp_path):
+    import json
+
+    import pandas as pd
+
+    from mbgen.prior import PriorCheck, decoded_units, verdict_markdown
+
+    counts = dict(dims=4, grains=10, rhat_max=1.0, ess_min=400, active_units=4, loc_outside=0, scale_outside=0,
+                  outside_allowed_by_chance=1, kl_agg_total=0.1, kl_grain_total=2.0)
+    flags = dict(collapse=False, location_mismatch=False, scale_mismatch=False, not_converged=False)
+    ppc = pd.DataFrame([dict(feature="V", prior_mean=2.0, aggregate_mean=2.1, rel_mean_diff=-0.05, ks=0.1),
+                        dict(feature="phi", prior_mean=0.9, aggregate_mean=0.9, rel_mean_diff=0.0, ks=0.05)])
+    for size, units, want in (("joint", "mm", "| V | mm³ |"), ("factored", "mm", "| V | reach³ |")):
+        (tmp_path / "config.json").write_text(json.dumps({"units": units, "train": {"size": size}}))
+        unit = decoded_units(tmp_path)
+        text = verdict_markdown(PriorCheck(None, flags, counts, {}, 0.0), interval_mass=0.95, active_threshold=0.01,
+                                chains=1, samples=10, ppc=ppc, units=unit)
+        assert "| feature | unit | prior mean |" in text and want in text and "| phi | – |" in text
+        assert ("units of the grain's reach" in text) == (size == "factored")
+    with pytest.raises(ValueError, match="config.json: cannot read"):
+        decoded_units(tmp_path / "nowhere")

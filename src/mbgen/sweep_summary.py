@@ -50,7 +50,8 @@ def sweep_table(sweep_dir: Path) -> pd.DataFrame:
     rows = []
     for job in _job_folders(sweep_dir):
         overrides = [str(o) for o in OmegaConf.load(job / ".hydra" / "overrides.yaml")]
-        row: dict[str, Any] = {"job": job.name, "overrides": ",".join(overrides)}
+        # as Hydra lists them: a list value has commas of its own
+        row: dict[str, Any] = {"job": job.name, "overrides": " ".join(overrides)}
         path = _run_folder(job) / HEADLINE
         try:
             head = json.loads(path.read_text())
