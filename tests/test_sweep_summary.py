@@ -32,12 +32,9 @@ def test_sweep_gets_a_summary_named_runs_and_a_report(tmp_path):
 
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")
     runs = client.search_runs([client.get_experiment_by_name("mbgen").experiment_id])
-    parents = {r.info.run_name: r for r in runs if "stage" not in r.data.tags and r.data.tags.get("kind") != "sweep"}
+    parents = {r.info.run_name: r for r in runs if "stage" not in r.data.tags}
     # named from the job's overrides, without those that only say how it ran (progress, tracking.*)
     assert set(parents) == {"stages=[producer,consumer,jax_devices],seed=1", "stages=[producer,consumer,jax_devices],seed=2"}
-    (summary_run,) = [r for r in runs if r.data.tags.get("kind") == "sweep"]
-    assert summary_run.data.tags["sweep_id"] == sweep.name and summary_run.data.tags["study"] == "toy"
-    assert {a.path for a in client.list_artifacts(summary_run.info.run_id)} == {"summary.csv", "summary.md"}
     for p in parents.values():
         assert p.data.tags["sweep_id"] == sweep.name and p.data.metrics["consumer/sum"] in (6.0, 10.0)
         assert "sweep/summary.md" in {a.path for a in client.list_artifacts(p.info.run_id, "sweep")}

@@ -61,8 +61,8 @@ def collect(uri: str, study: str | None = None, experiment: str = "mbgen", *, sw
     parents = client.search_runs(
         [exp.experiment_id], filter_string=f"{what} and attributes.status = 'FINISHED'", max_results=5000
     )
-    # the stage runs and the sweep summaries' runs carry the same tags
-    parents = [p for p in parents if "mlflow.parentRunId" not in p.data.tags and p.data.tags.get("kind") != "sweep"]
+    # the stage runs carry the same tags
+    parents = [p for p in parents if "mlflow.parentRunId" not in p.data.tags]
     if not parents:
         raise ValueError(f"{uri}: no finished runs with {what.replace('tags.', '')}")
     rows = []

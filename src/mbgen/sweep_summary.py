@@ -3,9 +3,9 @@
 `SweepSummary` is a Hydra callback (``hydra.callbacks.sweep_summary`` in conf/config.yaml, so
 every ``mbgen -m ...`` gets it). When all jobs have returned it reads each job's folder
 (``.hydra/overrides.yaml`` and the pipeline's ``headline.json``), writes ``summary.csv`` and
-``summary.md`` into the sweep folder, and logs both to a sweep run in the jobs' MLflow store
-(tagged with the sweep id, `kind=sweep`) and to each job's parent run. `summarize` does the
-same for a sweep folder from Python.
+``summary.md`` into the sweep folder, and logs both to each job's parent run in MLflow (as
+``sweep/summary.md``; the runs share the tag ``sweep_id``, the sweep folder's name). `summarize`
+writes the files for a sweep folder from Python.
 """
 
 from __future__ import annotations
@@ -19,12 +19,11 @@ import pandas as pd
 from hydra.experimental.callback import Callback
 
 from mbgen.io.files import atomic_write
+from mbgen.pipeline import HEADLINE
 
 log = logging.getLogger(__name__)
 
-__all__ = ["SweepSummary", "summarize", "sweep_table", "markdown_table"]
-
-HEADLINE = "headline.json"
+__all__ = ["SweepSummary", "summarize", "sweep_table", "markdown_table", "log_summary"]
 
 
 def _job_folders(sweep_dir: Path) -> list[Path]:
@@ -95,31 +94,19 @@ def summarize(sweep_dir: Path) -> tuple[Path, Path, pd.DataFrame]:
     return csv, md, df
 
 
-def log_summary(df: pd.DataFrame, files: list[Path], sweep_id: str) -> str | None:
-    """Log the summary files to a new sweep run (in the store and experiment of the first tracked
-    job) and to each tracked job's parent run; returns the sweep run's id (None: no job was tracked)."""
+def log_summary(df: pd.DataFrame, files: list[Path]) -> int:
+    """Log the summary files to each tracked job's parent run (as ``sweep/...``); returns how many.
+
+    No run of its own: every filter for a study's or a sweep's runs would find it among them."""
     from mlflow.tracking import MlflowClient
 
     runs = [(u, r) for u, r in zip(df.get("run_uri", []), df.get("run_id", [])) if isinstance(r, str) and r]
-    if not runs:
-        return None
-    uri = runs[0][0]
-    client = MlflowClient(tracking_uri=uri)
-    first = client.get_run(runs[0][1])
-    tags = {"sweep_id": sweep_id, "kind": "sweep", "jobs": str(len(df))}
-    if "study" in first.data.tags:
-        tags["study"] = first.data.tags["study"]
-    sweep = client.create_run(first.info.experiment_id, run_name=f"sweep {sweep_id}", tags=tags)
-    try:
+    clients: dict[str, MlflowClient] = {}
+    for uri, run_id in runs:
+        client = clients.setdefault(uri, MlflowClient(tracking_uri=uri))
         for f in files:
-            client.log_artifact(sweep.info.run_id, str(f))
-    finally:
-        client.set_terminated(sweep.info.run_id, "FINISHED")
-    for job_uri, run_id in runs:
-        job_client = client if job_uri == uri else MlflowClient(tracking_uri=job_uri)
-        for f in files:
-            job_client.log_artifact(run_id, str(f), "sweep")
-    return sweep.info.run_id
+            client.log_artifact(run_id, str(f), "sweep")
+    return len(runs)
 
 
 class SweepSummary(Callback):
@@ -133,9 +120,9 @@ class SweepSummary(Callback):
             log.warning("no sweep summary: %s", exc)
             return
         try:
-            run = log_summary(df, [csv, md], sweep_dir.name)
+            logged = log_summary(df, [csv, md])
         except Exception as exc:  # MLflow's and SQLAlchemy's own kinds: the files are written already
             log.warning("sweep summary not logged to MLflow: %s", exc)
-            run = None
-        log.info("sweep summary: %s%s", md, f" (MLflow run {run})" if run else "")
+            logged = 0
+        log.info("sweep summary: %s%s", md, f" (logged to the {logged} jobs' MLflow runs)" if logged else "")
 
