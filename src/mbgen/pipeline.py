@@ -482,8 +482,10 @@ def headline_lines(h: dict[str, float]) -> list[str]:
     if "generate/clones" in h:
         out.append(f"- generate: {h['generate/clones']:.0f} clones kept"
                    + (f" of {h['generate/sampled']:.0f} drawn" if "generate/sampled" in h else ""))
-    errs = [f"{k} {100 * h[f'evaluate/{k}']:.1f} %" for k in ("mean_mean_err", "mean_std_err") if f"evaluate/{k}" in h]
+    errs = [f"{word} {100 * h[f'evaluate/{k}']:.1f} %" for k, word in (("mean_mean_err", "mean error"),
+                                                                        ("mean_std_err", "std error"))
+            if f"evaluate/{k}" in h]
     if errs:
-        out.append("- evaluate: clones vs parents, over the features: " + ", ".join(errs)
+        out.append("- evaluate: clones vs parents, averaged over the features: " + ", ".join(errs)
                    + (f", mean KS {h['evaluate/mean_ks']:.3f}" if "evaluate/mean_ks" in h else ""))
     return out
