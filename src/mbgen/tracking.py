@@ -255,12 +255,12 @@ def pipeline_run(cfg: Mapping, run_dir: Path) -> Iterator[Tracker | NullTracker]
         "git_commit": _git_commit(Path(cfg["paths"]["work_dir"])),
         "run_dir": str(run_dir),
         "stages": ",".join(cfg["stages"]),
-        "overrides": ",".join(_hydra_overrides()),
+        "overrides": " ".join(_hydra_overrides()),
         **{str(k): str(v) for k, v in (tcfg.get("tags") or {}).items()},
         **study,
     }
     tags.update(_sweep_id())
-    # MLflow keeps names to 250 characters; the whole list is in the `overrides` tag
+    # the SQL store keeps names to 250 characters; the whole list is in the `overrides` tag
     run = client.create_run(exp_id, run_name=name if len(name) <= 250 else name[:249] + "…", tags=tags)
     tracker = Tracker(client, run.info.run_id, exp_id, tags, uri)
     with _terminated(client, tracker.run_id):
