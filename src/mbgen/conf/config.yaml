@@ -77,5 +77,7 @@ hydra:
         mbgen stages=[segment] data.count=2 tracking=off
         mbgen stages=[train,generate] run_dir=outputs/runs/FOLDER train.steps=5000
         mbgen -m hydra/launcher=local_parallel seed=1,2,3
+        mbgen -m seed=1,2 tracking.study=seeds   (summary.md in the sweep folder; then
+                                                  python -m mbgen.report --study seeds)
 
       Hydra's own options: mbgen --hydra-help
