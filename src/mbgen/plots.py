@@ -16,7 +16,7 @@ matplotlib.use("Agg")  # headless: no display on servers and CI
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from mbgen.features import PLOTTED, feature_label
+from mbgen.features import FEATURES, PLOTTED, feature_label
 from mbgen.io.files import atomic_write
 
 
@@ -310,8 +310,10 @@ def prior_kl(table, path) -> Path:
     ax.bar(dim, table["kl_grain"].to_numpy(), width=0.8, color="tab:blue", alpha=0.6,
            label="mean per-grain KL(q(z|x) ‖ N(0,1))")
     lo, mid, hi = (table[c].to_numpy() for c in ("kl_agg_lo", "kl_agg", "kl_agg_hi"))
-    ax.errorbar(dim, mid, yerr=[mid - lo, hi - mid], fmt="o", ms=2, lw=0.8, color="tab:red",
-                label="KL(q_agg ‖ N(0,1)), posterior interval")
+    # the point is the posterior mean of a skewed quantity: it may lie outside the quantile
+    # interval (few draws), which errorbar's yerr cannot show
+    ax.vlines(dim, lo, hi, lw=0.8, color="tab:red", label="KL(q_agg ‖ N(0,1)), posterior interval")
+    ax.plot(dim, mid, "o", ms=2, color="tab:red", label="KL(q_agg ‖ N(0,1)), posterior mean")
     ax.set_yscale("symlog", linthresh=1e-3)
     ax.set_xlabel("latent dimension")
     ax.set_ylabel("KL (nats)")
@@ -323,12 +325,17 @@ def prior_kl(table, path) -> Path:
 # evaluate: parents vs clones feature distributions (paper Figs. 13-16)
 # ---------------------------------------------------------------------------------------------
 
+# the paper's six panels, then the features it folds into D_ns (D_n, D_s): a clone population can
+# match D_ns while both diameters are off
+DENSITIES: tuple[str, ...] = PLOTTED + tuple(k for k in FEATURES if k not in PLOTTED)
+
+
 def feature_densities(
     parents,
     generated,
     stem,
     *,
-    features: Sequence[str] = PLOTTED,
+    features: Sequence[str] = DENSITIES,
     label: str = "clones",
     units: str = "",
     bins: int = 30,
@@ -346,7 +353,7 @@ def feature_densities(
     stem : path
         Output path without suffix; one file per format is written, atomically.
     features : sequence of str
-        Panels, in order (default: the paper's, `mbgen.features.PLOTTED`).
+        Panels, in order (default `DENSITIES`: the paper's, `mbgen.features.PLOTTED`, then D_n and D_s).
     label : str
         Legend name of the generated population.
     units : str

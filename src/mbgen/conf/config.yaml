@@ -16,6 +16,7 @@ defaults:
   - tracking: default
   - export: default
   - experiment: null
+  - override hydra/callbacks: sweep_summary
   - _self_
 
 # stages run in this order, in one run folder
@@ -43,6 +44,10 @@ hydra:
     handlers:
       console:
         stream: ext://sys.stderr
+    loggers:
+      # JAX says at INFO on every CPU-only start that it found no TPU; its warnings still show
+      jax._src.xla_bridge:
+        level: WARNING
   help:
     app_name: mbgen
     template: |
@@ -72,5 +77,7 @@ hydra:
         mbgen stages=[segment] data.count=2 tracking=off
         mbgen stages=[train,generate] run_dir=outputs/runs/FOLDER train.steps=5000
         mbgen -m hydra/launcher=local_parallel seed=1,2,3
+        mbgen -m seed=1,2 tracking.study=seeds   (summary.md in the sweep folder; then
+                                                  python -m mbgen.report --study seeds)
 
       Hydra's own options: mbgen --hydra-help
