@@ -702,10 +702,8 @@ def _run_chunks(items, resolution, opt, details, errors, workers, progress) -> l
         for t in bar(tasks, desc="shape features", enabled=progress):
             rows += _chunk(t)
         return rows
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor
+    from mbgen.workers import process_pool
 
-    ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker) as pool:
+    with process_pool(workers, initializer=_init_worker) as pool:
         results = list(bar(pool.map(_chunk, tasks), desc="shape features", total=len(tasks), enabled=progress))
     return [row for chunk in results for row in chunk]

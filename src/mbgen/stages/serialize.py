@@ -15,7 +15,6 @@ import csv
 import dataclasses
 import json
 import logging
-import multiprocessing as mp
 import time
 from pathlib import Path
 
@@ -120,8 +119,9 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
                 _save_part(parts, {**r, "fingerprint": prints[r["name"]]})
             bar.update(len(b))
     else:
-        # spawn: JAX's thread pools do not survive fork
-        with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
+        from mbgen.workers import process_pool
+
+        with process_pool(workers) as ex:
             futs = {ex.submit(fit_grains, b, scfg, seed=seed): b for b in batches}
             for fut in cf.as_completed(futs):
                 for r in fut.result():
