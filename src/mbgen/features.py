@@ -138,8 +138,11 @@ class _Surface:
     vertices: np.ndarray  # (V, 3) float64
     faces: np.ndarray  # (F, 3) int, outward oriented
     area_normals: np.ndarray  # (F, 3): unit normal times face area
-    edge_faces: np.ndarray  # (E, 2): the two faces of each edge
+    edge_normals: np.ndarray  # (E, 2, 3): the unit normals of each edge's two faces
     edge_verts: np.ndarray  # (E, 2): the edge's vertices in the order of the first face's winding
+    area: float
+    volume: float
+    axes: np.ndarray  # (3, 3) rows: the principal axes of inertia of the solid
 
 
 def _closed_surface(vertices, faces, where: str) -> _Surface:
@@ -195,37 +198,80 @@ def _closed_surface(vertices, faces, where: str) -> _Surface:
         vertices=v,
         faces=f,
         area_normals=0.5 * cross,
-        edge_faces=np.stack([h0 // 3, h1 // 3], axis=1),
+        edge_normals=(cross / np.maximum(np.linalg.norm(cross, axis=1, keepdims=True), np.finfo(float).tiny))[
+            np.stack([h0 // 3, h1 // 3], axis=1)
+        ],
         edge_verts=np.stack([a[h0], b[h0]], axis=1),
+        area=float(0.5 * np.sqrt(np.einsum("ij,ij->i", cross, cross)).sum()),
+        volume=volume,
+        axes=_principal_axes(tri, v.mean(axis=0)),
     )
+
+
+def _principal_axes(tri: np.ndarray, o: np.ndarray) -> np.ndarray:
+    """(3, 3) rows: eigenvectors of the solid's second moment about its centroid (those of its inertia tensor).
+
+    Each face spans a signed tetrahedron with a reference point o (the vertices' mean: near the
+    centroid, so the moments lose no digits, and exactly it for symmetric meshes); for the tetrahedron (o, a, b, c)
+    ∫ x dV = V s / 4 and ∫ x xᵀ dV = V / 20 (a aᵀ + b bᵀ + c cᵀ + s sᵀ), s = a + b + c, x from o.
+    Written out because trimesh's mass properties (the same integrals, with more terms) cost
+    ~20 ms on a 15k-face avatar mesh, as much as the rest of the features.
+    """
+    t = tri - o
+    vol = np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])) / 6.0
+    ssum = t.sum(axis=1)
+    total = vol.sum()
+    first = (vol[:, None] * ssum).sum(axis=0) / 4.0
+    second = (np.einsum("f,fki,fkj->ij", vol, t, t) + np.einsum("f,fi,fj->ij", vol, ssum, ssum)) / 20.0
+    centroid = first / total
+    cov = second - total * np.outer(centroid, centroid)
+    # a body with equal moments (a cube) has any axes; rounding noise would pick them, so entries
+    # at the noise level are zero and such a body keeps the mesh's own axes
+    cov[np.abs(cov) < 1e-12 * np.trace(cov)] = 0.0
+    return np.linalg.eigh(cov)[1].T
 
 
 def _basis(u: np.ndarray) -> np.ndarray:
     """(3, 2) orthonormal e1, e2 with e1 × e2 = u, so front faces (n · u > 0) project counter-clockwise."""
-    # written out: np.cross costs ~20 µs per call and this runs once per shadow evaluation
-    x, y, z = u
-    if abs(x) <= abs(y) and abs(x) <= abs(z):  # e1 = u × x̂
-        e1 = np.array([0.0, z, -y])
-    elif abs(y) <= abs(z):  # e1 = u × ŷ
-        e1 = np.array([-z, 0.0, x])
-    else:  # e1 = u × ẑ
-        e1 = np.array([y, -x, 0.0])
-    e1 /= math.sqrt(e1 @ e1)
-    e2 = np.array([y * e1[2] - z * e1[1], z * e1[0] - x * e1[2], x * e1[1] - y * e1[0]])
-    return np.stack([e1, e2], axis=1)
+    return _bases(u[None, :])[0]
+
+
+def _bases(dirs: np.ndarray) -> np.ndarray:
+    """`_basis` of many unit directions (K, 3) at once, shape (K, 3, 2)."""
+    x, y, z = dirs.T
+    ax, ay, az = np.abs(dirs).T
+    zero = np.zeros_like(x)
+    # e1 = u × (the axis least aligned with u), written out for all directions at once
+    e1 = np.where(
+        ((ax <= ay) & (ax <= az))[:, None],
+        np.stack([zero, z, -y], axis=1),
+        np.where((ay <= az)[:, None], np.stack([-z, zero, x], axis=1), np.stack([y, -x, zero], axis=1)),
+    )
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(dirs, e1)
+    return np.stack([e1, e2], axis=2)
 
 
 def _contour(surface: _Surface, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Projected contour edges along u, oriented with the front face on the left: (E, 2) start and end points."""
-    front = surface.area_normals @ u > 0
-    f0 = front[surface.edge_faces[:, 0]]
-    sel = np.flatnonzero(f0 != front[surface.edge_faces[:, 1]])
+    p0, p1, _ = _contours(surface, u[None, :])
+    return p0, p1
+
+
+def _contours(surface: _Surface, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The contour edges of many directions (K, 3) at once: start and end points (M, 2) and the
+    direction of each edge (M,), ascending."""
+    en = surface.edge_normals
+    f0 = dirs @ en[:, 0].T > 0  # (K, E): is face 0 of the edge a front face
+    k, sel = np.nonzero(f0 != (dirs @ en[:, 1].T > 0))
     ev = surface.edge_verts[sel]
     # edge_verts follows face 0's winding; reverse the edges whose front face is face 1
-    flip = ~f0[sel]
+    flip = ~f0[k, sel]
     ev[flip] = ev[flip, ::-1]
-    p = surface.vertices[ev] @ _basis(u)  # (E, 2 ends, 2 coordinates)
-    return p[:, 0], p[:, 1]
+    # every vertex in every direction's frame in one product, then the contour's ends picked out
+    proj = (surface.vertices @ _bases(dirs).transpose(1, 0, 2).reshape(3, -1)).reshape(len(surface.vertices), -1, 2)
+    p = proj[ev, k[:, None]]  # (M, 2 ends, 2 coordinates)
+    return p[:, 0], p[:, 1], k
 
 
 def _winding(points: np.ndarray, p0: np.ndarray, p1: np.ndarray, chunk: int = 1 << 22) -> np.ndarray:
@@ -250,32 +296,53 @@ def _winding(points: np.ndarray, p0: np.ndarray, p1: np.ndarray, chunk: int = 1 
 
 def _scanline_area(p0: np.ndarray, p1: np.ndarray, rows: int) -> float:
     """Area of {w > 0} for closed oriented edge loops: exact along `rows` horizontal lines, midpoint rule across."""
+    return float(_scanline_areas(p0, p1, np.zeros(len(p0), dtype=np.int64), 1, rows)[0])
+
+
+def _scanline_areas(p0: np.ndarray, p1: np.ndarray, group: np.ndarray, count: int, rows: int) -> np.ndarray:
+    """`_scanline_area` of `count` shadows at once, shape (count,); edge i belongs to shadow group[i].
+
+    One pass over all shadows' edges: the per-call overhead of the NumPy steps, not the edges,
+    is what a single shadow of a few hundred contour edges costs.
+    """
+    out = np.zeros(count)
     y0, y1 = p0[:, 1], p1[:, 1]
     lo, hi = np.minimum(y0, y1), np.maximum(y0, y1)
-    ymin, ymax = float(lo.min()), float(hi.max())
-    dy = (ymax - ymin) / rows
-    if not dy > 0:
-        return 0.0
+    ymin, ymax = np.full(count, np.inf), np.full(count, -np.inf)
+    np.minimum.at(ymin, group, lo)
+    np.maximum.at(ymax, group, hi)
+    with np.errstate(invalid="ignore"):
+        dy = (ymax - ymin) / rows
+    ok = dy > 0  # False for a shadow without edges (inf - inf) or of no height
+    if not ok.any():
+        return out
+    sel = ok[group]
+    group, lo, hi, x0, yy0, yy1 = group[sel], lo[sel], hi[sel], p0[sel, 0], y0[sel], y1[sel]
+    x1 = p1[sel, 0]
+    gmin, gdy = ymin[group], dy[group]
     # rows j with lo <= y_j < hi, y_j = ymin + (j + 1/2) dy (half-open: a vertex is crossed once)
-    j0 = np.ceil((lo - ymin) / dy - 0.5).astype(np.int64)
-    n = np.ceil((hi - ymin) / dy - 0.5).astype(np.int64) - j0
+    j0 = np.ceil((lo - gmin) / gdy - 0.5).astype(np.int64)
+    n = np.ceil((hi - gmin) / gdy - 0.5).astype(np.int64) - j0
     keep = n > 0
-    j0, n = j0[keep], n[keep]
-    x0, yy0 = p0[keep, 0], y0[keep]
-    slope = (p1[keep, 0] - x0) / (y1[keep] - yy0)
-    sign = np.where(y1[keep] < yy0, 1, -1)
+    j0, n, group = j0[keep], n[keep], group[keep]
+    x0, yy0, yy1, x1 = x0[keep], yy0[keep], yy1[keep], x1[keep]
+    slope = (x1 - x0) / (yy1 - yy0)
+    sign = np.where(yy1 < yy0, 1, -1)
     total = int(n.sum())
     edge = np.repeat(np.arange(len(n)), n)
     j = np.arange(total) - np.repeat(np.cumsum(n) - n - j0, n)
-    x = x0[edge] + (ymin + (j + 0.5) * dy - yy0[edge]) * slope[edge]
+    g = group[edge]
+    x = x0[edge] + (ymin[g] + (j + 0.5) * dy[g] - yy0[edge]) * slope[edge]
+    row = g * (rows + 1) + j  # one number per row of every shadow
     # sort by row, then x, in one float key (x - xmin lies in [0, span) and rows are span apart)
     span = float(x.max() - x.min()) * 2.0 + 1.0
-    order = np.argsort(j * span + (x - x.min()))
-    x, j = x[order], j[order]
+    order = np.argsort(row * span + (x - x.min()))
+    x, row = x[order], row[order]
     # every row's signs sum to zero, so one running sum is each row's winding number
     w = np.cumsum(sign[edge][order])
-    inside = (w[:-1] > 0) & (j[:-1] == j[1:])
-    return float(np.sum((x[1:] - x[:-1])[inside]) * dy)
+    inside = (w[:-1] > 0) & (row[:-1] == row[1:])
+    out += np.bincount(row[:-1][inside] // (rows + 1), weights=(x[1:] - x[:-1])[inside], minlength=count) * dy
+    return out
 
 
 def _cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -378,31 +445,34 @@ def _fibonacci_hemisphere(count: int) -> np.ndarray:
     return np.stack([r * np.cos(theta), r * np.sin(theta), z], axis=1)
 
 
-def _tangent_map(u0: np.ndarray):
-    b = _basis(u0)
-    return lambda ab: _unit(u0 + b @ ab)
+def _maximise(areas, u0: np.ndarray, value0: float, step: float, evals: int, fatol: float) -> tuple[np.ndarray, float]:
+    """Compass search on the half sphere from u0 for the largest areas(u); returns (u, areas(u)).
+
+    Each round evaluates a ring of `_RING` directions at angle h around the best direction so
+    far in one batched call: the best of them becomes the centre when it gains more than
+    `fatol`, else h halves. It stops when the next ring would exceed `evals` evaluations or h
+    is below the precision that matters (an error of δ rad costs ~δ² of the area). Nelder–Mead
+    needs about as many evaluations but one at a time, and one shadow costs little more than
+    the per-call overhead of the NumPy steps.
+    """
+    angles = 2.0 * math.pi * np.arange(_RING) / _RING
+    ring = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # (R, 2) tangent-plane offsets
+    best_u, best, h, used = u0, value0, step, 0
+    while used + _RING <= evals and h > _XATOL:
+        dirs = best_u + h * ring @ _basis(best_u).T
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        vals = areas(dirs)
+        used += _RING
+        i = int(np.argmax(vals))
+        if vals[i] > best + fatol:
+            best_u, best = dirs[i], float(vals[i])
+        else:
+            h /= 2.0
+    return best_u, best
 
 
-def _maximise(fun, u0: np.ndarray, step: float, maxfev: int, fatol: float) -> tuple[np.ndarray, float]:
-    """Nelder–Mead on the half sphere around u0 in tangent-plane coordinates; returns (u, fun(u))."""
-    from scipy import optimize
-
-    to_u = _tangent_map(u0)
-    res = optimize.minimize(
-        lambda ab: -fun(to_u(ab)),
-        x0=np.zeros(2),
-        method="Nelder-Mead",
-        options={
-            "initial_simplex": np.array([[0.0, 0.0], [step, 0.0], [0.0, step]]),
-            "xatol": 3e-3,
-            "fatol": fatol,
-            "maxfev": maxfev,
-        },
-    )
-    best = to_u(res.x)
-    value = -float(res.fun)
-    start = fun(u0)
-    return (best, value) if value >= start else (u0, start)
+_RING = 6  # directions per round of the compass search
+_XATOL = 3e-3  # rad: a direction this close costs ~1e-5 of the shadow area
 
 
 @dataclasses.dataclass(frozen=True)
@@ -451,12 +521,28 @@ def _binned_normals(area_normals: np.ndarray, bins: int = 12) -> np.ndarray:
     return out[np.any(out != 0, axis=1)]
 
 
+def _cone_edges(surface: _Surface, u0: np.ndarray, angle: float) -> _Surface:
+    """The part of `surface` that holds every contour edge for the directions within `angle` of u0.
+
+    For a unit face normal n and |u - u0| ≤ r = 2 sin(angle / 2), n · u differs from n · u0 by at
+    most r, so an edge whose two faces both have n · u0 > r (or both < -r) is never a contour
+    edge in that cone. Dropping those edges (about 1 - r of them on a smooth surface) makes each
+    shadow evaluation of the refinement several times cheaper and changes no result.
+    """
+    en = surface.edge_normals
+    cos = en @ u0  # (E, 2)
+    r = 2.0 * math.sin(angle / 2.0)
+    keep = ~(np.all(cos > r, axis=1) | np.all(cos < -r, axis=1))
+    return dataclasses.replace(
+        surface, edge_normals=en[keep], edge_verts=surface.edge_verts[keep]
+    )
+
+
 def _max_projection(surface: _Surface, opt: _Options) -> tuple[float, float, np.ndarray]:
     """(A_p, P_p, u): the largest shadow over all directions, its outline perimeter and direction."""
 
-    def shadow(u):
-        p0, p1 = _contour(surface, u)
-        return _scanline_area(p0, p1, opt.scanlines)
+    def shadows(dirs, part=surface):
+        return _scanline_areas(*_contours(part, dirs), len(dirs), opt.scanlines)
 
     grid = _fibonacci_hemisphere(opt.directions)
     # Cauchy's formula on the mesh's faces: the shadow area for a convex grain, an upper bound
@@ -465,16 +551,22 @@ def _max_projection(surface: _Surface, opt: _Options) -> tuple[float, float, np.
     normals = _binned_normals(surface.area_normals)
     values = 0.5 * np.abs(normals @ grid.T).sum(axis=0)
     step = math.sqrt(2.0 * math.pi / opt.directions)  # the lattice spacing, radians
+    starts = grid[_distinct_best(values, grid, opt.candidates, 2.0 * step)]
+    areas0 = shadows(starts)
     best_u, best_area = grid[0], -1.0
-    for i in _distinct_best(values, grid, opt.candidates, 2.0 * step):
-        start = grid[i]
-        area0 = shadow(start)
+    for start, area0 in zip(starts, areas0):
+        u, area = start, float(area0)
         if opt.refine_evals > 0:
-            # near the maximum the area is flat (an error of δ rad costs ~δ² of it), and it moves
-            # in steps of ~1e-5 as scan lines cross vertices: stop just above that noise
-            u, area = _maximise(shadow, start, step / 2, opt.refine_evals, 1e-5 * area0)
-        else:
-            u, area = start, area0
+            # the search stays within ~step of its start (its rings shrink from step / 2), so the
+            # edges that can be contours within 2 steps serve every ring; beyond, the whole surface
+            cone, cos_cone = _cone_edges(surface, start, 2.0 * step), math.cos(2.0 * step)
+
+            def near(dirs, start=start, cone=cone, cos_cone=cos_cone):
+                inside = dirs @ start >= cos_cone
+                return shadows(dirs, cone) if inside.all() else shadows(dirs)
+
+            # the area moves in steps of ~1e-5 as scan lines cross vertices: stop just above that noise
+            u, area = _maximise(near, start, area, step / 2, opt.refine_evals, 1e-5 * area0)
         if area > best_area:
             best_u, best_area = u, area
     p0, p1 = _contour(surface, best_u)
@@ -482,14 +574,20 @@ def _max_projection(surface: _Surface, opt: _Options) -> tuple[float, float, np.
 
 
 def _as_surface(obj, where: str, resolution: int = 48) -> _Surface:
-    from mbgen.metaball import Metaball, mesh_metaball
+    from skimage import measure
+
+    from mbgen.metaball import Metaball, metaball_grid
 
     if isinstance(obj, _Surface):
         return obj
     if isinstance(obj, Metaball):
         if np.ndim(obj.k) != 1:
             raise ValueError(f"{where}: a batch of metaballs; use shape_features_many")
-        obj = mesh_metaball(np.asarray(obj.k), np.asarray(obj.centers), resolution=resolution)
+        values, origin, spacing = metaball_grid(np.asarray(obj.k), np.asarray(obj.centers), resolution=resolution)
+        # marching cubes' own indexed vertices: the surface check below needs no trimesh mesh
+        # (its vertex merging and volume cost ~40 ms an avatar and change no feature)
+        verts, faces, _, _ = measure.marching_cubes(values, level=1.0)
+        return _closed_surface(verts * spacing + origin, faces, where)
     if isinstance(obj, trimesh.Trimesh):
         return _closed_surface(obj.vertices, obj.faces, where)
     if isinstance(obj, (tuple, list)) and len(obj) == 2:
@@ -561,11 +659,8 @@ def _check_options(opt: _Options) -> None:
 
 
 def _features(surface: _Surface, opt: _Options, details: bool) -> dict[str, float]:
-    m = trimesh.Trimesh(vertices=surface.vertices, faces=surface.faces, process=False, validate=False)
-    area = float(m.area)
-    volume = float(m.volume)
-    axes = m.principal_inertia_vectors  # rows: unit principal axes
-    lengths = np.sort(np.ptp(surface.vertices @ axes.T, axis=0))
+    area, volume = surface.area, surface.volume
+    lengths = np.sort(np.ptp(surface.vertices @ surface.axes.T, axis=0))
     if lengths[0] <= 1e-6 * lengths[2]:
         raise ValueError(f"mesh is flat: principal extents {lengths.tolist()}")
     a_p, p_p, u = _max_projection(surface, opt)

@@ -163,6 +163,12 @@ def mesh_metaball(k, centers, *, resolution: int = 64, coarse: int = 24) -> trim
     trimesh.Trimesh
         Closed, outward-oriented surface in the units of `centers`.
     """
+    return grid_mesh(*metaball_grid(k, centers, resolution=resolution, coarse=coarse))
+
+
+def metaball_grid(k, centers, *, resolution: int = 64, coarse: int = 24):
+    """The grid `mesh_metaball` meshes: (values of f^(-1/2) on an (N, N, N) grid, origin (3,), spacing),
+    N = resolution + 5, found in the two passes described there."""
     k = np.asarray(k)
     centers = np.asarray(centers)
     if resolution < 8:
@@ -192,7 +198,7 @@ def mesh_metaball(k, centers, *, resolution: int = 64, coarse: int = 24) -> trim
         raise ValueError(
             f"metaball solid is empty or thinner than the grid spacing {h2:.3g} at resolution {resolution}"
         )
-    return grid_mesh(vals, origin, h2)
+    return vals, origin, h2
 
 
 def occupied_box(values, origin, spacing, level: float = 1.0):
