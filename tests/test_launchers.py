@@ -82,3 +82,61 @@ def test_feature_pool_starts_inside_a_loky_worker():
     assert method == "loky"
     serial = shape_features_many(bench_avatars(32, n=8, rng=2), resolution=12, directions=8, refine_evals=0, scanlines=16)
     pd.testing.assert_frame_equal(df, serial)
+
+
+def _grains_run(run: Path) -> None:
+    """A run folder whose segment stage has finished: four ellipsoid-like grains."""
+    import numpy as np
+    import trimesh
+
+    from mbgen.io.grains import Grain, GrainSet
+
+    grains = []
+    for i, a in enumerate([(1.0, 0.8, 0.6), (1.2, 1.0, 0.7), (0.9, 0.9, 0.9), (1.3, 0.7, 0.6)]):
+        mesh = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
+        mesh.apply_scale(a)
+        grains.append(Grain(name=f"g{i}", points=np.asarray(mesh.vertices), normals=np.asarray(mesh.vertex_normals),
+                            mesh=mesh, units="mm"))
+    (run / "segment").mkdir(parents=True)
+    GrainSet(grains=grains, source="test", units="mm").save(run / "segment" / "grains.npz")
+    pipeline.write_manifest(run, "segment")
+
+
+# batch=1: each grain is fitted alone in both runs, so a shard's kernels are the unsharded run's
+_TINY_SERIALIZE = ["serializer.n=6", "serializer.m=150", "serializer.batch=1", "serializer.ga.population=8",
+                   "serializer.ga.generations=4", "serializer.gs.steps=60", "serializer.metrics.resolution=24",
+                   "serializer.metrics.iou_grid=32", "tracking=off", "progress=false"]
+
+
+def _mbgen(args, cwd):
+    out = subprocess.run([sys.executable, "-m", "mbgen.cli", *args], capture_output=True, text=True, cwd=cwd,
+                         timeout=900, check=False)
+    assert out.returncode == 0, out.stderr[-3000:]
+
+
+# slow: five mbgen processes, each importing JAX and compiling the fit (17 min on the shared 2 cores
+# at load 11; 1.5 min of CPU)
+@pytest.mark.slow
+def test_sharded_serialize_through_submitit_then_merged_equals_unsharded(tmp_path):
+    """The README's cluster recipe on one machine: the shards as submitit jobs, then the plain merge."""
+    import numpy as np
+
+    from mbgen.metaball import AvatarSet
+
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher", reason="the cluster extra is not installed")
+    sharded, plain = tmp_path / "sharded", tmp_path / "plain"
+    _grains_run(sharded)
+    _grains_run(plain)
+    _mbgen(["-m", "hydra/launcher=submitit_local", "stages=[serialize]", f"run_dir={sharded}",
+            "serializer.num_shards=2", "serializer.shard=0,1", *_TINY_SERIALIZE], tmp_path)
+    shards = sorted((sharded / "serialize").glob("avatars_shard*of002.npz"))
+    assert [p.name for p in shards] == ["avatars_shard000of002.npz", "avatars_shard001of002.npz"]
+    assert not pipeline.stage_done(sharded, "serialize")  # shards leave the stage unfinished
+    _mbgen(["stages=[serialize]", f"run_dir={sharded}", *_TINY_SERIALIZE], tmp_path)  # the merge
+    _mbgen(["stages=[serialize]", f"run_dir={plain}", *_TINY_SERIALIZE], tmp_path)
+    assert pipeline.stage_done(sharded, "serialize")
+    merged = AvatarSet.load(sharded / "serialize" / "avatars.npz")
+    whole = AvatarSet.load(plain / "serialize" / "avatars.npz")
+    assert merged.names == whole.names and len(merged) == 4
+    np.testing.assert_array_equal(merged.k, whole.k)
+    np.testing.assert_array_equal(merged.centers, whole.centers)

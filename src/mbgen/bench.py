@@ -532,6 +532,104 @@ def main_serialize() -> None:
 # ---------------------------------------------------------------- end serialize ----------------
 
 
+# ---------------------------------------------------------------------------------------------
+# device: the JAX-heavy work (serialize, train) on the accelerator JAX finds, beside the CPU, in
+# one run. Each workload and platform runs in a fresh process (JAX picks its platform at start).
+# ---------------------------------------------------------------------------------------------
+
+_DEVICE_CHILD = r"""
+import json, sys, time
+import numpy as np
+import jax
+what, size = sys.argv[1], int(sys.argv[2])
+device = jax.devices()[0]
+out = {"what": what, "size": size, "platform": device.platform, "device": str(device.device_kind)}
+if what == "serialize":
+    from mbgen.io.grains import Grain
+    from mbgen.serialize.fit import fit_grains, serializer_config
+    from mbgen.synth import make_grains
+    cfg = serializer_config("default")
+    grains = [Grain(name=f"ottawa_{i:05d}", points=m.vertices.copy(), normals=m.vertex_normals.copy(), mesh=m, units="um")
+              for i, m in enumerate(make_grains("ottawa", size, seed=0))]
+    B = max(int(cfg.batch), 1)
+    t = time.perf_counter()
+    res = [r for i in range(0, size, B) for r in fit_grains(grains[i:i + B], cfg, seed=0)]
+    out["seconds"] = time.perf_counter() - t  # compiles included, as a stage run pays them
+    out["per_unit"] = out["seconds"] / size
+    out["median_iou"] = float(np.nanmedian([r["metrics"]["iou"] for r in res]))
+elif what == "train":
+    import dataclasses
+    from mbgen.bench import _compose
+    from mbgen.vae.train import build_trainer
+    cfg = _compose()
+    chunk = min(int(cfg.train.scan_steps), size)
+    tcfg = dataclasses.replace(cfg.train, steps=size, scan_steps=chunk)
+    rng = np.random.default_rng(0)
+    n = cfg.model.n_control
+    desc = np.concatenate([rng.uniform(0.01, 0.05, (64, n, 1)), rng.normal(0, 0.15, (64, n, 3))], -1)
+    trainer = build_trainer(desc, cfg.model, tcfg)
+    state = trainer.init_state()
+    t = time.perf_counter()
+    state, m = trainer.run_chunk(state, chunk)
+    jax.block_until_ready(m["loss"])
+    out["compile_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    for _ in range(size // chunk):
+        state, m = trainer.run_chunk(state, chunk)
+    jax.block_until_ready(m["loss"])
+    steps = (size // chunk) * chunk
+    out["seconds"] = time.perf_counter() - t
+    out["per_unit"] = out["seconds"] / steps
+    out["steps"] = steps
+print(json.dumps(out))
+"""
+
+
+def bench_device(*, grains: int = 290, steps: int = 20_000, avatars: int = 1000, out: str = "bench_device.json") -> dict:
+    """Serialize (`grains` Ottawa-like grains, default serializer, compiles included) and train
+    (`steps` VAE steps of the default training, compile apart) on the device JAX finds, each beside
+    the CPU (JAX_PLATFORMS=cpu) in the same run; the feature measurement (NumPy only, no device
+    path) once on the CPU. Writes every figure to `out` (JSON).
+    """
+    # asked in a child: a GPU initialised here would hold most of its memory through the children's runs
+    probe = "import jax; d = jax.devices()[0]; print(d.platform); print(d.device_kind)"
+    platform, kind = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                                    check=True).stdout.split("\n")[:2]
+    env_cpu = {**os.environ, "JAX_PLATFORMS": "cpu"}
+    platforms = [("cpu", env_cpu)] + ([] if platform == "cpu" else [(platform, dict(os.environ))])
+    rows = []
+    for what, size in (("serialize", grains), ("train", steps)):
+        for name, env in platforms:
+            res = subprocess.run([sys.executable, "-c", _DEVICE_CHILD, what, str(size)], capture_output=True,
+                                 text=True, env=env, check=False)
+            if res.returncode != 0:
+                raise RuntimeError(f"bench device: {what} on {name} failed:\n{res.stderr[-3000:]}")
+            rows.append(json.loads(res.stdout.strip().splitlines()[-1]))
+    c0, t0 = _cpu(), time.perf_counter()
+    from mbgen.features import shape_features_many
+
+    shape_features_many(bench_avatars(avatars), workers=2)
+    rows.append({"what": "features", "size": avatars, "platform": "cpu", "device": "numpy",
+                 "seconds": time.perf_counter() - t0, "cpu_seconds": _cpu() - c0})
+    rows[-1]["per_unit"] = rows[-1]["seconds"] / avatars
+    load = os.getloadavg()[0]
+    print(f"device JAX finds: {platform} ({kind}); load average {load:.1f} on {os.cpu_count()} cores")
+    if platform == "cpu":
+        print("  no accelerator: the CPU figures only (nothing to compare them with)")
+    units = {"serialize": "s/grain (compiles included)", "train": "ms/step", "features": "s/1000 avatars"}
+    scale = {"serialize": 1.0, "train": 1e3, "features": 1000.0}
+    for what in ("serialize", "train", "features"):
+        mine = [r for r in rows if r["what"] == what]
+        figures = "   ".join(f"{r['platform']} {scale[what] * r['per_unit']:9.3f}" for r in mine)
+        print(f"  {what:9s} size {mine[0]['size']:6d}: {figures}  {units[what]}")
+    result = {"device": f"{platform} ({kind})", "load_average": load, "rows": rows}
+    Path(out).write_text(json.dumps(result, indent=1))
+    print(f"  written to {out}")
+    return {"out": str(out)}
+
+
+
+
 BENCHMARKS = {
     "prior": bench_prior,
     "segment": bench_segment,
@@ -541,6 +639,7 @@ BENCHMARKS = {
     "novelty": bench_novelty,
     "evaluate": bench_evaluate,
     "serialize": main_serialize,
+    "device": bench_device,
 }
 
 
