@@ -1,6 +1,8 @@
 # Sweeps on a SLURM cluster (pip install 'mbgen[cluster]'): Hydra's submitit launcher.
-# A large scan split into shards, one job each, then merged by a plain serialize run:
-#   mbgen -m hydra/launcher=slurm stages=[segment,serialize] run_dir=/scratch/run1 \
+# A large scan split into shards, one job each, then merged by a plain serialize run (segment
+# first and once: every job of the array would otherwise segment into the same folder at once):
+#   mbgen stages=[segment] run_dir=/scratch/run1
+#   mbgen -m hydra/launcher=slurm stages=[serialize] run_dir=/scratch/run1 \
 #         serializer.num_shards=16 serializer.shard='range(16)'
 #   mbgen stages=[serialize,train,generate,evaluate,prior_check] run_dir=/scratch/run1
 defaults:
