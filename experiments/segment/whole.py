@@ -1,12 +1,14 @@
 """Whole-grain recovery on synthetic packings of each population: ours (the default) vs the previous pipeline.
 
-    PYTHONPATH=src python experiments/segment/whole.py --kinds ottawa,rod,plate,shell --seeds 0,1
+    PYTHONPATH=src python experiments/segment/whole.py --kinds ottawa,rod,plate,shell --seeds 0,1,2
 
 Each volume is made by mbgen.synth.volume.make_volume with its population's `volume` knobs (rod,
 plate, shell: 160³ at 10 µm; Ottawa: the README's 128³ at 19 µm with 160 grains offered) and
-cached under --cache. Scores (mbgen.segment.segmentation_scores) compare the true labels with the
-kept grains restricted to the thresholded solid (a filled hollow grain is compared on its solid).
-Prints one JSON line per (kind, seed, method): score_* are the scores, the rest the report.
+cached under --cache. Scores (mbgen.segment.segmentation_scores) compare the kept grains with the
+true grains filled: each true grain's own voxels plus the void it alone encloses (a closed shell's
+cavity), which is what segmentation hands on (pore filling); a perforated or open shell's cavity
+reaches the outside, so neither side fills it. Prints one JSON line per (kind, seed, method):
+score_* are the scores, the rest the report.
 """
 
 from __future__ import annotations
@@ -43,26 +45,65 @@ def volume(kind, seed, count, cache: Path):
     return vol, truth, float(info["voxel_size"])
 
 
+def filled(truth):
+    """Each true grain with the voids it alone encloses (binary_fill_holes per grain, in its box)."""
+    out = np.zeros_like(truth)
+    for lab, sl in enumerate(ndimage.find_objects(truth), start=1):
+        if sl is not None:
+            out[sl][ndimage.binary_fill_holes(truth[sl] == lab) & (truth[sl] == 0) | (truth[sl] == lab)] = lab
+    return out
+
+
+def summary(path: Path) -> str:
+    """Markdown table, per kind and method, of each score's mean ± sd over the seeds in `path`."""
+    import pandas as pd
+
+    rows = pd.read_json(path, lines=True)
+    cols = [("score_true", "true grains", "{:.1f}"), ("score_kept", "kept", "{:.1f}"),
+            ("score_recovered", "recovered at IoU ≥ 0.9 (%)", "{:.1f}"), ("score_fragments", "kept that are fragments (%)", "{:.1f}"),
+            ("score_over", "over-split", "{:.1f}"), ("score_under", "under-split", "{:.1f}"),
+            ("score_median_iou", "median IoU", "{:.3f}"), ("segment_s", "seconds", "{:.0f}")]
+    pct = {"score_recovered", "score_fragments"}
+    lines = ["| kind | method | seeds | " + " | ".join(c[1] for c in cols) + " |", "|" + "---|" * (3 + len(cols))]
+    for (kind, method), g in rows.groupby(["kind", "method"], sort=False):
+        cells = []
+        for key, _, fmt in cols:
+            v = g[key] * (100 if key in pct else 1)
+            cells.append(fmt.format(v.mean()) + (" ± " + fmt.format(v.std(ddof=1)) if len(v) > 1 else ""))
+        lines.append(f"| {kind} | {method} | {','.join(map(str, g.seed))} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--kinds", default="ottawa,rod,plate,shell")
-    ap.add_argument("--seeds", default="0,1")
+    ap.add_argument("--seeds", default="0,1,2")
     ap.add_argument("--count", type=int, default=40, help="grains offered to the packing (rod, plate, shell)")
     ap.add_argument("--cache", default="/tmp/mbgen_segment_volumes")
+    ap.add_argument("--variant", action="append", default=[], metavar="KEY=VALUE",
+                    help="also run the defaults with this segment_volume option changed (repeatable: one method each)")
+    ap.add_argument("--summarise", metavar="JSONL", help="print the mean ± sd table of these lines and stop")
     args = ap.parse_args()
+    if args.summarise:
+        print(summary(Path(args.summarise)))
+        return
     cache = Path(args.cache)
     cache.mkdir(parents=True, exist_ok=True)
     for kind in args.kinds.split(","):
         for seed in (int(s) for s in args.seeds.split(",")):
             t = time.time()
             vol, truth, h = volume(kind, seed, args.count, cache)
+            truth = filled(truth)
             t_synth = time.time() - t
-            for method, opts in (("ours", {}), ("previous", PREVIOUS)):
+            methods = [("ours", {}), ("previous", PREVIOUS)]
+            for v in args.variant:
+                key, value = v.split("=", 1)
+                methods.append((f"ours, {key}={value}", {key: float(value)}))
+            for method, opts in methods:
                 t = time.time()
                 res = segment_volume(vol, voxel_size=h, denoise="gaussian", **opts)
                 sec = time.time() - t
-                solid = ndimage.gaussian_filter(vol.astype(np.float32), 1.0) > res.report["threshold"]
-                scores = segmentation_scores(truth, res.labels * solid)
+                scores = segmentation_scores(truth, res.labels)
                 print(json.dumps({"kind": kind, "seed": seed, "method": method, "shape": list(vol.shape),
                                   "voxel_size": h, "synth_s": round(t_synth, 1), "segment_s": round(sec, 1),
                                   **{f"score_{k}": round(v, 4) for k, v in scores.items()},
