@@ -35,6 +35,40 @@ def test_check_solids_counts_empty_and_split_avatars():
     assert valid.tolist() == [True, False, True, True] and reasons["pieces"] == 0
 
 
+def test_check_solids_rejects_a_speck_below_the_grid_spacing():
+    """A detached piece no grid node lands in is found by its control point; one inside the body is not a piece."""
+    n = 4
+    speck = _sphere(n)
+    speck[1] = [1e-6, 2.0, 0.0, 0.0]  # a sphere of radius ~0.001 beside a ball of radius 0.5
+    inner = _sphere(n)
+    inner[1] = [1e-6, 0.1, 0.0, 0.0]  # the same weight inside the ball adds nothing
+    desc = np.stack([speck, inner])
+    for fine in (64, None):
+        valid, reasons, _ = G.check_solids(desc, resolution=24, fine=fine, max_pieces=1)
+        assert valid.tolist() == [False, True] and reasons["pieces"] == 1
+    assert G.check_solids(desc, resolution=24, max_pieces=2)[0].tolist() == [True, True]
+    # the old check (nodes only, at the screen's resolution) missed the speck
+    values, _, _ = G.solid_grids(desc[:1], resolution=24)
+    from scipy import ndimage
+    assert ndimage.label(values[0] <= 1.0, structure=np.ones((3, 3, 3)))[1] == 1
+
+def test_draw_until_delivers_the_count_and_stops_at_its_cap():
+    rng = np.random.default_rng(0)
+
+    def draw(size, round_):
+        x = rng.random(size)
+        ok = x < 0.25
+        return (x[ok], np.full(ok.sum(), round_)), {"low": int((~ok).sum())}
+
+    got = G.draw_until(draw, 100, max_draws=10_000, batch=1000)
+    assert len(got.kept[0]) == 100 and got.accepted >= 100 and got.rounds >= 2
+    assert got.reasons["low"] == got.drawn - got.accepted
+    assert 0.15 < got.acceptance_rate < 0.35 and got.drawn < 1000
+    capped = G.draw_until(draw, 100, max_draws=150, batch=1000)
+    assert capped.drawn == 150 and len(capped.kept[0]) < 100
+    assert f"{capped.accepted} accepted of 150 drawn" in capped.summary()
+
+
 def test_solid_grid_of_one_point_is_the_distance_over_the_radius():
     desc = _sphere(3, k0=0.49, at=(0.3, -0.2, 0.1))[None]
     values, origin, spacing = G.solid_grids(desc, resolution=16, coarse=8)
@@ -95,8 +129,10 @@ def test_generate_stage_end_to_end(tmp_path):
     write_manifest(tmp_path, "train")
     m = generate_stage(cfg, StageContext(run_dir=tmp_path, stage="generate"))
     clones = AvatarSet.load(tmp_path / "generate" / "clones.npz")
-    assert len(clones) == m["clones"] and m["clones"] + m["rejected"] == 60
+    # count asked is count delivered: rejected draws are made up by more rounds
+    assert len(clones) == m["clones"] == 60 and m["accepted"] + m["rejected"] == m["sampled"] >= 60
     assert m["rejected"] == m["rejected_empty"] + m["rejected_pieces"] + m["rejected_copies"]
+    assert m["acceptance_rate"] == pytest.approx(m["accepted"] / m["sampled"])
     assert np.all(clones.k >= 0) and clones.units == "mm"
     for op in ("noise", "interpolation", "addition"):
         folder = tmp_path / "generate" / "arithmetic" / op
@@ -106,7 +142,15 @@ def test_generate_stage_end_to_end(tmp_path):
         # one STL per valid avatar (fewer only if one is thinner than the mesh grid)
         assert 0 < len(list(folder.glob("*.stl"))) <= int(ops.metrics["valid"].sum())
     assert 0 <= m["targeted_acceptance_rate"] <= 1
-    assert m["targeted_candidates"] <= 60
+    assert m["targeted_candidates"] <= 60 and m["targeted_kept"] == min(3, m["targeted_accepted"])
+    assert m["targeted_acceptance_rate"] == pytest.approx(m["targeted_accepted"] / m["targeted_candidates"])
+    # a cap the acceptance rate cannot meet is a clear error naming the rate, not fewer clones
+    with pytest.raises(ValueError, match=r"generate.count=60 clones asked, but generate.max_draws=80 reached.*"
+                                         r"acceptance rate 0\.000.*no draw was accepted"):
+        generate_stage(small_cfg("train.steps=200", "generate.count=60", "generate.max_draws=80", "generate.copy_factor=100",
+                                 "generate.arithmetic.enabled=false", "generate.targeted.enabled=false",
+                                 "generate.validate.resolution=20"),
+                       StageContext(run_dir=tmp_path, stage="generate"))
 
 
 def test_generate_refuses_a_model_of_another_size(tmp_path):

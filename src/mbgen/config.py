@@ -341,6 +341,7 @@ class ValidityConfig:
 
     resolution: int = 24
     coarse: int = 16
+    fine: Optional[int] = 64
     max_pieces: Optional[int] = 1
 
 
@@ -382,6 +383,8 @@ class GenerateConfig:
 
     count: int = 1000
     seed: int = 0
+    max_draws: int = 10000
+    batch: int = 1000
     validate: ValidityConfig = field(default_factory=ValidityConfig)
     reject_copies: bool = True
     copy_factor: float = 0.25
@@ -391,6 +394,9 @@ class GenerateConfig:
 
     def __post_init__(self):
         _check(self.count >= 0, "generate.count", f"must be >= 0; got {self.count}")
+        _check(self.max_draws >= self.count, "generate.max_draws",
+               f"must be >= generate.count ({self.count}); got {self.max_draws}")
+        _check(self.batch >= 1, "generate.batch", f"must be >= 1; got {self.batch}")
 
 
 @dataclass

@@ -11,6 +11,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from typing import Mapping, Sequence
 
@@ -24,8 +25,11 @@ from mbgen.metaball import AvatarSet, grid_mesh, occupied_box, radius_field_on_g
 log = logging.getLogger(__name__)
 
 __all__ = [
+    "Delivery",
     "clip_negative_weights",
     "check_solids",
+    "draw_until",
+    "validity_options",
     "reject_copies",
     "sample_latents",
     "decode_latents",
@@ -66,6 +70,77 @@ def sample_factors(standardizer, key: jax.Array, count: int):
     reach = None if standardizer.size == "joint" else standardizer.sample_reach(jax.random.fold_in(key, 1), count)
     cond = standardizer.sample_conditions(jax.random.fold_in(key, 2), count) if standardizer.condition_dim else None
     return reach, cond
+
+
+@dataclasses.dataclass
+class Delivery:
+    """What `draw_until` kept: `kept` holds the first `count` accepted rows of each array the draws
+    returned; `accepted` counts all accepted ones (the last round may overshoot `count`)."""
+
+    kept: tuple
+    drawn: int
+    accepted: int
+    rounds: int
+    reasons: dict
+
+    @property
+    def acceptance_rate(self) -> float:
+        return self.accepted / max(self.drawn, 1)
+
+    def summary(self) -> str:
+        why = ", ".join(f"{v} {k}" for k, v in self.reasons.items() if v) or "none"
+        return (f"{len(self.kept[0])} kept: {self.accepted} accepted of {self.drawn} drawn in {self.rounds} "
+                f"round(s) (acceptance rate {self.acceptance_rate:.3f}; rejected: {why})")
+
+
+def draw_until(draw, count: int, *, max_draws: int, batch: int) -> Delivery:
+    """Draw rounds of candidates until `count` are accepted or `max_draws` are drawn.
+
+    Parameters
+    ----------
+    draw : callable (size, round) -> (tuple of arrays, reasons)
+        Draws `size` candidates in round `round` and returns the accepted ones (arrays aligned on
+        their first axis) and a dict of rejection counts by reason.
+    count : int
+        Candidates wanted.
+    max_draws : int
+        The cap on candidates drawn in all.
+    batch : int
+        The most candidates drawn in one round (bounds the memory of the validity grids).
+
+    Returns
+    -------
+    Delivery
+        Fewer than `count` kept when the cap was reached; the caller decides whether that is an error.
+
+    Notes
+    -----
+    The first round draws `count`; each later one draws what is missing over the acceptance rate
+    so far (with a margin), so a few rounds deliver without decoding far more than needed.
+    """
+    count, max_draws, batch = int(count), int(max_draws), int(batch)
+    if count < 1 or max_draws < 1 or batch < 1:
+        raise ValueError(f"draw_until: count, max_draws and batch must be >= 1; got {count}, {max_draws}, {batch}")
+    parts, drawn, accepted, rounds, reasons = [], 0, 0, 0, {}
+    while accepted < count and drawn < max_draws:
+        missing = count - accepted
+        size = missing if drawn == 0 else int(np.ceil(1.2 * missing * drawn / max(accepted, 1))) + 8
+        size = min(size, batch, max_draws - drawn)
+        arrays, why = draw(size, rounds)
+        for key, val in why.items():
+            reasons[key] = reasons.get(key, 0) + int(val)
+        parts.append(tuple(arrays))
+        accepted += len(arrays[0])
+        drawn += size
+        rounds += 1
+    kept = tuple(np.concatenate(cols)[:count] for cols in zip(*parts))
+    return Delivery(kept=kept, drawn=drawn, accepted=accepted, rounds=rounds, reasons=reasons)
+
+
+def round_key(key: jax.Array, round_: int) -> jax.Array:
+    """The key of delivery round `round_`: `key` itself first (so one round is the draw of old), then
+    keys folded apart from the ones `sample_factors` folds out of `key`."""
+    return key if round_ == 0 else jax.random.fold_in(jax.random.fold_in(key, 3), round_)
 
 
 def reject_copies(desc, parent_desc, copy_factor: float) -> np.ndarray:
@@ -156,33 +231,100 @@ def solid_grids(desc, *, resolution: int = 24, coarse: int = 16):
     return values, origin, spacing
 
 
-def check_solids(desc, *, resolution: int = 24, coarse: int = 16, max_pieces: int | None = 1):
+# the 8 corners of a grid cell, as offsets from its low corner
+_CELL_CORNERS = np.array([[i, j, l] for i in (0, 1) for j in (0, 1) for l in (0, 1)])
+
+
+def _count_pieces(inside, origin, spacing, k, centers, structure) -> int:
+    """Connected pieces of one solid on its grid, the ones too small for the grid included.
+
+    Every active control point lies inside the solid (f → ∞ at its centre), and every piece of
+    the solid holds one: f is subharmonic away from the centres (Δ(1/r²) = 2/r⁴ > 0), so a piece
+    without a centre would have f ≤ 1 inside by the maximum principle. A control point none of
+    whose cell's corner nodes is inside (or that lies off the grid, where the mesh of the same
+    box cannot reach) therefore sits in a piece below the grid spacing, detached from the
+    labelled ones: one more piece than the labelling sees.
+    """
+    labels, count = ndimage.label(inside, structure=structure)
+    c = centers[k > 0]
+    cell = np.floor((c - origin) / spacing).astype(np.int64)
+    corners = cell[:, None, :] + _CELL_CORNERS[None]
+    shape = np.asarray(labels.shape)
+    on_grid = np.all((corners >= 0) & (corners < shape), axis=-1)
+    at = np.clip(corners, 0, shape - 1)
+    seen = np.where(on_grid, labels[at[..., 0], at[..., 1], at[..., 2]], 0)
+    stray = ~(seen > 0).any(axis=1)
+    return int(count) + int(stray.any())
+
+
+def check_solids(desc, *, resolution: int = 24, coarse: int = 16, fine: int | None = 64,
+                 max_pieces: int | None = 1):
     """Which avatars are valid solids; desc (N, n, 4).
+
+    Connectedness is screened on the `resolution` grid and settled on the `fine` grid (the
+    export mesh's resolution) for the avatars the screen does not clear. The screen clears an
+    avatar when its inside nodes form one 6-connected piece (the stricter neighbourhood, so that
+    pieces the coarse grid bridges diagonally go to the fine check) and every control point's
+    cell touches that piece (`_count_pieces`: a speck smaller than the grid spacing is found by
+    its control point, not by its nodes). The fine check counts 26-connected pieces the same way.
+    Two pieces closer than one screen cell that the screen joins through inside nodes are not
+    looked at again.
+
+    Parameters
+    ----------
+    desc : ndarray of shape (N, n, 4)
+    resolution, coarse : int
+        The screen grid (`solid_grids`).
+    fine : int or None
+        Cells along the longest side of the fine check's grid; None settles on the screen grid.
+    max_pieces : int or None
+        More connected pieces than this is invalid; None does not check connectedness.
 
     Returns
     -------
     valid : ndarray of bool, shape (N,)
     reasons : dict with counts of "empty" (no control point with k > 0, or no grid node inside at
-        this resolution) and "pieces" (more connected pieces than `max_pieces`, 26-connected voxels)
-    grids : (values, origin, spacing) from `solid_grids`, for meshing without re-evaluation
+        this resolution) and "pieces" (more connected pieces than `max_pieces`)
+    grids : (values, origin, spacing) of the screen from `solid_grids`, for meshing without re-evaluation
     """
+    desc = np.asarray(desc, np.float32)
     values, origin, spacing = solid_grids(desc, resolution=resolution, coarse=coarse)
     inside = values <= 1.0
     empty = ~inside.reshape(len(inside), -1).any(axis=1)
     pieces = np.zeros(len(desc), bool)
     if max_pieces is not None:
-        structure = np.ones((3, 3, 3), bool)
+        limit = int(max_pieces)
+        face = ndimage.generate_binary_structure(3, 1)
+        full = np.ones((3, 3, 3), bool)
+        unsure = []
         for i in np.flatnonzero(~empty):
-            _, count = ndimage.label(inside[i], structure=structure)
-            pieces[i] = count > int(max_pieces)
+            count = _count_pieces(inside[i], origin[i], spacing[i], desc[i, :, 0], desc[i, :, 1:], face)
+            if count > limit or (fine is not None and count > 1):
+                unsure.append(i)
+        unsure = np.asarray(unsure, np.int64)
+        if fine is None:
+            for i in unsure:
+                pieces[i] = _count_pieces(inside[i], origin[i], spacing[i], desc[i, :, 0], desc[i, :, 1:], full) > limit
+        elif len(unsure):
+            fv, fo, fs = solid_grids(desc[unsure], resolution=int(fine), coarse=coarse)
+            for j, i in enumerate(unsure):
+                pieces[i] = _count_pieces(fv[j] <= 1.0, fo[j], fs[j], desc[i, :, 0], desc[i, :, 1:], full) > limit
     valid = ~empty & ~pieces
     return valid, {"empty": int(empty.sum()), "pieces": int(pieces.sum())}, (values, origin, spacing)
 
 
-def _feature_table(desc, names, *, resolution, coarse, max_pieces):
+def validity_options(validate) -> dict:
+    """`check_solids`' keywords from a generate.validate config (any object with its fields)."""
+    opt = lambda v: None if v is None else int(v)
+    return dict(resolution=int(validate.resolution), coarse=int(validate.coarse), fine=opt(validate.fine),
+                max_pieces=opt(validate.max_pieces))
+
+
+def _feature_table(desc, names, *, resolution, coarse, max_pieces, fine=None):
     from mbgen.features import shape_features
 
-    valid, _, (vals, org, sp) = check_solids(desc, resolution=resolution, coarse=coarse, max_pieces=max_pieces)
+    valid, _, (vals, org, sp) = check_solids(desc, resolution=resolution, coarse=coarse, fine=fine,
+                                              max_pieces=max_pieces)
     table = np.full((len(desc), len(names)), np.nan)
     for i in np.flatnonzero(valid):
         try:
@@ -224,47 +366,49 @@ def attribute_direction(mu, values, quantile: float = 0.25) -> np.ndarray:
 
 
 def targeted_generation(model, standardizer, key, ranges: Mapping, *, parent_mu, parent_desc, count, max_candidates,
-                        batch, strength, quantile, resolution, coarse, max_pieces):
+                        batch, strength, quantile, resolution, coarse, max_pieces, fine=None):
     """Clones whose features lie in `ranges`, drawn along attribute directions and kept by rejection.
 
     Candidates are z = ε + strength · Σ_f s_f d_f with ε ~ N(0, I), d_f the attribute direction of
     feature f and s_f = +1 when the range's middle lies above the parents' median (else −1);
-    strength = 0 is plain rejection sampling from the prior.
+    strength = 0 is plain rejection sampling from the prior. Rounds of candidates (`draw_until`,
+    at most `batch` a round) are drawn until `count` are accepted or `max_candidates` are drawn.
 
     Returns
     -------
-    desc : ndarray of shape (accepted, n, 4)
-    report : dict with "candidates", "accepted", "acceptance_rate", "directions_norm"
+    desc : ndarray of shape (kept, n, 4), kept = min(count, accepted)
+    report : dict with "candidates" (drawn), "accepted" (in range, of those drawn), "kept",
+        "acceptance_rate" (accepted / candidates) and "direction_norm"
     """
     ranges = _feature_ranges(ranges)
     names = list(ranges)
+    check = dict(resolution=resolution, coarse=coarse, max_pieces=max_pieces, fine=fine)
     shift = np.zeros(parent_mu.shape[1], np.float32)
     if strength:
-        _, pf = _feature_table(parent_desc, names, resolution=resolution, coarse=coarse, max_pieces=None)
+        _, pf = _feature_table(parent_desc, names, **{**check, "max_pieces": None})
         for j, name in enumerate(names):
             d = attribute_direction(parent_mu, pf[:, j], quantile)
             lo, hi = ranges[name]
             sign = 1.0 if 0.5 * (lo + hi) >= np.nanmedian(pf[:, j]) else -1.0
             shift += sign * d
-    kept, tried = [], 0
-    while sum(len(x) for x in kept) < count and tried < max_candidates:
-        key, sub = jax.random.split(key)
-        n_try = min(batch, max_candidates - tried)
-        z = sample_latents(sub, n_try, parent_mu.shape[1]) + strength * shift
-        desc = decode_latents(model, standardizer, z, *sample_factors(standardizer, sub, n_try))
-        valid, table = _feature_table(desc, names, resolution=resolution, coarse=coarse, max_pieces=max_pieces)
+
+    def draw(size, round_):
+        sub = jax.random.fold_in(key, round_)
+        z = sample_latents(sub, size, parent_mu.shape[1]) + strength * shift
+        desc = decode_latents(model, standardizer, z, *sample_factors(standardizer, sub, size))
+        valid, table = _feature_table(desc, names, **check)
         ok = valid.copy()
         for j, name in enumerate(names):
             lo, hi = ranges[name]
             with np.errstate(invalid="ignore"):
                 ok &= (table[:, j] >= lo) & (table[:, j] <= hi)
-        kept.append(desc[ok])
-        tried += n_try
-    out = np.concatenate(kept)[:count] if kept else np.zeros((0, *parent_desc.shape[1:]), np.float32)
-    accepted_total = int(sum(len(x) for x in kept))
-    return out, {
-        "candidates": tried,
-        "accepted": len(out),
-        "acceptance_rate": accepted_total / max(tried, 1),
+        return (desc[ok],), {"invalid": int((~valid).sum()), "out of range": int((valid & ~ok).sum())}
+
+    got = draw_until(draw, count, max_draws=max_candidates, batch=batch)
+    return got.kept[0], {
+        "candidates": got.drawn,
+        "accepted": got.accepted,
+        "kept": len(got.kept[0]),
+        "acceptance_rate": got.acceptance_rate,
         "direction_norm": float(np.linalg.norm(shift)),
     }

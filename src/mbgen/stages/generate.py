@@ -14,7 +14,8 @@ import numpy as np
 from mbgen import plots
 from mbgen.config import AppConfig
 from mbgen.generate import (add_latents, check_solids, decode_latents, interpolate_latents, noise_latents,
-                            reject_copies, sample_factors, sample_latents, sized, targeted_generation)
+                            reject_copies, round_key, sample_factors, sample_latents, sized, targeted_generation,
+                            draw_until, validity_options)
 from mbgen.io.files import atomic_write
 from mbgen.metaball import AvatarSet, Metaball
 from mbgen.vae.train import load_model
@@ -51,23 +52,11 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     out = ctx.stage_dir
     key = jax.random.key(int(g.seed))
     k_sample, k_noise, k_target = jax.random.split(key, 3)
-    vcheck = dict(resolution=int(g.validate.resolution), coarse=int(g.validate.coarse),
-                  max_pieces=None if g.validate.max_pieces is None else int(g.validate.max_pieces))
+    vcheck = validity_options(g.validate)
 
     count = int(g.count)
     if count < 1:
         raise ValueError(f"generate.count must be >= 1, got {count}")
-    t0 = time.time()
-    z = sample_latents(k_sample, count, model.cfg.latent)
-    # a size-factored model draws each clone's size from the parents' fitted log-normal, a
-    # conditional one its aspects from their fitted normal; the keys are folded from the sampling
-    # key, so z is the same draw as an unconditional joint model's
-    reach, cond = sample_factors(st, k_sample, count)
-    desc = decode_latents(model, st, z, reach, cond)
-    t_decode = time.time() - t0
-    valid, reasons, _ = check_solids(desc, **vcheck)
-    t_check = time.time() - t0 - t_decode
-
     latents_path = Path(model_dir) / "latents.npz"
     with np.load(latents_path, allow_pickle=False) as zf:
         parent_mu, parent_names = zf["mu"], [str(x) for x in zf["names"]]
@@ -84,33 +73,65 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     # the parents themselves (models saved before they were stored: the model's reconstructions)
     parent_desc = saved_parents if saved_parents is not None else decode_latents(
         model, st, parent_mu, sized(st, parent_log_reach), cond_or_none(parent_cond))
-    reasons["copies"] = 0
-    if g.reject_copies and valid.any():
-        # a clone as near a parent's shape as a copy (evaluate's novelty threshold) is rejected;
-        # the parents' descriptors are saved with the model, so the model alone is enough
-        copy = reject_copies(desc[valid], parent_desc, float(g.copy_factor))
-        reasons["copies"] = int(copy.sum())
-        valid[np.flatnonzero(valid)[copy]] = False
-    clones = desc[valid]
-    if len(clones) == 0:
-        raise ValueError(f"generate: all {count} sampled avatars were invalid ({reasons}); the model in {model_dir} is not usable")
+
+    seconds = {"decode": 0.0, "check": 0.0, "copies": 0.0}
+
+    def draw(size, round_):
+        key = round_key(k_sample, round_)
+        t0 = time.time()
+        z = sample_latents(key, size, model.cfg.latent)
+        # a size-factored model draws each clone's size from the parents' fitted log-normal, a
+        # conditional one its aspects from their fitted normal; the keys are folded from the sampling
+        # key, so z is the same draw as an unconditional joint model's
+        reach, cond = sample_factors(st, key, size)
+        desc = decode_latents(model, st, z, reach, cond)
+        t1 = time.time()
+        valid, why, _ = check_solids(desc, **vcheck)
+        t2 = time.time()
+        why["copies"] = 0
+        if g.reject_copies and valid.any():
+            # a clone as near a parent's shape as a copy (evaluate's novelty threshold) is rejected;
+            # the parents' descriptors are saved with the model, so the model alone is enough
+            copy = reject_copies(desc[valid], parent_desc, float(g.copy_factor))
+            why["copies"] = int(copy.sum())
+            valid[np.flatnonzero(valid)[copy]] = False
+        seconds["decode"] += t1 - t0
+        seconds["check"] += t2 - t1
+        seconds["copies"] += time.time() - t2
+        # per clone: the reach its shape was drawn at (size-factored models; 1 for joint ones)
+        drawn_reach = np.ones(size) if reach is None else np.asarray(reach)
+        return (desc[valid], drawn_reach[valid].astype(np.float32)), why
+
+    delivery = draw_until(draw, count, max_draws=int(g.max_draws), batch=int(g.batch))
+    clones, clone_reach = delivery.kept
+    reasons = {key: delivery.reasons.get(key, 0) for key in ("empty", "pieces", "copies")}
+    if len(clones) < count:
+        need = f"about {int(np.ceil(count / delivery.acceptance_rate))} draws at this rate" if delivery.accepted else \
+            "no draw was accepted"
+        raise ValueError(
+            f"generate: generate.count={count} clones asked, but generate.max_draws={int(g.max_draws)} reached with "
+            f"{delivery.summary()}; {need}: raise generate.max_draws, lower generate.count, or retrain the model "
+            f"in {model_dir}")
     names = [f"clone_{i:05d}" for i in range(len(clones))]
-    meta = {"model": str(model_dir), "seed": int(g.seed), "sampled": count, "rejected": reasons}
-    # per clone: the reach its shape was drawn at (size-factored models; 1 for joint ones)
-    drawn = {"reach": (np.ones(count) if reach is None else reach)[valid].astype(np.float32)}
+    meta = {"model": str(model_dir), "seed": int(g.seed), "sampled": delivery.drawn, "accepted": delivery.accepted,
+            "acceptance_rate": delivery.acceptance_rate, "rejected": reasons}
     AvatarSet(k=clones[..., 0], centers=clones[..., 1:], names=names, units=units,
-              source=f"mbgen generate from {model_dir}", metrics=drawn, meta=meta).save(out / "clones.npz")
+              source=f"mbgen generate from {model_dir}", metrics={"reach": clone_reach}, meta=meta).save(out / "clones.npz")
     metrics = {
-        "sampled": float(count),
+        "sampled": float(delivery.drawn),
         "clones": float(len(clones)),
-        "rejected": float(count - len(clones)),
+        "accepted": float(delivery.accepted),
+        "acceptance_rate": float(delivery.acceptance_rate),
+        "draw_rounds": float(delivery.rounds),
+        "rejected": float(delivery.drawn - delivery.accepted),
         "rejected_empty": float(reasons["empty"]),
         "rejected_pieces": float(reasons["pieces"]),
         "rejected_copies": float(reasons["copies"]),
-        "decode_seconds": t_decode,
-        "check_seconds": t_check,
+        "decode_seconds": seconds["decode"],
+        "check_seconds": seconds["check"],
+        "copy_check_seconds": seconds["copies"],
     }
-    log.info("generate: %d of %d sampled avatars rejected (%s)", count - len(clones), count, reasons)
+    log.info("generate: %s", delivery.summary())
 
     a = g.arithmetic
     if a.enabled:
@@ -165,8 +186,11 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
                            f"{k_} in {list(v)}" for k_, v in t.ranges.items()), labels=tnames[:show],
                        valid=np.ones(show, bool))
         metrics.update({f"targeted_{k_}": float(v) for k_, v in report.items()})
-        log.info("targeted generation: %d accepted of %d candidates (rate %.3f)", report["accepted"],
-                 report["candidates"], report["acceptance_rate"])
+        log.info("targeted generation: %d kept; %d accepted of %d candidates (rate %.3f)", report["kept"],
+                 report["accepted"], report["candidates"], report["acceptance_rate"])
+        if report["kept"] < tcount:
+            log.warning("targeted generation: %d of generate.targeted.count=%d found in generate.targeted.max_candidates"
+                        "=%d candidates", report["kept"], tcount, report["candidates"])
     ctx.log_metrics(metrics)
     ctx.log_artifact(out / "clones.npz")
     return metrics

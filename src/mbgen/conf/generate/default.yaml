@@ -1,11 +1,20 @@
 # Generating clones from the trained style-learner (paper §2.3, §3.4; SPEC §4).
 count: 1000
 seed: ${seed}
+# `count` valid, novel clones are delivered: rounds of draws until that many are kept, at most
+# max_draws in all (a clear error naming the acceptance rate when the cap comes first)
+max_draws: 10000
+# most candidates decoded and checked in one round
+batch: 1000
 # validity check on a grid fitted to each solid: reject empty solids and, when max_pieces is set,
-# solids of more than max_pieces connected pieces (null: do not check connectedness)
+# solids of more than max_pieces connected pieces (null: do not check connectedness). Pieces are
+# screened at `resolution` and settled at `fine` (the export mesh's resolution; null: at
+# `resolution`) for the solids the screen does not clear; a piece smaller than the grid is found
+# by its control point (mbgen.generate.check_solids)
 validate:
   resolution: 24
   coarse: 16
+  fine: ${export.resolution}
   max_pieces: 1
 # reject clones that copy a parent's shape (nearer it, size ignored, than copy_factor x the parents'
 # median nearest-other-parent distance; the reference shapes are the parents' descriptors saved with
