@@ -142,3 +142,25 @@ def test_markdown_table_has_every_generator():
     md = comparison_markdown(tables, {"clones": {"copying": 0.0}, "gaussian": {"copying": 1.0}}, units="mm")
     assert "| V (mm³) |" in md and "gaussian mean err %" in md and "**yes**" in md
     assert md.count("\n|") >= len(FEATURES) + 4
+
+
+def test_baselines_pass_the_clones_validity_check_and_deliver_the_count():
+    """With generation's check, a baseline keeps only single solids and draws until it has `count` of them."""
+    from mbgen.generate import check_solids
+
+    rng = np.random.default_rng(9)
+    # single solids: blobs on a shell; some Gaussian draws of them fall apart into pieces
+    c = rng.normal(size=(20, 6, 3))
+    c *= rng.uniform(0.2, 0.45, (20, 6, 1)) / np.linalg.norm(c, axis=-1, keepdims=True)
+    parents = AvatarSet(k=rng.uniform(0.02, 0.06, (20, 6)), centers=c, names=[f"p{i}" for i in range(20)])
+    check = dict(resolution=16, coarse=12, fine=24, max_pieces=1)
+    raw = gaussian_baseline(parents, 40, 4)
+    assert not check_solids(raw.vectors().reshape(40, -1, 4), **check)[0].all()
+    g = gaussian_baseline(parents, 40, 4, validate=check)
+    assert len(g) == 40 and check_solids(g.vectors().reshape(40, -1, 4), **check)[0].all()
+    assert g.meta["drawn"] > 40 and g.meta["accepted"] >= 40
+    assert g.meta["acceptance_rate"] == g.meta["accepted"] / g.meta["drawn"] < 1
+    j = jitter_baseline(parents, 30, 5, jitter=0.05, validate=check)
+    assert len(j) == 30 and check_solids(j.vectors().reshape(30, -1, 4), **check)[0].all()
+    with pytest.raises(ValueError, match=r"gaussian baseline: 40 valid draws asked.*acceptance rate.*cap of 40 draws"):
+        gaussian_baseline(parents, 40, 4, validate=check, max_draws=40)

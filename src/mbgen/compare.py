@@ -343,13 +343,44 @@ def novelty(
 # --- baselines --------------------------------------------------------------------------------
 
 
-def gaussian_baseline(parents: AvatarSet, count: int, rng: np.random.Generator | int, *, variance: float = 0.999) -> AvatarSet:
-    """A Gaussian model of the flattened descriptors (PCA), sampled `count` times.
+def _valid_draws(name: str, sample, count: int, validate: Mapping | None, max_draws: int | None) -> tuple[np.ndarray, dict]:
+    """`count` descriptors (count, n, 4) from `sample(size) -> (size, n, 4)`, kept as generation keeps clones.
+
+    With `validate` (`mbgen.generate.check_solids` keywords, as generation's `validity_options`
+    gives them), draws that are not one valid solid are rejected and more are drawn
+    (`mbgen.generate.draw_until`), so a baseline is compared on the same footing as the clones;
+    without it, draws without a positive weight are the only ones rejected.
+    """
+    from mbgen.generate import check_solids, draw_until
+
+    def draw(size, _round):
+        v = sample(size)
+        v[..., 0] = np.maximum(v[..., 0], 0.0)
+        if validate is None:
+            ok = np.any(v[..., 0] > 0, axis=1)
+            why = {"empty": int((~ok).sum())}
+        else:
+            ok, why, _ = check_solids(v, **validate)
+        return (v[ok],), why
+
+    cap = int(max_draws) if max_draws is not None else 100 * int(count)
+    got = draw_until(draw, count, max_draws=cap, batch=max(int(count), 1000))
+    if len(got.kept[0]) < count:
+        raise ValueError(f"{name} baseline: {count} valid draws asked, {got.summary()} before the cap of {cap} draws")
+    return got.kept[0], {"drawn": got.drawn, "accepted": got.accepted, "acceptance_rate": got.acceptance_rate,
+                         "rejected": got.reasons}
+
+
+def gaussian_baseline(parents: AvatarSet, count: int, rng: np.random.Generator | int, *, variance: float = 0.999,
+                      validate: Mapping | None = None, max_draws: int | None = None) -> AvatarSet:
+    """A Gaussian model of the flattened descriptors (PCA), sampled until `count` are kept.
 
     The parents' vectors (N, 4n) at physical size get their mean and the principal components
     that explain `variance` of the total variance; samples are mean + Σ_j z_j σ_j v_j with
-    z ~ N(0, 1). Negative weights are cleaned to 0 as in generation; samples with no positive
-    weight are redrawn.
+    z ~ N(0, 1). Negative weights are cleaned to 0 as in generation; with `validate` (the
+    keywords of `mbgen.generate.check_solids`) samples that are not one valid solid are rejected
+    and redrawn as generation rejects clones, else only samples with no positive weight are.
+    At most `max_draws` (default 100 `count`) samples are drawn; the acceptance rate is in `meta`.
     """
     rng = np.random.default_rng(rng)
     p = parents.physical()
@@ -363,27 +394,25 @@ def gaussian_baseline(parents: AvatarSet, count: int, rng: np.random.Generator |
     sd = s / math.sqrt(len(x) - 1)
     frac = np.cumsum(sd**2) / max(np.sum(sd**2), np.finfo(float).tiny)
     q = int(np.searchsorted(frac, variance - 1e-12) + 1)
-    out, drawn = [], 0
-    while sum(len(o) for o in out) < count:
-        z = rng.standard_normal((count, q))
-        v = (mean + (z * sd[:q]) @ vt[:q]).reshape(count, -1, 4)
-        v[..., 0] = np.maximum(v[..., 0], 0.0)
-        out.append(v[np.any(v[..., 0] > 0, axis=1)])
-        drawn += count
-        if drawn > 100 * count:
-            raise ValueError("gaussian baseline: samples keep having no positive weight")
-    v = np.concatenate(out)[:count]
+
+    def sample(size):
+        z = rng.standard_normal((size, q))
+        return (mean + (z * sd[:q]) @ vt[:q]).reshape(size, -1, 4)
+
+    v, report = _valid_draws("gaussian", sample, count, validate, max_draws)
     return AvatarSet.from_descriptors(
         v, names=[f"gaussian_{i:05d}" for i in range(count)],
-        units=parents.units, source="baseline:gaussian", meta={"components": q, "variance": variance},
+        units=parents.units, source="baseline:gaussian", meta={"components": q, "variance": variance, **report},
     )
 
 
-def jitter_baseline(parents: AvatarSet, count: int, rng: np.random.Generator | int, *, jitter: float = 0.05) -> AvatarSet:
+def jitter_baseline(parents: AvatarSet, count: int, rng: np.random.Generator | int, *, jitter: float = 0.05,
+                    validate: Mapping | None = None, max_draws: int | None = None) -> AvatarSet:
     """Parents drawn with replacement and perturbed: centres by N(0, (jitter·R)²), weights by exp(jitter·N(0, 1)).
 
     R = sqrt(Σ k) is the parent's reach (every point of the solid lies within R of a control
-    point), so `jitter` is relative to the grain's size.
+    point), so `jitter` is relative to the grain's size. With `validate`, draws that are not one
+    valid solid are redrawn, as in `gaussian_baseline`.
     """
     rng = np.random.default_rng(rng)
     p = parents.physical()
@@ -391,13 +420,21 @@ def jitter_baseline(parents: AvatarSet, count: int, rng: np.random.Generator | i
         raise ValueError("jitter baseline: no parents")
     if jitter < 0:
         raise ValueError(f"jitter baseline: jitter must be >= 0, got {jitter}")
-    pick = rng.integers(0, len(p), count)
-    k = p.k[pick]
-    c = p.centers[pick] + rng.standard_normal(p.centers[pick].shape) * (jitter * reach(k))[:, None, None]
-    k = k * np.exp(jitter * rng.standard_normal(k.shape))
+
+    def sample(size):
+        pick = rng.integers(0, len(p), size)
+        k = p.k[pick]
+        c = p.centers[pick] + rng.standard_normal(p.centers[pick].shape) * (jitter * reach(k))[:, None, None]
+        k = k * np.exp(jitter * rng.standard_normal(k.shape))
+        return np.concatenate([k[..., None], c], axis=-1)
+
+    if validate is None:
+        v, report = sample(count), {}
+    else:
+        v, report = _valid_draws("jitter", sample, count, validate, max_draws)
     return AvatarSet(
-        k=k, centers=c, names=[f"jitter_{i:05d}" for i in range(count)],
-        units=parents.units, source="baseline:jitter", meta={"jitter": jitter},
+        k=v[..., 0], centers=v[..., 1:], names=[f"jitter_{i:05d}" for i in range(count)],
+        units=parents.units, source="baseline:jitter", meta={"jitter": jitter, **report},
     )
 
 

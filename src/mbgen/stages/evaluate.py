@@ -15,6 +15,7 @@ from mbgen.compare import (STATISTICS, compare_populations, comparison_markdown,
                            novelty)
 from mbgen.config import AppConfig
 from mbgen.features import FEATURES, _items, shape_features_many
+from mbgen.generate import validity_options
 from mbgen.io.files import atomic_write
 from mbgen.metaball import AvatarSet
 
@@ -42,10 +43,14 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     rng = np.random.default_rng(int(ev.seed))
     count = int(ev.baselines.count) if ev.baselines.count is not None else len(clones)
     populations = {"clones": clones}
+    # the baselines pass the validity check the clones passed, and are drawn until as many are kept
+    validate = validity_options(cfg.generate.validate)
     if ev.baselines.gaussian.enabled:
-        populations["gaussian"] = gaussian_baseline(parents, count, rng, variance=float(ev.baselines.gaussian.variance))
+        populations["gaussian"] = gaussian_baseline(parents, count, rng, variance=float(ev.baselines.gaussian.variance),
+                                                    validate=validate)
     if ev.baselines.jitter.enabled:
-        populations["jitter"] = jitter_baseline(parents, count, rng, jitter=float(ev.baselines.jitter.scale))
+        populations["jitter"] = jitter_baseline(parents, count, rng, jitter=float(ev.baselines.jitter.scale),
+                                                validate=validate)
     options = dict(
         resolution=int(ev.resolution),
         directions=int(ev.directions),
