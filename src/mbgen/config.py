@@ -385,6 +385,8 @@ class GenerateConfig:
     seed: int = 0
     max_draws: int = 10000
     batch: int = 1000
+    prior: str = "standard"
+    prior_scale: float = 1.0
     validate: ValidityConfig = field(default_factory=ValidityConfig)
     reject_copies: bool = True
     copy_factor: float = 0.25
@@ -397,6 +399,8 @@ class GenerateConfig:
         _check(self.max_draws >= self.count, "generate.max_draws",
                f"must be >= generate.count ({self.count}); got {self.max_draws}")
         _check(self.batch >= 1, "generate.batch", f"must be >= 1; got {self.batch}")
+        _one_of(self.prior, "generate.prior", ("standard", "aggregate"))
+        _check(self.prior_scale > 0, "generate.prior_scale", f"must be > 0; got {self.prior_scale}")
 
 
 @dataclass

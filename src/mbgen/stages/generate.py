@@ -17,6 +17,7 @@ from mbgen.generate import (add_latents, check_solids, decode_latents, interpola
                             reject_copies, round_key, sample_factors, sample_latents, sized, targeted_generation,
                             draw_until, validity_options)
 from mbgen.io.files import atomic_write
+from mbgen.latent_prior import sample_prior
 from mbgen.metaball import AvatarSet, Metaball
 from mbgen.vae.train import load_model
 
@@ -60,6 +61,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     latents_path = Path(model_dir) / "latents.npz"
     with np.load(latents_path, allow_pickle=False) as zf:
         parent_mu, parent_names = zf["mu"], [str(x) for x in zf["names"]]
+        parent_logvar = zf["logvar"] if "logvar" in zf.files else None
         has_reach = "reach" in zf.files
         parent_log_reach = np.log(zf["reach"]) if has_reach else np.zeros(len(parent_mu))
         parent_cond = zf["cond"] if "cond" in zf.files else np.zeros((len(parent_mu), 0), np.float32)
@@ -79,7 +81,8 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     def draw(size, round_):
         key = round_key(k_sample, round_)
         t0 = time.time()
-        z = sample_latents(key, size, model.cfg.latent)
+        z = sample_prior(key, size, model.cfg.latent, kind=str(g.prior), mu=parent_mu, logvar=parent_logvar,
+                         scale=float(g.prior_scale))
         # a size-factored model draws each clone's size from the parents' fitted log-normal, a
         # conditional one its aspects from their fitted normal; the keys are folded from the sampling
         # key, so z is the same draw as an unconditional joint model's
@@ -113,7 +116,8 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
             f"{delivery.summary()}; {need}: raise generate.max_draws, lower generate.count, or retrain the model "
             f"in {model_dir}")
     names = [f"clone_{i:05d}" for i in range(len(clones))]
-    meta = {"model": str(model_dir), "seed": int(g.seed), "sampled": delivery.drawn, "accepted": delivery.accepted,
+    meta = {"model": str(model_dir), "seed": int(g.seed), "prior": str(g.prior), "prior_scale": float(g.prior_scale),
+            "sampled": delivery.drawn, "accepted": delivery.accepted,
             "acceptance_rate": delivery.acceptance_rate, "rejected": reasons}
     AvatarSet(k=clones[..., 0], centers=clones[..., 1:], names=names, units=units,
               source=f"mbgen generate from {model_dir}", metrics={"reach": clone_reach}, meta=meta).save(out / "clones.npz")

@@ -6,6 +6,10 @@ seed: ${seed}
 max_draws: 10000
 # most candidates decoded and checked in one round
 batch: 1000
+# what z is drawn from (mbgen.latent_prior): standard, N(0, I) as in the paper; aggregate, the mixture
+# of the parents' encoder posteriors q(z | x_i), each of width prior_scale x its sigma
+prior: standard
+prior_scale: 1.0
 # validity check on a grid fitted to each solid: reject empty solids and, when max_pieces is set,
 # solids of more than max_pieces connected pieces (null: do not check connectedness). Pieces are
 # screened at `resolution` and settled at `fine` (the export mesh's resolution; null: at
