@@ -75,16 +75,13 @@ def diagnose(run_dir: Path, *, count: int, seed: int, scales, resolution: int, w
     sets = latent_sets(run_dir / "train" / "model", count, seed, scales)
     parents = sets.pop("parents")
     units = AvatarSet.load(run_dir / "serialize" / "avatars.npz").units
-    pops, info = {}, {}
+    pops, info, novel = {}, {}, {}
     for name, d in sets.items():
         ok, why, _ = check_solids(d, **validate)
-        copy = np.zeros(len(d), bool)
-        copy[ok] = reject_copies(d[ok], parents, copy_factor) if ok.any() else []
+        copy = reject_copies(d[ok], parents, copy_factor) if ok.any() else np.zeros(0, bool)
         info[name] = {"drawn": len(d), "valid": int(ok.sum()), "copies": int(copy.sum()),
                       "copy_rate": float(copy.sum() / max(ok.sum(), 1)), **why}
-        pops[name] = d[ok]
-        if name != "recon":
-            pops[f"{name} delivered"] = d[ok & ~copy]
+        pops[name], novel[name] = d[ok], ~copy
     everyone = {"parents": parents, **pops}
     items, spans = [], {}
     for name, d in everyone.items():
@@ -93,6 +90,10 @@ def diagnose(run_dir: Path, *, count: int, seed: int, scales, resolution: int, w
         items += list(av)
     table = shape_features_many(items, errors="nan", resolution=resolution, workers=workers)
     feats = {name: table.iloc[sl] for name, sl in spans.items()}
+    # as generation delivers them: the valid draws that are not copies of a parent's shape
+    for name in sets:
+        if name != "recon":
+            feats[f"{name} delivered"] = feats[name][novel[name]]
     return {"info": info, "n": {k: len(v) for k, v in feats.items()},
             "errors": {name: signed_table(feats["parents"], df) for name, df in feats.items() if name != "parents"}}
 
