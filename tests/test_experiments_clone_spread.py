@@ -26,10 +26,10 @@ def test_clone_spread_diagnostic_on_a_tiny_model(tmp_path, capsys):
     assert out.exists() and set(res) == {0, 1}
     sets = {"recon", "standard", "aggregate", "aggregate x2"}
     assert set(res[0]["info"]) == sets
-    assert set(res[0]["errors"]) == sets | {f"{s} delivered" for s in sets - {"recon"}}
+    assert set(res[0]["errors"]) == sets | {f"{s} delivered" for s in sets}
     for name, info in res[0]["info"].items():
         assert info["drawn"] == 16 and 0 <= info["copies"] <= info["valid"] <= 16
-        if info["valid"] - info["copies"] >= 2 or name == "recon" and info["valid"] >= 2:
+        if info["valid"] >= 2:
             assert np.isfinite([res[0]["errors"][name][k]["std"] for k in FEATURES]).all()
     # reconstructions of the parents with their own sizes sit near the parents: most are copies
     assert res[0]["info"]["recon"]["copy_rate"] >= res[0]["info"]["standard"]["copy_rate"]

@@ -9,9 +9,8 @@ parents' (signed relative error of the mean and of the std, two-sample KS p):
                   reach and aspects drawn as generation draws them;
 * ``standard``  — z ~ N(0, I) (the paper's prior, `generate.prior=standard`), likewise.
 
-Every set passes generation's validity check (`mbgen.generate.check_solids`); ``aggregate`` and
-``standard`` are also measured after generation's copy filter, as delivered, and the copy rate is
-reported. Usage (the run folder needs serialize/ and train/):
+Every set passes generation's validity check (`mbgen.generate.check_solids`); each is also
+measured after generation's copy filter, as delivered, and the copy rate is reported. Usage (the run folder needs serialize/ and train/):
 
     python experiments/clone_spread/run.py RUN_DIR [--count 300] [--seeds 0 1 2] [--scales 1.0 1.5]
 """
@@ -90,10 +89,10 @@ def diagnose(run_dir: Path, *, count: int, seed: int, scales, resolution: int, w
         items += list(av)
     table = shape_features_many(items, errors="nan", resolution=resolution, workers=workers)
     feats = {name: table.iloc[sl] for name, sl in spans.items()}
-    # as generation delivers them: the valid draws that are not copies of a parent's shape
+    # as generation delivers them: the valid draws that are not copies of a parent's shape (for
+    # recon: a parent's posterior with its own size and aspects, drawn jointly, copies removed)
     for name in sets:
-        if name != "recon":
-            feats[f"{name} delivered"] = feats[name][novel[name]]
+        feats[f"{name} delivered"] = feats[name][novel[name]]
     return {"info": info, "n": {k: len(v) for k, v in feats.items()},
             "errors": {name: signed_table(feats["parents"], df) for name, df in feats.items() if name != "parents"}}
 
