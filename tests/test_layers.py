@@ -8,8 +8,9 @@ import sys
 from pathlib import Path
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "mbgen"
-# the app layer: the CLI, the config schema, the stages, the run-folder/tracking machinery, benchmarks
-APP = {"cli.py", "config.py", "pipeline.py", "tracking.py", "bench.py"}
+# the app layer: the CLI, the config schema, the stages, the run-folder/tracking machinery (with
+# the sweep summary, a Hydra callback), benchmarks
+APP = {"cli.py", "config.py", "pipeline.py", "tracking.py", "sweep_summary.py", "bench.py"}
 IMPORT = re.compile(r"^\s*(from|import)\s+(omegaconf|hydra)\b", re.M)
 STAGE_IMPORT = re.compile(r"^\s*(from\s+mbgen\.stages|import\s+mbgen\.stages|from\s+mbgen\s+import\s+stages)\b", re.M)
 
