@@ -454,7 +454,7 @@ class JitterBaselineConfig:
 
 @dataclass
 class BaselinesConfig:
-    count: Optional[int] = None
+    count: Optional[int] = 200
     gaussian: GaussianBaselineConfig = field(default_factory=GaussianBaselineConfig)
     jitter: JitterBaselineConfig = field(default_factory=JitterBaselineConfig)
 
