@@ -23,23 +23,13 @@ from mbgen.io.export import (
 )
 from mbgen.pipeline import write_manifest
 
+from export_helpers import three_avatars
+
 
 @pytest.fixture(scope="module")
 def avatars():
-    """A sphere (one point, k = 1, scale 2: radius 2), a two-point blob, and a random 6-point blob."""
-    rng = np.random.default_rng(3)
-    n = 6
-    k = np.zeros((3, n))
-    c = np.zeros((3, n, 3))
-    k[0, 0] = 1.0
-    k[1, :2] = [1.0, 0.5]
-    c[1, 1] = [1.1, 0.0, 0.0]
-    k[2] = rng.uniform(0.1, 0.4, n)
-    c[2] = rng.normal(0.0, 0.4, (n, 3))
-    return AvatarSet(
-        k=k, centers=c, names=["sphere", "pair", "blob/odd name"], units="mm",
-        translation=[[10.0, 0, 0], [0, 20.0, 0], [0, 0, 30.0]], scale=[2.0, 1.0, 1.0],
-    )
+    return three_avatars(["sphere", "pair", "blob/odd name"],
+                         translation=[[10.0, 0, 0], [0, 20.0, 0], [0, 0, 30.0]])
 
 
 def _sphere_volume(r):

@@ -19,23 +19,14 @@ import numpy as np
 import pytest
 from scipy.interpolate import RegularGridInterpolator
 
-from mbgen import AvatarSet
 from mbgen.io.export import export_avatars, read_metaball_file
+
+from export_helpers import three_avatars
 
 
 @pytest.fixture(scope="module")
 def avatars():
-    """A sphere (radius 2 mm), a two-point blob and a random 6-point blob, in mm."""
-    rng = np.random.default_rng(3)
-    n = 6
-    k = np.zeros((3, n))
-    c = np.zeros((3, n, 3))
-    k[0, 0] = 1.0
-    k[1, :2] = [1.0, 0.5]
-    c[1, 1] = [1.1, 0.0, 0.0]
-    k[2] = rng.uniform(0.1, 0.4, n)
-    c[2] = rng.normal(0.0, 0.4, (n, 3))
-    return AvatarSet(k=k, centers=c, names=["sphere", "pair", "blob"], units="mm", scale=[2.0, 1.0, 1.0])
+    return three_avatars()
 
 
 def _grains(folder):
