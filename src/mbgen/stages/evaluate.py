@@ -41,7 +41,8 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     if len(clones) == 0:
         raise ValueError(f"{ctx.artefact('generate', 'clones.npz')}: no clones to evaluate")
     rng = np.random.default_rng(int(ev.seed))
-    count = int(ev.baselines.count) if ev.baselines.count is not None else len(clones)
+    # never more baseline avatars than clones: they are compared with the clones
+    count = min(int(ev.baselines.count), len(clones)) if ev.baselines.count is not None else len(clones)
     populations = {"clones": clones}
     # the baselines pass the validity check the clones passed, and are drawn until as many are kept
     validate = validity_options(cfg.generate.validate)

@@ -20,7 +20,7 @@ novelty:
   max_copy_rate: 0.05
   min_nn_ratio: 0.5
 baselines:
-  # valid avatars per baseline (null: as many as clones). Baselines pass the clones' validity
+  # valid avatars per baseline, at most as many as clones (null: as many as clones). Baselines pass the clones' validity
   # check and are drawn until this many are kept; only ~1 in 6 gaussian draws is one solid, so
   # as many as the default run's 1,000 clones took 13 of its minutes (2026-12-16, f907185)
   count: 200
