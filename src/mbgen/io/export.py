@@ -101,6 +101,7 @@ from scipy.spatial import cKDTree
 
 from mbgen.io import dem_files
 from mbgen.io.dem_files import quaternion_wxyz
+from mbgen.io.grains import LENGTH_UNITS
 from mbgen.metaball import AvatarSet, Metaball, radius_field_on_grid
 
 __all__ = [
@@ -129,8 +130,9 @@ _TEMPLATE_FORMATS = ("metaball", "liggghts", "yade", "lsdem", "comflusom")
 # mesh_metaball's own floor: below 8 cells the marching-cubes box cannot hold a closed surface
 MIN_RESOLUTION = 8
 METABALL_FILE_VERSION = 2
-# metres per unit, for the units DEM users meet; any other unit is only kept as it is
-_METRES = {"m": 1.0, "cm": 1e-2, "mm": 1e-3, "um": 1e-6, "µm": 1e-6, "micron": 1e-6, "nm": 1e-9}
+# metres per unit: the units the grains are read in (a voxel has no length in metres), and
+# "micron", which export.units also takes; any other unit is only kept as it is
+_METRES = {**{u: f for u, f in LENGTH_UNITS.items() if f is not None}, "micron": 1e-6}
 
 
 def convert_units(avatars: AvatarSet, units: str) -> AvatarSet:
