@@ -292,7 +292,8 @@ def bench_features(count: int = 1000, resolution: int = 48, workers: int = 2, ba
 
 
 def bench_mesh_grid(count: int = 20, resolution: int = 48) -> dict:
-    """Field grid of mesh_metaball: separable NumPy pass vs the jitted kernel on the flattened grid."""
+    """Field grid of mesh_metaball: the fused jitted scan (ours) vs the separable NumPy loop it
+    replaced and the jitted kernel on the flattened grid, each compiled outside the clock."""
     import jax.numpy as jnp
 
     from mbgen import metaball as mb
@@ -307,15 +308,25 @@ def bench_mesh_grid(count: int = 20, resolution: int = 48) -> dict:
     t0 = time.perf_counter()
     for k, c in args:
         mb._radius_field(k, c, grid).block_until_ready()
-    base = (time.perf_counter() - t0) / count
-    t0 = time.perf_counter()
-    for a in avatars:
-        mb.radius_field_on_grid(a.k, a.centers, origin, h, (n, n, n))
-    ours = (time.perf_counter() - t0) / count
+    flat = (time.perf_counter() - t0) / count
+
+    def per_grid(fused_nodes: int) -> float:
+        saved, mb._FUSED_NODES = mb._FUSED_NODES, fused_nodes
+        try:
+            mb.radius_field_on_grid(avatars.k[0], avatars.centers[0], origin, h, (n, n, n))  # compile
+            t0 = time.perf_counter()
+            for a in avatars:
+                mb.radius_field_on_grid(a.k, a.centers, origin, h, (n, n, n))
+            return (time.perf_counter() - t0) / count
+        finally:
+            mb._FUSED_NODES = saved
+
+    ours, loop = per_grid(mb._FUSED_NODES), per_grid(n**3 + 1)
     print(f"metaball field on a {n}^3 grid, n={avatars.n} control points")
-    print(f"  ours: separable NumPy        {1e3 * ours:7.1f} ms/grid")
-    print(f"  baseline: jitted, flattened  {1e3 * base:7.1f} ms/grid")
-    return {"seconds": ours, "baseline_seconds": base}
+    print(f"  ours: fused jitted scan       {1e3 * ours:7.1f} ms/grid")
+    print(f"  baseline: separable NumPy     {1e3 * loop:7.1f} ms/grid")
+    print(f"  baseline: jitted, flattened   {1e3 * flat:7.1f} ms/grid")
+    return {"seconds": ours, "baseline_seconds": loop, "flattened_seconds": flat}
 
 
 def bench_novelty(count: int = 200, parents: int = 290) -> dict:

@@ -116,18 +116,34 @@ def radius_field_on_grid(k, centers, origin, spacing, shape) -> np.ndarray:
     Notes
     -----
     The grid is separable: |x - x_i|² = (x - x_i)² + (y - y_i)² + (z - z_i)², each term a 1-D
-    array, so one pass per control point costs two broadcast adds and a divide on the grid, with
-    no (points × n × 3) temporaries. In NumPy this runs about 7x faster than the jitted
-    `_radius_field` on a flattened grid (which materialises every grid point) and needs no
-    compile per grid size; `_radius_field` stays the reference (tests compare the two).
+    array. Grids of `_FUSED_NODES` nodes or more (the fine grids of meshing and of the validity
+    check) go through `_separable_field`, one jitted scan over the control points whose body
+    XLA fuses into a single pass over the grid per point: about 4x faster than the NumPy loop
+    (which needs four passes: two adds, a divide, an accumulate). Its shapes are padded to
+    buckets (grid sides to a multiple of 8, control points to a multiple of 16 with k = 0 far
+    away), so one compile serves all avatars of a resolution. Small grids (the coarse bounding
+    passes) stay in NumPy, where the ~0.5 s compile per shape would cost more than it saves.
+    `_radius_field` on a flattened grid stays the reference (tests compare the three).
     """
     dtype = np.float32  # the f^(-1/2) level set needs no more precision than the grid spacing
     k = np.asarray(k, dtype=np.float64)
     centers = np.asarray(centers, dtype=np.float64)
-    axes = [np.asarray(origin[i] + spacing * np.arange(shape[i]), dtype=np.float64) for i in range(3)]
-    # squared offsets per axis and control point, shape (n, shape[axis]); float64 before the cast
-    # keeps far-off grids (large translations) from losing digits to cancellation
+    shape = tuple(int(s) for s in shape)
+    fused = int(np.prod(shape)) >= _FUSED_NODES
+    sides = tuple(-(-s // 8) * 8 for s in shape) if fused else shape
+    axes = [np.asarray(origin[i] + spacing * np.arange(sides[i]), dtype=np.float64) for i in range(3)]
+    # squared offsets per axis and control point, shape (n, side); float64 before the cast keeps
+    # far-off grids (large translations) from losing digits to cancellation
     d2 = [((axes[i][None, :] - centers[:, i : i + 1]) ** 2).astype(dtype) for i in range(3)]
+    if fused:
+        n = len(k)
+        m = -(-max(n, 1) // 16) * 16
+        kp = np.zeros(m, dtype)
+        kp[:n] = k
+        # padded points: k = 0 at a finite distance (0 / r² = 0; r² = 0 would give NaN)
+        d2 = [np.concatenate([d, np.ones((m - n, d.shape[1]), dtype)]) for d in d2]
+        vals = np.asarray(_separable_field(kp, *d2))
+        return vals[: shape[0], : shape[1], : shape[2]]
     f = np.zeros(shape, dtype=dtype)
     r2 = np.empty(shape, dtype=dtype)
     tiny = np.finfo(dtype).tiny  # a node exactly on a control point: finite, huge field
@@ -140,6 +156,28 @@ def radius_field_on_grid(k, centers, origin, spacing, shape) -> np.ndarray:
         f += r2
     with np.errstate(divide="ignore"):
         return 1.0 / np.sqrt(f)
+
+
+_FUSED_NODES = 32_768  # grids from 32³ nodes up take the jitted path of radius_field_on_grid
+
+
+@jax.jit
+def _separable_field(k, dx2, dy2, dz2):
+    """f^(-1/2) on the grid of the squared axis offsets dx2 (n, X), dy2 (n, Y), dz2 (n, Z).
+
+    A node exactly on a control point gets r² clamped to the smallest normal float, as in the
+    NumPy path: a huge field, f^(-1/2) = 0, inside.
+    """
+    tiny = jnp.finfo(jnp.float32).tiny
+
+    def add_point(f, point):
+        ki, a, b, c = point
+        r2 = jnp.maximum(a[:, None, None] + b[None, :, None] + c[None, None, :], tiny)
+        return f + ki / r2, None
+
+    f0 = jnp.zeros((dx2.shape[1], dy2.shape[1], dz2.shape[1]), jnp.float32)
+    f, _ = jax.lax.scan(add_point, f0, (k, dx2, dy2, dz2))
+    return jax.lax.rsqrt(f)
 
 
 def mesh_metaball(k, centers, *, resolution: int = 64, coarse: int = 24) -> trimesh.Trimesh:
