@@ -138,7 +138,9 @@ class _Surface:
     vertices: np.ndarray  # (V, 3) float64
     faces: np.ndarray  # (F, 3) int, outward oriented
     area_normals: np.ndarray  # (F, 3): unit normal times face area
-    edge_normals: np.ndarray  # (E, 2, 3): the unit normals of each edge's two faces
+    # (2, 3, E): the unit normals of each edge's two faces, laid out so that `dirs @ edge_normals[j]`
+    # is one contiguous matrix product (a strided (E, 3) view made BLAS copy it on every call)
+    edge_normals: np.ndarray
     edge_verts: np.ndarray  # (E, 2): the edge's vertices in the order of the first face's winding
     area: float
     volume: float
@@ -198,9 +200,11 @@ def _closed_surface(vertices, faces, where: str) -> _Surface:
         vertices=v,
         faces=f,
         area_normals=0.5 * cross,
-        edge_normals=(cross / np.maximum(np.linalg.norm(cross, axis=1, keepdims=True), np.finfo(float).tiny))[
-            np.stack([h0 // 3, h1 // 3], axis=1)
-        ],
+        edge_normals=np.ascontiguousarray(
+            (cross / np.maximum(np.linalg.norm(cross, axis=1, keepdims=True), np.finfo(float).tiny))[
+                np.stack([h0 // 3, h1 // 3])
+            ].transpose(0, 2, 1)
+        ),
         edge_verts=np.stack([a[h0], b[h0]], axis=1),
         area=float(0.5 * np.sqrt(np.einsum("ij,ij->i", cross, cross)).sum()),
         volume=volume,
@@ -222,7 +226,9 @@ def _principal_axes(tri: np.ndarray, o: np.ndarray) -> np.ndarray:
     ssum = t.sum(axis=1)
     total = vol.sum()
     first = (vol[:, None] * ssum).sum(axis=0) / 4.0
-    second = (np.einsum("f,fki,fkj->ij", vol, t, t) + np.einsum("f,fi,fj->ij", vol, ssum, ssum)) / 20.0
+    # the sums over faces as matrix products (BLAS): the same terms, ~10x faster than einsum's loops
+    tv = t * vol[:, None, None]
+    second = (tv.reshape(-1, 3).T @ t.reshape(-1, 3) + (ssum * vol[:, None]).T @ ssum) / 20.0
     centroid = first / total
     cov = second - total * np.outer(centroid, centroid)
     # a body with equal moments (a cube) has any axes; rounding noise would pick them, so entries
@@ -240,16 +246,24 @@ def _bases(dirs: np.ndarray) -> np.ndarray:
     """`_basis` of many unit directions (K, 3) at once, shape (K, 3, 2)."""
     x, y, z = dirs.T
     ax, ay, az = np.abs(dirs).T
-    zero = np.zeros_like(x)
-    # e1 = u × (the axis least aligned with u), written out for all directions at once
-    e1 = np.where(
-        ((ax <= ay) & (ax <= az))[:, None],
-        np.stack([zero, z, -y], axis=1),
-        np.where((ay <= az)[:, None], np.stack([-z, zero, x], axis=1), np.stack([y, -x, zero], axis=1)),
-    )
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(dirs, e1)
-    return np.stack([e1, e2], axis=2)
+    # e1 = u × (the axis least aligned with u), written out component by component: np.where,
+    # np.stack and np.cross on a handful of directions cost more in call overhead than in
+    # arithmetic, and the shadow search calls this ~30 times per particle
+    use_x = (ax <= ay) & (ax <= az)
+    use_y = ~use_x & (ay <= az)
+    use_z = ~use_x & ~use_y
+    e1 = np.empty_like(dirs)
+    e1[:, 0] = -z * use_y + y * use_z
+    e1[:, 1] = z * use_x - x * use_z
+    e1[:, 2] = -y * use_x + x * use_y
+    e1 /= np.sqrt((e1 * e1).sum(axis=1))[:, None]
+    out = np.empty((len(dirs), 3, 2))
+    out[:, :, 0] = e1
+    # e2 = u × e1
+    out[:, 0, 1] = y * e1[:, 2] - z * e1[:, 1]
+    out[:, 1, 1] = z * e1[:, 0] - x * e1[:, 2]
+    out[:, 2, 1] = x * e1[:, 1] - y * e1[:, 0]
+    return out
 
 
 def _contour(surface: _Surface, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -262,8 +276,8 @@ def _contours(surface: _Surface, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarr
     """The contour edges of many directions (K, 3) at once: start and end points (M, 2) and the
     direction of each edge (M,), ascending."""
     en = surface.edge_normals
-    f0 = dirs @ en[:, 0].T > 0  # (K, E): is face 0 of the edge a front face
-    k, sel = np.nonzero(f0 != (dirs @ en[:, 1].T > 0))
+    f0 = dirs @ en[0] > 0  # (K, E): is face 0 of the edge a front face
+    k, sel = np.nonzero(f0 != (dirs @ en[1] > 0))
     ev = surface.edge_verts[sel]
     # edge_verts follows face 0's winding; reverse the edges whose front face is face 1
     flip = ~f0[k, sel]
@@ -446,26 +460,58 @@ def _fibonacci_hemisphere(count: int) -> np.ndarray:
 
 
 def _maximise(areas, u0: np.ndarray, value0: float, step: float, evals: int, fatol: float) -> tuple[np.ndarray, float]:
-    """Compass search on the half sphere from u0 for the largest areas(u); returns (u, areas(u)).
+    """Search on the half sphere from u0 for the largest areas(u); returns (u, areas(u)).
 
-    Each round evaluates a ring of `_RING` directions at angle h around the best direction so
-    far in one batched call: the best of them becomes the centre when it gains more than
-    `fatol`, else h halves. It stops when the next ring would exceed `evals` evaluations or h
-    is below the precision that matters (an error of δ rad costs ~δ² of the area). Nelder–Mead
-    needs about as many evaluations but one at a time, and one shadow costs little more than
-    the per-call overhead of the NumPy steps.
+    Each round evaluates, in one batched call, a ring of `_RING` directions at angle h around the
+    centre (and the centre itself after a model step). The area is smooth near its maximum, so a
+    quadratic in the two tangent coordinates is fitted to the centre and its ring (6 unknowns, 7
+    values); where it is concave its peak, at most 2h away, becomes the next centre and h drops
+    to a quarter (or to twice the step, if smaller). Where it is not (a ridge, a kink, noise), the
+    round falls back to a compass move: the best ring direction if it gains more than `fatol`,
+    else h halves. It stops when the next round would exceed `evals` evaluations or h is below
+    the precision that matters (an error of δ rad costs ~δ² of the area). One call costs about
+    its per-call overhead (the contour edges are found once per call, whatever the number of
+    directions), so the fit's two or three rounds replace the six or more of halving alone; the
+    best direction seen is returned, never worse than u0.
     """
     angles = 2.0 * math.pi * np.arange(_RING) / _RING
     ring = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # (R, 2) tangent-plane offsets
-    best_u, best, h, used = u0, value0, step, 0
-    while used + _RING <= evals and h > _XATOL:
-        dirs = best_u + h * ring @ _basis(best_u).T
+    # the quadratic's design on the centre and the unit ring: [1, x, y, x², xy, y²]
+    pts = np.vstack([np.zeros(2), ring])
+    design = np.column_stack([np.ones(len(pts)), pts, pts[:, 0] ** 2, pts[:, 0] * pts[:, 1], pts[:, 1] ** 2])
+    solve = np.linalg.pinv(design)
+    best_u, best = u0, value0
+    centre, value, h, used, pending = u0, value0, step, 0, False
+    while used + _RING + pending <= evals and h > _XATOL:
+        basis = _basis(centre)
+        dirs = centre + h * ring @ basis.T
+        if pending:  # the model's peak, not yet measured: measured with its ring
+            dirs = np.vstack([centre[None, :], dirs])
         dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
         vals = areas(dirs)
-        used += _RING
+        used += len(dirs)
+        if pending:
+            value, vals, pending = float(vals[0]), vals[1:], False
+            if value > best:
+                best_u, best = centre, value
         i = int(np.argmax(vals))
-        if vals[i] > best + fatol:
-            best_u, best = dirs[i], float(vals[i])
+        if vals[i] > best:
+            best_u, best = dirs[-_RING:][i], float(vals[i])
+        # coefficients in units of h: q(t) = c0 + g·t + ½ tᵀ H t, t = offset / h
+        c = solve @ np.concatenate([[value], vals])
+        g, hess = c[1:3], np.array([[2.0 * c[3], c[4]], [c[4], 2.0 * c[5]]])
+        if np.all(np.linalg.eigvalsh(hess) < 0):
+            t = -np.linalg.solve(hess, g)
+            norm = float(np.hypot(*t))
+            if norm > 2.0:
+                t *= 2.0 / norm
+                norm = 2.0
+            peak = centre + h * (basis @ t)
+            centre, pending = peak / np.linalg.norm(peak), True
+            h = min(h / 4.0, 2.0 * norm * h) if norm > 0 else h / 4.0
+            continue
+        if vals[i] > value + fatol:
+            centre, value = dirs[-_RING:][i], float(vals[i])
         else:
             h /= 2.0
     return best_u, best
@@ -530,11 +576,11 @@ def _cone_edges(surface: _Surface, u0: np.ndarray, angle: float) -> _Surface:
     shadow evaluation of the refinement several times cheaper and changes no result.
     """
     en = surface.edge_normals
-    cos = en @ u0  # (E, 2)
+    c0, c1 = u0 @ en[0], u0 @ en[1]  # (E,) each
     r = 2.0 * math.sin(angle / 2.0)
-    keep = ~(np.all(cos > r, axis=1) | np.all(cos < -r, axis=1))
+    keep = ~(((c0 > r) & (c1 > r)) | ((c0 < -r) & (c1 < -r)))
     return dataclasses.replace(
-        surface, edge_normals=en[keep], edge_verts=surface.edge_verts[keep]
+        surface, edge_normals=np.ascontiguousarray(en[:, :, keep]), edge_verts=surface.edge_verts[keep]
     )
 
 
