@@ -127,3 +127,61 @@ def fake_empty(cfg, ctx):
 
     AvatarSet(k=np.zeros((0, 8)), centers=np.zeros((0, 8, 3))).save(ctx.stage_dir / "clones.npz")
     return {}
+
+
+def test_sharded_evaluate_merges_to_the_unsharded_tables_and_resumes(cfg, tmp_path, monkeypatch):
+    # evaluate.num_shards=2: each shard measures its chunks of clones into evaluate/parts/ and
+    # leaves no manifest; the plain run then measures no clone again and writes the same tables
+    # as a run without shards
+    me = sys.modules[__name__].__name__
+    monkeypatch.setitem(pipeline.STAGES, "serialize", (f"{me}:fake_serialize", ()))
+    monkeypatch.setitem(pipeline.STAGES, "generate", (f"{me}:fake_generate", ()))
+    plain_dir, sharded_dir = tmp_path / "plain", tmp_path / "sharded"
+    chunked = compose(chunked_overrides())
+    for run_dir in (plain_dir, sharded_dir):
+        pipeline.run_stage(chunked, run_dir, "serialize")
+        pipeline.run_stage(chunked, run_dir, "generate")
+    pipeline.run_stage(chunked, plain_dir, "evaluate")
+
+    from mbgen.stages import evaluate as stage
+
+    measured = []
+    real = stage.shape_features_many
+
+    def counting(items, **kw):
+        measured.append(len(items))
+        return real(items, **kw)
+
+    monkeypatch.setattr(stage, "shape_features_many", counting)
+    for shard in (0, 1):
+        cfg_s = compose([*chunked_overrides(), f"evaluate.shard={shard}", "evaluate.num_shards=2"])
+        head = pipeline.run_stage(cfg_s, sharded_dir, "evaluate")
+        assert head["clones"] == 16
+        assert not (sharded_dir / "evaluate" / "DONE.json").exists()
+        assert not (sharded_dir / "evaluate" / "comparison.md").exists()
+    # 16 clones in chunks of 5: [0, 5), [5, 10), [10, 15), [15, 16); shard 0 has 1st and 3rd
+    assert measured == [5, 5, 5, 1]
+    parts = sorted(p.name for p in (sharded_dir / "evaluate" / "parts").iterdir())
+    assert parts == ["clones_0000000_0000005.csv", "clones_0000005_0000010.csv", "clones_0000010_0000015.csv",
+                     "clones_0000015_0000016.csv"]
+    measured.clear()
+    pipeline.run_stage(chunked, sharded_dir, "evaluate")
+    assert measured == [12 + 4 + 4]  # parents and the two baselines only: every clone chunk was read back
+    for name in ("features_clones.csv", "features_parents.csv", "comparison.csv"):
+        a = pd.read_csv(plain_dir / "evaluate" / name, index_col=0)
+        b = pd.read_csv(sharded_dir / "evaluate" / name, index_col=0)
+        pd.testing.assert_frame_equal(a, b)
+    assert (sharded_dir / "evaluate" / "DONE.json").exists()
+
+    # a damaged chunk (an interruption mid-write leaves none, but a file edited by hand) is measured again
+    part = sharded_dir / "evaluate" / "parts" / "clones_0000005_0000010.csv"
+    part.write_text("# fingerprint 0\n")
+    measured.clear()
+    pipeline.run_stage(chunked, sharded_dir, "evaluate")
+    assert measured == [12 + 4 + 4 + 5]
+
+
+def chunked_overrides():
+    return ["progress=false", "evaluate.workers=1", "evaluate.resolution=24", "evaluate.directions=32",
+            "evaluate.refine_evals=12", "evaluate.baselines.count=4", "evaluate.plots.formats=[png]",
+            "evaluate.chunk=5"]

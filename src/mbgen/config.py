@@ -475,6 +475,9 @@ class EvaluateConfig:
     refine_evals: int = 40
     scanlines: int = 512
     workers: int = 2
+    chunk: int = 1000
+    shard: int = 0
+    num_shards: int = 1
     seed: int = 0
     novelty: NoveltyConfig = field(default_factory=NoveltyConfig)
     baselines: BaselinesConfig = field(default_factory=BaselinesConfig)
@@ -482,6 +485,9 @@ class EvaluateConfig:
 
     def __post_init__(self):
         _check(self.workers >= 1, "evaluate.workers", f"must be >= 1; got {self.workers}")
+        _check(self.chunk >= 1, "evaluate.chunk", f"must be >= 1; got {self.chunk}")
+        _check(self.num_shards >= 1 and 0 <= self.shard < self.num_shards, "evaluate.shard",
+               f"must satisfy 0 <= shard < num_shards; got shard={self.shard}, num_shards={self.num_shards}")
 
 
 @dataclass

@@ -1,10 +1,20 @@
 """Stage `evaluate`: shape features of parents, clones and baselines, their comparison and novelty
 (SPEC §5, paper Appendix B).
+
+The clones' features, the cost that grows with the clone count, are measured in chunks of
+`evaluate.chunk` clones, each written to evaluate/parts/ as soon as it is done (atomically, with
+a fingerprint of the clones file and the feature options), so an interrupted run resumes where
+it stopped. `shard`/`num_shards` split them for a cluster launcher as serialize's do: shard i
+measures chunks i, i + N, ... and stops there (no manifest: the stage is not done); a plain run
+(num_shards=1) then reads every finished chunk, measures what is missing, the parents and the
+baselines, and writes the comparison.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import logging
 from pathlib import Path
 
 import numpy as np
@@ -19,10 +29,91 @@ from mbgen.generate import validity_options
 from mbgen.io.files import atomic_write
 from mbgen.metaball import AvatarSet
 
+log = logging.getLogger(__name__)
+
+_FEATURE_OPTIONS = ("resolution", "directions", "candidates", "refine_evals", "scanlines")
+
 
 def _write_csv(df: pd.DataFrame, path: Path) -> Path:
     atomic_write(path, lambda t: df.to_csv(t))
     return path
+
+
+def _chunk_fingerprint(clones_sha: str, options: dict, start: int, stop: int) -> str:
+    """What a chunk of clone features depends on: the clones file, the feature options, the chunk's
+    range and the installed mbgen (a part written by another version is measured again)."""
+    from mbgen import __version__
+
+    key = {"clones": clones_sha, "start": start, "stop": stop, "mbgen_version": __version__,
+           **{k: options[k] for k in _FEATURE_OPTIONS}}
+    return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
+
+
+def _part(parts: Path, start: int, stop: int) -> Path:
+    return parts / f"clones_{start:07d}_{stop:07d}.csv"
+
+
+def _load_part(path: Path, fingerprint: str) -> pd.DataFrame | None:
+    """A finished chunk's table, or None when it is missing, damaged or from other inputs."""
+    try:
+        with open(path) as fh:
+            if fh.readline().strip() != f"# fingerprint {fingerprint}":
+                return None
+            df = pd.read_csv(fh, index_col=0)
+    except (OSError, ValueError, pd.errors.ParserError):
+        return None
+    return df if "error" in df else None
+
+
+def _save_part(path: Path, df: pd.DataFrame, fingerprint: str) -> None:
+    def write(tmp):
+        with open(tmp, "w") as fh:
+            fh.write(f"# fingerprint {fingerprint}\n")
+            df.to_csv(fh)
+
+    atomic_write(path, write)
+
+
+def _clone_features(clones: AvatarSet, clones_sha: str, options: dict, parts: Path, *, chunk: int, shard: int,
+                    num_shards: int, extra_items: list) -> tuple[pd.DataFrame | None, pd.DataFrame]:
+    """The clones' feature table from evaluate/parts/ (measuring this shard's missing chunks), and the
+    table of `extra_items` measured in the same worker pool.
+
+    Returns (clones' table, or None for a shard run; the extras' table, empty for a shard run).
+    """
+    parts.mkdir(parents=True, exist_ok=True)
+    spans = [(a, min(a + chunk, len(clones))) for a in range(0, len(clones), chunk)]
+    mine = spans[shard::num_shards]
+    have, todo = {}, []
+    for a, b in mine:
+        fp = _chunk_fingerprint(clones_sha, options, a, b)
+        df = _load_part(_part(parts, a, b), fp)
+        if df is None:
+            todo.append((a, b, fp))
+        else:
+            have[a] = df
+    log.info("evaluate: clone features in %d chunks of %d (shard %d of %d: %d chunks, %d already measured)",
+             len(spans), chunk, shard, num_shards, len(mine), len(mine) - len(todo))
+    items = _items(clones)
+    names = list(clones.names)
+    extras = [] if num_shards > 1 else list(extra_items)
+    # the extras (parents, baselines) share the pool of the first missing chunk: spawning workers
+    # costs seconds each; each chunk is written once measured, so an interruption loses one chunk
+    extra_table = pd.DataFrame()
+    for j, (a, b, fp) in enumerate(todo):
+        batch = (extras if j == 0 else []) + items[a:b]
+        table = shape_features_many(batch, errors="nan", **options)
+        if j == 0 and extras:
+            extra_table, table = table.iloc[: len(extras)], table.iloc[len(extras):]
+        table = table.copy()
+        table.index = pd.Index(names[a:b], name="name")
+        _save_part(_part(parts, a, b), table, fp)
+        have[a] = table
+    if extras and not todo:
+        extra_table = shape_features_many(extras, errors="nan", **options)
+    if num_shards > 1:
+        return None, extra_table
+    return pd.concat([have[a] for a, _ in spans]), extra_table
 
 
 def run(cfg: AppConfig, ctx) -> dict[str, float]:
@@ -34,12 +125,32 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     the clones, ``<baseline>/<feature>/<statistic>`` for the baselines and ``novelty/...``.
     """
     ev = cfg.evaluate
+    shard, num_shards = int(ev.shard), int(ev.num_shards)
     parents = AvatarSet.load(ctx.artefact("serialize", "avatars.npz"))
-    clones = AvatarSet.load(ctx.artefact("generate", "clones.npz"))
+    clones_path = ctx.artefact("generate", "clones.npz")
+    clones = AvatarSet.load(clones_path)
     if len(parents) < 2:
         raise ValueError(f"{ctx.artefact('serialize', 'avatars.npz')}: {len(parents)} parents; the comparison needs at least 2")
     if len(clones) == 0:
-        raise ValueError(f"{ctx.artefact('generate', 'clones.npz')}: no clones to evaluate")
+        raise ValueError(f"{clones_path}: no clones to evaluate")
+    options = dict(
+        resolution=int(ev.resolution),
+        directions=int(ev.directions),
+        candidates=int(ev.candidates),
+        refine_evals=int(ev.refine_evals),
+        scanlines=int(ev.scanlines),
+        workers=int(ev.workers),
+        progress=bool(cfg.progress),
+    )
+    out = ctx.stage_dir
+    from mbgen.pipeline import file_sha256
+
+    clones_sha = file_sha256(clones_path)
+    if num_shards > 1:
+        _clone_features(clones, clones_sha, options, out / "parts", chunk=int(ev.chunk), shard=shard,
+                        num_shards=num_shards, extra_items=[])
+        # a shard is part of the stage: a plain run merges the chunks and writes the comparison
+        return {"clones": float(len(clones)), "complete": 0.0}
     rng = np.random.default_rng(int(ev.seed))
     # never more baseline avatars than clones: they are compared with the clones
     count = min(int(ev.baselines.count), len(clones)) if ev.baselines.count is not None else len(clones)
@@ -52,26 +163,17 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     if ev.baselines.jitter.enabled:
         populations["jitter"] = jitter_baseline(parents, count, rng, jitter=float(ev.baselines.jitter.scale),
                                                 validate=validate)
-    options = dict(
-        resolution=int(ev.resolution),
-        directions=int(ev.directions),
-        candidates=int(ev.candidates),
-        refine_evals=int(ev.refine_evals),
-        scanlines=int(ev.scanlines),
-        workers=int(ev.workers),
-        progress=bool(cfg.progress),
-    )
-    out = ctx.stage_dir
     files: list[Path] = []
-    # one table (one worker pool) for every population: spawning workers costs seconds each
-    everyone = {"parents": parents, **populations}
+    # parents and baselines are measured here, in the pool of the clones' first missing chunk
+    others = {"parents": parents, **{a: b for a, b in populations.items() if a != "clones"}}
     items, spans = [], {}
-    for name, pop in everyone.items():
+    for name, pop in others.items():
         spans[name] = slice(len(items), len(items) + len(pop))
         items += _items(pop)
-    table = shape_features_many(items, errors="nan", **options)
-    tables_of = {}
-    for name, pop in everyone.items():
+    clone_table, table = _clone_features(clones, clones_sha, options, out / "parts", chunk=int(ev.chunk), shard=0,
+                                         num_shards=1, extra_items=items)
+    tables_of = {"clones": clone_table}
+    for name, pop in others.items():
         df = table.iloc[spans[name]].copy()
         df.index = pd.Index(pop.names, name="name")
         tables_of[name] = df

@@ -9,6 +9,12 @@ refine_evals: 40
 scanlines: 512
 # feature worker processes (spawned; 1: in the stage's own process)
 workers: 2
+# clones measured per chunk: each chunk is written to evaluate/parts/ when done, so a run resumes
+# after an interruption; shard i of num_shards measures chunks i, i + N, ... only (a cluster array
+# job), and a plain run (num_shards: 1) then merges them and writes the comparison
+chunk: 1000
+shard: 0
+num_shards: 1
 seed: ${seed}
 novelty:
   # compare control-point sets in their principal-axis frames (ignores rotations)
