@@ -166,7 +166,7 @@ def test_dumbbell_of_two_touching_spheres_gives_two_grains():
 def test_long_rod_gives_one_grain():
     x = _grid((72, 24, 24))
     along = np.clip(x[..., 0], 12, 60)
-    # a bumpy rod, 12 to 14 voxels thick, 6 times as long (necks of 0.88 of the bulges; 0.85 merges)
+    # a bumpy rod, 12 to 14 voxels thick, 6 times as long (necks of 0.88 of the bulges; merge_ratio 0.7 merges)
     radius = 6.5 + 0.4 * np.cos(2 * np.pi * x[..., 0] / 16)
     rod = np.sqrt((x[..., 0] - along) ** 2 + (x[..., 1] - 12) ** 2 + (x[..., 2] - 12) ** 2) < radius
     res = segment_volume(_grey(rod), min_voxels=50)
@@ -223,3 +223,23 @@ def test_binary_mask_given_as_labels_warns(tmp_path):
     np.save(tmp_path / "mask.npy", mask)
     with pytest.warns(UserWarning, match=r"mask.npy: .* looks like a binary mask .* data.source=volume"):
         load_grains(tmp_path / "mask.npy")
+
+
+def test_plates_face_to_face_with_a_dim_contact_give_two_grains():
+    x = _grid((40, 44, 44))
+    disc = np.hypot(x[..., 1] - 21.5, x[..., 2] - 21.5) < 16
+    lower = disc & (x[..., 0] >= 12) & (x[..., 0] < 20)
+    upper = disc & (x[..., 0] >= 21) & (x[..., 0] < 29)
+    # two plates 8 voxels thick lying flat on each other: the plane between them is dimmed by the
+    # partial volume of the gap between their surfaces, but stays well above the threshold
+    scan = _grey(lower | upper)
+    contact = disc & (x[..., 0] == 20)
+    scan[contact] = 24000
+    res = segment_volume(scan, min_voxels=50)
+    assert res.report["grains"] == 2, res.report
+    # every voxel of the mask is labelled, the contact plane going to one side or split between them
+    assert res.table.voxels.sum() == (lower | upper | contact).sum()
+    assert abs(res.table.voxels[0] - res.table.voxels[1]) <= contact.sum()
+    # split on the whole mask, the pair is one slab 17 voxels thick, its ridge on the contact
+    fused = segment_volume(scan, min_voxels=50, split_level=0)
+    assert fused.report["grains"] == 1, fused.report

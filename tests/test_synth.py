@@ -106,8 +106,9 @@ def test_packed_volume_has_contacts_and_truth():
     assert n == info["count"] >= 5
     for lab in range(1, n + 1):
         m = labels == lab
-        ring = ndimage.binary_dilation(m) & ~m
         on_floor = np.argwhere(m)[:, 0].min() <= 1  # margin 1: resting on the floor
+        # grains touch at their surfaces, so voxel centres of touching grains may be 2 voxels apart
+        ring = ndimage.binary_dilation(m, iterations=2) & ~m
         assert on_floor or (labels[ring] > 0).any(), f"grain {lab} floats"
     # grains bright, background dark, like the scan it imitates
     assert vol[labels > 0].mean() > vol[labels == 0].mean() + 10000
@@ -140,3 +141,22 @@ def test_a_closed_shell_is_hollow():
 def _principal(mesh):
     v = mesh.vertices - mesh.vertices.mean(axis=0)
     return np.linalg.svd(v, full_matrices=False)[2].T
+
+
+def test_packed_grains_touch_without_overlap():
+    from mbgen.synth.volume import pack_grains
+
+    # two flat boxes 5.3 voxels tall in a box just wide enough for one: the second lands on the
+    # first, face to face, at a height that is no whole number of voxels
+    slab = trimesh.creation.box(extents=(5.3, 6.0, 6.0))
+    slab.apply_translation(-slab.bounds[0])
+    labels, fraction, placed = pack_grains([slab, slab.copy()], (20, 10, 10), 1.0, rng=0, margin=1)
+    assert placed == [0, 1] and labels.max() == 2
+    column = fraction[:, 4, 4]
+    # solid from the floor (the lower face of plane 1) up to 0.5 + 2 × 5.3 = 11.1, no gap between
+    # the two, and as much solid as both hold (the earlier voxel-centre contact left a gap or an
+    # overlap of up to a voxel: here a dim plane of 0.67); 3 sub-samples per voxel place each face
+    # within 1/6 voxel
+    assert column[1:11].min() > 0.99 and column[12:].max() == 0
+    assert column.sum() == pytest.approx(10.6, abs=0.34)
+    assert fraction.sum() == pytest.approx(2 * slab.volume, abs=0.34 * 36)

@@ -32,7 +32,9 @@ OTTAWA = dict(count=160, shape=[128, 128, 128], voxel_size=19.0)
 
 
 def volume(kind, seed, count, cache: Path):
-    path = cache / f"{kind}_{seed}.npz"
+    # "surface": grains stop where their surfaces touch (mbgen.synth.volume since 2026-12-17);
+    # volumes cached by the earlier voxel-contact packing have no suffix
+    path = cache / f"{kind}_{seed}_surface.npz"
     if path.exists():
         d = np.load(path)
         return d["vol"], d["truth"], float(d["voxel_size"])
@@ -81,7 +83,7 @@ def main() -> None:
     ap.add_argument("--count", type=int, default=40, help="grains offered to the packing (rod, plate, shell)")
     ap.add_argument("--cache", default="/tmp/mbgen_segment_volumes")
     ap.add_argument("--variant", action="append", default=[], metavar="KEY=VALUE",
-                    help="also run the defaults with this segment_volume option changed (repeatable: one method each)")
+                    help="also run the defaults with these segment_volume options changed, KEY=VALUE[,KEY=VALUE] (repeatable: one method each)")
     ap.add_argument("--summarise", metavar="JSONL", help="print the mean ± sd table of these lines and stop")
     args = ap.parse_args()
     if args.summarise:
@@ -97,8 +99,8 @@ def main() -> None:
             t_synth = time.time() - t
             methods = [("ours", {}), ("previous", PREVIOUS)]
             for v in args.variant:
-                key, value = v.split("=", 1)
-                methods.append((f"ours, {key}={value}", {key: float(value)}))
+                opts = dict(kv.split("=", 1) for kv in v.split(","))
+                methods.append((f"ours, {v}", {k: float(x) for k, x in opts.items()}))
             for method, opts in methods:
                 t = time.time()
                 res = segment_volume(vol, voxel_size=h, denoise="gaussian", **opts)

@@ -206,7 +206,9 @@ class SegmentConfig:
     # None: the median SNOW marker depth
     min_distance: Optional[float] = None
     merge: bool = True
-    merge_ratio: float = 0.85
+    merge_ratio: float = 0.7
+    # split on the voxels brighter than this share of threshold → solid grey (0: the whole mask)
+    split_level: float = 0.7
     fill_pores: bool = True
     fragment_depth: float = 3.0
     fragment_share_max: float = 0.05
@@ -222,6 +224,7 @@ class SegmentConfig:
                f"must be > 0 or null (estimated from the volume); got {self.min_distance}")
         for key in ("merge_ratio", "border_ratio", "fragment_share_max"):
             _check(getattr(self, key) > 0, f"segment.{key}", f"must be > 0; got {getattr(self, key)}")
+        _check(0 <= self.split_level < 1, "segment.split_level", f"must be in [0, 1); got {self.split_level}")
         _check(self.fragment_depth >= 0, "segment.fragment_depth", f"must be >= 0; got {self.fragment_depth}")
         if isinstance(self.threshold, str):
             _one_of(self.threshold, "segment.threshold", ("otsu",))

@@ -67,7 +67,8 @@ def segment_volume(
     h: float = 1.0,
     min_distance: float | None = None,
     merge: bool = True,
-    merge_ratio: float = 0.85,
+    merge_ratio: float = 0.7,
+    split_level: float = 0.7,
     border_ratio: float = 0.6,
     fill_pores: bool = True,
     fragment_depth: float = 3.0,
@@ -109,6 +110,12 @@ def segment_volume(
     merge_ratio : float
         Merge neighbours when their cut's distance value is ≥ this share of the thinner one's
         largest distance value (dimensionless; a contact neck is far thinner than its grains).
+    split_level : float
+        Split (markers, watershed, merge) on the distance map of the voxels brighter than this
+        share of the way from the threshold to the solid's median grey, instead of the whole mask
+        (0): a contact between grains, dimmed by the gap between their surfaces, is then void
+        to the split even where it is above the threshold (walls lying face to face, plates on
+        plates). Every voxel of the mask is still labelled.
     border_ratio : float
         With `drop_border`, a region joined to a border region by a cut at least this share as deep
         as the thinner of them (deeper than a contact neck, not deep enough to merge) is dropped
@@ -156,6 +163,8 @@ def segment_volume(
         raise ValueError(f"{name}: voxel_size must be > 0, got {voxel_size}")
     if not 0 < merge_ratio:
         raise ValueError(f"{name}: merge_ratio must be > 0, got {merge_ratio}")
+    if not 0 <= split_level < 1:
+        raise ValueError(f"{name}: split_level must be in [0, 1), got {split_level}")
     lo, hi = volume.min(), volume.max()
     if lo == hi:
         raise ValueError(f"{name}: volume is constant ({lo}); nothing to segment")
@@ -177,7 +186,8 @@ def segment_volume(
     else:
         t = float(threshold)
     mask = image > t
-    del image
+    if not split_level > 0:
+        del image
     report["threshold"] = t
     n_fg = int(mask.sum())
     if n_fg == 0:
@@ -200,8 +210,23 @@ def segment_volume(
 
     next(it)
     dist = ndimage.distance_transform_edt(mask).astype(np.float32)
+    core = None
+    if split_level > 0:
+        deep = dist >= 3
+        solid_grey = float(np.median(image[deep])) if deep.any() else t
+        del deep
+        report["solid_grey"] = solid_grey
+        level = t + float(split_level) * (solid_grey - t)
+        report["split_level_grey"] = level
+        core = image > level
+        del image
+        core &= solid
+        core = ndimage.binary_fill_holes(core) if fill_holes else core
+        core &= mask
+        del dist
+        dist = ndimage.distance_transform_edt(core).astype(np.float32)
     if watershed:
-        labels, seeds = _split(mask, dist, float(voxel_size), markers, float(h), min_distance, report)
+        labels, seeds = _split(mask, dist, float(voxel_size), markers, float(h), min_distance, report, core)
         report["markers"] = float(seeds)
     else:
         labels = ndimage.label(mask)[0].astype(np.int32)
@@ -211,6 +236,7 @@ def segment_volume(
     if watershed and merge:
         labels, merged = merge_regions(labels, dist, float(merge_ratio))
     report["merged"] = float(merged)
+    del core
 
     next(it)
     for _ in it:
@@ -280,17 +306,19 @@ def _snow_peaks(mask, dist):
     return seeds.astype(np.int32, copy=False), count, depth
 
 
-def _split(mask, dist, voxel_size, markers, h, min_distance, report):
+def _split(mask, dist, voxel_size, markers, h, min_distance, report, core=None):
     from skimage.segmentation import watershed
+
+    where = mask if core is None else core
 
     if markers == "h_maxima":
         from skimage.morphology import h_maxima
 
         peaks = h_maxima(dist, h / voxel_size).astype(bool)
-        seeds, count = ndimage.label(peaks & mask)
+        seeds, count = ndimage.label(peaks & where)
         del peaks
     elif markers == "snow" or min_distance is None:
-        seeds, count, depth = _snow_peaks(mask, dist)
+        seeds, count, depth = _snow_peaks(where, dist)
         report["marker_depth_median"] = float(np.median(depth) * voxel_size) if count else 0.0
     if markers == "peak_local_max":
         from skimage.feature import peak_local_max
@@ -300,7 +328,7 @@ def _split(mask, dist, voxel_size, markers, h, min_distance, report):
         else:
             spacing = max(1, int(round(float(min_distance) / voxel_size)))
         report["marker_spacing"] = float(spacing * voxel_size)
-        coords = peak_local_max(dist, min_distance=spacing, labels=ndimage.label(mask)[0], exclude_border=False)
+        coords = peak_local_max(dist, min_distance=spacing, labels=ndimage.label(where)[0], exclude_border=False)
         count = len(coords)
         seeds = np.zeros(mask.shape, dtype=np.int32)
         seeds[tuple(coords.T)] = np.arange(1, count + 1)

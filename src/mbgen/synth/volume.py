@@ -2,10 +2,14 @@
 
 Packing: grains fall one at a time along axis 0 (gravity towards plane 0) onto the pile, from the
 best of a few random lateral positions (the one that comes to rest lowest, which is what settling
-tends to). A grain stops at the first voxel contact: its lowest voxel in some column lies directly
-on an occupied voxel (or the floor), so every grain touches the pile, face-adjacent, with no
-overlap; this is a drop-and-stick packing, looser than a shaken one but with real contacts, which
-is what matters for segmentation (touching grains must be split).
+tends to), then slide downhill while a lateral step lets them drop lower. Lateral positions are
+whole voxels; the drop is continuous: a grain stops where its exact surface (ray crossings of the
+mesh, `column_extent`) first touches the pile's top surface, sampled on supersample² columns per
+voxel column, so grains touch without overlapping. Until 2026-12-17 a grain stopped at the first
+voxel-centre contact, so the meshes of touching grains overlapped by up to about a voxel and a flat
+contact fused into solid with no partial-volume dimming (experiments/segment/README.md). This is a
+drop-and-stick packing, looser than a shaken one but with real contacts, which is what matters for
+segmentation (touching grains must be split).
 
 Imaging: each grain's partial-volume fraction (supersampled inside tests, see `voxel_fraction`)
 sets the attenuation between background and grain values; then a Gaussian point-spread function,
@@ -22,7 +26,7 @@ import trimesh
 from scipy import ndimage
 
 from mbgen.synth.grains import _defaults, make_grains
-from mbgen.synth.voxels import voxel_fraction, voxelize
+from mbgen.synth.voxels import column_extent, voxel_fraction, voxelize
 
 __all__ = ["make_volume", "pack_grains", "volume_params"]
 
@@ -63,7 +67,8 @@ def pack_grains(
     margin : int
         Empty voxels kept between grains and the box faces (0 lets grains touch the faces).
     supersample : int
-        Sub-samples per axis for the partial-volume fraction.
+        Sub-samples per axis for the partial-volume fraction, and sub-columns per axis for the
+        contact test (made odd).
     settle_steps : int
         Most lateral slides (of up to 2 voxels each) a grain makes downhill after landing.
 
@@ -81,37 +86,47 @@ def pack_grains(
     shape = tuple(int(s) for s in shape)
     labels = np.zeros(shape, dtype=np.int32)
     fraction = np.zeros(shape, dtype=np.float32)
-    top = np.full(shape[1:], margin, dtype=np.int64)  # first free plane of each column
+    s = max(1, int(supersample))
+    if s % 2 == 0:
+        s += 1  # an odd count puts a sub-column on every voxel-centre column
+    # height of the pile's top surface over each sub-column (s × s per voxel column), in voxel
+    # index coordinates along axis 0; the floor is the lower face of plane `margin`
+    pile = np.full((shape[1] * s, shape[2] * s), margin - 0.5)
     placed: list[int] = []
     h = float(voxel_size)
+    shift = np.array([0.0, -0.5 * (s - 1) / s, -0.5 * (s - 1) / s])
     for gi, mesh in enumerate(grains):
-        lo = np.floor(mesh.bounds[0] / h).astype(int) - 1
-        local_shape = tuple(np.ceil(mesh.bounds[1] / h).astype(int) + 2 - lo)
-        # the label mask is the voxels whose centres are inside (the partial-volume fraction,
-        # computed only for grains that find room, is ≈ 0.5 on its border)
-        mask = voxelize(mesh, h, lo * h, local_shape)
-        if not mask.any():
+        base = np.floor(mesh.bounds[0] / h).astype(int) - 1
+        ext = np.ceil(mesh.bounds[1] / h).astype(int) + 2 - base
+        # the grain's exact bottom and top surface over the sub-columns, in its local voxel
+        # coordinates (local voxel 0 = mesh voxel `base`)
+        bottom, top = column_extent(mesh, h / s, (base + shift) * h, (1, ext[1] * s, ext[2] * s))
+        cols = np.isfinite(bottom)
+        if not cols.any():
             continue
-        # place the mask's tight box; the fraction keeps its partial voxels one voxel around it
-        nz = np.argwhere(mask)
-        m0, m1 = nz.min(axis=0), nz.max(axis=0) + 1
-        mask = mask[m0[0] : m1[0], m0[1] : m1[1], m0[2] : m1[2]]
-        cols = mask.any(axis=0)
-        bottom = np.where(cols, mask.argmax(axis=0), 0)
-        height = mask.shape[0] - mask[::-1].argmax(axis=0)
-        free1 = shape[1] - 2 * margin - mask.shape[1]
-        free2 = shape[2] - 2 * margin - mask.shape[2]
-        if free1 < 0 or free2 < 0:
+        bottom, top = bottom / s, top / s  # sub-voxel grid units → voxels (same origin on axis 0)
+        nz = np.argwhere(cols)
+        a0, a1 = nz.min(axis=0), nz.max(axis=0)
+        lo1 = -((a0[0] - margin * s) // s)
+        lo2 = -((a0[1] - margin * s) // s)
+        hi1 = ((shape[1] - margin) * s - 1 - a1[0]) // s
+        hi2 = ((shape[2] - margin) * s - 1 - a1[1]) // s
+        if hi1 < lo1 or hi2 < lo2:
             continue
+        # the grain's occupied sub-columns, cropped (every offset tried keeps them inside the box)
+        bottom, top, cols = (v[a0[0] : a1[0] + 1, a0[1] : a1[1] + 1] for v in (bottom, top, cols))
+
+        def window(o1, o2):
+            return pile[o1 * s + a0[0] : o1 * s + a1[0] + 1, o2 * s + a0[1] : o2 * s + a1[1] + 1]
 
         def rest(o1, o2):
-            window = top[o1 : o1 + mask.shape[1], o2 : o2 + mask.shape[2]]
-            return int(np.max((window - bottom)[cols]))
+            # lowest lift of the grain that leaves every sub-column's bottom on or above the pile
+            return float(np.max((window(o1, o2) - bottom)[cols]))
 
         best = None
         for _ in range(int(tries)):
-            o1 = margin + int(rng.integers(0, free1 + 1))
-            o2 = margin + int(rng.integers(0, free2 + 1))
+            o1 = int(rng.integers(lo1, hi1 + 1))
+            o2 = int(rng.integers(lo2, hi2 + 1))
             o0 = rest(o1, o2)
             if best is None or o0 < best[0]:
                 best = (o0, o1, o2)
@@ -120,35 +135,32 @@ def pack_grains(
         for _ in range(int(settle_steps)):
             o0, o1, o2 = best
             steps = [(o1 + d1, o2 + d2) for d1 in (-2, -1, 0, 1, 2) for d2 in (-2, -1, 0, 1, 2) if d1 or d2]
-            moves = [(rest(a, b), a, b) for a, b in steps if margin <= a <= margin + free1 and margin <= b <= margin + free2]
+            moves = [(rest(a, b), a, b) for a, b in steps if lo1 <= a <= hi1 and lo2 <= b <= hi2]
             low = min(moves) if moves else best
             if low[0] >= o0:
                 break
             best = low
-        if best[0] + int(height[cols].max()) > shape[0] - margin:
+        dz, o1, o2 = best
+        if dz + float(np.max(top[cols])) > shape[0] - margin - 0.5:
             continue
-        offset = np.array(best)
-        sl = tuple(slice(o, o + n) for o, n in zip(offset, mask.shape))
+        # world voxel coordinates = mesh voxel coordinates − base + (dz, o1, o2)
+        move = np.array([dz, o1, o2], dtype=float) - base
+        box_lo = np.maximum(np.floor(mesh.bounds[0] / h + move).astype(int) - 1, 0)
+        box_hi = np.minimum(np.ceil(mesh.bounds[1] / h + move).astype(int) + 2, shape)
+        origin = (box_lo - move) * h  # mesh position of the box's voxel (0, 0, 0) centre
+        box = tuple(int(b - a) for a, b in zip(box_lo, box_hi))
+        sl = tuple(slice(int(a), int(b)) for a, b in zip(box_lo, box_hi))
+        mask = voxelize(mesh, h, origin, box)
+        # the pile is below the grain in every sampled column, so the voxel centres cannot collide
+        mask &= labels[sl] == 0
         labels[sl][mask] = len(placed) + 1
-        frac = voxel_fraction(mesh, h, lo * h, local_shape, supersample=supersample)
-        _add_clipped(fraction, frac, offset - m0)
-        window = top[sl[1], sl[2]]
-        np.maximum(window, np.where(cols, offset[0] + height, 0), out=window)
+        frac = voxel_fraction(mesh, h, origin, box, supersample=supersample)
+        view = fraction[sl]
+        np.minimum(view + frac, 1.0, out=view)
+        w = window(o1, o2)
+        w[cols] = np.maximum(w[cols], dz + top[cols])
         placed.append(gi)
     return labels, fraction, placed
-
-
-def _add_clipped(target, values, offset):
-    """target[offset + idx] += values[idx] where inside target, capped at 1."""
-    src, dst = [], []
-    for o, n, size in zip(offset, values.shape, target.shape):
-        a, b = max(0, -o), min(n, size - o)
-        if b <= a:
-            return
-        src.append(slice(a, b))
-        dst.append(slice(o + a, o + b))
-    view = target[tuple(dst)]
-    np.minimum(view + values[tuple(src)], 1.0, out=view)
 
 
 def make_volume(

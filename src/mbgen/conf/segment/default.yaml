@@ -11,10 +11,14 @@ watershed: true
 markers: snow          # snow | peak_local_max | h_maxima
 h: 60.0                # h-maxima height of the distance map, in `data.units`
 min_distance: null     # peak_local_max spacing, in `data.units`; null: the median SNOW marker depth
+# split (markers, watershed, merge, fragment check) on the voxels brighter than this share of the
+# way from the threshold to the solid's median grey: a contact between grains is dimmed by the gap
+# between their surfaces, so it opens even where it is above the threshold; 0: split the whole mask
+split_level: 0.7
 # merge regions the watershed cut out of one grain: neighbours whose cut is at least this share
 # as deep as the thinner of them (a contact neck is much thinner than its grains); dimensionless
 merge: true
-merge_ratio: 0.85
+merge_ratio: 0.7
 fill_pores: true       # each grain keeps the voids it encloses; grains.csv reports its porosity
 # fragment check: a grain with more than fragment_share_max of its boundary against solid at
 # least fragment_depth voxels from void is a piece of a grain (counted; dropped if drop_fragments)
