@@ -243,3 +243,15 @@ def test_plates_face_to_face_with_a_dim_contact_give_two_grains():
     # split on the whole mask, the pair is one slab 17 voxels thick, its ridge on the contact
     fused = segment_volume(scan, min_voxels=50, split_level=0)
     assert fused.report["grains"] == 1, fused.report
+
+
+def test_report_says_where_it_split():
+    from mbgen.segment.steps import report_markdown
+
+    x = _grid((40, 40, 40))
+    res = segment_volume(_grey(np.linalg.norm(x - 19.5, axis=-1) < 12), min_voxels=50)
+    # the solid's grey is 30000 and the Otsu threshold lies between the two levels
+    assert res.report["solid_grey"] == 30000
+    t = res.report["threshold"]
+    assert res.report["split_level_grey"] == pytest.approx(t + 0.7 * (30000 - t))
+    assert "split on the voxels brighter than" in report_markdown(res.report)

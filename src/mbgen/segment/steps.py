@@ -2,7 +2,9 @@
 
 Steps: denoise (none / Gaussian / median / non-local means) → threshold (Otsu or a value; grains
 bright) → fill holes → remove specks → split touching grains by a marker-controlled watershed on
-the Euclidean distance transform → merge regions the watershed cut out of one grain
+the Euclidean distance transform (by default of the voxels brighter than 0.7 of the way from the
+threshold to the solid's grey, `split_level`: a contact between two grains is dimmed by the gap
+between their surfaces, so flat contacts open that the threshold alone fuses) → merge regions the watershed cut out of one grain
 (mbgen.segment.regions) → drop grains cut by the volume border, whole → fill each grain's own
 pores → drop fragments (grains whose boundary lies against deep solid) and small grains → sequential
 labels. Every drop is counted in the report.
@@ -435,6 +437,9 @@ def report_markdown(report: dict, units: str = "") -> str:
     """The segmentation report as Markdown: what the markers were chosen from and what was dropped."""
     u = f" {units}" if units else ""
     lines = ["## Segmentation", "", f"- threshold {report['threshold']:g}; solid fraction {report['solid_fraction']:.3f}"]
+    if "split_level_grey" in report:
+        lines.append(f"- split on the voxels brighter than {report['split_level_grey']:g} (solid's median grey "
+                     f"{report['solid_grey']:g}): contacts dimmer than that open")
     if "markers" in report:
         line = f"- {int(report['markers'])} watershed markers"
         if "marker_depth_median" in report:
