@@ -166,7 +166,7 @@ def test_dumbbell_of_two_touching_spheres_gives_two_grains():
 def test_long_rod_gives_one_grain():
     x = _grid((72, 24, 24))
     along = np.clip(x[..., 0], 12, 60)
-    # a bumpy rod, 12 to 14 voxels thick, 6 times as long (necks of 0.88 of the bulges; merge_ratio 0.7 merges)
+    # a bumpy rod, 12 to 14 voxels thick, 6 times as long (necks of 0.88 of the bulges; merge_ratio 0.8 merges)
     radius = 6.5 + 0.4 * np.cos(2 * np.pi * x[..., 0] / 16)
     rod = np.sqrt((x[..., 0] - along) ** 2 + (x[..., 1] - 12) ** 2 + (x[..., 2] - 12) ** 2) < radius
     res = segment_volume(_grey(rod), min_voxels=50)

@@ -20,7 +20,8 @@ import numpy as np
 from mbgen.io.volumes import read_volume
 from mbgen.segment import segment_volume
 
-PREVIOUS = dict(markers="peak_local_max", merge=False, fill_pores=False, drop_fragments=False, border_ratio=1.0)
+PREVIOUS = dict(markers="peak_local_max", merge=False, fill_pores=False, drop_fragments=False, border_ratio=1.0,
+                split_level=0.0)
 
 
 def main() -> None:

@@ -206,7 +206,7 @@ class SegmentConfig:
     # None: the median SNOW marker depth
     min_distance: Optional[float] = None
     merge: bool = True
-    merge_ratio: float = 0.7
+    merge_ratio: float = 0.8
     # split on the voxels brighter than this share of threshold → solid grey (0: the whole mask)
     split_level: float = 0.7
     fill_pores: bool = True

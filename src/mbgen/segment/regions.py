@@ -136,6 +136,8 @@ def fragment_share(labels: np.ndarray, solid: np.ndarray, dist: np.ndarray, dept
     labels : ndarray of int, shape (n0, n1, n2)
         Grains, 0 = not a grain (void, or solid of dropped regions).
     solid : ndarray of bool, same shape
+        A face counts as a cut only where the voxels on both sides are solid (with a split level,
+        the split's solid: a contact dimmed below it is no cut even beside deep solid).
     dist : ndarray of float, same shape
         The solid's distance map in voxels.
     depth : float
@@ -157,7 +159,7 @@ def fragment_share(labels: np.ndarray, solid: np.ndarray, dist: np.ndarray, dept
             a, b = labels[here], labels[there]
             face = (a > 0) & (a != b)
             boundary += np.bincount(a[face], minlength=n + 1)
-            face &= solid[there] & (dist[there] >= depth)
+            face &= solid[here] & solid[there] & (dist[there] >= depth)
             deep += np.bincount(a[face], minlength=n + 1)
             del a, b, face
     with np.errstate(divide="ignore", invalid="ignore"):

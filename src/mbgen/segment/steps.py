@@ -20,10 +20,12 @@ spacing therefore follows the grains; the report gives the median marker depth i
 
 The previous pipeline (no merge, no pore filling, no fragment check, peak_local_max markers) is
 ``segment_volume(..., markers="peak_local_max", min_distance=..., merge=False, fill_pores=False,
-drop_fragments=False)``; the bench runs it as the baseline.
+drop_fragments=False, split_level=0)``; the bench runs it as the baseline.
 
 Memory (a 512³ uint16 scan is 256 MiB): the volume is never copied to float64. Denoising writes
-float32; the mask is bool (1 byte/voxel); the distance transform is computed once, in voxels, and
+float32; the mask is bool (1 byte/voxel); the distance transform (in voxels; with `split_level`
+once of the mask for the solid's grey, once of the split's solid, and once more of the mask for
+the fragment check after the watershed, each freed before the next) is
 kept as float32 (SciPy's EDT needs a transient int32 feature transform, 12 bytes/voxel, freed at
 once); labels are int32; region adjacency is counted from face pairs (`np.bincount`), never from
 per-grain masks of the whole volume (`python -m mbgen.bench segment`, experiments/segment).
@@ -69,7 +71,7 @@ def segment_volume(
     h: float = 1.0,
     min_distance: float | None = None,
     merge: bool = True,
-    merge_ratio: float = 0.7,
+    merge_ratio: float = 0.8,
     split_level: float = 0.7,
     border_ratio: float = 0.6,
     fill_pores: bool = True,
@@ -238,7 +240,6 @@ def segment_volume(
     if watershed and merge:
         labels, merged = merge_regions(labels, dist, float(merge_ratio))
     report["merged"] = float(merged)
-    del core
 
     next(it)
     for _ in it:
@@ -250,8 +251,17 @@ def segment_volume(
     elif fill_holes:
         labels[~solid] = 0
     # without pore filling a grain's pores are void to it, not solid of another grain
-    share = fragment_share(labels, mask if fill_pores else solid, dist, float(fragment_depth))
-    del dist
+    against = mask if fill_pores else solid
+    if core is not None:
+        # deep solid is taken from the whole mask's distance map (the split's is thinner by the
+        # blur at every surface), but a face counts only where it is in the split's solid too: a
+        # contact dimmed below split_level is not a cut through solid
+        del dist
+        dist = ndimage.distance_transform_edt(mask).astype(np.float32)
+        against = against & core
+        del core
+    share = fragment_share(labels, against, dist, float(fragment_depth))
+    del dist, against
     fragment = share > float(fragment_share_max)
     fragment[0] = False
     n = int(labels.max())

@@ -18,7 +18,7 @@ split_level: 0.7
 # merge regions the watershed cut out of one grain: neighbours whose cut is at least this share
 # as deep as the thinner of them (a contact neck is much thinner than its grains); dimensionless
 merge: true
-merge_ratio: 0.7
+merge_ratio: 0.8
 fill_pores: true       # each grain keeps the voids it encloses; grains.csv reports its porosity
 # fragment check: a grain with more than fragment_share_max of its boundary against solid at
 # least fragment_depth voxels from void is a piece of a grain (counted; dropped if drop_fragments)
