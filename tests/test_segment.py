@@ -253,5 +253,5 @@ def test_report_says_where_it_split():
     # the solid's grey is 30000 and the Otsu threshold lies between the two levels
     assert res.report["solid_grey"] == 30000
     t = res.report["threshold"]
-    assert res.report["split_level_grey"] == pytest.approx(t + 0.7 * (30000 - t))
+    assert res.report["split_level_grey"] == pytest.approx(t + 0.8 * (30000 - t))
     assert "split on the voxels brighter than" in report_markdown(res.report)

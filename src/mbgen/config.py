@@ -208,7 +208,7 @@ class SegmentConfig:
     merge: bool = True
     merge_ratio: float = 0.8
     # split on the voxels brighter than this share of threshold → solid grey (0: the whole mask)
-    split_level: float = 0.7
+    split_level: float = 0.8
     fill_pores: bool = True
     fragment_depth: float = 3.0
     fragment_share_max: float = 0.05

@@ -2,7 +2,7 @@
 
 Steps: denoise (none / Gaussian / median / non-local means) → threshold (Otsu or a value; grains
 bright) → fill holes → remove specks → split touching grains by a marker-controlled watershed on
-the Euclidean distance transform (by default of the voxels brighter than 0.7 of the way from the
+the Euclidean distance transform (by default of the voxels brighter than 0.8 of the way from the
 threshold to the solid's grey, `split_level`: a contact between two grains is dimmed by the gap
 between their surfaces, so flat contacts open that the threshold alone fuses) → merge regions the watershed cut out of one grain
 (mbgen.segment.regions) → drop grains cut by the volume border, whole → fill each grain's own
@@ -72,7 +72,7 @@ def segment_volume(
     min_distance: float | None = None,
     merge: bool = True,
     merge_ratio: float = 0.8,
-    split_level: float = 0.7,
+    split_level: float = 0.8,
     border_ratio: float = 0.6,
     fill_pores: bool = True,
     fragment_depth: float = 3.0,

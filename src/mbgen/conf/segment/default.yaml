@@ -14,7 +14,7 @@ min_distance: null     # peak_local_max spacing, in `data.units`; null: the medi
 # split (markers, watershed, merge, fragment check) on the voxels brighter than this share of the
 # way from the threshold to the solid's median grey: a contact between grains is dimmed by the gap
 # between their surfaces, so it opens even where it is above the threshold; 0: split the whole mask
-split_level: 0.7
+split_level: 0.8
 # merge regions the watershed cut out of one grain: neighbours whose cut is at least this share
 # as deep as the thinner of them (a contact neck is much thinner than its grains); dimensionless
 merge: true
