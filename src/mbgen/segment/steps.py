@@ -2,7 +2,9 @@
 
 Steps: denoise (none / Gaussian / median / non-local means) → threshold (Otsu or a value; grains
 bright) → fill holes → remove specks → split touching grains by a marker-controlled watershed on
-the Euclidean distance transform → merge regions the watershed cut out of one grain
+the Euclidean distance transform (by default of the voxels brighter than 0.8 of the way from the
+threshold to the solid's grey, `split_level`: a contact between two grains is dimmed by the gap
+between their surfaces, so flat contacts open that the threshold alone fuses) → merge regions the watershed cut out of one grain
 (mbgen.segment.regions) → drop grains cut by the volume border, whole → fill each grain's own
 pores → drop fragments (grains whose boundary lies against deep solid) and small grains → sequential
 labels. Every drop is counted in the report.
@@ -18,10 +20,12 @@ spacing therefore follows the grains; the report gives the median marker depth i
 
 The previous pipeline (no merge, no pore filling, no fragment check, peak_local_max markers) is
 ``segment_volume(..., markers="peak_local_max", min_distance=..., merge=False, fill_pores=False,
-drop_fragments=False)``; the bench runs it as the baseline.
+drop_fragments=False, split_level=0)``; the bench runs it as the baseline.
 
 Memory (a 512³ uint16 scan is 256 MiB): the volume is never copied to float64. Denoising writes
-float32; the mask is bool (1 byte/voxel); the distance transform is computed once, in voxels, and
+float32; the mask is bool (1 byte/voxel); the distance transform (in voxels; with `split_level`
+once of the mask for the solid's grey, once of the split's solid, and once more of the mask for
+the fragment check after the watershed, each freed before the next) is
 kept as float32 (SciPy's EDT needs a transient int32 feature transform, 12 bytes/voxel, freed at
 once); labels are int32; region adjacency is counted from face pairs (`np.bincount`), never from
 per-grain masks of the whole volume (`python -m mbgen.bench segment`, experiments/segment).
@@ -67,7 +71,8 @@ def segment_volume(
     h: float = 1.0,
     min_distance: float | None = None,
     merge: bool = True,
-    merge_ratio: float = 0.85,
+    merge_ratio: float = 0.8,
+    split_level: float = 0.8,
     border_ratio: float = 0.6,
     fill_pores: bool = True,
     fragment_depth: float = 3.0,
@@ -109,6 +114,12 @@ def segment_volume(
     merge_ratio : float
         Merge neighbours when their cut's distance value is ≥ this share of the thinner one's
         largest distance value (dimensionless; a contact neck is far thinner than its grains).
+    split_level : float
+        Split (markers, watershed, merge) on the distance map of the voxels brighter than this
+        share of the way from the threshold to the solid's median grey, instead of the whole mask
+        (0): a contact between grains, dimmed by the gap between their surfaces, is then void
+        to the split even where it is above the threshold (walls lying face to face, plates on
+        plates). Every voxel of the mask is still labelled.
     border_ratio : float
         With `drop_border`, a region joined to a border region by a cut at least this share as deep
         as the thinner of them (deeper than a contact neck, not deep enough to merge) is dropped
@@ -156,6 +167,8 @@ def segment_volume(
         raise ValueError(f"{name}: voxel_size must be > 0, got {voxel_size}")
     if not 0 < merge_ratio:
         raise ValueError(f"{name}: merge_ratio must be > 0, got {merge_ratio}")
+    if not 0 <= split_level < 1:
+        raise ValueError(f"{name}: split_level must be in [0, 1), got {split_level}")
     lo, hi = volume.min(), volume.max()
     if lo == hi:
         raise ValueError(f"{name}: volume is constant ({lo}); nothing to segment")
@@ -177,7 +190,8 @@ def segment_volume(
     else:
         t = float(threshold)
     mask = image > t
-    del image
+    if not split_level > 0:
+        del image
     report["threshold"] = t
     n_fg = int(mask.sum())
     if n_fg == 0:
@@ -200,8 +214,23 @@ def segment_volume(
 
     next(it)
     dist = ndimage.distance_transform_edt(mask).astype(np.float32)
+    core = None
+    if split_level > 0:
+        deep = dist >= 3
+        solid_grey = float(np.median(image[deep])) if deep.any() else t
+        del deep
+        report["solid_grey"] = solid_grey
+        level = t + float(split_level) * (solid_grey - t)
+        report["split_level_grey"] = level
+        core = image > level
+        del image
+        core &= solid
+        core = ndimage.binary_fill_holes(core) if fill_holes else core
+        core &= mask
+        del dist
+        dist = ndimage.distance_transform_edt(core).astype(np.float32)
     if watershed:
-        labels, seeds = _split(mask, dist, float(voxel_size), markers, float(h), min_distance, report)
+        labels, seeds = _split(mask, dist, float(voxel_size), markers, float(h), min_distance, report, core)
         report["markers"] = float(seeds)
     else:
         labels = ndimage.label(mask)[0].astype(np.int32)
@@ -222,8 +251,17 @@ def segment_volume(
     elif fill_holes:
         labels[~solid] = 0
     # without pore filling a grain's pores are void to it, not solid of another grain
-    share = fragment_share(labels, mask if fill_pores else solid, dist, float(fragment_depth))
-    del dist
+    against = mask if fill_pores else solid
+    if core is not None:
+        # deep solid is taken from the whole mask's distance map (the split's is thinner by the
+        # blur at every surface), but a face counts only where it is in the split's solid too: a
+        # contact dimmed below split_level is not a cut through solid
+        del dist
+        dist = ndimage.distance_transform_edt(mask).astype(np.float32)
+        against = against & core
+        del core
+    share = fragment_share(labels, against, dist, float(fragment_depth))
+    del dist, against
     fragment = share > float(fragment_share_max)
     fragment[0] = False
     n = int(labels.max())
@@ -280,17 +318,19 @@ def _snow_peaks(mask, dist):
     return seeds.astype(np.int32, copy=False), count, depth
 
 
-def _split(mask, dist, voxel_size, markers, h, min_distance, report):
+def _split(mask, dist, voxel_size, markers, h, min_distance, report, core=None):
     from skimage.segmentation import watershed
+
+    where = mask if core is None else core
 
     if markers == "h_maxima":
         from skimage.morphology import h_maxima
 
         peaks = h_maxima(dist, h / voxel_size).astype(bool)
-        seeds, count = ndimage.label(peaks & mask)
+        seeds, count = ndimage.label(peaks & where)
         del peaks
     elif markers == "snow" or min_distance is None:
-        seeds, count, depth = _snow_peaks(mask, dist)
+        seeds, count, depth = _snow_peaks(where, dist)
         report["marker_depth_median"] = float(np.median(depth) * voxel_size) if count else 0.0
     if markers == "peak_local_max":
         from skimage.feature import peak_local_max
@@ -300,7 +340,7 @@ def _split(mask, dist, voxel_size, markers, h, min_distance, report):
         else:
             spacing = max(1, int(round(float(min_distance) / voxel_size)))
         report["marker_spacing"] = float(spacing * voxel_size)
-        coords = peak_local_max(dist, min_distance=spacing, labels=ndimage.label(mask)[0], exclude_border=False)
+        coords = peak_local_max(dist, min_distance=spacing, labels=ndimage.label(where)[0], exclude_border=False)
         count = len(coords)
         seeds = np.zeros(mask.shape, dtype=np.int32)
         seeds[tuple(coords.T)] = np.arange(1, count + 1)
@@ -407,6 +447,9 @@ def report_markdown(report: dict, units: str = "") -> str:
     """The segmentation report as Markdown: what the markers were chosen from and what was dropped."""
     u = f" {units}" if units else ""
     lines = ["## Segmentation", "", f"- threshold {report['threshold']:g}; solid fraction {report['solid_fraction']:.3f}"]
+    if "split_level_grey" in report:
+        lines.append(f"- split on the voxels brighter than {report['split_level_grey']:g} (solid's median grey "
+                     f"{report['solid_grey']:g}): contacts dimmer than that open")
     if "markers" in report:
         line = f"- {int(report['markers'])} watershed markers"
         if "marker_depth_median" in report:
