@@ -205,3 +205,25 @@ def test_a_registered_global_optimizer_is_selectable_by_name(monkeypatch):
     assert r["evals"] == 0 and r["k"].shape == (4,)
     with pytest.raises(ValueError, match="serializer.optimizer.name must be one of ga, nlopt, first"):
         fit_hulls([h], dataclasses.replace(cfg, optimizer=dataclasses.replace(cfg.optimizer, name="nope")))
+
+
+def test_pool_area_estimates_the_area_of_a_sphere_and_of_a_one_ball_avatar():
+    # the co-area estimate on the labelled pool: the cloud's area from its tangent-plane distance,
+    # and the avatar's from its first-order distance, both ≈ 4π R² on a sphere of radius R
+    import jax.numpy as jnp
+
+    from mbgen.serialize.kernel import taubin_distance
+    from mbgen.serialize.occupancy import occupancy_labels, pool_area_weights, smooth_delta
+
+    R = 1.0
+    x = np.random.default_rng(0).normal(size=(2000, 3))
+    x = R * x / np.linalg.norm(x, axis=1, keepdims=True)
+    hull = prepare_hull(x, m=len(x), normals=x / R, normalise=False, rng=0)
+    q, y, sd = occupancy_labels(hull, samples=32000, band=0.15, far_fraction=0.2, neighbours=8, rng=0,
+                                return_distance=True)
+    a, area = pool_area_weights(hull, q, sd, band=0.15, far_fraction=0.2, width=0.02)
+    assert area == pytest.approx(4 * np.pi * R**2, rel=0.05)
+    for r in (R, 0.9 * R):  # a ball of radius r: its own area, 4π r²
+        d = taubin_distance(jnp.array([r * r]), jnp.zeros((1, 3)), jnp.asarray(q))
+        est = float(np.mean(a * np.asarray(smooth_delta(d, 0.02))))
+        assert est == pytest.approx(4 * np.pi * r * r, rel=0.06)

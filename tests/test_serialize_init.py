@@ -116,3 +116,54 @@ def test_interior_seed_with_more_points_than_candidates(sphere_hull):
     assert len(q) < 20 and c.shape == (20, 3)
     assert sphere_hull.contains(c).all()
     assert set(map(tuple, c)) <= set(map(tuple, q))
+
+
+def _cube_points(per_face=20):
+    # a cube [-1, 1]^3 sampled on a grid on each face, with its face normals
+    g = np.linspace(-1, 1, per_face)
+    a, b = [x.ravel() for x in np.meshgrid(g, g, indexing="ij")]
+    pts, nrm = [], []
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            p = np.zeros((len(a), 3))
+            p[:, axis] = sign
+            p[:, (axis + 1) % 3], p[:, (axis + 2) % 3] = a, b
+            n = np.zeros_like(p)
+            n[:, axis] = sign
+            pts.append(p), nrm.append(n)
+    return np.concatenate(pts), np.concatenate(nrm)
+
+
+def test_edge_scores_are_zero_on_faces_and_high_on_edges():
+    from mbgen.serialize.init import edge_scores
+
+    pts, nrm = _cube_points()
+    s, mean = edge_scores(pts, nrm, neighbours=8)
+    face = np.sum(np.abs(pts) > 0.7, axis=1) == 1  # well inside a face
+    corner = np.sum(np.abs(pts) > 0.999, axis=1) == 3
+    assert np.max(s[face]) < 1e-9
+    assert np.min(s[corner]) > 0.2
+    np.testing.assert_allclose(np.linalg.norm(mean, axis=1), 1.0, atol=1e-9)
+
+
+def test_edge_centres_sit_inside_at_the_cube_corners_and_edges():
+    from mbgen.serialize.init import edge_centres
+
+    pts, nrm = _cube_points()
+    hull = prepare_hull(pts, m=len(pts), normals=nrm, normalise=False, rng=0)
+    c, k = edge_centres(hull, 8, depth=0.3)
+    assert c.shape == (8, 3) and k.shape == (8,)
+    # the first picks are the 8 corners (the highest scores, spread apart): each centre lies on
+    # the inward diagonal of one corner, 0.3 from it, and k = 0.3^2
+    corners = np.sign(c)
+    assert len({tuple(x) for x in corners}) == 8
+    np.testing.assert_allclose(np.linalg.norm(corners - c, axis=1), 0.3, atol=0.06)
+    np.testing.assert_allclose(k, 0.09, rtol=1e-9)
+    assert np.all(np.abs(c) < 1.0)
+
+
+def test_interior_seed_with_edge_fraction_keeps_n_points(sphere_hull):
+    k, c = interior_seed(sphere_hull, 10, grid=12, rng=0, edge_fraction=0.3, edge_depth=0.2)
+    assert k.shape == (10,) and c.shape == (10, 3) and np.all(k > 0)
+    f = np.asarray(field_at_jit(k.astype(np.float32), c.astype(np.float32), sphere_hull.points.astype(np.float32)))
+    np.testing.assert_allclose(np.median(f), 1.0, rtol=1e-4)

@@ -50,3 +50,24 @@ def test_loss_gradient_matches_finite_differences():
     dk = jnp.zeros_like(k).at[0, 1].set(eps)
     num = (loss_and_grad(k + dk, c, H, w, "radial")[0] - loss_and_grad(k - dk, c, H, w, "radial")[0]) / (2 * eps)
     assert float(gk[0, 1]) == pytest.approx(float(num), rel=2e-2)
+
+
+def test_surface_misfit_known_answers_for_one_ball():
+    # one control point at the origin with k = r^2 is the sphere of radius r: f = r^2/|x|^2,
+    # |grad f| = 2 r^2/|x|^3, so at |x| = s the first-order distance is (r^2/s^2 - 1) s^3 / (2 r^2)
+    from mbgen.serialize.kernel import surface_misfit
+
+    r = 0.7
+    k = jnp.array([r * r])
+    c = jnp.zeros((1, 3))
+    u = np.array([[1.0, 0, 0], [0, 0.6, 0.8], [0, 0, -1.0]])
+    for s in (r, 2 * r, 0.5 * r):
+        d2, nm = surface_misfit(k, c, jnp.asarray(s * u), jnp.asarray(u))
+        expect = ((r * r / s**2 - 1.0) * s**3 / (2 * r * r)) ** 2
+        np.testing.assert_allclose(np.asarray(d2), expect, rtol=1e-5, atol=1e-10)
+        np.testing.assert_allclose(np.asarray(nm), 0.0, atol=1e-6)  # outward normals agree
+    _, nm = surface_misfit(k, c, jnp.asarray(r * u), jnp.asarray(-u))
+    np.testing.assert_allclose(np.asarray(nm), 2.0, atol=1e-6)  # inward normals: the worst misfit
+    t = np.array([[0.0, 1.0, 0], [0, 0.8, -0.6], [1.0, 0, 0]])  # tangent to the sphere: cos = 0
+    _, nm = surface_misfit(k, c, jnp.asarray(r * u), jnp.asarray(t))
+    np.testing.assert_allclose(np.asarray(nm), 1.0, atol=1e-6)

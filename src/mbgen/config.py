@@ -304,6 +304,12 @@ class OccupancyConfig:
     far_fraction: float = 0.2
     neighbours: int = 8
     surface_weight: float = 0.0
+    distance_weight: float = 0.0
+    normal_weight: float = 0.0
+    surface_batch: int = 500
+    area_weight: float = 0.0
+    area_width: float = 0.02
+    area_batch: int = 2000
 
 
 @dataclass
@@ -333,6 +339,8 @@ class SerializerConfig:
     outlier_std: float = 2.0
     init: str = "interior"
     init_grid: int = 24
+    init_edge_fraction: float = 0.0
+    init_edge_depth: float = 0.2
     optimizer: OptimizerConfig = field(default_factory=OptimizerConfig)
     ga: GAConfig = field(default_factory=GAConfig)
     gs: GSConfig = field(default_factory=GSConfig)
@@ -356,6 +364,10 @@ class SerializerConfig:
         _check(self.tolerance > 0, "serializer.tolerance", f"must be > 0 (a relative error, e.g. 0.02); got {self.tolerance}")
         _check(self.m >= 4, "serializer.m", f"must be >= 4 (hull points); got {self.m}")
         _one_of(self.init, "serializer.init", ("random", "interior"))
+        _check(0.0 <= self.init_edge_fraction <= 1.0, "serializer.init_edge_fraction",
+               f"must be in [0, 1] (share of n seeded at edges); got {self.init_edge_fraction}")
+        _check(self.init_edge_depth > 0, "serializer.init_edge_depth",
+               f"must be > 0 (fitting-frame length); got {self.init_edge_depth}")
         _check(self.num_shards >= 1 and 0 <= self.shard < self.num_shards, "serializer.shard",
                f"must satisfy 0 <= shard < num_shards; got shard={self.shard}, num_shards={self.num_shards}")
 

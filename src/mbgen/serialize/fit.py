@@ -28,7 +28,8 @@ from mbgen.serialize.hull import Hull, prepare_hull
 from mbgen.serialize.init import interior_seed, outward_normals
 from mbgen.serialize.kernel import LOSSES, field_at_jit, population_fitness
 from mbgen.serialize.metrics import fit_metrics
-from mbgen.serialize.occupancy import box_iou, far_count, occupancy_labels, occupancy_params, occupancy_polish
+from mbgen.serialize.occupancy import (box_iou, far_count, occupancy_labels, occupancy_params, occupancy_polish,
+                                       pool_area_weights)
 
 __all__ = ["FitResult", "GLOBAL_OPTIMIZERS", "GlobalOptimizer", "serializer_config", "grain_id", "fit_hulls", "fit_grains",
            "fit_error", "pad_result", "fit_metaball", "hull_from_config"]
@@ -159,6 +160,15 @@ def _level_factor(f, w):
 def _oriented_normals(hull: Hull):
     """The scan's own normals turned outward as a whole (scanners export either sign), or None."""
     return outward_normals(hull) if hull.normals is not None else None
+
+
+def _stacked_normals(hulls, shape):
+    """Outward unit normals of each hull's points, padded as `_stack` pads the points."""
+    N = np.zeros(shape, np.float32)
+    for i, h in enumerate(hulls):
+        N[i, : h.m] = outward_normals(h)
+        N[i, h.m :] = N[i, 0]
+    return jnp.asarray(N)
 
 
 def grain_id(name: str) -> int:
@@ -303,7 +313,8 @@ def fit_hulls(hulls: Sequence[Hull], cfg: SerializerConfig, seed: int = 0, grain
     for i, h in enumerate(hulls):
         sk = sc = None
         if cfg.init == "interior":
-            sk, sc = interior_seed(h, n, grid=int(cfg.init_grid), rng=np.random.default_rng([seed, ids[i]]))
+            sk, sc = interior_seed(h, n, grid=int(cfg.init_grid), rng=np.random.default_rng([seed, ids[i]]),
+                                  edge_fraction=float(cfg.init_edge_fraction), edge_depth=float(cfg.init_edge_depth))
             sk, sc = jnp.asarray(sk, jnp.float32), jnp.asarray(sc, jnp.float32)
         elif cfg.init != "random":
             raise ValueError(f"serializer.init must be 'random' or 'interior', got '{cfg.init}'")
@@ -316,11 +327,7 @@ def fit_hulls(hulls: Sequence[Hull], cfg: SerializerConfig, seed: int = 0, grain
     if gs.steps > 0 and gs.rounds > 0:
         N = None
         if gs.offset > 0:
-            N = np.zeros(H.shape, np.float32)
-            for i, h in enumerate(hulls):
-                N[i, : h.m] = outward_normals(h)
-                N[i, h.m :] = N[i, 0]
-            N = jnp.asarray(N)
+            N = _stacked_normals(hulls, H.shape)
         kg, cg, hist_gs = gradient_search(kb, cb, H, w, eq, gs, N=N)
     else:
         kg, cg, hist_gs = switch_off_stray_points(kb, cb, eq), cb, jnp.zeros((0, G))
@@ -337,11 +344,21 @@ def fit_hulls(hulls: Sequence[Hull], cfg: SerializerConfig, seed: int = 0, grain
     if occ.steps > 0:
         # after the calibration: the occupancy loss sets the level itself
         QY = [occupancy_labels(h, samples=occ.samples, band=occ.band, far_fraction=occ.far_fraction,
-                               neighbours=occ.neighbours, rng=np.random.default_rng([seed, ids[i], 1]))
+                               neighbours=occ.neighbours, rng=np.random.default_rng([seed, ids[i], 1]),
+                               return_distance=True)
               for i, h in enumerate(hulls)]
+        A_pool = area_t = None
+        if occ.area_weight > 0:
+            AW = [pool_area_weights(h, q, sd, band=occ.band, far_fraction=occ.far_fraction, width=occ.area_width)
+                  for h, (q, _, sd) in zip(hulls, QY)]
+            A_pool = jnp.asarray(np.stack([a for a, _ in AW]))
+            area_t = jnp.asarray(np.array([t for _, t in AW], np.float32))
         okeys = jnp.stack([jax.random.fold_in(jax.random.fold_in(root, i), 1) for i in ids])
-        Q, Y = jnp.asarray(np.stack([q for q, _ in QY])), jnp.asarray(np.stack([y for _, y in QY]))
-        ko, co, _ = occupancy_polish(kg, cg, Q, Y, H, w, okeys, occ)
+        Q, Y = jnp.asarray(np.stack([x[0] for x in QY])), jnp.asarray(np.stack([x[1] for x in QY]))
+        Nm = None
+        if occ.distance_weight > 0 or occ.normal_weight > 0:
+            Nm = _stacked_normals(hulls, H.shape)
+        ko, co, _ = occupancy_polish(kg, cg, Q, Y, H, w, okeys, occ, Nm, A_pool, area_t)
         ko = switch_off_stray_points(ko, co, eq)
         good = jnp.any(ko > 0, axis=1) & jnp.all(jnp.isfinite(ko), axis=1) & jnp.all(jnp.isfinite(co), axis=(1, 2))
         n_far = far_count(occ.samples, occ.far_fraction)

@@ -22,7 +22,7 @@ from scipy.spatial import cKDTree
 
 from mbgen.serialize.hull import Hull, inside_halfspace
 
-__all__ = ["estimate_normals", "outward_normals", "interior_points", "interior_seed"]
+__all__ = ["estimate_normals", "outward_normals", "interior_points", "interior_seed", "edge_scores", "edge_centres"]
 
 
 def estimate_normals(points: np.ndarray, neighbours: int = 12) -> np.ndarray:
@@ -71,7 +71,49 @@ def interior_points(hull: Hull, *, grid: int = 24) -> tuple[np.ndarray, np.ndarr
     return q[keep], d[keep]
 
 
-def interior_seed(hull: Hull, n: int, *, grid: int = 24, rng: np.random.Generator | int = 0):
+def edge_scores(points: np.ndarray, normals: np.ndarray, neighbours: int = 16):
+    """How much the surface turns around each point: 1 − |mean of its neighbours' unit normals|
+    (0 on a flat face, larger on edges and corners), and that mean normal, unit length; (m,), (m, 3)."""
+    _, nb = cKDTree(points).query(points, k=min(neighbours, len(points)))
+    mean = normals[nb].mean(axis=1)
+    norm = np.linalg.norm(mean, axis=1)
+    return 1.0 - norm, mean / np.maximum(norm, 1e-12)[:, None]
+
+
+def edge_centres(hull: Hull, count: int, depth: float, *, neighbours: int = 16):
+    """`count` control points just inside the grain's edges and corners: centres (count, 3), k (count,).
+
+    Hull points are picked greedily by score × distance to those already picked (a farthest-point
+    sampling weighted by `edge_scores`, so the picks spread over different edges), and each
+    centre sits `depth` (fitting frame) inward along its neighbourhood's mean normal, with
+    k = depth², a ball that just reaches the picked point. A centre outside the convex hull is
+    pulled halfway back to the point until it is inside.
+    """
+    H = hull.points
+    if count <= 0:
+        return np.zeros((0, 3)), np.zeros(0)
+    score, mean = edge_scores(H, outward_normals(hull), neighbours)
+    score = np.maximum(score, 0.0) + 1e-6
+    picked = [int(np.argmax(score))]
+    dmin = np.linalg.norm(H - H[picked[0]], axis=1)
+    for _ in range(1, min(count, len(H))):
+        j = int(np.argmax(score * dmin))
+        picked.append(j)
+        dmin = np.minimum(dmin, np.linalg.norm(H - H[j], axis=1))
+    p = H[picked]
+    d = np.full(len(p), float(depth))
+    c = p - d[:, None] * mean[picked]
+    for _ in range(8):
+        out = ~inside_halfspace(hull.equations, c, tol=-1e-9)
+        if not out.any():
+            break
+        d[out] *= 0.5
+        c[out] = p[out] - d[out, None] * mean[picked][out]
+    return c, d**2
+
+
+def interior_seed(hull: Hull, n: int, *, grid: int = 24, rng: np.random.Generator | int = 0,
+                  edge_fraction: float = 0.0, edge_depth: float = 0.2):
     """One individual (k (n,), centers (n, 3)) seeded in the interior, fitting frame.
 
     Parameters
@@ -83,15 +125,29 @@ def interior_seed(hull: Hull, n: int, *, grid: int = 24, rng: np.random.Generato
         Candidate grid points per axis of the hull box.
     rng : numpy Generator or int
         Seeds k-means.
+    edge_fraction : float
+        Share of the n control points seeded just inside edges and corners (`edge_centres`)
+        instead of by k-means of the interior (0: k-means only).
+    edge_depth : float
+        How far inside those sit (fitting frame, unit RMS radius when normalised).
     """
     q, r = interior_points(hull, grid=grid)
     rng = np.random.default_rng(rng)
-    if len(q) >= n:
-        cent, _ = kmeans2(q, n, minit="++", seed=rng, iter=20)
+    ne = int(round(edge_fraction * n))
+    nb = n - ne
+    if len(q) >= nb:
+        cent, _ = kmeans2(q, nb, minit="++", seed=rng, iter=20) if nb > 0 else (np.zeros((0, 3)), None)
     else:
-        cent = q[rng.integers(len(q), size=n)]
+        cent = q[rng.integers(len(q), size=nb)]
     d, _ = cKDTree(hull.points).query(cent)
     k = d**2
+    if ne > 0:
+        ce, ke = edge_centres(hull, ne, edge_depth)
+        if len(ce) < ne:  # fewer hull points than asked: fill with interior draws
+            extra = q[rng.integers(len(q), size=ne - len(ce))]
+            ce = np.concatenate([ce, extra])
+            ke = np.concatenate([ke, cKDTree(hull.points).query(extra)[0] ** 2])
+        cent, k = np.concatenate([cent, ce]), np.concatenate([k, ke])
     from mbgen.serialize.kernel import field_at_jit
 
     f = np.asarray(field_at_jit(k.astype(np.float32), cent.astype(np.float32), hull.points.astype(np.float32)))

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["population_fitness", "field_at", "field_at_jit", "field_and_gradient_at", "point_loss", "point_losses", "loss", "loss_and_grad", "numpy_fitness", "LOSSES"]
+__all__ = ["population_fitness", "field_at", "field_at_jit", "field_and_gradient_at", "point_loss", "point_losses", "loss", "loss_and_grad", "numpy_fitness", "LOSSES", "surface_misfit", "taubin_distance"]
 
 LOSSES = ("piecewise", "mse", "radial", "taubin")
 _EPS = 1e-6
@@ -146,6 +146,43 @@ def point_losses(k, centers, H, kind: str = "piecewise"):
         f, g = field_and_gradient_at(k, centers, H)
         return ((f - 1.0) / jnp.maximum(g, _EPS)) ** 2
     return point_loss(field_at(k, centers, H), kind)
+
+
+def surface_misfit(k, centers, H, N):
+    """Where and how the avatar's surface f = 1 misses oriented surface points: per point the
+    squared first-order distance ((f − 1) / |∇f|)² (Taubin 1991; fitting-frame lengths²) and the
+    normal misfit 1 + ∇f·N / |∇f| (0 when the avatar's outward normal −∇f/|∇f| is N, 2 when it is −N).
+
+    k (..., n), centers (..., n, 3), H (..., m, 3), N (..., m, 3) unit outward normals -> two (..., m).
+    Beyond the paper: the f-based losses ask f = 1 at H only, so a smooth avatar that cuts edges
+    at the right height costs them nothing; the normal term charges every turned tangent plane.
+    """
+    hx, hy, hz = H[..., 0], H[..., 1], H[..., 2]
+
+    def body(acc, kc):
+        f, gx, gy, gz = acc
+        ki, ci = kc
+        dx = hx - ci[..., 0, None]
+        dy = hy - ci[..., 1, None]
+        dz = hz - ci[..., 2, None]
+        inv = 1.0 / jnp.maximum(dx * dx + dy * dy + dz * dz, _EPS * _EPS)
+        t = ki[..., None] * inv
+        s = -2.0 * t * inv
+        return (f + t, gx + s * dx, gy + s * dy, gz + s * dz), None
+
+    z = jnp.zeros(jnp.broadcast_shapes(k.shape[:-1] + (1,), H.shape[:-1]), k.dtype)
+    (f, gx, gy, gz), _ = jax.lax.scan(body, (z, z, z, z), (jnp.moveaxis(k, -1, 0), jnp.moveaxis(centers, -2, 0)),
+                                      unroll=4)
+    g = jnp.sqrt(jnp.maximum(gx * gx + gy * gy + gz * gz, _EPS * _EPS))
+    dist2 = ((f - 1.0) / g) ** 2
+    cos = (gx * N[..., 0] + gy * N[..., 1] + gz * N[..., 2]) / g
+    return dist2, 1.0 + cos
+
+
+def taubin_distance(k, centers, x):
+    """Signed first-order distance (f − 1) / |∇f| from x to the surface f = 1 (> 0 inside); (..., B)."""
+    f, g = field_and_gradient_at(k, centers, x)
+    return (f - 1.0) / jnp.maximum(g, _EPS)
 
 
 def loss(k, centers, H, w, kind: str = "piecewise"):

@@ -36,9 +36,9 @@ from scipy.spatial import cKDTree
 
 from mbgen.serialize.hull import Hull, inside_halfspace
 from mbgen.serialize.init import outward_normals
-from mbgen.serialize.kernel import _EPS, field_at, field_at_jit, loss
+from mbgen.serialize.kernel import _EPS, field_at, field_at_jit, loss, surface_misfit, taubin_distance
 
-__all__ = ["OccParams", "occupancy_params", "occupancy_labels", "far_count", "box_iou", "occupancy_loss_and_grad",
+__all__ = ["OccParams", "occupancy_params", "occupancy_labels", "pool_area_weights", "smooth_delta", "far_count", "box_iou", "occupancy_loss_and_grad",
            "occupancy_polish"]
 
 
@@ -54,13 +54,21 @@ class OccParams(NamedTuple):
     far_fraction: float  # share of the pool drawn uniformly over the padded hull box
     neighbours: int  # hull points whose tangent planes vote on a label
     surface_weight: float  # weight of the radial surface loss added to the occupancy loss
+    distance_weight: float = 0.0  # weight of the mean squared distance (f − 1)/|∇f| at the hull points
+    normal_weight: float = 0.0  # weight of the mean normal misfit 1 + cos(∇f, N) at the hull points
+    surface_batch: int = 500  # hull points per step for those two terms
+    area_weight: float = 0.0  # weight of (A_avatar / A_cloud − 1)², both estimated on the pool (0: off)
+    area_width: float = 0.02  # width of the smoothed surface delta of that estimate (fitting frame)
+    area_batch: int = 2000  # pool points per step for the area estimate
 
 
 def occupancy_params(o) -> OccParams:
     """The `occupancy` block of a serializer config (`mbgen.config.OccupancyConfig`), checked;
     steps = 0 when it is disabled."""
     p = OccParams(int(o.steps) if bool(o.enabled) else 0, float(o.lr), float(o.temperature), int(o.samples),
-                  int(o.batch), float(o.band), float(o.far_fraction), int(o.neighbours), float(o.surface_weight))
+                  int(o.batch), float(o.band), float(o.far_fraction), int(o.neighbours), float(o.surface_weight),
+                  float(o.distance_weight), float(o.normal_weight), int(o.surface_batch),
+                  float(o.area_weight), float(o.area_width), int(o.area_batch))
     checks = [
         (p.steps >= 0, f"serializer.occupancy.steps must be >= 0; got {p.steps}"),
         (p.lr > 0, f"serializer.occupancy.lr must be > 0; got {p.lr}"),
@@ -72,6 +80,13 @@ def occupancy_params(o) -> OccParams:
         (0 <= p.far_fraction <= 1, f"serializer.occupancy.far_fraction must be in [0, 1]; got {p.far_fraction}"),
         (p.neighbours >= 1, f"serializer.occupancy.neighbours must be >= 1; got {p.neighbours}"),
         (p.surface_weight >= 0, f"serializer.occupancy.surface_weight must be >= 0; got {p.surface_weight}"),
+        (p.distance_weight >= 0, f"serializer.occupancy.distance_weight must be >= 0; got {p.distance_weight}"),
+        (p.normal_weight >= 0, f"serializer.occupancy.normal_weight must be >= 0; got {p.normal_weight}"),
+        (p.surface_batch >= 1, f"serializer.occupancy.surface_batch must be >= 1; got {p.surface_batch}"),
+        (p.area_weight >= 0, f"serializer.occupancy.area_weight must be >= 0; got {p.area_weight}"),
+        (p.area_width > 0, f"serializer.occupancy.area_width must be > 0 (fitting-frame length); got {p.area_width}"),
+        (1 <= p.area_batch <= p.samples,
+         f"serializer.occupancy.area_batch must be between 1 and samples ({p.samples}); got {p.area_batch}"),
     ]
     for ok, msg in checks:
         if not ok:
@@ -80,7 +95,7 @@ def occupancy_params(o) -> OccParams:
 
 
 def occupancy_labels(hull: Hull, *, samples: int, band: float, far_fraction: float = 0.2, neighbours: int = 8,
-                     rng: np.random.Generator | int = 0) -> tuple[np.ndarray, np.ndarray]:
+                     rng: np.random.Generator | int = 0, return_distance: bool = False):
     """Sample points around a grain and label them inside (+1) or outside (−1) from the normals.
 
     Parameters
@@ -101,6 +116,9 @@ def occupancy_labels(hull: Hull, *, samples: int, band: float, far_fraction: flo
     -------
     q : ndarray of shape (samples, 3), float32
     y : ndarray of shape (samples,), float32, +1 inside, −1 outside
+    sd : ndarray of shape (samples,), float32, only with `return_distance`
+        The vote itself: the weighted signed distance to the neighbours' tangent planes (< 0
+        inside), a signed-distance field of the cloud that keeps its edges.
     """
     rng = np.random.default_rng(rng)
     H = hull.points
@@ -118,7 +136,36 @@ def occupancy_labels(hull: Hull, *, samples: int, band: float, far_fraction: flo
     # outside the convex hull is outside whatever the normals say (tested only where they say in)
     ins = np.flatnonzero(y > 0)
     y[ins[~inside_halfspace(hull.equations, q[ins], tol=1e-9)]] = -1.0
+    if return_distance:
+        return q.astype(np.float32), y.astype(np.float32), sd.astype(np.float32)
     return q.astype(np.float32), y.astype(np.float32)
+
+
+def smooth_delta(x, width):
+    """Gaussian of standard deviation `width`, unit integral: a smoothed surface delta δ(x)."""
+    return jnp.exp(-0.5 * (x / width) ** 2) / (np.sqrt(2.0 * np.pi) * width)
+
+
+def pool_area_weights(hull: Hull, q: np.ndarray, sd: np.ndarray, *, band: float, far_fraction: float,
+                      width: float) -> tuple[np.ndarray, float]:
+    """Importance weights of an `occupancy_labels` pool for volume integrals, and the cloud's area.
+
+    The pool's density is known: (1 − far_fraction) · (hull points within L∞ distance `band`) /
+    (m (2 band)³) plus far_fraction / (padded box volume). With a_q = 1 / density(q), the mean of
+    a_q g(q) over pool points estimates ∫ g dV, and by the co-area formula ∫ δ(d(x)) dV is the
+    area of the surface d = 0 when d is a signed distance (|∇d| = 1). Returns a (S,) float32 and
+    the cloud's area ≈ mean a_q δ(sd_q) with the tangent-plane distance sd, so that the avatar's
+    area, estimated alike from its own distance, is compared with it on the same points.
+    """
+    H = hull.points
+    cnt = np.array([len(x) for x in cKDTree(H).query_ball_point(np.asarray(q, np.float64), r=band, p=np.inf)])
+    pad = 0.05 * (hull.hi - hull.lo)
+    lo, hi = hull.lo - pad, hull.hi + pad
+    in_box = np.all((q >= lo) & (q <= hi), axis=1)
+    dens = (1.0 - far_fraction) * cnt / (len(H) * (2.0 * band) ** 3) + far_fraction * in_box / float(np.prod(hi - lo))
+    a = np.where(dens > 0, 1.0 / np.maximum(dens, 1e-30), 0.0)
+    area = float(np.mean(a * np.asarray(smooth_delta(np.asarray(sd, np.float64), width))))
+    return a.astype(np.float32), area
 
 
 def far_count(samples: int, far_fraction: float) -> int:
@@ -166,7 +213,7 @@ def occupancy_loss_and_grad(k, c, q, y, temperature: float, unroll: int = 4):
 
 
 @partial(jax.jit, static_argnames=("p",))
-def occupancy_polish(k, c, Q, y, H, w, keys, p: OccParams):
+def occupancy_polish(k, c, Q, y, H, w, keys, p: OccParams, N=None, A=None, area=None):
     """`p.steps` Adam steps on the occupancy loss for G grains at once.
 
     Parameters
@@ -180,6 +227,10 @@ def occupancy_polish(k, c, Q, y, H, w, keys, p: OccParams):
     keys : (G, 2) uint32
         One PRNG key per grain: the batches a grain draws do not depend on its neighbours.
     p : OccParams
+    N : (G, m, 3) or None
+        Outward unit normals at H, for the distance and normal terms (`kernel.surface_misfit`).
+    A : (G, S) or None, area : (G,) or None
+        The pool's importance weights and the cloud's area (`pool_area_weights`), for the area term.
 
     Returns
     -------
@@ -193,8 +244,35 @@ def occupancy_polish(k, c, Q, y, H, w, keys, p: OccParams):
         per = p.surface_weight * loss(params[0], params[1], H, wn, "radial")
         return jnp.sum(per), per
 
+    use_misfit = N is not None and (p.distance_weight > 0 or p.normal_weight > 0)
+
+    def misfit(params, j):
+        Hb = jnp.take_along_axis(H, j[..., None], axis=1)
+        Nb = jnp.take_along_axis(N, j[..., None], axis=1)
+        Nb = Nb / jnp.maximum(jnp.linalg.norm(Nb, axis=-1, keepdims=True), 1e-12)
+        wb = jnp.take_along_axis(w, j, axis=1)
+        wb = wb / jnp.maximum(jnp.sum(wb, axis=-1, keepdims=True), 1e-12)
+        d2, nm = surface_misfit(params[0], params[1], Hb, Nb)
+        per = jnp.sum(wb * (p.distance_weight * d2 + p.normal_weight * nm), axis=-1)
+        return jnp.sum(per), per
+
+    use_area = A is not None and p.area_weight > 0
+
+    def area_term(params, ia):
+        qa = jnp.take_along_axis(Q, ia[..., None], axis=1)
+        aa = jnp.take_along_axis(A, ia, axis=1)
+        est = jnp.mean(aa * smooth_delta(taubin_distance(params[0], params[1], qa), p.area_width), axis=-1)
+        per = p.area_weight * (est / area - 1.0) ** 2
+        return jnp.sum(per), per
+
     def step(state, step_keys):
         params, ost = state
+        if use_area:
+            akeys = jax.vmap(lambda kk: jax.random.fold_in(kk, 11))(step_keys)
+            ia = jax.vmap(lambda kk: jax.random.randint(kk, (p.area_batch,), 0, Q.shape[1]))(akeys)
+        if use_misfit:
+            jkeys = jax.vmap(lambda kk: jax.random.fold_in(kk, 7))(step_keys)
+            j = jax.vmap(lambda kk: jax.random.randint(kk, (min(p.surface_batch, H.shape[1]),), 0, H.shape[1]))(jkeys)
         idx = jax.vmap(lambda kk: jax.random.randint(kk, (p.batch,), 0, Q.shape[1]))(step_keys)
         q = jnp.take_along_axis(Q, idx[..., None], axis=1)
         yy = jnp.take_along_axis(y, idx, axis=1)
@@ -202,6 +280,12 @@ def occupancy_polish(k, c, Q, y, H, w, keys, p: OccParams):
         if p.surface_weight > 0:
             (_, per_s), g_s = jax.value_and_grad(surface, has_aux=True)(params)
             per, g = per + per_s, jax.tree.map(jnp.add, g, g_s)
+        if use_misfit:
+            (_, per_m), g_m = jax.value_and_grad(misfit, has_aux=True)(params, j)
+            per, g = per + per_m, jax.tree.map(jnp.add, g, g_m)
+        if use_area:
+            (_, per_a), g_a = jax.value_and_grad(area_term, has_aux=True)(params, ia)
+            per, g = per + per_a, jax.tree.map(jnp.add, g, g_a)
         g = jax.tree.map(lambda a: jnp.where(jnp.isfinite(a), a, 0.0), g)
         upd, ost = opt.update(g, ost, params)
         return (optax.apply_updates(params, upd), ost), per

@@ -23,6 +23,11 @@ outlier_std: 2.0
 init: interior
 # candidate grid points per axis for the interior seed
 init_grid: 24
+# share of the n control points seeded just inside edges and corners (where the scan's normals
+# turn most; mbgen.serialize.init.edge_centres) instead of by k-means of the interior, and how
+# deep inside (fitting frame, unit RMS radius); interior init only
+init_edge_fraction: 0.0
+init_edge_depth: 0.2
 optimizer:
   # ga: GA (+ gradient search); nlopt: an NLopt global algorithm (+ gradient search)
   name: ga
@@ -85,6 +90,19 @@ occupancy:
   neighbours: 8
   # weight of the radial surface loss added to the occupancy loss (0: occupancy only)
   surface_weight: 0.0
+  # weights of two terms at the scan's oriented points (mbgen.serialize.kernel.surface_misfit):
+  # the mean squared distance ((f - 1)/|grad f|)^2 to the surface and the mean normal misfit
+  # 1 + cos(grad f, n), on `surface_batch` hull points drawn per step (0: off)
+  distance_weight: 0.0
+  normal_weight: 0.0
+  surface_batch: 500
+  # weight of (A_avatar / A_cloud - 1)^2: both areas estimated on the labelled pool by the co-area
+  # formula (a smoothed delta of width area_width, fitting frame, of the avatar's first-order
+  # distance and of the cloud's tangent-plane distance; mbgen.serialize.occupancy.pool_area_weights),
+  # the avatar's on area_batch pool points per step (0: off)
+  area_weight: 0.0
+  area_width: 0.02
+  area_batch: 2000
 # the fit report: avatar meshed at `resolution`, volume IoU on `iou_grid` nodes along the longest side;
 # features: the relative error of every shape feature against the true solid, where there is one
 # (err_A ... err_C in fit_report.csv; ~0.3 s per grain, a few s for an 80k-face scan)
