@@ -227,3 +227,12 @@ def test_pool_area_estimates_the_area_of_a_sphere_and_of_a_one_ball_avatar():
         d = taubin_distance(jnp.array([r * r]), jnp.zeros((1, 3)), jnp.asarray(q))
         est = float(np.mean(a * np.asarray(smooth_delta(d, 0.02))))
         assert est == pytest.approx(4 * np.pi * r * r, rel=0.06)
+
+
+def test_angular_config_composes_and_bad_edge_options_are_named():
+    cfg = serializer_config("angular")
+    assert cfg.init_edge_fraction == 0.5 and cfg.occupancy.temperature == 0.05 and cfg.init == "interior"
+    with pytest.raises(ValueError, match="init_edge_fraction"):
+        serializer_config("default", {"init_edge_fraction": 1.5})
+    with pytest.raises(ValueError, match="init_edge_depth"):
+        serializer_config("default", {"init_edge_depth": 0.0})
