@@ -1,3 +1,4 @@
+import jax
 import numpy as np
 import pytest
 from vae_helpers import fake_stage, small_cfg, toy_avatars
@@ -262,3 +263,26 @@ def test_conditional_model_draws_aspects_and_decodes_what_it_is_given(tmp_path):
     ends = G.decode_latents(model, st, mu[[0, 1]], r[[0, 1]], cond[[0, 1]])
     interp = AvatarSet.load(tmp_path / "generate" / "arithmetic" / "interpolation" / "avatars.npz")
     np.testing.assert_allclose(interp.k[[0, -1]], ends[..., 0], rtol=1e-4, atol=1e-9)
+
+
+def test_clone_factors_independent_is_the_old_draw_and_joint_draws_have_the_parents_shapes():
+    av = toy_avatars(N=12)
+    desc = av.physical().vectors().reshape(12, -1, 4)
+    st = D.Standardizer.fit(desc, size="factored", condition="aspect")
+    rng = np.random.default_rng(0)
+    mu, logvar = rng.standard_normal((12, 8)), np.full((12, 8), -2.0)
+    parents = dict(mu=mu, logvar=logvar, log_reach=rng.standard_normal(12), cond=st.conditions(desc))
+    key = jax.random.key(5)
+    z = rng.standard_normal((40, 8))
+    old = G.sample_factors(st, key, 40)
+    new = G.draw_clone_factors(st, key, z, kind="independent", **parents)
+    for a, b in zip(old, new):
+        np.testing.assert_array_equal(a, b)
+    reach, cond = G.draw_clone_factors(st, key, z, kind="conditional", **parents)
+    assert reach.shape == (40,) and np.all(reach > 0) and cond.shape == (40, 2)
+    pick = np.arange(40) % 12
+    reach, cond = G.draw_clone_factors(st, key, mu[pick], kind="parent", pick=pick, jitter=0.0, **parents)
+    np.testing.assert_allclose(np.log(reach), parents["log_reach"][pick], rtol=1e-5)
+    np.testing.assert_allclose(cond, parents["cond"][pick], rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="generate.factors"):
+        small_cfg("generate.factors=parent")

@@ -32,3 +32,76 @@ def test_standard_prior_is_the_paper_draw_and_bad_choices_fail():
         sample_prior(key, 5, 4, kind="aggregate")
     with pytest.raises(ValueError, match=r"must both be \(N >= 1, 4\)"):
         sample_prior(key, 5, 4, kind="aggregate", mu=np.zeros((3, 2)), logvar=np.zeros((3, 2)))
+
+
+def _joint_normal(n, rho, seed=0):
+    """n draws of a 2-D normal (z, f), unit variances, correlation rho."""
+    rng = np.random.default_rng(seed)
+    z = rng.standard_normal(n)
+    f = rho * z + np.sqrt(1 - rho**2) * rng.standard_normal(n)
+    return z[:, None], f[:, None]
+
+
+def test_conditional_factors_reproduce_a_known_joint_normals_correlation():
+    from mbgen.latent_prior import draw_factors, fit_conditional
+
+    mu, f = _joint_normal(20_000, 0.7)
+    # noiseless encoder (σ → 0): f | z has slope 0.7 and variance 1 − 0.49
+    zm, fm, coef, resid = fit_conditional(mu, None, f)
+    assert coef[0, 0] == pytest.approx(0.7, abs=0.02) and resid[0, 0] == pytest.approx(0.51, abs=0.02)
+    z = np.asarray(jax.random.normal(jax.random.key(0), (20_000, 1)))
+    got = draw_factors(jax.random.key(1), z, kind="conditional", mu=mu, logvar=None, factors=f)
+    assert np.corrcoef(z[:, 0], got[:, 0])[0, 1] == pytest.approx(0.7, abs=0.02)
+    assert got.std() == pytest.approx(1.0, abs=0.02) and got.mean() == pytest.approx(0.0, abs=0.03)
+    # an encoder posterior of variance 0.75 around means of variance 0.25: the aggregate z has
+    # variance 1 and covariance 0.5 x 0.7 with f, so the drawn correlation is 0.35, not 0.7
+    # (the posterior noise attenuates the slope; an inactive unit, σ = 1, would get none)
+    logvar = np.full_like(mu, np.log(0.75))
+    got = draw_factors(jax.random.key(1), z, kind="conditional", mu=0.5 * mu, logvar=logvar, factors=f)
+    assert np.corrcoef(z[:, 0], got[:, 0])[0, 1] == pytest.approx(0.35, abs=0.02)
+    assert got.std() == pytest.approx(1.0, abs=0.02)
+    # the ridge shrinks towards independent factors of the parents' spread
+    *_, coef, resid = fit_conditional(mu, None, f, ridge=1e6)
+    assert abs(coef[0, 0]) < 1e-4 and resid[0, 0] == pytest.approx(f.var(), rel=1e-3)
+
+
+def test_conditional_factors_do_not_interpolate_a_dozen_parents_in_many_dimensions():
+    """12 parents, 64 latent dims, factors unrelated to z. Regressed on the noiseless means the
+    factors are explained exactly (a deterministic, extrapolated f(z)); with the encoder noise of
+    the 62 inactive dims in z's covariance only the 2 active units explain any, at about the
+    chance level of 2 predictors on 12 points (2 / 11)."""
+    from mbgen.latent_prior import fit_conditional
+
+    explained, exact = [], []
+    for seed in range(20):
+        rng = np.random.default_rng(seed)
+        mu = 1e-3 * rng.standard_normal((12, 64))
+        mu[:, :2] = rng.standard_normal((12, 2))  # two active units, the rest at the prior
+        logvar = np.zeros((12, 64))
+        logvar[:, :2] = np.log(0.01)
+        f = rng.standard_normal((12, 3))
+        *_, resid = fit_conditional(mu, logvar, f)
+        explained.append(1 - np.diag(resid) / f.var(axis=0))
+        *_, resid = fit_conditional(mu, None, f)
+        exact.append(1 - np.diag(resid) / f.var(axis=0))
+    assert np.min(exact) > 0.99
+    assert 0.05 < np.mean(explained) < 0.3
+    with pytest.raises(ValueError, match="factor_ridge"):
+        fit_conditional(mu, logvar, f, ridge=-1)
+
+
+def test_parent_factors_are_the_picked_parents_with_jitter():
+    from mbgen.latent_prior import draw_factors
+
+    mu = np.array([[-3.0, 0.0], [3.0, 1.0]])
+    f = np.array([[1.0, -1.0], [2.0, 1.0]])
+    z, pick = sample_prior(jax.random.key(0), 5000, 2, kind="aggregate", mu=mu, logvar=np.zeros_like(mu), with_pick=True)
+    exact = draw_factors(jax.random.key(1), z, kind="parent", mu=mu, logvar=None, factors=f, pick=pick, jitter=0)
+    np.testing.assert_array_equal(exact, f[pick])
+    got = draw_factors(jax.random.key(1), z, kind="parent", mu=mu, logvar=None, factors=f, pick=pick, jitter=0.5)
+    np.testing.assert_allclose((got - f[pick]).std(axis=0), 0.5 * f.std(axis=0), rtol=0.05)
+    _, none = sample_prior(jax.random.key(0), 5, 2, with_pick=True)
+    with pytest.raises(ValueError, match="needs generate.prior=aggregate"):
+        draw_factors(jax.random.key(1), z[:5], kind="parent", mu=mu, logvar=None, factors=f, pick=none)
+    with pytest.raises(ValueError, match="generate.factors: 'copula' is not one of"):
+        draw_factors(jax.random.key(1), z[:5], kind="copula", mu=mu, logvar=None, factors=f)

@@ -7,7 +7,11 @@ parents' (signed relative error of the mean and of the std, two-sample KS p):
                   what the decoder keeps of the parents (reconstruction with posterior noise);
 * ``aggregate`` — z ~ the aggregate posterior (1/N) Σ_i q(z | x_i) (`generate.prior=aggregate`),
                   reach and aspects drawn as generation draws them;
-* ``standard``  — z ~ N(0, I) (the paper's prior, `generate.prior=standard`), likewise.
+* ``standard``  — z ~ N(0, I) (the paper's prior, `generate.prior=standard`), likewise;
+* ``standard conditional`` — the same z, reach and aspects drawn from their Gaussian conditional
+                  on z (`generate.factors=conditional`, ridge `--ridges`);
+* ``aggregate parent jJ`` — the aggregate set's z, with the picked parent's own reach and aspects
+                  plus J x their std (`generate.factors=parent`, `--jitters`).
 
 Every set passes generation's validity check (`mbgen.generate.check_solids`); each is also
 measured after generation's copy filter, as delivered, and the copy rate is reported. Usage (the run folder needs serialize/ and train/):
@@ -27,13 +31,13 @@ import pandas as pd
 from scipy import stats
 
 from mbgen.features import FEATURES, shape_features_many
-from mbgen.generate import check_solids, decode_latents, reject_copies, sample_factors, sized
-from mbgen.latent_prior import sample_prior
+from mbgen.generate import check_solids, decode_latents, draw_clone_factors, reject_copies, sample_factors, sized
+from mbgen.latent_prior import fit_conditional, sample_prior
 from mbgen.metaball import AvatarSet
 from mbgen.vae.train import load_model
 
 
-def latent_sets(model_dir: Path, count: int, seed: int, scales) -> dict[str, np.ndarray]:
+def latent_sets(model_dir: Path, count: int, seed: int, scales, *, ridges=(0.0,), jitters=(0.25,)) -> dict[str, np.ndarray]:
     """Decoded descriptors (count, n, 4) of each latent set, and the parents' saved descriptors."""
     model, st, _ = load_model(model_dir)
     with np.load(model_dir / "latents.npz") as z:
@@ -47,11 +51,35 @@ def latent_sets(model_dir: Path, count: int, seed: int, scales) -> dict[str, np.
     z_rec = mu[pick] + np.exp(0.5 * logvar[pick]) * eps
     out = {"parents": parents,
            "recon": decode_latents(model, st, z_rec, sized(st, np.log(reach[pick])), cond_or_none(cond[pick]))}
+    joint = dict(mu=mu, logvar=logvar, log_reach=np.log(reach), cond=cond)
     z_std = sample_prior(k_std, count, mu.shape[1], kind="standard")
     out["standard"] = decode_latents(model, st, z_std, *sample_factors(st, k_std, count))
+    # the same z, factors drawn jointly with it (generate.factors=conditional, generate.factor_ridge)
+    for lam in ridges:
+        name = "standard conditional" + (f" ridge {lam:g}" if lam else "")
+        out[name] = decode_latents(model, st, z_std, *draw_clone_factors(st, k_std, z_std, kind="conditional",
+                                                                         ridge=lam, **joint))
     for s in scales:
-        z_agg = sample_prior(k_agg, count, mu.shape[1], kind="aggregate", mu=mu, logvar=logvar, scale=s)
-        out[f"aggregate x{s:g}" if s != 1 else "aggregate"] = decode_latents(model, st, z_agg, *sample_factors(st, k_agg, count))
+        z_agg, pk = sample_prior(k_agg, count, mu.shape[1], kind="aggregate", mu=mu, logvar=logvar, scale=s,
+                                 with_pick=True)
+        tag = f"aggregate x{s:g}" if s != 1 else "aggregate"
+        out[tag] = decode_latents(model, st, z_agg, *sample_factors(st, k_agg, count))
+        # the picked parent's own factors plus a jitter (generate.factors=parent, generate.factor_jitter)
+        for jit in jitters:
+            out[f"{tag} parent j{jit:g}"] = decode_latents(
+                model, st, z_agg, *draw_clone_factors(st, k_agg, z_agg, kind="parent", pick=pk, jitter=jit, **joint))
+    return out
+
+
+def conditional_fit(model_dir: Path, ridges) -> dict:
+    """How much of each factor's parents' variance z explains in the conditional draw (1 − resid var / var)."""
+    with np.load(model_dir / "latents.npz") as z:
+        mu, logvar, reach, cond = z["mu"], z["logvar"], z["reach"], z["cond"]
+    f = np.concatenate([np.log(reach)[:, None], cond], axis=1)
+    out = {}
+    for lam in ridges:
+        *_, resid = fit_conditional(mu, logvar, f, ridge=lam)
+        out[f"{lam:g}"] = (1 - np.diag(resid) / f.var(axis=0)).tolist()
     return out
 
 
@@ -70,8 +98,8 @@ def signed_table(pf: pd.DataFrame, df: pd.DataFrame) -> dict[str, dict[str, floa
 
 
 def diagnose(run_dir: Path, *, count: int, seed: int, scales, resolution: int, workers: int, copy_factor: float,
-             validate: dict) -> dict:
-    sets = latent_sets(run_dir / "train" / "model", count, seed, scales)
+             validate: dict, ridges=(0.0,), jitters=(0.25,)) -> dict:
+    sets = latent_sets(run_dir / "train" / "model", count, seed, scales, ridges=ridges, jitters=jitters)
     parents = sets.pop("parents")
     units = AvatarSet.load(run_dir / "serialize" / "avatars.npz").units
     pops, info, novel = {}, {}, {}
@@ -94,6 +122,7 @@ def diagnose(run_dir: Path, *, count: int, seed: int, scales, resolution: int, w
     for name in sets:
         feats[f"{name} delivered"] = feats[name][novel[name]]
     return {"info": info, "n": {k: len(v) for k, v in feats.items()},
+            "conditional_r2": conditional_fit(run_dir / "train" / "model", ridges),
             "errors": {name: signed_table(feats["parents"], df) for name, df in feats.items() if name != "parents"}}
 
 
@@ -126,6 +155,8 @@ def main(argv=None):
     ap.add_argument("--count", type=int, default=300)
     ap.add_argument("--seeds", type=int, nargs="+", default=[0])
     ap.add_argument("--scales", type=float, nargs="+", default=[1.0])
+    ap.add_argument("--ridges", type=float, nargs="+", default=[0.0], help="generate.factor_ridge values")
+    ap.add_argument("--jitters", type=float, nargs="+", default=[0.25], help="generate.factor_jitter values")
     ap.add_argument("--resolution", type=int, default=48)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--copy-factor", type=float, default=0.25)
@@ -134,10 +165,13 @@ def main(argv=None):
     args = ap.parse_args(argv)
     validate = dict(resolution=args.check[0], coarse=args.check[1], fine=args.check[2], max_pieces=1)
     results = {s: diagnose(args.run_dir, count=args.count, seed=s, scales=args.scales, resolution=args.resolution,
-                           workers=args.workers, copy_factor=args.copy_factor, validate=validate) for s in args.seeds}
+                           workers=args.workers, copy_factor=args.copy_factor, validate=validate,
+                           ridges=args.ridges, jitters=args.jitters) for s in args.seeds}
     if args.out:
         args.out.write_text(json.dumps(results, indent=1, default=float))
     print(markdown(results, f"{args.run_dir.name}: {args.count} draws per set, seeds {args.seeds}"))
+    print("conditional draw, share of each factor's variance explained by z (log reach, aspects):",
+          results[args.seeds[0]]["conditional_r2"])
     return results
 
 

@@ -29,6 +29,7 @@ __all__ = [
     "clip_negative_weights",
     "check_solids",
     "draw_until",
+    "draw_clone_factors",
     "validity_options",
     "reject_copies",
     "sample_latents",
@@ -70,6 +71,30 @@ def sample_factors(standardizer, key: jax.Array, count: int):
     reach = None if standardizer.size == "joint" else standardizer.sample_reach(jax.random.fold_in(key, 1), count)
     cond = standardizer.sample_conditions(jax.random.fold_in(key, 2), count) if standardizer.condition_dim else None
     return reach, cond
+
+
+def draw_clone_factors(standardizer, key: jax.Array, z, *, kind: str = "independent", pick=None, mu=None,
+                       logvar=None, log_reach=None, cond=None, ridge: float = 0.0, jitter: float = 0.25):
+    """(reach, conditions) of clones with latents z (count, L), as `sample_factors` returns them.
+
+    ``independent``: `sample_factors` itself (the same draw with this key). ``conditional`` /
+    ``parent``: drawn jointly with z from the parents' (μ_i, log reach_i, conditions_i)
+    (`mbgen.latent_prior.draw_factors`); `pick` is each draw's parent (aggregate prior).
+    """
+    from mbgen.latent_prior import FACTOR_DRAWS, draw_factors
+
+    count = len(z)
+    if kind not in FACTOR_DRAWS:
+        raise ValueError(f"generate.factors: '{kind}' is not one of {list(FACTOR_DRAWS)}")
+    factored, nc = standardizer.size != "joint", standardizer.condition_dim
+    if kind == "independent" or not (factored or nc):
+        return sample_factors(standardizer, key, count)
+    cols = ([np.asarray(log_reach, np.float64).reshape(-1, 1)] if factored else []) + \
+        ([np.asarray(cond, np.float64).reshape(len(mu), -1)] if nc else [])
+    f = draw_factors(jax.random.fold_in(key, 4), z, kind=kind, mu=mu, logvar=logvar, factors=np.concatenate(cols, 1),
+                     pick=pick, ridge=ridge, jitter=jitter)
+    reach = np.exp(f[:, 0].astype(np.float64)) if factored else None
+    return reach, (f[:, int(factored):] if nc else None)
 
 
 @dataclasses.dataclass

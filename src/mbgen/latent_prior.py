@@ -10,6 +10,26 @@
   (Tomczak & Welling 2018, with the training data as pseudo-inputs); with a dozen parents it
   is the mixture itself, since no richer fit is supported by so few points.
 
+Beside z, a size-factored, aspect-conditioned model reads each clone's factors f = (log reach,
+standardised aspects) (generate.factors, `draw_factors`):
+
+* ``independent`` — f from the parents' fitted normal, apart from z (the behaviour before
+  issue #19: a flat parent's z can be read with a round parent's aspects and decodes to a
+  middling grain, which shrinks the CSF / D_ns spread, experiments/clone_spread);
+* ``conditional`` — f ~ p(f | z), the Gaussian conditional of a joint normal of (z, f)
+  moment-matched to the parents: z's covariance is that of the aggregate posterior,
+  Cov(μ) + mean σ², the cross-covariance Cov(μ, f). With a dozen parents and 128 latent
+  dimensions the plain regression of f on μ would fit the parents exactly (R² = 1 once
+  N − 1 ≤ dims) and draw f as a deterministic, extrapolated function of z. The encoder's own
+  noise mean σ² enters z's covariance as a data-driven ridge (an inactive dimension, σ ≈ 1 and
+  μ ≈ 0, gets no weight; this is the errors-in-variables attenuation), and `ridge` λ adds
+  λ·I on top (shrinkage towards independence). The residual covariance
+  Cov(f) − B Cov(μ, f) is positive semi-definite, so f's spread is the parents' where z says
+  nothing about it;
+* ``parent`` — with the aggregate prior only: the picked parent's own f plus a jitter of
+  `jitter` × each factor's parents' std (a parent's posterior with its own factors, as the
+  reconstruction; the jitter moves the draws away from copies).
+
 References
 ----------
 Paper §2.3 (sampling from N(0, 1)); Tomczak & Welling (2018), "VAE with a VampPrior", AISTATS.
@@ -20,13 +40,14 @@ from __future__ import annotations
 import jax
 import numpy as np
 
-__all__ = ["PRIORS", "sample_prior"]
+__all__ = ["PRIORS", "FACTOR_DRAWS", "sample_prior", "fit_conditional", "draw_factors"]
 
 PRIORS = ("standard", "aggregate")
+FACTOR_DRAWS = ("independent", "conditional", "parent")
 
 
 def sample_prior(key: jax.Array, count: int, latent: int, *, kind: str = "standard", mu=None, logvar=None,
-                 scale: float = 1.0) -> np.ndarray:
+                 scale: float = 1.0, with_pick: bool = False):
     """`count` latents of size `latent` from the prior `kind` (see the module docstring).
 
     Parameters
@@ -43,10 +64,13 @@ def sample_prior(key: jax.Array, count: int, latent: int, *, kind: str = "standa
     -------
     ndarray of shape (count, latent)
         For ``standard`` the same draw as `mbgen.generate.sample_latents` with this key.
+    pick : ndarray of shape (count,), only with `with_pick`
+        The parent each latent was drawn around (``aggregate``; -1 for ``standard``).
     """
     count, latent = int(count), int(latent)
     if kind == "standard":
-        return np.asarray(jax.random.normal(key, (count, latent)))
+        z = np.asarray(jax.random.normal(key, (count, latent)))
+        return (z, np.full(count, -1)) if with_pick else z
     if kind != "aggregate":
         raise ValueError(f"generate.prior: '{kind}' is not one of {list(PRIORS)}")
     if mu is None or logvar is None:
@@ -60,4 +84,71 @@ def sample_prior(key: jax.Array, count: int, latent: int, *, kind: str = "standa
     k_pick, k_eps = jax.random.split(key)
     pick = np.asarray(jax.random.randint(k_pick, (count,), 0, len(mu)))
     eps = np.asarray(jax.random.normal(k_eps, (count, latent)), np.float64)
-    return (mu[pick] + float(scale) * np.exp(0.5 * logvar[pick]) * eps).astype(np.float32)
+    z = (mu[pick] + float(scale) * np.exp(0.5 * logvar[pick]) * eps).astype(np.float32)
+    return (z, pick) if with_pick else z
+
+
+def fit_conditional(mu, logvar, factors, *, ridge: float = 0.0):
+    """The Gaussian conditional f | z of the joint normal moment-matched to the parents (module docstring).
+
+    Parameters
+    ----------
+    mu, logvar : ndarray of shape (N, L)
+        The parents' encoder means and log-variances (logvar None: no posterior noise, a plain
+        ridge regression of f on μ).
+    factors : ndarray of shape (N, F)
+    ridge : float
+        λ >= 0 added to z's covariance diagonal.
+
+    Returns
+    -------
+    (z_mean (L,), f_mean (F,), coef (F, L), resid_cov (F, F))
+        f | z ~ N(f_mean + coef (z − z_mean), resid_cov).
+    """
+    mu = np.asarray(mu, np.float64)
+    f = np.asarray(factors, np.float64)
+    if mu.ndim != 2 or f.ndim != 2 or len(mu) != len(f) or len(mu) < 2:
+        raise ValueError(f"generate.factors=conditional: parents' mu {mu.shape} and factors {f.shape} must be "
+                         f"(N >= 2, L) and (N, F)")
+    if not ridge >= 0:
+        raise ValueError(f"generate.factor_ridge must be >= 0, got {ridge}")
+    zm, fm = mu.mean(axis=0), f.mean(axis=0)
+    dz, df = mu - zm, f - fm
+    n = len(mu)
+    # maximum likelihood (ddof 0), as the standardiser's fits
+    czz = dz.T @ dz / n
+    if logvar is not None:
+        czz = czz + np.diag(np.exp(np.asarray(logvar, np.float64)).mean(axis=0))
+    czz = czz + float(ridge) * np.eye(mu.shape[1])
+    czf = dz.T @ df / n
+    cff = df.T @ df / n
+    # B = Cov(f, z) Cov(z)^-1, solved (Cov(z) is symmetric positive definite once σ² or λ > 0)
+    coef = np.linalg.lstsq(czz, czf, rcond=None)[0].T
+    resid = cff - coef @ czf
+    resid = 0.5 * (resid + resid.T)
+    return zm, fm, coef, resid
+
+
+def draw_factors(key: jax.Array, z, *, kind: str, mu, logvar, factors, pick=None, ridge: float = 0.0,
+                 jitter: float = 0.25) -> np.ndarray:
+    """Each latent's factors (count, F) drawn jointly with z (``conditional``, ``parent``; module docstring).
+
+    ``independent`` is not drawn here: it is the standardiser's own fitted normals
+    (`mbgen.generate.sample_factors`).
+    """
+    z = np.asarray(z, np.float64)
+    f = np.asarray(factors, np.float64)
+    count, nf = len(z), f.shape[1]
+    eps = np.asarray(jax.random.normal(key, (count, nf)), np.float64)
+    if kind == "conditional":
+        zm, fm, coef, resid = fit_conditional(mu, logvar, f, ridge=ridge)
+        w, v = np.linalg.eigh(resid)
+        root = v * np.sqrt(np.maximum(w, 0.0))
+        return (fm + (z - zm) @ coef.T + eps @ root.T).astype(np.float32)
+    if kind == "parent":
+        if pick is None or np.any(np.asarray(pick) < 0):
+            raise ValueError("generate.factors=parent needs generate.prior=aggregate (each draw's parent)")
+        if not jitter >= 0:
+            raise ValueError(f"generate.factor_jitter must be >= 0, got {jitter}")
+        return (f[np.asarray(pick)] + float(jitter) * f.std(axis=0) * eps).astype(np.float32)
+    raise ValueError(f"generate.factors: '{kind}' is not one of {list(FACTOR_DRAWS)}")

@@ -14,7 +14,7 @@ import numpy as np
 from mbgen import plots
 from mbgen.config import AppConfig
 from mbgen.generate import (add_latents, check_solids, decode_latents, interpolate_latents, noise_latents,
-                            reject_copies, round_key, sample_factors, sample_latents, sized, targeted_generation,
+                            reject_copies, round_key, draw_clone_factors, sample_latents, sized, targeted_generation,
                             draw_until, validity_options)
 from mbgen.io.files import atomic_write
 from mbgen.latent_prior import sample_prior
@@ -81,12 +81,15 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     def draw(size, round_):
         key = round_key(k_sample, round_)
         t0 = time.time()
-        z = sample_prior(key, size, model.cfg.latent, kind=str(g.prior), mu=parent_mu, logvar=parent_logvar,
-                         scale=float(g.prior_scale))
-        # a size-factored model draws each clone's size from the parents' fitted log-normal, a
-        # conditional one its aspects from their fitted normal; the keys are folded from the sampling
-        # key, so z is the same draw as an unconditional joint model's
-        reach, cond = sample_factors(st, key, size)
+        z, pick = sample_prior(key, size, model.cfg.latent, kind=str(g.prior), mu=parent_mu, logvar=parent_logvar,
+                               scale=float(g.prior_scale), with_pick=True)
+        # a size-factored model draws each clone's size, a conditional one its aspects: apart from z
+        # from the parents' fitted normals (factors=independent), or jointly with z (conditional,
+        # parent; mbgen.latent_prior); the keys are folded from the sampling key, so z is the same
+        # draw as an unconditional joint model's
+        reach, cond = draw_clone_factors(st, key, z, kind=str(g.factors), pick=pick, mu=parent_mu,
+                                         logvar=parent_logvar, log_reach=parent_log_reach, cond=parent_cond,
+                                         ridge=float(g.factor_ridge), jitter=float(g.factor_jitter))
         desc = decode_latents(model, st, z, reach, cond)
         t1 = time.time()
         valid, why, _ = check_solids(desc, **vcheck)
@@ -117,6 +120,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
             f"in {model_dir}")
     names = [f"clone_{i:05d}" for i in range(len(clones))]
     meta = {"model": str(model_dir), "seed": int(g.seed), "prior": str(g.prior), "prior_scale": float(g.prior_scale),
+            "factors": str(g.factors),
             "sampled": delivery.drawn, "accepted": delivery.accepted,
             "acceptance_rate": delivery.acceptance_rate, "rejected": reasons}
     AvatarSet(k=clones[..., 0], centers=clones[..., 1:], names=names, units=units,

@@ -10,6 +10,14 @@ batch: 1000
 # of the parents' encoder posteriors q(z | x_i), each of width prior_scale x its sigma
 prior: standard
 prior_scale: 1.0
+# how a size-factored / aspect-conditioned model's factors f = (log reach, aspects) are drawn beside z
+# (mbgen.latent_prior): independent, from the parents' fitted normals apart from z (before issue #19);
+# conditional, from the Gaussian conditional f | z of a joint normal of (z, f) fitted to the parents,
+# z's covariance Cov(mu) + mean sigma^2 + factor_ridge * I; parent (prior=aggregate only), the picked
+# parent's own f plus factor_jitter x the parents' std of each factor
+factors: independent
+factor_ridge: 0.0
+factor_jitter: 0.25
 # validity check on a grid fitted to each solid: reject empty solids and, when max_pieces is set,
 # solids of more than max_pieces connected pieces (null: do not check connectedness). Pieces are
 # screened at `resolution` and settled at `fine` (the export mesh's resolution; null: at
