@@ -60,6 +60,15 @@ def test_conditional_factors_reproduce_a_known_joint_normals_correlation():
     got = draw_factors(jax.random.key(1), z, kind="conditional", mu=0.5 * mu, logvar=logvar, factors=f)
     assert np.corrcoef(z[:, 0], got[:, 0])[0, 1] == pytest.approx(0.35, abs=0.02)
     assert got.std() == pytest.approx(1.0, abs=0.02)
+    # parents spread twice as wide as the prior (sd 2): a z from N(0, I) is read through the copula,
+    # so the drawn f keeps its unit variance and its correlation 0.7 with z; read as an aggregate
+    # draw it would lose variance (slope 0.35 on unit z: var 0.51 + 0.1225)
+    wide = dict(mu=2 * mu, logvar=None, factors=f)
+    got = draw_factors(jax.random.key(1), z, kind="conditional", prior="standard", **wide)
+    assert got.std() == pytest.approx(1.0, abs=0.02)
+    assert np.corrcoef(z[:, 0], got[:, 0])[0, 1] == pytest.approx(0.7, abs=0.02)
+    got = draw_factors(jax.random.key(1), z, kind="conditional", prior="aggregate", **wide)
+    assert got.var() == pytest.approx(0.51 + 0.35**2, abs=0.03)
     # the ridge shrinks towards independent factors of the parents' spread
     *_, coef, resid = fit_conditional(mu, None, f, ridge=1e6)
     assert abs(coef[0, 0]) < 1e-4 and resid[0, 0] == pytest.approx(f.var(), rel=1e-3)

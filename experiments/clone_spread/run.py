@@ -58,7 +58,7 @@ def latent_sets(model_dir: Path, count: int, seed: int, scales, *, ridges=(0.0,)
     for lam in ridges:
         name = "standard conditional" + (f" ridge {lam:g}" if lam else "")
         out[name] = decode_latents(model, st, z_std, *draw_clone_factors(st, k_std, z_std, kind="conditional",
-                                                                         ridge=lam, **joint))
+                                                                         ridge=lam, prior="standard", **joint))
     for s in scales:
         z_agg, pk = sample_prior(k_agg, count, mu.shape[1], kind="aggregate", mu=mu, logvar=logvar, scale=s,
                                  with_pick=True)
@@ -67,7 +67,10 @@ def latent_sets(model_dir: Path, count: int, seed: int, scales, *, ridges=(0.0,)
         # the picked parent's own factors plus a jitter (generate.factors=parent, generate.factor_jitter)
         for jit in jitters:
             out[f"{tag} parent j{jit:g}"] = decode_latents(
-                model, st, z_agg, *draw_clone_factors(st, k_agg, z_agg, kind="parent", pick=pk, jitter=jit, **joint))
+                model, st, z_agg, *draw_clone_factors(st, k_agg, z_agg, kind="parent", pick=pk, jitter=jit, prior="aggregate",
+                                                **joint))
+        out[f"{tag} conditional"] = decode_latents(model, st, z_agg, *draw_clone_factors(
+            st, k_agg, z_agg, kind="conditional", ridge=ridges[0], prior="aggregate", **joint))
     return out
 
 

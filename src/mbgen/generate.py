@@ -74,12 +74,14 @@ def sample_factors(standardizer, key: jax.Array, count: int):
 
 
 def draw_clone_factors(standardizer, key: jax.Array, z, *, kind: str = "independent", pick=None, mu=None,
-                       logvar=None, log_reach=None, cond=None, ridge: float = 0.0, jitter: float = 0.25):
+                       logvar=None, log_reach=None, cond=None, ridge: float = 0.0, jitter: float = 0.25,
+                       prior: str = "standard"):
     """(reach, conditions) of clones with latents z (count, L), as `sample_factors` returns them.
 
     ``independent``: `sample_factors` itself (the same draw with this key). ``conditional`` /
     ``parent``: drawn jointly with z from the parents' (μ_i, log reach_i, conditions_i)
-    (`mbgen.latent_prior.draw_factors`); `pick` is each draw's parent (aggregate prior).
+    (`mbgen.latent_prior.draw_factors`); `pick` is each draw's parent (aggregate prior), `prior`
+    the prior z was drawn from.
     """
     from mbgen.latent_prior import FACTOR_DRAWS, draw_factors
 
@@ -92,7 +94,7 @@ def draw_clone_factors(standardizer, key: jax.Array, z, *, kind: str = "independ
     cols = ([np.asarray(log_reach, np.float64).reshape(-1, 1)] if factored else []) + \
         ([np.asarray(cond, np.float64).reshape(len(mu), -1)] if nc else [])
     f = draw_factors(jax.random.fold_in(key, 4), z, kind=kind, mu=mu, logvar=logvar, factors=np.concatenate(cols, 1),
-                     pick=pick, ridge=ridge, jitter=jitter)
+                     pick=pick, ridge=ridge, jitter=jitter, prior=prior)
     reach = np.exp(f[:, 0].astype(np.float64)) if factored else None
     return reach, (f[:, int(factored):] if nc else None)
 

@@ -25,7 +25,8 @@ standardised aspects) (generate.factors, `draw_factors`):
   μ ≈ 0, gets no weight; this is the errors-in-variables attenuation), and `ridge` λ adds
   λ·I on top (shrinkage towards independence). The residual covariance
   Cov(f) − B Cov(μ, f) is positive semi-definite, so f's spread is the parents' where z says
-  nothing about it;
+  nothing about it. A z from N(0, I) is read through the Gaussian copula of N(0, I) and that
+  normal (`draw_factors`), so f's marginal is the parents' normal;
 * ``parent`` — with the aggregate prior only: the picked parent's own f plus a jitter of
   `jitter` × each factor's parents' std (a parent's posterior with its own factors, as the
   reconstruction; the jitter moves the draws away from copies).
@@ -40,7 +41,7 @@ from __future__ import annotations
 import jax
 import numpy as np
 
-__all__ = ["PRIORS", "FACTOR_DRAWS", "sample_prior", "fit_conditional", "draw_factors"]
+__all__ = ["PRIORS", "FACTOR_DRAWS", "sample_prior", "aggregate_cov", "fit_conditional", "draw_factors"]
 
 PRIORS = ("standard", "aggregate")
 FACTOR_DRAWS = ("independent", "conditional", "parent")
@@ -88,6 +89,19 @@ def sample_prior(key: jax.Array, count: int, latent: int, *, kind: str = "standa
     return (z, pick) if with_pick else z
 
 
+def aggregate_cov(mu, logvar, *, ridge: float = 0.0) -> np.ndarray:
+    """Covariance of the aggregate posterior's moment-matched normal, Cov(μ) + mean σ² (+ ridge λ·I), (L, L).
+
+    Maximum likelihood (ddof 0), as the standardiser's fits.
+    """
+    mu = np.asarray(mu, np.float64)
+    dz = mu - mu.mean(axis=0)
+    czz = dz.T @ dz / len(mu)
+    if logvar is not None:
+        czz = czz + np.diag(np.exp(np.asarray(logvar, np.float64)).mean(axis=0))
+    return czz + float(ridge) * np.eye(mu.shape[1])
+
+
 def fit_conditional(mu, logvar, factors, *, ridge: float = 0.0):
     """The Gaussian conditional f | z of the joint normal moment-matched to the parents (module docstring).
 
@@ -115,11 +129,7 @@ def fit_conditional(mu, logvar, factors, *, ridge: float = 0.0):
     zm, fm = mu.mean(axis=0), f.mean(axis=0)
     dz, df = mu - zm, f - fm
     n = len(mu)
-    # maximum likelihood (ddof 0), as the standardiser's fits
-    czz = dz.T @ dz / n
-    if logvar is not None:
-        czz = czz + np.diag(np.exp(np.asarray(logvar, np.float64)).mean(axis=0))
-    czz = czz + float(ridge) * np.eye(mu.shape[1])
+    czz = aggregate_cov(mu, logvar, ridge=ridge)
     czf = dz.T @ df / n
     cff = df.T @ df / n
     # B = Cov(f, z) Cov(z)^-1, solved (Cov(z) is symmetric positive definite once σ² or λ > 0)
@@ -130,11 +140,17 @@ def fit_conditional(mu, logvar, factors, *, ridge: float = 0.0):
 
 
 def draw_factors(key: jax.Array, z, *, kind: str, mu, logvar, factors, pick=None, ridge: float = 0.0,
-                 jitter: float = 0.25) -> np.ndarray:
+                 jitter: float = 0.25, prior: str = "aggregate") -> np.ndarray:
     """Each latent's factors (count, F) drawn jointly with z (``conditional``, ``parent``; module docstring).
 
     ``independent`` is not drawn here: it is the standardiser's own fitted normals
-    (`mbgen.generate.sample_factors`).
+    (`mbgen.generate.sample_factors`). `prior` is what z was drawn from: for ``standard``
+    (N(0, I)) the conditional reads z through the Gaussian copula of the two normals, z ↦
+    mean + C^(1/2) z with C the aggregate covariance (`aggregate_cov`, symmetric root), so that a
+    z as far out in the prior as a parent is in the aggregate gets that parent's factors, and
+    f's marginal is exactly the parents' normal (without it, on cobble_20 at 4,000 steps, the
+    drawn log-reach variance came out 30 % low: the parents spread more than N(0, I) along the
+    directions that carry the factors; experiments/clone_spread).
     """
     z = np.asarray(z, np.float64)
     f = np.asarray(factors, np.float64)
@@ -142,6 +158,11 @@ def draw_factors(key: jax.Array, z, *, kind: str, mu, logvar, factors, pick=None
     eps = np.asarray(jax.random.normal(key, (count, nf)), np.float64)
     if kind == "conditional":
         zm, fm, coef, resid = fit_conditional(mu, logvar, f, ridge=ridge)
+        if prior == "standard":
+            w, v = np.linalg.eigh(aggregate_cov(mu, logvar, ridge=ridge))
+            z = zm + (z @ (v * np.sqrt(np.maximum(w, 0.0))) @ v.T)
+        elif prior != "aggregate":
+            raise ValueError(f"generate.prior: '{prior}' is not one of {list(PRIORS)}")
         w, v = np.linalg.eigh(resid)
         root = v * np.sqrt(np.maximum(w, 0.0))
         return (fm + (z - zm) @ coef.T + eps @ root.T).astype(np.float32)

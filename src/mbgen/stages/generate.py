@@ -89,7 +89,8 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
         # draw as an unconditional joint model's
         reach, cond = draw_clone_factors(st, key, z, kind=str(g.factors), pick=pick, mu=parent_mu,
                                          logvar=parent_logvar, log_reach=parent_log_reach, cond=parent_cond,
-                                         ridge=float(g.factor_ridge), jitter=float(g.factor_jitter))
+                                         ridge=float(g.factor_ridge), jitter=float(g.factor_jitter),
+                                         prior=str(g.prior))
         desc = decode_latents(model, st, z, reach, cond)
         t1 = time.time()
         valid, why, _ = check_solids(desc, **vcheck)
