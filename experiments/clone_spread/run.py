@@ -11,7 +11,8 @@ parents' (signed relative error of the mean and of the std, two-sample KS p):
 * ``standard conditional`` — the same z, reach and aspects drawn from their Gaussian conditional
                   on z (`generate.factors=conditional`, ridge `--ridges`);
 * ``aggregate parent jJ`` — the aggregate set's z, with the picked parent's own reach and aspects
-                  plus J x their std (`generate.factors=parent`, `--jitters`).
+                  plus J x their std (`generate.factors=parent`, `--jitters`);
+* ``aggregate conditional`` — the aggregate set's z, reach and aspects from their conditional on z.
 
 Every set passes generation's validity check (`mbgen.generate.check_solids`); each is also
 measured after generation's copy filter, as delivered, and the copy rate is reported. Usage (the run folder needs serialize/ and train/):
