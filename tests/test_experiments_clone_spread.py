@@ -24,7 +24,8 @@ def test_clone_spread_diagnostic_on_a_tiny_model(tmp_path, capsys):
     res = mod.main([str(tmp_path), "--count", "16", "--seeds", "0", "1", "--scales", "1", "2", "--resolution", "16",
                     "--workers", "1", "--check", "12", "8", "16", "--out", str(out)])
     assert out.exists() and set(res) == {0, 1}
-    sets = {"recon", "standard", "aggregate", "aggregate x2"}
+    sets = {"recon", "standard", "standard conditional"} | {
+        f"{a}{b}" for a in ("aggregate", "aggregate x2") for b in ("", " parent j0.25", " conditional")}
     assert set(res[0]["info"]) == sets
     assert set(res[0]["errors"]) == sets | {f"{s} delivered" for s in sets}
     for name, info in res[0]["info"].items():
@@ -33,5 +34,6 @@ def test_clone_spread_diagnostic_on_a_tiny_model(tmp_path, capsys):
             assert np.isfinite([res[0]["errors"][name][k]["std"] for k in FEATURES]).all()
     # reconstructions of the parents with their own sizes sit near the parents: most are copies
     assert res[0]["info"]["recon"]["copy_rate"] >= res[0]["info"]["standard"]["copy_rate"]
+    assert set(res[0]["conditional_r2"]) == {"0"} and len(res[0]["conditional_r2"]["0"]) == 3
     printed = capsys.readouterr().out
     assert "| feature | recon: mean % / std % / KS p" in printed and "| aggregate x2 |" in printed
