@@ -286,3 +286,16 @@ def test_clone_factors_independent_is_the_old_draw_and_joint_draws_have_the_pare
     np.testing.assert_allclose(cond, parents["cond"][pick], rtol=1e-5, atol=1e-6)
     with pytest.raises(ValueError, match="generate.factors"):
         small_cfg("generate.factors=parent")
+
+
+def test_generate_stage_draws_factors_jointly_when_asked(tmp_path):
+    cfg = small_cfg("train.steps=100", "generate.factors=conditional", "generate.count=20",
+                    "generate.arithmetic.enabled=false", "generate.targeted.enabled=false",
+                    "generate.validate.resolution=16", "generate.validate.max_pieces=null", "generate.mesh_resolution=16")
+    fake_stage(tmp_path, "serialize", {"avatars.npz": toy_avatars(N=8).save})
+    train_stage(cfg, StageContext(run_dir=tmp_path, stage="train"))
+    write_manifest(tmp_path, "train")
+    m = generate_stage(cfg, StageContext(run_dir=tmp_path, stage="generate"))
+    clones = AvatarSet.load(tmp_path / "generate" / "clones.npz")
+    assert len(clones) == m["clones"] == 20 and clones.meta["factors"] == "conditional"
+    assert np.all(clones.metrics["reach"] > 0)
