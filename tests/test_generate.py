@@ -299,3 +299,38 @@ def test_generate_stage_draws_factors_jointly_when_asked(tmp_path):
     clones = AvatarSet.load(tmp_path / "generate" / "clones.npz")
     assert len(clones) == m["clones"] == 20 and clones.meta["factors"] == "conditional"
     assert np.all(clones.metrics["reach"] > 0)
+
+
+def test_sharded_generate_joins_the_shards_and_refuses_a_short_share(tmp_path):
+    # generate.num_shards=2: each shard draws and checks its own ceil(count / 2) clones into
+    # generate/parts/ and leaves no clones.npz; a plain run joins them in shard order without
+    # drawing; parts of other settings (another seed) are not taken
+    base = ["train.steps=100", "generate.count=25", "generate.arithmetic.enabled=false",
+            "generate.targeted.enabled=false", "generate.validate.resolution=20"]
+    fake_stage(tmp_path, "serialize", {"avatars.npz": toy_avatars(N=8).save})
+    train_stage(small_cfg(*base), StageContext(run_dir=tmp_path, stage="train"))
+    write_manifest(tmp_path, "train")
+    heads = []
+    for shard in (0, 1):
+        cfg = small_cfg(*base, f"generate.shard={shard}", "generate.num_shards=2")
+        heads.append(generate_stage(cfg, StageContext(run_dir=tmp_path, stage="generate")))
+        assert heads[-1]["complete"] == 0.0 and heads[-1]["clones"] == 13
+    assert not (tmp_path / "generate" / "clones.npz").exists()
+    parts = [AvatarSet.load(tmp_path / "generate" / "parts" / f"clones_shard{i:03d}of002.npz") for i in (0, 1)]
+    # the two shards drew different clones
+    assert not np.allclose(parts[0].centers[0], parts[1].centers[0])
+    m = generate_stage(small_cfg(*base), StageContext(run_dir=tmp_path, stage="generate"))
+    clones = AvatarSet.load(tmp_path / "generate" / "clones.npz")
+    joined = np.concatenate([parts[0].centers, parts[1].centers])[:25]
+    assert len(clones) == m["clones"] == 25
+    np.testing.assert_array_equal(clones.centers, joined)
+    assert m["sampled"] == heads[0]["sampled"] + heads[1]["sampled"]
+    # another seed: the parts are not its draws, so it draws its own
+    m2 = generate_stage(small_cfg(*base, "generate.seed=5"), StageContext(run_dir=tmp_path, stage="generate"))
+    other = AvatarSet.load(tmp_path / "generate" / "clones.npz")
+    assert m2["clones"] == 25 and not np.array_equal(other.centers, joined)
+    # a shard whose share of max_draws cannot deliver its share is a clear error naming the shard
+    with pytest.raises(ValueError, match=r"shard 1 of 2: 13 of generate.count=25 clones asked, but its share of "
+                                         r"generate.max_draws=26 \(13\) reached"):
+        generate_stage(small_cfg(*base, "generate.max_draws=26", "generate.copy_factor=100", "generate.shard=1",
+                                 "generate.num_shards=2"), StageContext(run_dir=tmp_path, stage="generate"))

@@ -440,9 +440,13 @@ class GenerateConfig:
     mesh_resolution: int = 48
     arithmetic: ArithmeticConfig = field(default_factory=ArithmeticConfig)
     targeted: TargetedConfig = field(default_factory=TargetedConfig)
+    shard: int = 0
+    num_shards: int = 1
 
     def __post_init__(self):
         _check(self.count >= 0, "generate.count", f"must be >= 0; got {self.count}")
+        _check(self.num_shards >= 1 and 0 <= self.shard < self.num_shards, "generate.shard",
+               f"must satisfy 0 <= shard < num_shards; got shard={self.shard}, num_shards={self.num_shards}")
         _check(self.max_draws >= self.count, "generate.max_draws",
                f"must be >= generate.count ({self.count}); got {self.max_draws}")
         _check(self.batch >= 1, "generate.batch", f"must be >= 1; got {self.batch}")

@@ -1,10 +1,21 @@
 """Stage `generate`: train/model/ -> generate/clones.npz, plus latent arithmetic (arithmetic/<op>/)
 and targeted generation (targeted/) (paper §2.3, §3.4; SPEC §4).
+
+`shard`/`num_shards` split the drawing and validity checking of many clones across jobs, as
+serialize's and evaluate's shards do: shard i draws from its own key stream until
+ceil(count / N) clones are kept and writes them to generate/parts/ (with a fingerprint of the
+model and the generate settings), and stops there (no manifest); a plain run then finds every
+shard's part, joins them in shard order (the first `count`), and goes on with the arithmetic and
+targeted generation. The shards' clones are other draws than an unsharded run's, from the same
+distribution.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
+import math
 import time
 from pathlib import Path
 
@@ -15,7 +26,7 @@ from mbgen import plots
 from mbgen.config import AppConfig
 from mbgen.generate import (add_latents, check_solids, decode_latents, interpolate_latents, noise_latents,
                             reject_copies, round_key, draw_clone_factors, sample_latents, sized, targeted_generation,
-                            draw_until, validity_options)
+                            Delivery, draw_until, validity_options)
 from mbgen.io.files import atomic_write
 from mbgen.latent_prior import sample_prior
 from mbgen.metaball import AvatarSet, Metaball
@@ -42,6 +53,75 @@ def _write_set(folder: Path, desc, names, *, units, source, meta, mesh_resolutio
         meshes.append(mesh)
     plots.mesh_strip(meshes, labels, folder / "strip.png", title=label)
     return {"count": len(names), "valid": int(valid.sum())}
+
+
+def _shard_fingerprint(model_dir: Path, g) -> str:
+    """What a shard's clones depend on: every file of the model, the generate settings that change the
+    draw (not the shard split, the arithmetic, targeted generation or meshing) and the installed mbgen."""
+    import dataclasses
+
+    from mbgen import __version__
+    from mbgen.pipeline import file_sha256
+
+    settings = {k: v for k, v in dataclasses.asdict(g).items()
+                if k not in ("shard", "num_shards", "arithmetic", "targeted", "mesh_resolution")}
+    files = {p.relative_to(model_dir).as_posix(): file_sha256(p) for p in sorted(Path(model_dir).rglob("*")) if p.is_file()}
+    key = {"settings": settings, "model": files, "mbgen_version": __version__}
+    return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()
+
+
+def _shard_part(parts: Path, shard: int, num_shards: int) -> Path:
+    return parts / f"clones_shard{shard:03d}of{num_shards:03d}.npz"
+
+
+def _merged_shards(parts: Path, fingerprint: str, count: int) -> Delivery | None:
+    """The shards' clones joined in shard order (the first `count`), when every shard of one split
+    finished with this model and these settings; None when no such complete split is there."""
+    if not parts.is_dir():
+        return None
+    splits = {}
+    for path in sorted(parts.glob("clones_shard*of*.npz")):
+        try:
+            part = AvatarSet.load(path)
+        except (OSError, ValueError) as exc:
+            log.warning("%s: unreadable shard part (%s); ignored", path, exc)
+            continue
+        if part.meta.get("fingerprint") != fingerprint:
+            continue
+        splits.setdefault(int(part.meta["num_shards"]), {})[int(part.meta["shard"])] = part
+    for n, got in sorted(splits.items()):
+        if len(got) < n:
+            log.warning("generate: %d of %d shards of a split are in %s; missing shards %s; drawing here instead",
+                        len(got), n, parts, sorted(set(range(n)) - set(got)))
+            continue
+        sets = [got[i] for i in range(n)]
+        desc = np.concatenate([np.concatenate([a.k[..., None], a.centers], axis=-1) for a in sets])
+        reach = np.concatenate([a.metrics["reach"] for a in sets])
+        if len(desc) < count:
+            log.warning("generate: the %d shards in %s hold %d clones, fewer than generate.count=%d; drawing here",
+                        n, parts, len(desc), count)
+            continue
+        reasons = {}
+        for a in sets:
+            for key_, val in a.meta.get("rejected", {}).items():
+                reasons[key_] = reasons.get(key_, 0) + int(val)
+        log.info("generate: joined %d shards from %s", n, parts)
+        return Delivery(kept=(desc[:count].astype(np.float32), reach[:count].astype(np.float32)),
+                        drawn=sum(int(a.meta["sampled"]) for a in sets),
+                        accepted=sum(int(a.meta["accepted"]) for a in sets),
+                        rounds=sum(int(a.meta["rounds"]) for a in sets), reasons=reasons)
+    return None
+
+
+def _refuse_short(delivery: Delivery, count: int, asked: str, cap: str, model_dir) -> None:
+    """The clear error when the cap on draws came before `count` clones were kept."""
+    if len(delivery.kept[0]) >= count:
+        return
+    need = f"about {int(np.ceil(count / delivery.acceptance_rate))} draws at this rate" if delivery.accepted else \
+        "no draw was accepted"
+    raise ValueError(
+        f"generate: {asked} clones asked, but {cap} reached with {delivery.summary()}; {need}: raise "
+        f"generate.max_draws, lower generate.count, or retrain the model in {model_dir}")
 
 
 def run(cfg: AppConfig, ctx) -> dict[str, float]:
@@ -78,8 +158,8 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
 
     seconds = {"decode": 0.0, "check": 0.0, "copies": 0.0}
 
-    def draw(size, round_):
-        key = round_key(k_sample, round_)
+    def draw_with(k_stream, size, round_):
+        key = round_key(k_stream, round_)
         t0 = time.time()
         z, pick = sample_prior(key, size, model.cfg.latent, kind=str(g.prior), mu=parent_mu, logvar=parent_logvar,
                                scale=float(g.prior_scale), with_pick=True)
@@ -109,16 +189,35 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
         drawn_reach = np.ones(size) if reach is None else np.asarray(reach)
         return (desc[valid], drawn_reach[valid].astype(np.float32)), why
 
-    delivery = draw_until(draw, count, max_draws=int(g.max_draws), batch=int(g.batch))
+    shard, num_shards = int(g.shard), int(g.num_shards)
+    parts = out / "parts"
+    fingerprint = _shard_fingerprint(model_dir, g)
+    if num_shards > 1:
+        # this shard's own stream of rounds: keys folded apart from the unsharded stream's
+        k_shard = jax.random.fold_in(jax.random.fold_in(k_sample, 11), shard)
+        want = math.ceil(count / num_shards)
+        delivery = draw_until(lambda size, r: draw_with(k_shard, size, r), want,
+                              max_draws=math.ceil(int(g.max_draws) / num_shards), batch=int(g.batch))
+        _refuse_short(delivery, want, f"shard {shard} of {num_shards}: {want} of generate.count={count}",
+                      f"its share of generate.max_draws={int(g.max_draws)} ({math.ceil(int(g.max_draws) / num_shards)})",
+                      model_dir)
+        parts.mkdir(parents=True, exist_ok=True)
+        clones, clone_reach = delivery.kept
+        AvatarSet(k=clones[..., 0], centers=clones[..., 1:], names=[f"shard{shard:03d}_{i:05d}" for i in range(want)],
+                  units=units, metrics={"reach": clone_reach},
+                  meta={"fingerprint": fingerprint, "shard": shard, "num_shards": num_shards,
+                        "sampled": delivery.drawn, "accepted": delivery.accepted, "rounds": delivery.rounds,
+                        "rejected": delivery.reasons}).save(_shard_part(parts, shard, num_shards))
+        log.info("generate shard %d of %d: %s", shard, num_shards, delivery.summary())
+        return {"clones": float(want), "sampled": float(delivery.drawn), "accepted": float(delivery.accepted),
+                "acceptance_rate": float(delivery.acceptance_rate), "complete": 0.0}
+    delivery = _merged_shards(parts, fingerprint, count)
+    if delivery is None:
+        delivery = draw_until(lambda size, r: draw_with(k_sample, size, r), count, max_draws=int(g.max_draws),
+                              batch=int(g.batch))
     clones, clone_reach = delivery.kept
     reasons = {key: delivery.reasons.get(key, 0) for key in ("empty", "pieces", "copies")}
-    if len(clones) < count:
-        need = f"about {int(np.ceil(count / delivery.acceptance_rate))} draws at this rate" if delivery.accepted else \
-            "no draw was accepted"
-        raise ValueError(
-            f"generate: generate.count={count} clones asked, but generate.max_draws={int(g.max_draws)} reached with "
-            f"{delivery.summary()}; {need}: raise generate.max_draws, lower generate.count, or retrain the model "
-            f"in {model_dir}")
+    _refuse_short(delivery, count, f"generate.count={count}", f"generate.max_draws={int(g.max_draws)}", model_dir)
     names = [f"clone_{i:05d}" for i in range(len(clones))]
     meta = {"model": str(model_dir), "seed": int(g.seed), "prior": str(g.prior), "prior_scale": float(g.prior_scale),
             "factors": str(g.factors),

@@ -61,3 +61,8 @@ targeted:
   quantile: 0.25
   # clones drawn in the picture strip
   strip: 6
+# split drawing and checking many clones across jobs: shard i of num_shards draws its own
+# ceil(count / num_shards) valid clones into generate/parts/ and stops; a plain run (num_shards: 1)
+# then joins the shards' parts in shard order and goes on (README, "Sweeps and clusters")
+shard: 0
+num_shards: 1
