@@ -26,8 +26,7 @@ Memory (a 512³ uint16 scan is 256 MiB): the volume is never copied to float64. 
 float32; the mask is bool (1 byte/voxel); the distance transform (in voxels; with `split_level`
 once of the mask for the solid's grey, once of the split's solid, and once more of the mask for
 the fragment check after the watershed, each freed before the next) is
-kept as float32 (SciPy's EDT needs a transient int32 feature transform, 12 bytes/voxel, freed at
-once); labels are int32; region adjacency is counted from face pairs (`np.bincount`), never from
+float32, from the `edt` package (`_edt`: SciPy's needs ~48 bytes/voxel of temporaries); labels are int32; region adjacency is counted from face pairs (`np.bincount`), never from
 per-grain masks of the whole volume (`python -m mbgen.bench segment`, experiments/segment).
 """
 
@@ -213,7 +212,7 @@ def segment_volume(
     report["solid_fraction"] = float(mask.mean())
 
     next(it)
-    dist = ndimage.distance_transform_edt(mask).astype(np.float32)
+    dist = _edt(mask)
     core = None
     if split_level > 0:
         deep = dist >= 3
@@ -228,7 +227,7 @@ def segment_volume(
         core = ndimage.binary_fill_holes(core) if fill_holes else core
         core &= mask
         del dist
-        dist = ndimage.distance_transform_edt(core).astype(np.float32)
+        dist = _edt(core)
     if watershed:
         labels, seeds = _split(mask, dist, float(voxel_size), markers, float(h), min_distance, report, core)
         report["markers"] = float(seeds)
@@ -257,7 +256,7 @@ def segment_volume(
         # blur at every surface), but a face counts only where it is in the split's solid too: a
         # contact dimmed below split_level is not a cut through solid
         del dist
-        dist = ndimage.distance_transform_edt(mask).astype(np.float32)
+        dist = _edt(mask)
         against = against & core
         del core
     share = fragment_share(labels, against, dist, float(fragment_depth))
@@ -283,6 +282,20 @@ def segment_volume(
     table["fragment_share"] = share[keep[1:]]
     table["fragment"] = fragment[keep[1:]]
     return SegmentResult(labels=labels, table=table, report=report)
+
+
+def _edt(mask: np.ndarray) -> np.ndarray:
+    """Euclidean distance (voxels) of each solid voxel to the nearest void voxel, float32.
+
+    The `edt` package (a PoreSpy dependency; exact, the same values as scipy's) instead of
+    `scipy.ndimage.distance_transform_edt`: scipy builds an int32 feature transform of three times
+    the volume, subtracts an index grid of the same size and squares it in float64, ~6 GiB of
+    temporaries at 512³, which with the split's second and third transforms took the 512³ bench
+    from 7.3 to 9.8 GiB; `edt` returns float32 with little more than its output.
+    """
+    import edt
+
+    return edt.edt(mask, black_border=False, parallel=1)
 
 
 def _denoise(volume, method, sigma):
