@@ -57,6 +57,12 @@ def field_and_gradient_at(k, centers, H, unroll: int = 4):
 
     ∇f = Σ_i −2 k_i (x − x_i) / |x − x_i|⁴, summed in the same scan over control points as f.
     """
+    f, gx, gy, gz = _field_and_gradient_parts(k, centers, H, unroll)
+    return f, jnp.sqrt(gx * gx + gy * gy + gz * gz)
+
+
+def _field_and_gradient_parts(k, centers, H, unroll: int = 4):
+    """f and the three components of ∇f at H, in one scan over the control points (see above)."""
     hx, hy, hz = H[..., 0], H[..., 1], H[..., 2]
 
     def body(acc, kc):
@@ -73,7 +79,7 @@ def field_and_gradient_at(k, centers, H, unroll: int = 4):
     z = jnp.zeros(jnp.broadcast_shapes(k.shape[:-1] + (1,), H.shape[:-1]), k.dtype)
     (f, gx, gy, gz), _ = jax.lax.scan(body, (z, z, z, z), (jnp.moveaxis(k, -1, 0), jnp.moveaxis(centers, -2, 0)),
                                       unroll=unroll)
-    return f, jnp.sqrt(gx * gx + gy * gy + gz * gz)
+    return f, gx, gy, gz
 
 
 @partial(jax.jit, static_argnames=("chunk",))
@@ -157,22 +163,7 @@ def surface_misfit(k, centers, H, N):
     Beyond the paper: the f-based losses ask f = 1 at H only, so a smooth avatar that cuts edges
     at the right height costs them nothing; the normal term charges every turned tangent plane.
     """
-    hx, hy, hz = H[..., 0], H[..., 1], H[..., 2]
-
-    def body(acc, kc):
-        f, gx, gy, gz = acc
-        ki, ci = kc
-        dx = hx - ci[..., 0, None]
-        dy = hy - ci[..., 1, None]
-        dz = hz - ci[..., 2, None]
-        inv = 1.0 / jnp.maximum(dx * dx + dy * dy + dz * dz, _EPS * _EPS)
-        t = ki[..., None] * inv
-        s = -2.0 * t * inv
-        return (f + t, gx + s * dx, gy + s * dy, gz + s * dz), None
-
-    z = jnp.zeros(jnp.broadcast_shapes(k.shape[:-1] + (1,), H.shape[:-1]), k.dtype)
-    (f, gx, gy, gz), _ = jax.lax.scan(body, (z, z, z, z), (jnp.moveaxis(k, -1, 0), jnp.moveaxis(centers, -2, 0)),
-                                      unroll=4)
+    f, gx, gy, gz = _field_and_gradient_parts(k, centers, H)
     g = jnp.sqrt(jnp.maximum(gx * gx + gy * gy + gz * gz, _EPS * _EPS))
     dist2 = ((f - 1.0) / g) ** 2
     cos = (gx * N[..., 0] + gy * N[..., 1] + gz * N[..., 2]) / g
