@@ -139,14 +139,15 @@ def interior_seed(hull: Hull, n: int, *, grid: int = 24, rng: np.random.Generato
         cent, _ = kmeans2(q, nb, minit="++", seed=rng, iter=20) if nb > 0 else (np.zeros((0, 3)), None)
     else:
         cent = q[rng.integers(len(q), size=nb)]
-    d, _ = cKDTree(hull.points).query(cent)
+    tree = cKDTree(hull.points)
+    d, _ = tree.query(cent)
     k = d**2
     if ne > 0:
         ce, ke = edge_centres(hull, ne, edge_depth)
         if len(ce) < ne:  # fewer hull points than asked: fill with interior draws
             extra = q[rng.integers(len(q), size=ne - len(ce))]
             ce = np.concatenate([ce, extra])
-            ke = np.concatenate([ke, cKDTree(hull.points).query(extra)[0] ** 2])
+            ke = np.concatenate([ke, tree.query(extra)[0] ** 2])
         cent, k = np.concatenate([cent, ce]), np.concatenate([k, ke])
     from mbgen.serialize.kernel import field_at_jit
 

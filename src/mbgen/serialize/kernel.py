@@ -149,8 +149,7 @@ def point_losses(k, centers, H, kind: str = "piecewise"):
     the points; this one measures the surface's miss itself.
     """
     if kind == "taubin":
-        f, g = field_and_gradient_at(k, centers, H)
-        return ((f - 1.0) / jnp.maximum(g, _EPS)) ** 2
+        return taubin_distance(k, centers, H) ** 2
     return point_loss(field_at(k, centers, H), kind)
 
 

@@ -96,7 +96,7 @@ def _clone_features(clones: AvatarSet, clones_sha: str, options: dict, parts: Pa
              len(spans), chunk, shard, num_shards, len(mine), len(mine) - len(todo))
     items = _items(clones)
     names = list(clones.names)
-    extras = [] if num_shards > 1 else list(extra_items)
+    extras = list(extra_items)  # a shard run passes none: parents and baselines are the merge's
     # the extras (parents, baselines) share the pool of the first missing chunk: spawning workers
     # costs seconds each; each chunk is written once measured, so an interruption loses one chunk
     extra_table = pd.DataFrame()
