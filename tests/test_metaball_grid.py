@@ -1,4 +1,4 @@
-"""The separable grid evaluation behind mesh_metaball (NumPy loop and fused jitted scan) agrees with the reference field."""
+"""The separable grid evaluation behind mesh_metaball (one compiled loop for every shape) agrees with the reference field."""
 
 import jax.numpy as jnp
 import numpy as np
@@ -35,14 +35,13 @@ def test_occupied_box_is_the_inside_nodes_plus_one_cell():
     assert mb.occupied_box(vals, np.zeros(3), 1.0, level=0.1) is None
 
 
-def test_fused_grid_path_matches_numpy_path_and_reference():
-    # a grid above mb._FUSED_NODES takes the jitted scan, padded to buckets (sides to a multiple
-    # of 8, control points to 16): the same values as the NumPy loop and the reference field
+def test_grid_equals_its_slices_and_the_reference():
+    # a meshing-size grid of odd sides: the same values as its one-node-thick slices and as the
+    # reference field on the flattened grid
     rng = np.random.default_rng(2)
     k = rng.uniform(0.005, 0.02, 5)
     c = rng.normal(size=(5, 3)) * 0.3
     origin, h, shape = np.array([-1.0, -0.9, -1.1]), 0.06, (33, 35, 37)
-    assert np.prod(shape) >= mb._FUSED_NODES
     fused = mb.radius_field_on_grid(k, c, origin, h, shape)
     small = [mb.radius_field_on_grid(k, c, origin + np.array([i * h, 0, 0]), h, (1, 35, 37)) for i in range(33)]
     assert fused.shape == shape and fused.dtype == np.float32
@@ -51,6 +50,6 @@ def test_fused_grid_path_matches_numpy_path_and_reference():
     grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     ref = mb._radius_field(jnp.asarray(k, jnp.float32), jnp.asarray(c, jnp.float32), jnp.asarray(grid, jnp.float32))
     np.testing.assert_allclose(fused, np.asarray(ref).reshape(shape), rtol=2e-5)
-    # a node exactly on a control point: inside, finite, as on the NumPy path
+    # a node exactly on a control point: inside, finite
     on = mb.radius_field_on_grid(np.array([1.0]), np.zeros((1, 3)), np.full(3, -2.0), 0.125, (33, 33, 33))
     assert np.isfinite(on).all() and on[16, 16, 16] < 1e-12

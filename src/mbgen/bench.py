@@ -291,9 +291,26 @@ def bench_features(count: int = 1000, resolution: int = 48, workers: int = 2, ba
     return {"seconds": ours, "cpu_seconds": ours_cpu, "baseline_seconds": base, "baseline_cpu_seconds": base_cpu}
 
 
+def _separable_numpy(k, centers, origin, spacing, shape) -> np.ndarray:
+    """The NumPy loop `radius_field_on_grid` replaced (four passes over the grid per control
+    point), kept as the bench's baseline."""
+    dtype = np.float32
+    axes = [origin[i] + spacing * np.arange(shape[i]) for i in range(3)]
+    d2 = [((axes[i][None, :] - np.asarray(centers)[:, i : i + 1]) ** 2).astype(dtype) for i in range(3)]
+    f = np.zeros(shape, dtype=dtype)
+    r2 = np.empty(shape, dtype=dtype)
+    for i in range(len(k)):
+        np.add(d2[0][i][:, None, None], d2[1][i][None, :, None], out=r2)
+        r2 += d2[2][i][None, None, :]
+        np.maximum(r2, np.finfo(dtype).tiny, out=r2)
+        np.divide(dtype(k[i]), r2, out=r2)
+        f += r2
+    return 1.0 / np.sqrt(f)
+
+
 def bench_mesh_grid(count: int = 20, resolution: int = 48) -> dict:
-    """Field grid of mesh_metaball: the fused jitted scan (ours) vs the separable NumPy loop it
-    replaced and the jitted kernel on the flattened grid, each compiled outside the clock."""
+    """Field grid of mesh_metaball: the compiled separable loop (ours) vs the separable NumPy loop
+    and the jitted kernel on the flattened grid, each compiled outside the clock."""
     import jax.numpy as jnp
 
     from mbgen import metaball as mb
@@ -310,20 +327,16 @@ def bench_mesh_grid(count: int = 20, resolution: int = 48) -> dict:
         mb._radius_field(k, c, grid).block_until_ready()
     flat = (time.perf_counter() - t0) / count
 
-    def per_grid(fused_nodes: int) -> float:
-        saved, mb._FUSED_NODES = mb._FUSED_NODES, fused_nodes
-        try:
-            mb.radius_field_on_grid(avatars.k[0], avatars.centers[0], origin, h, (n, n, n))  # compile
-            t0 = time.perf_counter()
-            for a in avatars:
-                mb.radius_field_on_grid(a.k, a.centers, origin, h, (n, n, n))
-            return (time.perf_counter() - t0) / count
-        finally:
-            mb._FUSED_NODES = saved
+    def per_grid(fn) -> float:
+        fn(avatars.k[0], avatars.centers[0], origin, h, (n, n, n))  # compile outside the clock
+        t0 = time.perf_counter()
+        for a in avatars:
+            fn(a.k, a.centers, origin, h, (n, n, n))
+        return (time.perf_counter() - t0) / count
 
-    ours, loop = per_grid(mb._FUSED_NODES), per_grid(n**3 + 1)
+    ours, loop = per_grid(mb.radius_field_on_grid), per_grid(_separable_numpy)
     print(f"metaball field on a {n}^3 grid, n={avatars.n} control points")
-    print(f"  ours: fused jitted scan       {1e3 * ours:7.1f} ms/grid")
+    print(f"  ours: compiled separable loop {1e3 * ours:7.1f} ms/grid")
     print(f"  baseline: separable NumPy     {1e3 * loop:7.1f} ms/grid")
     print(f"  baseline: jitted, flattened   {1e3 * flat:7.1f} ms/grid")
     return {"seconds": ours, "baseline_seconds": loop, "flattened_seconds": flat}

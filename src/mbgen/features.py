@@ -53,6 +53,7 @@ import dataclasses
 import math
 from typing import Sequence
 
+import numba
 import numpy as np
 import trimesh
 
@@ -165,8 +166,7 @@ def _closed_surface(vertices, faces, where: str) -> _Surface:
     f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])]
     if len(f) < 4:
         raise ValueError(f"{where}: fewer than 4 non-degenerate faces")
-    tri = v[f]
-    cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    cross, area, volume, moments = _face_sums(v, f)
     scale = float(np.ptp(v, axis=0).max())
     if scale <= 0:
         raise ValueError(f"{where}: all vertices coincide; the mesh is degenerate")
@@ -190,7 +190,6 @@ def _closed_surface(vertices, faces, where: str) -> _Surface:
     h0, h1 = pairs[:, 0], pairs[:, 1]
     if not np.all((a[h0] == b[h1]) & (b[h0] == a[h1])):
         raise ValueError(f"{where}: faces are not consistently wound (an edge is traversed twice in the same direction)")
-    volume = float(np.einsum("ij,ij->", tri[:, 0], cross)) / 6.0
     if abs(volume) <= 1e-9 * scale**3:
         raise ValueError(f"{where}: mesh encloses no volume ({volume:.3g}); it is flat or degenerate")
     if volume < 0:  # inward-wound: flip every face so normals point out
@@ -206,29 +205,70 @@ def _closed_surface(vertices, faces, where: str) -> _Surface:
             ].transpose(0, 2, 1)
         ),
         edge_verts=np.stack([a[h0], b[h0]], axis=1),
-        area=float(0.5 * np.sqrt(np.einsum("ij,ij->i", cross, cross)).sum()),
+        area=area,
         volume=volume,
-        axes=_principal_axes(tri, v.mean(axis=0)),
+        axes=_principal_axes(moments),
     )
 
 
-def _principal_axes(tri: np.ndarray, o: np.ndarray) -> np.ndarray:
-    """(3, 3) rows: eigenvectors of the solid's second moment about its centroid (those of its inertia tensor).
+@numba.njit(cache=True, nogil=True)
+def _face_sums(v, f):
+    """One pass over the faces: their cross products (F, 3), the area, the volume, and the solid's
+    moments about o, the vertices' mean (`_principal_axes`), packed as [V, ∫x (3), ∫x xᵀ (9)].
 
-    Each face spans a signed tetrahedron with a reference point o (the vertices' mean: near the
-    centroid, so the moments lose no digits, and exactly it for symmetric meshes); for the tetrahedron (o, a, b, c)
+    Each face spans a signed tetrahedron with o (near the centroid, so the moments lose no
+    digits, and exactly it for symmetric meshes); for the tetrahedron (o, a, b, c)
     ∫ x dV = V s / 4 and ∫ x xᵀ dV = V / 20 (a aᵀ + b bᵀ + c cᵀ + s sᵀ), s = a + b + c, x from o.
-    Written out because trimesh's mass properties (the same integrals, with more terms) cost
-    ~20 ms on a 15k-face avatar mesh, as much as the rest of the features.
+    Written out because trimesh's mass properties (the same integrals) cost ~20 ms on a 15k-face
+    avatar mesh, and the NumPy version of this loop (cross products, einsums, matrix products
+    over (F, 3, 3) temporaries) ~10 ms, more than the rest of the features.
     """
-    t = tri - o
-    vol = np.einsum("ij,ij->i", t[:, 0], np.cross(t[:, 1], t[:, 2])) / 6.0
-    ssum = t.sum(axis=1)
-    total = vol.sum()
-    first = (vol[:, None] * ssum).sum(axis=0) / 4.0
-    # the sums over faces as matrix products (BLAS): the same terms, ~10x faster than einsum's loops
-    tv = t * vol[:, None, None]
-    second = (tv.reshape(-1, 3).T @ t.reshape(-1, 3) + (ssum * vol[:, None]).T @ ssum) / 20.0
+    n_faces = f.shape[0]
+    o = np.zeros(3)
+    for i in range(v.shape[0]):
+        for c in range(3):
+            o[c] += v[i, c]
+    o /= v.shape[0]
+    cross = np.empty((n_faces, 3))
+    area2 = 0.0
+    volume6 = 0.0
+    moments = np.zeros(13)
+    t = np.empty((3, 3))
+    for q in range(n_faces):
+        a, b, c = f[q, 0], f[q, 1], f[q, 2]
+        ux, uy, uz = v[b, 0] - v[a, 0], v[b, 1] - v[a, 1], v[b, 2] - v[a, 2]
+        wx, wy, wz = v[c, 0] - v[a, 0], v[c, 1] - v[a, 1], v[c, 2] - v[a, 2]
+        cx = uy * wz - uz * wy
+        cy = uz * wx - ux * wz
+        cz = ux * wy - uy * wx
+        cross[q, 0], cross[q, 1], cross[q, 2] = cx, cy, cz
+        area2 += math.sqrt(cx * cx + cy * cy + cz * cz)
+        volume6 += v[a, 0] * cx + v[a, 1] * cy + v[a, 2] * cz
+        for r in range(3):
+            t[0, r] = v[a, r] - o[r]
+            t[1, r] = v[b, r] - o[r]
+            t[2, r] = v[c, r] - o[r]
+        vol = (
+            t[0, 0] * (t[1, 1] * t[2, 2] - t[1, 2] * t[2, 1])
+            + t[0, 1] * (t[1, 2] * t[2, 0] - t[1, 0] * t[2, 2])
+            + t[0, 2] * (t[1, 0] * t[2, 1] - t[1, 1] * t[2, 0])
+        ) / 6.0
+        moments[0] += vol
+        for r in range(3):
+            sr = t[0, r] + t[1, r] + t[2, r]
+            moments[1 + r] += vol * sr / 4.0
+            for col in range(3):
+                sc = t[0, col] + t[1, col] + t[2, col]
+                moments[4 + 3 * r + col] += (
+                    vol * (t[0, r] * t[0, col] + t[1, r] * t[1, col] + t[2, r] * t[2, col] + sr * sc) / 20.0
+                )
+    return cross, 0.5 * area2, volume6 / 6.0, moments
+
+
+def _principal_axes(moments: np.ndarray) -> np.ndarray:
+    """(3, 3) rows: eigenvectors of the solid's second moment about its centroid (those of its
+    inertia tensor), from `_face_sums`' moments."""
+    total, first, second = moments[0], moments[1:4], moments[4:].reshape(3, 3)
     centroid = first / total
     cov = second - total * np.outer(centroid, centroid)
     # a body with equal moments (a cube) has any axes; rounding noise would pick them, so entries
@@ -268,24 +308,15 @@ def _bases(dirs: np.ndarray) -> np.ndarray:
 
 def _contour(surface: _Surface, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Projected contour edges along u, oriented with the front face on the left: (E, 2) start and end points."""
-    p0, p1, _ = _contours(surface, u[None, :])
-    return p0, p1
-
-
-def _contours(surface: _Surface, dirs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The contour edges of many directions (K, 3) at once: start and end points (M, 2) and the
-    direction of each edge (M,), ascending."""
     en = surface.edge_normals
-    f0 = dirs @ en[0] > 0  # (K, E): is face 0 of the edge a front face
-    k, sel = np.nonzero(f0 != (dirs @ en[1] > 0))
+    f0 = u @ en[0] > 0  # (E,): is face 0 of the edge a front face
+    sel = np.nonzero(f0 != (u @ en[1] > 0))[0]
     ev = surface.edge_verts[sel]
     # edge_verts follows face 0's winding; reverse the edges whose front face is face 1
-    flip = ~f0[k, sel]
+    flip = ~f0[sel]
     ev[flip] = ev[flip, ::-1]
-    # every vertex in every direction's frame in one product, then the contour's ends picked out
-    proj = (surface.vertices @ _bases(dirs).transpose(1, 0, 2).reshape(3, -1)).reshape(len(surface.vertices), -1, 2)
-    p = proj[ev, k[:, None]]  # (M, 2 ends, 2 coordinates)
-    return p[:, 0], p[:, 1], k
+    p = surface.vertices[ev] @ _basis(u)  # (E, 2 ends, 2 coordinates)
+    return p[:, 0], p[:, 1]
 
 
 def _winding(points: np.ndarray, p0: np.ndarray, p1: np.ndarray, chunk: int = 1 << 22) -> np.ndarray:
@@ -308,54 +339,105 @@ def _winding(points: np.ndarray, p0: np.ndarray, p1: np.ndarray, chunk: int = 1 
     return out
 
 
-def _scanline_area(p0: np.ndarray, p1: np.ndarray, rows: int) -> float:
-    """Area of {w > 0} for closed oriented edge loops: exact along `rows` horizontal lines, midpoint rule across."""
-    return float(_scanline_areas(p0, p1, np.zeros(len(p0), dtype=np.int64), 1, rows)[0])
+def _shadow_areas(surface: _Surface, dirs: np.ndarray, rows: int) -> np.ndarray:
+    """Shadow areas of the surface along unit directions (K, 3), shape (K,): the area of
+    {w > 0} of the contour edges, exact along `rows` horizontal lines, midpoint rule across."""
+    dirs = np.ascontiguousarray(dirs, dtype=np.float64)
+    return _shadow_areas_kernel(
+        surface.vertices, surface.edge_verts, surface.edge_normals, dirs, np.ascontiguousarray(_bases(dirs)), int(rows)
+    )
 
 
-def _scanline_areas(p0: np.ndarray, p1: np.ndarray, group: np.ndarray, count: int, rows: int) -> np.ndarray:
-    """`_scanline_area` of `count` shadows at once, shape (count,); edge i belongs to shadow group[i].
-
-    One pass over all shadows' edges: the per-call overhead of the NumPy steps, not the edges,
-    is what a single shadow of a few hundred contour edges costs.
-    """
+# Written out as one compiled loop (numba, already installed with PoreSpy) because no library
+# measures a polygon's shadow by scan lines, and the NumPy version it replaced (a nonzero over
+# directions x edges, a repeat per crossing, a sort of all rows) cost ~4 ms per call in call
+# overhead and temporaries, ~3x this loop; the shadow search makes ~20 calls per particle.
+@numba.njit(cache=True, nogil=True)
+def _shadow_areas_kernel(vertices, edge_verts, edge_normals, dirs, bases, rows):
+    """`_shadow_areas`: for each direction, its contour edges (an edge between a front face
+    and a back face, oriented with the front face on the left, i.e. in face 0's winding or
+    reversed), projected on the direction's basis (e1, e2); then along each row
+    y_j = ymin + (j + 1/2) dy the edges' crossings (half-open in y, so a vertex is crossed
+    once), sorted by x, whose running sum of signs (a downward edge adds one) is the winding
+    number between them."""
+    count = dirs.shape[0]
+    n_edges = edge_verts.shape[0]
     out = np.zeros(count)
-    y0, y1 = p0[:, 1], p1[:, 1]
-    lo, hi = np.minimum(y0, y1), np.maximum(y0, y1)
-    ymin, ymax = np.full(count, np.inf), np.full(count, -np.inf)
-    np.minimum.at(ymin, group, lo)
-    np.maximum.at(ymax, group, hi)
-    with np.errstate(invalid="ignore"):
+    x0 = np.empty(n_edges)
+    y0 = np.empty(n_edges)
+    x1 = np.empty(n_edges)
+    y1 = np.empty(n_edges)
+    for k in range(count):
+        ux, uy, uz = dirs[k, 0], dirs[k, 1], dirs[k, 2]
+        ax, ay, az = bases[k, 0, 0], bases[k, 1, 0], bases[k, 2, 0]
+        bx, by, bz = bases[k, 0, 1], bases[k, 1, 1], bases[k, 2, 1]
+        m = 0
+        ymin, ymax = np.inf, -np.inf
+        for e in range(n_edges):
+            front0 = ux * edge_normals[0, 0, e] + uy * edge_normals[0, 1, e] + uz * edge_normals[0, 2, e] > 0
+            front1 = ux * edge_normals[1, 0, e] + uy * edge_normals[1, 1, e] + uz * edge_normals[1, 2, e] > 0
+            if front0 == front1:
+                continue
+            a, b = edge_verts[e, 0], edge_verts[e, 1]
+            if not front0:
+                a, b = b, a
+            x0[m] = vertices[a, 0] * ax + vertices[a, 1] * ay + vertices[a, 2] * az
+            y0[m] = vertices[a, 0] * bx + vertices[a, 1] * by + vertices[a, 2] * bz
+            x1[m] = vertices[b, 0] * ax + vertices[b, 1] * ay + vertices[b, 2] * az
+            y1[m] = vertices[b, 0] * bx + vertices[b, 1] * by + vertices[b, 2] * bz
+            ymin = min(ymin, y0[m], y1[m])
+            ymax = max(ymax, y0[m], y1[m])
+            m += 1
+        if m == 0 or not ymax > ymin:
+            continue
         dy = (ymax - ymin) / rows
-    ok = dy > 0  # False for a shadow without edges (inf - inf) or of no height
-    if not ok.any():
-        return out
-    sel = ok[group]
-    group, lo, hi, x0, yy0, yy1 = group[sel], lo[sel], hi[sel], p0[sel, 0], y0[sel], y1[sel]
-    x1 = p1[sel, 0]
-    gmin, gdy = ymin[group], dy[group]
-    # rows j with lo <= y_j < hi, y_j = ymin + (j + 1/2) dy (half-open: a vertex is crossed once)
-    j0 = np.ceil((lo - gmin) / gdy - 0.5).astype(np.int64)
-    n = np.ceil((hi - gmin) / gdy - 0.5).astype(np.int64) - j0
-    keep = n > 0
-    j0, n, group = j0[keep], n[keep], group[keep]
-    x0, yy0, yy1, x1 = x0[keep], yy0[keep], yy1[keep], x1[keep]
-    slope = (x1 - x0) / (yy1 - yy0)
-    sign = np.where(yy1 < yy0, 1, -1)
-    total = int(n.sum())
-    edge = np.repeat(np.arange(len(n)), n)
-    j = np.arange(total) - np.repeat(np.cumsum(n) - n - j0, n)
-    g = group[edge]
-    x = x0[edge] + (ymin[g] + (j + 0.5) * dy[g] - yy0[edge]) * slope[edge]
-    row = g * (rows + 1) + j  # one number per row of every shadow
-    # sort by row, then x, in one float key (x - xmin lies in [0, span) and rows are span apart)
-    span = float(x.max() - x.min()) * 2.0 + 1.0
-    order = np.argsort(row * span + (x - x.min()))
-    x, row = x[order], row[order]
-    # every row's signs sum to zero, so one running sum is each row's winding number
-    w = np.cumsum(sign[edge][order])
-    inside = (w[:-1] > 0) & (row[:-1] == row[1:])
-    out += np.bincount(row[:-1][inside] // (rows + 1), weights=(x[1:] - x[:-1])[inside], minlength=count) * dy
+        # crossings per row: count, then fill (a counting sort by row)
+        start = np.zeros(rows + 2, dtype=np.int64)
+        j0s = np.empty(m, dtype=np.int64)
+        j1s = np.empty(m, dtype=np.int64)
+        for i in range(m):
+            lo, hi = min(y0[i], y1[i]), max(y0[i], y1[i])
+            j0 = int(np.ceil((lo - ymin) / dy - 0.5))
+            j1 = int(np.ceil((hi - ymin) / dy - 0.5))
+            j0s[i], j1s[i] = j0, j1
+            for j in range(j0, j1):
+                start[j + 1] += 1
+        for j in range(rows + 1):
+            start[j + 1] += start[j]
+        total = start[rows + 1]
+        xs = np.empty(total)
+        signs = np.empty(total, dtype=np.int64)
+        fill = start[: rows + 1].copy()
+        for i in range(m):
+            j0, j1 = j0s[i], j1s[i]
+            if j1 <= j0:
+                continue
+            slope = (x1[i] - x0[i]) / (y1[i] - y0[i])
+            sign = 1 if y1[i] < y0[i] else -1
+            for j in range(j0, j1):
+                y = ymin + (j + 0.5) * dy
+                xs[fill[j]] = x0[i] + (y - y0[i]) * slope
+                signs[fill[j]] = sign
+                fill[j] += 1
+        area = 0.0
+        for j in range(rows + 1):
+            s, t = start[j], start[j + 1]
+            if t - s < 2:
+                continue
+            # insertion sort by x: a row holds a handful of crossings
+            for q in range(s + 1, t):
+                xq, sq = xs[q], signs[q]
+                r = q - 1
+                while r >= s and xs[r] > xq:
+                    xs[r + 1], signs[r + 1] = xs[r], signs[r]
+                    r -= 1
+                xs[r + 1], signs[r + 1] = xq, sq
+            w = 0
+            for q in range(s, t - 1):
+                w += signs[q]
+                if w > 0:
+                    area += xs[q + 1] - xs[q]
+        out[k] = area * dy
     return out
 
 
@@ -424,11 +506,9 @@ def projected_outline(mesh, direction, *, scanlines: int = 512):
     surface = _as_surface(mesh, "mesh")
     dirs = np.asarray(direction, dtype=np.float64)
     one = dirs.ndim == 1
-    out = []
-    for u in np.atleast_2d(dirs):
-        p0, p1 = _contour(surface, _unit(u))
-        out.append((_scanline_area(p0, p1, scanlines), _outline_perimeter(p0, p1)))
-    area, perimeter = (np.array(x) for x in zip(*out))
+    units = np.array([_unit(u) for u in np.atleast_2d(dirs)])
+    area = _shadow_areas(surface, units, scanlines)
+    perimeter = np.array([_outline_perimeter(*_contour(surface, u)) for u in units])
     return (float(area[0]), float(perimeter[0])) if one else (area, perimeter)
 
 
@@ -439,7 +519,7 @@ def projected_area(mesh, directions, *, scanlines: int = 512) -> np.ndarray:
     """
     surface = _as_surface(mesh, "mesh")
     dirs = np.atleast_2d(np.asarray(directions, dtype=np.float64))
-    return np.array([_scanline_area(*_contour(surface, _unit(u)), scanlines) for u in dirs])
+    return _shadow_areas(surface, np.array([_unit(u) for u in dirs]), scanlines)
 
 
 def _unit(u) -> np.ndarray:
@@ -588,7 +668,7 @@ def _max_projection(surface: _Surface, opt: _Options) -> tuple[float, float, np.
     """(A_p, P_p, u): the largest shadow over all directions, its outline perimeter and direction."""
 
     def shadows(dirs, part=surface):
-        return _scanline_areas(*_contours(part, dirs), len(dirs), opt.scanlines)
+        return _shadow_areas(part, dirs, opt.scanlines)
 
     grid = _fibonacci_hemisphere(opt.directions)
     # Cauchy's formula on the mesh's faces: the shadow area for a convex grain, an upper bound

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import jax
+import numba
 import jax.numpy as jnp
 import numpy as np
 import trimesh
@@ -116,68 +117,52 @@ def radius_field_on_grid(k, centers, origin, spacing, shape) -> np.ndarray:
     Notes
     -----
     The grid is separable: |x - x_i|² = (x - x_i)² + (y - y_i)² + (z - z_i)², each term a 1-D
-    array. Grids of `_FUSED_NODES` nodes or more (the fine grids of meshing and of the validity
-    check) go through `_separable_field`, one jitted scan over the control points whose body
-    XLA fuses into a single pass over the grid per point: about 4x faster than the NumPy loop
-    (which needs four passes: two adds, a divide, an accumulate). Its shapes are padded to
-    buckets (grid sides to a multiple of 8, control points to a multiple of 16 with k = 0 far
-    away), so one compile serves all avatars of a resolution. Small grids (the coarse bounding
-    passes) stay in NumPy, where the ~0.5 s compile per shape would cost more than it saves.
-    `_radius_field` on a flattened grid stays the reference (tests compare the three).
+    array, so `_separable_field` adds, divides and accumulates in one compiled pass over the
+    grid per control point (vectorised along the last axis). `_radius_field` on a flattened
+    grid stays the reference (tests compare the two).
     """
     dtype = np.float32  # the f^(-1/2) level set needs no more precision than the grid spacing
     k = np.asarray(k, dtype=np.float64)
     centers = np.asarray(centers, dtype=np.float64)
     shape = tuple(int(s) for s in shape)
-    fused = int(np.prod(shape)) >= _FUSED_NODES
-    sides = tuple(-(-s // 8) * 8 for s in shape) if fused else shape
-    axes = [np.asarray(origin[i] + spacing * np.arange(sides[i]), dtype=np.float64) for i in range(3)]
+    axes = [np.asarray(origin[i] + spacing * np.arange(shape[i]), dtype=np.float64) for i in range(3)]
     # squared offsets per axis and control point, shape (n, side); float64 before the cast keeps
     # far-off grids (large translations) from losing digits to cancellation
-    d2 = [((axes[i][None, :] - centers[:, i : i + 1]) ** 2).astype(dtype) for i in range(3)]
-    if fused:
-        n = len(k)
-        m = -(-max(n, 1) // 16) * 16
-        kp = np.zeros(m, dtype)
-        kp[:n] = k
-        # padded points: k = 0 at a finite distance (0 / r² = 0; r² = 0 would give NaN)
-        d2 = [np.concatenate([d, np.ones((m - n, d.shape[1]), dtype)]) for d in d2]
-        vals = np.asarray(_separable_field(kp, *d2))
-        return vals[: shape[0], : shape[1], : shape[2]]
-    f = np.zeros(shape, dtype=dtype)
-    r2 = np.empty(shape, dtype=dtype)
-    tiny = np.finfo(dtype).tiny  # a node exactly on a control point: finite, huge field
-    for i in range(len(k)):  # k/tiny may overflow to inf: f^(-1/2) is then 0, inside, as it should be
-        np.add(d2[0][i][:, None, None], d2[1][i][None, :, None], out=r2)
-        r2 += d2[2][i][None, None, :]
-        np.maximum(r2, tiny, out=r2)
-        with np.errstate(over="ignore"):
-            np.divide(dtype(k[i]), r2, out=r2)
-        f += r2
-    with np.errstate(divide="ignore"):
-        return 1.0 / np.sqrt(f)
+    d2 = [np.ascontiguousarray(((axes[i][None, :] - centers[:, i : i + 1]) ** 2).astype(dtype)) for i in range(3)]
+    return _separable_field(k.astype(dtype), *d2)
 
 
-_FUSED_NODES = 32_768  # grids from 32³ nodes up take the jitted path of radius_field_on_grid
-
-
-@jax.jit
+# Written out (numba, installed with PoreSpy) rather than as NumPy or XLA array code: the NumPy
+# loop makes four passes over the grid per control point (two adds, a divide, an accumulate), and
+# XLA's fused scan (jax.lax.scan over the points, used until 2026-12-17) compiled once per grid
+# shape, so shapes had to be padded to buckets; this loop takes any shape with one compile and
+# ran 1.8x faster than the scan on the 53³ meshing grid (same process, `bench mesh_grid`).
+# fastmath without its no-inf/no-NaN promises (a node on a control point overflows to inf) lets
+# LLVM use fast reciprocals in the divides, vectorised along the last axis; each node still sums its
+# control points in order.
+@numba.njit(cache=True, nogil=True, fastmath={"nsz", "arcp", "contract", "afn"})
 def _separable_field(k, dx2, dy2, dz2):
-    """f^(-1/2) on the grid of the squared axis offsets dx2 (n, X), dy2 (n, Y), dz2 (n, Z).
+    """f^(-1/2) on the grid of the squared axis offsets dx2 (n, X), dy2 (n, Y), dz2 (n, Z), float32.
 
-    A node exactly on a control point gets r² clamped to the smallest normal float, as in the
-    NumPy path: a huge field, f^(-1/2) = 0, inside.
+    A node exactly on a control point gets r² clamped to the smallest normal float: a huge
+    (possibly infinite) field, f^(-1/2) = 0, inside.
     """
-    tiny = jnp.finfo(jnp.float32).tiny
-
-    def add_point(f, point):
-        ki, a, b, c = point
-        r2 = jnp.maximum(a[:, None, None] + b[None, :, None] + c[None, None, :], tiny)
-        return f + ki / r2, None
-
-    f0 = jnp.zeros((dx2.shape[1], dy2.shape[1], dz2.shape[1]), jnp.float32)
-    f, _ = jax.lax.scan(add_point, f0, (k, dx2, dy2, dz2))
-    return jax.lax.rsqrt(f)
+    m, nx = dx2.shape
+    ny, nz = dy2.shape[1], dz2.shape[1]
+    tiny = np.float32(np.finfo(np.float32).tiny)
+    out = np.empty((nx, ny, nz), np.float32)
+    acc = np.empty(nz, np.float32)
+    for i in range(nx):
+        for j in range(ny):
+            acc[:] = 0
+            for p in range(m):
+                b = dx2[p, i] + dy2[p, j]
+                kp = k[p]
+                for l in range(nz):
+                    acc[l] += kp / max(b + dz2[p, l], tiny)
+            for l in range(nz):
+                out[i, j, l] = np.float32(1.0) / np.sqrt(acc[l])
+    return out
 
 
 def mesh_metaball(k, centers, *, resolution: int = 64, coarse: int = 24) -> trimesh.Trimesh:
