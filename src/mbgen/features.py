@@ -170,25 +170,16 @@ def _closed_surface(vertices, faces, where: str) -> _Surface:
     scale = float(np.ptp(v, axis=0).max())
     if scale <= 0:
         raise ValueError(f"{where}: all vertices coincide; the mesh is degenerate")
-    # half-edges a->b of each face; a closed 2-manifold has each undirected edge exactly twice,
-    # once in each direction
-    a = f.reshape(-1)
-    b = f[:, [1, 2, 0]].reshape(-1)
-    lo, hi = np.minimum(a, b), np.maximum(a, b)
-    key = lo * len(v) + hi
-    order = np.argsort(key, kind="stable")
-    sk = key[order]
-    paired = len(sk) % 2 == 0 and np.all(sk[0::2] == sk[1::2]) and np.all(sk[1:-1:2] != sk[2::2])
-    counts = np.array([2]) if paired else np.unique(key, return_counts=True)[1]
-    if np.any(counts == 1):
-        raise ValueError(
-            f"{where}: mesh is not closed ({int(np.sum(counts == 1))} boundary edges); features need a watertight solid"
-        )
-    if np.any(counts > 2):
-        raise ValueError(f"{where}: mesh is not 2-manifold ({int(np.sum(counts > 2))} edges shared by more than two faces)")
-    pairs = order.reshape(-1, 2)
-    h0, h1 = pairs[:, 0], pairs[:, 1]
-    if not np.all((a[h0] == b[h1]) & (b[h0] == a[h1])):
+    # half-edges a->b of each face, keyed by their undirected edge; NumPy's stable sort of
+    # integers is a radix sort, faster than numba's
+    a, b = f.reshape(-1), f[:, [1, 2, 0]].reshape(-1)
+    key = np.minimum(a, b) * len(v) + np.maximum(a, b)
+    code, count, edge_normals, edge_verts = _edge_pairs(a, b, key, np.argsort(key, kind="stable"), cross)
+    if code == 1:
+        raise ValueError(f"{where}: mesh is not closed ({count} boundary edges); features need a watertight solid")
+    if code == 2:
+        raise ValueError(f"{where}: mesh is not 2-manifold ({count} edges shared by more than two faces)")
+    if code == 3:
         raise ValueError(f"{where}: faces are not consistently wound (an edge is traversed twice in the same direction)")
     if abs(volume) <= 1e-9 * scale**3:
         raise ValueError(f"{where}: mesh encloses no volume ({volume:.3g}); it is flat or degenerate")
@@ -199,12 +190,8 @@ def _closed_surface(vertices, faces, where: str) -> _Surface:
         vertices=v,
         faces=f,
         area_normals=0.5 * cross,
-        edge_normals=np.ascontiguousarray(
-            (cross / np.maximum(np.linalg.norm(cross, axis=1, keepdims=True), np.finfo(float).tiny))[
-                np.stack([h0 // 3, h1 // 3])
-            ].transpose(0, 2, 1)
-        ),
-        edge_verts=np.stack([a[h0], b[h0]], axis=1),
+        edge_normals=edge_normals,
+        edge_verts=edge_verts,
         area=area,
         volume=volume,
         axes=_principal_axes(moments),
@@ -265,6 +252,50 @@ def _face_sums(v, f):
     return cross, 0.5 * area2, volume6 / 6.0, moments
 
 
+@numba.njit(cache=True, nogil=True)
+def _edge_pairs(a, b, key, order, cross):
+    """The edges of a closed, consistently wound 2-manifold from its half-edges a -> b (3 per
+    face, face q's at 3q..3q+2), their undirected edge keys and the keys' stable sort order.
+
+    A closed 2-manifold pairs every key exactly twice, once in each direction. Returns (code,
+    count, edge_normals (2, 3, E), edge_verts (E, 2)): code 0 for a good mesh, 1 not closed
+    (count: boundary edges), 2 not 2-manifold (count: edges of more than two faces), 3 not
+    consistently wound. edge_normals are the unit normals of each edge's two faces; edge_verts
+    follow the winding of the first. (A compiled loop: the NumPy version's strided compares and
+    fancy indexing cost ~4 ms on a 15k-face avatar mesh.)
+    """
+    h = len(a)
+    empty_n, empty_v = np.empty((2, 3, 0)), np.empty((0, 2), dtype=np.int64)
+    # run lengths of equal keys: 1 is a boundary edge, > 2 a non-manifold one
+    boundary, crowded, i = 0, 0, 0
+    while i < h:
+        j = i + 1
+        while j < h and key[order[j]] == key[order[i]]:
+            j += 1
+        boundary += j - i == 1
+        crowded += j - i > 2
+        i = j
+    if boundary:
+        return 1, boundary, empty_n, empty_v
+    if crowded:
+        return 2, crowded, empty_n, empty_v
+    n_edges = h // 2
+    normals = np.empty((2, 3, n_edges))
+    verts = np.empty((n_edges, 2), dtype=np.int64)
+    tiny = np.finfo(np.float64).tiny
+    for e in range(n_edges):
+        h0, h1 = order[2 * e], order[2 * e + 1]
+        if not (a[h0] == b[h1] and b[h0] == a[h1]):
+            return 3, 0, empty_n, empty_v
+        for side in range(2):
+            face = (h0 if side == 0 else h1) // 3
+            norm = max(math.sqrt(cross[face, 0] ** 2 + cross[face, 1] ** 2 + cross[face, 2] ** 2), tiny)
+            for c in range(3):
+                normals[side, c, e] = cross[face, c] / norm
+        verts[e, 0], verts[e, 1] = a[h0], b[h0]
+    return 0, 0, normals, verts
+
+
 def _principal_axes(moments: np.ndarray) -> np.ndarray:
     """(3, 3) rows: eigenvectors of the solid's second moment about its centroid (those of its
     inertia tensor), from `_face_sums`' moments."""
@@ -279,30 +310,33 @@ def _principal_axes(moments: np.ndarray) -> np.ndarray:
 
 def _basis(u: np.ndarray) -> np.ndarray:
     """(3, 2) orthonormal e1, e2 with e1 × e2 = u, so front faces (n · u > 0) project counter-clockwise."""
-    return _bases(u[None, :])[0]
+    return _bases(np.ascontiguousarray(u, dtype=np.float64).reshape(1, 3))[0]
 
 
-def _bases(dirs: np.ndarray) -> np.ndarray:
-    """`_basis` of many unit directions (K, 3) at once, shape (K, 3, 2)."""
-    x, y, z = dirs.T
-    ax, ay, az = np.abs(dirs).T
-    # e1 = u × (the axis least aligned with u), written out component by component: np.where,
-    # np.stack and np.cross on a handful of directions cost more in call overhead than in
-    # arithmetic, and the shadow search calls this ~30 times per particle
-    use_x = (ax <= ay) & (ax <= az)
-    use_y = ~use_x & (ay <= az)
-    use_z = ~use_x & ~use_y
-    e1 = np.empty_like(dirs)
-    e1[:, 0] = -z * use_y + y * use_z
-    e1[:, 1] = z * use_x - x * use_z
-    e1[:, 2] = -y * use_x + x * use_y
-    e1 /= np.sqrt((e1 * e1).sum(axis=1))[:, None]
-    out = np.empty((len(dirs), 3, 2))
-    out[:, :, 0] = e1
-    # e2 = u × e1
-    out[:, 0, 1] = y * e1[:, 2] - z * e1[:, 1]
-    out[:, 1, 1] = z * e1[:, 0] - x * e1[:, 2]
-    out[:, 2, 1] = x * e1[:, 1] - y * e1[:, 0]
+@numba.njit(cache=True, nogil=True)
+def _bases(dirs):
+    """`_basis` of many unit directions (K, 3) at once, shape (K, 3, 2).
+
+    e1 = u × (the axis least aligned with u, the first of equals), normalised; e2 = u × e1. A
+    compiled loop: the shadow search calls this ~30 times per particle on a handful of
+    directions, where NumPy's per-call overhead cost more than the arithmetic.
+    """
+    out = np.empty((dirs.shape[0], 3, 2))
+    for q in range(dirs.shape[0]):
+        x, y, z = dirs[q, 0], dirs[q, 1], dirs[q, 2]
+        ax, ay, az = abs(x), abs(y), abs(z)
+        if ax <= ay and ax <= az:  # u × x̂
+            e = (0.0, z, -y)
+        elif ay <= az:  # u × ŷ
+            e = (-z, 0.0, x)
+        else:  # u × ẑ
+            e = (y, -x, 0.0)
+        norm = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
+        e0, e1, e2 = e[0] / norm, e[1] / norm, e[2] / norm
+        out[q, 0, 0], out[q, 1, 0], out[q, 2, 0] = e0, e1, e2
+        out[q, 0, 1] = y * e2 - z * e1
+        out[q, 1, 1] = z * e0 - x * e2
+        out[q, 2, 1] = x * e1 - y * e0
     return out
 
 
@@ -319,32 +353,12 @@ def _contour(surface: _Surface, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return p[:, 0], p[:, 1]
 
 
-def _winding(points: np.ndarray, p0: np.ndarray, p1: np.ndarray, chunk: int = 1 << 22) -> np.ndarray:
-    """Winding number of each point (m, 2) w.r.t. the oriented edges p0 -> p1 (sum over edges left of it)."""
-    out = np.empty(len(points), dtype=np.int64)
-    y0, y1 = p0[:, 1], p1[:, 1]
-    lo, hi = np.minimum(y0, y1), np.maximum(y0, y1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        slope = (p1[:, 0] - p0[:, 0]) / (y1 - y0)
-    # same convention as the scan lines: a downward edge left of the point adds one
-    sign = np.where(y1 < y0, 1, -1)
-    step = max(1, chunk // max(len(p0), 1))
-    for s in range(0, len(points), step):
-        q = points[s : s + step]
-        py, px = q[:, 1:2], q[:, 0:1]
-        crosses = (lo <= py) & (py < hi)  # half-open, so a ray through a vertex counts once
-        with np.errstate(invalid="ignore"):
-            x = p0[:, 0] + (py - y0) * slope
-        out[s : s + step] = np.sum(np.where(crosses & (x < px), sign, 0), axis=1)
-    return out
-
-
 def _shadow_areas(surface: _Surface, dirs: np.ndarray, rows: int) -> np.ndarray:
     """Shadow areas of the surface along unit directions (K, 3), shape (K,): the area of
     {w > 0} of the contour edges, exact along `rows` horizontal lines, midpoint rule across."""
     dirs = np.ascontiguousarray(dirs, dtype=np.float64)
     return _shadow_areas_kernel(
-        surface.vertices, surface.edge_verts, surface.edge_normals, dirs, np.ascontiguousarray(_bases(dirs)), int(rows)
+        surface.vertices, surface.edge_verts, surface.edge_normals, dirs, _bases(dirs), int(rows)
     )
 
 
@@ -441,47 +455,108 @@ def _shadow_areas_kernel(vertices, edge_verts, edge_normals, dirs, bases, rows):
     return out
 
 
-def _cross2(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
-
-
 def _outline_perimeter(p0: np.ndarray, p1: np.ndarray) -> float:
-    """Length of the parts of the contour edges on the shadow's outline (outer side has w = 0).
+    """Length of the parts of the contour edges (start and end points (E, 2)) on the shadow's
+    outline (outer side has w = 0)."""
+    return float(_outline_kernel(np.ascontiguousarray(p0), np.ascontiguousarray(p1)))
 
-    Along an edge the winding number just outside it changes only where another contour edge
-    crosses it, so each edge is split at those crossings and one point per piece decides.
-    """
-    d = p1 - p0
-    length = np.hypot(d[:, 0], d[:, 1])
-    keep = length > 0
-    p0, d, length = p0[keep], d[keep], length[keep]
-    if len(p0) == 0:
+
+# A compiled loop for the same reason as `_shadow_areas_kernel` (no polygon library; the NumPy
+# version's (E, E) temporaries cost ~3 ms a particle).
+@numba.njit(cache=True, nogil=True)
+def _outline_kernel(p0, p1):
+    """`_outline_perimeter`. Along an edge the winding number just outside it changes only where
+    another contour edge crosses it, so each edge is split at those crossings and the winding
+    number at one point per piece, just right of the edge, decides."""
+    m0 = p0.shape[0]
+    ax = np.empty(m0)
+    ay = np.empty(m0)
+    dx = np.empty(m0)
+    dy = np.empty(m0)
+    length = np.empty(m0)
+    m = 0
+    for i in range(m0):
+        ex, ey = p1[i, 0] - p0[i, 0], p1[i, 1] - p0[i, 1]
+        ln = math.hypot(ex, ey)
+        if ln > 0:
+            ax[m], ay[m], dx[m], dy[m], length[m] = p0[i, 0], p0[i, 1], ex, ey, ln
+            m += 1
+    if m == 0:
         return 0.0
-    cuts_i, cuts_t = [], []
-    step = max(1, (1 << 20) // len(p0))  # ~50 MB of temporaries per block of edge pairs
-    for s in range(0, len(p0), step):
-        a, da = p0[s : s + step, None, :], d[s : s + step, None, :]
-        q = p0[None, :, :] - a
-        den = _cross2(da, d[None, :, :])
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = _cross2(q, d[None, :, :]) / den
-            r = _cross2(q, da) / den
-        hit = (den != 0) & (t > 0) & (t < 1) & (r >= 0) & (r <= 1)
-        i, _ = np.nonzero(hit)
-        cuts_i.append(i + s)
-        cuts_t.append(t[hit])
-    m = len(p0)
-    ii = np.concatenate([np.arange(m), np.arange(m), *cuts_i])
-    tt = np.concatenate([np.zeros(m), np.ones(m), *cuts_t])
-    order = np.lexsort((tt, ii))
-    ii, tt = ii[order], tt[order]
-    piece = (ii[:-1] == ii[1:]) & (tt[1:] > tt[:-1])
-    e, ta, tb = ii[:-1][piece], tt[:-1][piece], tt[1:][piece]
-    span = float(np.ptp(np.concatenate([p0, p0 + d]), axis=0).max())
-    right = np.stack([d[e, 1], -d[e, 0]], axis=1) / length[e, None]
-    probe = p0[e] + (0.5 * (ta + tb))[:, None] * d[e] + 1e-9 * span * right
-    outside = _winding(probe, p0, p0 + d) == 0
-    return float(np.sum((length[e] * (tb - ta))[outside]))
+    lo_x, hi_x, lo_y, hi_y = np.inf, -np.inf, np.inf, -np.inf
+    for i in range(m):
+        lo_x = min(lo_x, ax[i], ax[i] + dx[i])
+        hi_x = max(hi_x, ax[i], ax[i] + dx[i])
+        lo_y = min(lo_y, ay[i], ay[i] + dy[i])
+        hi_y = max(hi_y, ay[i], ay[i] + dy[i])
+    offset = 1e-9 * max(hi_x - lo_x, hi_y - lo_y)
+    # horizontal bands, each listing the edges whose y range meets it: two edges can cross, and
+    # an edge can count in a point's winding number, only within a band they share, which makes
+    # both searches about linear in the edges instead of quadratic
+    bands = max(1, m // 4)
+    scale = bands / (hi_y - lo_y) if hi_y > lo_y else 0.0
+    first = np.empty(m, dtype=np.int64)
+    last = np.empty(m, dtype=np.int64)
+    start = np.zeros(bands + 1, dtype=np.int64)
+    for i in range(m):
+        first[i] = min(bands - 1, int((min(ay[i], ay[i] + dy[i]) - lo_y) * scale))
+        last[i] = min(bands - 1, int((max(ay[i], ay[i] + dy[i]) - lo_y) * scale))
+        for b in range(first[i], last[i] + 1):
+            start[b + 1] += 1
+    for b in range(bands):
+        start[b + 1] += start[b]
+    members = np.empty(start[bands], dtype=np.int64)
+    fill = start[:bands].copy()
+    for i in range(m):
+        for b in range(first[i], last[i] + 1):
+            members[fill[b]] = i
+            fill[b] += 1
+    seen = np.full(m, -1, dtype=np.int64)
+    cuts = np.empty(m + 2)
+    total = 0.0
+    for i in range(m):
+        # where the other edges cross edge i, as fractions t of its length
+        cuts[0], cuts[1] = 0.0, 1.0
+        nc = 2
+        for b in range(first[i], last[i] + 1):
+            for q in range(start[b], start[b + 1]):
+                j = members[q]
+                if seen[j] == i:
+                    continue
+                seen[j] = i
+                den = dx[i] * dy[j] - dy[i] * dx[j]
+                if den == 0:
+                    continue
+                qx, qy = ax[j] - ax[i], ay[j] - ay[i]
+                t = (qx * dy[j] - qy * dx[j]) / den
+                r = (qx * dy[i] - qy * dx[i]) / den
+                if 0 < t < 1 and 0 <= r <= 1:
+                    cuts[nc] = t
+                    nc += 1
+        ts = np.sort(cuts[:nc])
+        rx, ry = dy[i] / length[i], -dx[i] / length[i]
+        for q in range(nc - 1):
+            ta, tb = ts[q], ts[q + 1]
+            if not tb > ta:
+                continue
+            mid = 0.5 * (ta + tb)
+            px = ax[i] + mid * dx[i] + offset * rx
+            py = ay[i] + mid * dy[i] + offset * ry
+            # winding number of the probe: a downward edge left of it adds one, an upward one
+            # subtracts one; half-open in y, so a ray through a vertex counts once
+            w = 0
+            b = min(bands - 1, max(0, int((py - lo_y) * scale)))
+            for qq in range(start[b], start[b + 1]):
+                e = members[qq]
+                y0, y1 = ay[e], ay[e] + dy[e]
+                if not (min(y0, y1) <= py < max(y0, y1)):
+                    continue
+                x = ax[e] + (py - y0) * (dx[e] / dy[e])
+                if x < px:
+                    w += 1 if y1 < y0 else -1
+            if w == 0:
+                total += length[i] * (tb - ta)
+    return total
 
 
 def projected_outline(mesh, direction, *, scanlines: int = 512):
@@ -621,30 +696,37 @@ def _distinct_best(values: np.ndarray, grid: np.ndarray, count: int, min_angle: 
     return chosen
 
 
-def _binned_normals(area_normals: np.ndarray, bins: int = 12) -> np.ndarray:
+@numba.njit(cache=True, nogil=True)
+def _binned_normals(area_normals, bins=12):
     """Area normals summed over cube-map bins of their direction (6 bins² cells), shape (K, 3).
 
     Cauchy's sum is linear in the faces, and faces in one cell (normals within ~90°/bins of each
     other) add almost without cancelling, so ranking the lattice costs K ≤ 6 bins² rows instead of
-    one per face.
+    one per face. (A compiled loop: the NumPy version's fancy indexing cost ~2 ms a particle.)
     """
-    a = np.abs(area_normals)
-    major = np.argmax(a, axis=1)
-    rows = np.arange(len(a))
-    m = a[rows, major]
-    keep = m > 0
-    rows, major, m = rows[keep], major[keep], m[keep]
-    n = area_normals[rows]
-    idx = np.arange(len(rows))
-    side = major * 2 + (n[idx, major] > 0)
-    # the two minor coordinates over the major one lie in [-1, 1]
-    minor = np.stack([n[idx, (major + 1) % 3], n[idx, (major + 2) % 3]], axis=1) / m[:, None]
-    cell = np.minimum(((minor + 1.0) * 0.5 * bins).astype(np.int64), bins - 1)
-    key = (side * bins + cell[:, 0]) * bins + cell[:, 1]
     out = np.zeros((6 * bins * bins, 3))
-    for c in range(3):
-        out[:, c] = np.bincount(key, weights=n[:, c], minlength=len(out))
-    return out[np.any(out != 0, axis=1)]
+    for q in range(area_normals.shape[0]):
+        n = area_normals[q]
+        major = 0  # the largest |component|, the first of equals
+        for c in (1, 2):
+            if abs(n[c]) > abs(n[major]):
+                major = c
+        m = abs(n[major])
+        if not m > 0:
+            continue
+        side = major * 2 + (1 if n[major] > 0 else 0)
+        # the two minor coordinates over the major one lie in [-1, 1]
+        c0 = min(int((n[(major + 1) % 3] / m + 1.0) * 0.5 * bins), bins - 1)
+        c1 = min(int((n[(major + 2) % 3] / m + 1.0) * 0.5 * bins), bins - 1)
+        key = (side * bins + c0) * bins + c1
+        for c in range(3):
+            out[key, c] += n[c]
+    used = 0
+    for key in range(out.shape[0]):
+        if out[key, 0] != 0 or out[key, 1] != 0 or out[key, 2] != 0:
+            out[used] = out[key]
+            used += 1
+    return out[:used].copy()
 
 
 def _cone_edges(surface: _Surface, u0: np.ndarray, angle: float) -> _Surface:
@@ -655,13 +737,32 @@ def _cone_edges(surface: _Surface, u0: np.ndarray, angle: float) -> _Surface:
     edge in that cone. Dropping those edges (about 1 - r of them on a smooth surface) makes each
     shadow evaluation of the refinement several times cheaper and changes no result.
     """
-    en = surface.edge_normals
-    c0, c1 = u0 @ en[0], u0 @ en[1]  # (E,) each
-    r = 2.0 * math.sin(angle / 2.0)
-    keep = ~(((c0 > r) & (c1 > r)) | ((c0 < -r) & (c1 < -r)))
-    return dataclasses.replace(
-        surface, edge_normals=np.ascontiguousarray(en[:, :, keep]), edge_verts=surface.edge_verts[keep]
-    )
+    normals, verts = _cone_kernel(surface.edge_normals, surface.edge_verts, u0, 2.0 * math.sin(angle / 2.0))
+    return dataclasses.replace(surface, edge_normals=normals, edge_verts=verts)
+
+
+@numba.njit(cache=True, nogil=True)
+def _cone_kernel(en, ev, u0, r):
+    """`_cone_edges`' selection in one pass (the NumPy masks and copies cost ~1 ms a call)."""
+    n_edges = ev.shape[0]
+    keep = np.empty(n_edges, dtype=np.bool_)
+    count = 0
+    for e in range(n_edges):
+        c0 = u0[0] * en[0, 0, e] + u0[1] * en[0, 1, e] + u0[2] * en[0, 2, e]
+        c1 = u0[0] * en[1, 0, e] + u0[1] * en[1, 1, e] + u0[2] * en[1, 2, e]
+        keep[e] = not ((c0 > r and c1 > r) or (c0 < -r and c1 < -r))
+        count += keep[e]
+    normals = np.empty((2, 3, count))
+    verts = np.empty((count, 2), dtype=ev.dtype)
+    q = 0
+    for e in range(n_edges):
+        if keep[e]:
+            for side in range(2):
+                for c in range(3):
+                    normals[side, c, q] = en[side, c, e]
+            verts[q, 0], verts[q, 1] = ev[e, 0], ev[e, 1]
+            q += 1
+    return normals, verts
 
 
 def _max_projection(surface: _Surface, opt: _Options) -> tuple[float, float, np.ndarray]:
