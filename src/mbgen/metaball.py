@@ -17,8 +17,8 @@ from pathlib import Path
 from typing import Any, Sequence
 
 import jax
-import numba
 import jax.numpy as jnp
+import numba
 import numpy as np
 import trimesh
 from skimage import measure

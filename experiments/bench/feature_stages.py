@@ -1,0 +1,47 @@
+"""CPU milliseconds per avatar of each step of the shape features, in one process.
+
+    PYTHONPATH=src python experiments/bench/feature_stages.py [--count 80] [--warmup 10]
+
+grid = mbgen.metaball.metaball_grid (both passes), mc = skimage marching cubes, surface =
+mbgen.features._closed_surface (checks and sums), features = mbgen.features._features (the
+principal extents and the largest-shadow search). Seeded bench avatars (mbgen.bench.bench_avatars),
+resolution 48, the default options. Run it at two commits to compare them step by step.
+"""
+
+import argparse
+import time
+
+import numpy as np
+from skimage import measure
+
+from mbgen import features as F
+from mbgen.bench import bench_avatars
+from mbgen.metaball import metaball_grid
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--count", type=int, default=80)
+    ap.add_argument("--warmup", type=int, default=10)
+    args = ap.parse_args()
+    opt = F._Options()
+    total = dict.fromkeys(("grid", "mc", "surface", "features"), 0.0)
+    for i, m in enumerate(bench_avatars(args.count).physical()):
+        t0 = time.process_time()
+        values, origin, spacing = metaball_grid(np.asarray(m.k), np.asarray(m.centers), resolution=48)
+        t1 = time.process_time()
+        verts, faces, _, _ = measure.marching_cubes(values, level=1.0)
+        t2 = time.process_time()
+        surface = F._closed_surface(verts * spacing + origin, faces, f"avatar {i}")
+        t3 = time.process_time()
+        F._features(surface, opt, False)
+        t4 = time.process_time()
+        if i >= args.warmup:
+            for key, dt in zip(total, (t1 - t0, t2 - t1, t3 - t2, t4 - t3)):
+                total[key] += dt
+    n = args.count - args.warmup
+    print("CPU ms per avatar: " + ", ".join(f"{k} {1e3 * v / n:.1f}" for k, v in total.items()) + f", total {1e3 * sum(total.values()) / n:.1f}")
+
+
+if __name__ == "__main__":
+    main()
