@@ -2,7 +2,8 @@
 
     PYTHONPATH=src python experiments/bench/feature_stages.py [--count 80] [--warmup 10]
 
-grid = mbgen.metaball.metaball_grid (both passes), mc = skimage marching cubes, surface =
+grid = mbgen.metaball.metaball_grid (both passes), mc = the features' marching cubes (VTK's
+flying edges where mbgen.features has it, since 2026-12-17; skimage's before), surface =
 mbgen.features._closed_surface (checks and sums), features = mbgen.features._features (the
 principal extents and the largest-shadow search). Seeded bench avatars (mbgen.bench.bench_avatars),
 resolution 48, the default options. Run it at two commits to compare them step by step.
@@ -30,7 +31,10 @@ def main() -> None:
         t0 = time.process_time()
         values, origin, spacing = metaball_grid(np.asarray(m.k), np.asarray(m.centers), resolution=48)
         t1 = time.process_time()
-        verts, faces, _, _ = measure.marching_cubes(values, level=1.0)
+        if hasattr(F, "_flying_edges"):
+            verts, faces = F._flying_edges(values)
+        else:
+            verts, faces, _, _ = measure.marching_cubes(values, level=1.0)
         t2 = time.process_time()
         surface = F._closed_surface(verts * spacing + origin, faces, f"avatar {i}")
         t3 = time.process_time()
