@@ -255,3 +255,47 @@ def test_report_says_where_it_split():
     t = res.report["threshold"]
     assert res.report["split_level_grey"] == pytest.approx(t + 0.8 * (30000 - t))
     assert "split on the voxels brighter than" in report_markdown(res.report)
+
+
+def _bumpy_cap(x, centre, radius=24.0, thickness=7.0):
+    """An open hemispherical shell whose wall is 5 to 9 voxels thick (bumps of 4 periods)."""
+    v = x - centre
+    d = np.linalg.norm(v, axis=-1)
+    az = np.arctan2(v[..., 1], v[..., 2])
+    el = np.arccos(np.clip(v[..., 0] / np.maximum(d, 1e-9), -1, 1))
+    wall = thickness + 2.0 * np.cos(4 * az) * np.cos(4 * el)
+    return (d < radius) & (d >= radius - wall) & (v[..., 0] > 0)
+
+
+def test_thin_curved_wall_is_one_grain_with_join_pieces():
+    x = _grid((60, 60, 60))
+    cap = _bumpy_cap(x, 29.5)
+    # the watershed cuts the wall into tiles whose cuts each lie below merge_ratio; each tile's
+    # boundary lies against deep solid of the next, so the fragment check drops them all ...
+    cut = segment_volume(_grey(cap), min_voxels=50)
+    assert cut.report["grains"] == 0 and cut.report["fragments"] >= 4, cut.report
+    # ... and joining the pieces gives the wall back whole
+    whole = segment_volume(_grey(cap), min_voxels=50, join_pieces=True)
+    assert whole.report["grains"] == 1 and whole.report["joined_pieces"] >= 4, whole.report
+    assert whole.table.voxels[0] == cap.sum()
+    # lying on a ball, the wall and the ball stay two grains
+    x = _grid((86, 60, 60))
+    ball = np.linalg.norm(x - (29.5 + 24 + 13, 29.5, 29.5), axis=-1) < 13
+    pair = segment_volume(_grey(_bumpy_cap(x, 29.5) | ball), min_voxels=50, join_pieces=True)
+    assert pair.report["grains"] == 2, pair.report
+    assert sorted(pair.table.voxels)[0] == pytest.approx(ball.sum(), rel=0.05)
+
+
+def test_join_pieces_never_joins_a_thin_piece_to_a_thick_neighbour():
+    from mbgen.segment.regions import join_pieces
+
+    labels = np.zeros((30, 20, 20), np.int32)
+    labels[2:22, 2:18, 2:18] = 1  # a thick block
+    labels[22:26, 2:18, 2:18] = 2  # a thin slab on it, joined through solid on its whole face
+    solid = labels > 0
+    deep = np.where(solid, 5.0, 0.0).astype(np.float32)  # every solid voxel deep: the face is a cut
+    thick = np.where(labels == 1, 8.0, np.where(labels == 2, 2.0, 0.0)).astype(np.float32)
+    kept, n = join_pieces(labels.copy(), solid, deep, 3.0, 0.05, split_dist=thick, depth_ratio=2.0)
+    assert n == 0 and set(np.unique(kept)) == {0, 1, 2}
+    joined, n = join_pieces(labels.copy(), solid, deep, 3.0, 0.05, split_dist=thick, depth_ratio=5.0)
+    assert n == 1 and len(np.unique(joined)) == 2 and (joined[solid] == joined[5, 5, 5]).all()

@@ -207,6 +207,9 @@ class SegmentConfig:
     min_distance: Optional[float] = None
     merge: bool = True
     merge_ratio: float = 0.8
+    # join regions that are pieces by the fragment check to the neighbour they are cut from
+    join_pieces: bool = False
+    join_depth_ratio: float = 2.0
     # split on the voxels brighter than this share of threshold → solid grey (0: the whole mask)
     split_level: float = 0.8
     fill_pores: bool = True
@@ -222,7 +225,7 @@ class SegmentConfig:
         _one_of(self.markers, "segment.markers", ("snow", "h_maxima", "peak_local_max"))
         _check(self.min_distance is None or self.min_distance > 0, "segment.min_distance",
                f"must be > 0 or null (estimated from the volume); got {self.min_distance}")
-        for key in ("merge_ratio", "border_ratio", "fragment_share_max"):
+        for key in ("merge_ratio", "border_ratio", "fragment_share_max", "join_depth_ratio"):
             _check(getattr(self, key) > 0, f"segment.{key}", f"must be > 0; got {getattr(self, key)}")
         _check(0 <= self.split_level < 1, "segment.split_level", f"must be in [0, 1); got {self.split_level}")
         _check(self.fragment_depth >= 0, "segment.fragment_depth", f"must be >= 0; got {self.fragment_depth}")

@@ -240,3 +240,111 @@ def joined_to(labels: np.ndarray, dist: np.ndarray, start: np.ndarray, ratio: fl
     reach |= np.isin(comp, comp[start])
     reach[0] = False
     return reach
+
+
+
+def join_pieces(labels: np.ndarray, solid: np.ndarray, dist: np.ndarray, depth: float, share_max: float,
+                split_dist: np.ndarray | None = None, depth_ratio: float = 2.0) -> tuple[np.ndarray, int]:
+    """Join each region that is a piece of a grain to the neighbour it is cut from, judged per region.
+
+    The saddle test of `merge_regions` looks at one cut at a time, and a thin curved wall (a
+    shell) is cut by the watershed into tiles whose cuts lie below the merge ratio. What marks
+    a tile is its boundary as a whole: a whole grain is bounded by void (or by a contact dimmed
+    out of `solid`), a tile by deep solid of its neighbours, as in the fragment check
+    (`fragment_share`). So every region with more than `share_max` of its boundary faces against
+    deep solid of other regions is joined to the neighbour across most of those faces, the
+    shares of the joined groups are recounted, and so on until no group is a piece (or none can
+    join). A piece joins no neighbour more than `depth_ratio` times as thick or as thin as itself
+    (the deepest value of `split_dist` in each): a thin wall lying on a thick grain, through a
+    contact too bright to open, is no tile of that grain, nor the grain a piece of the wall,
+    while the tiles of one wall are about equally thick. A piece left without a neighbour to
+    join stays as it is (the fragment check drops it).
+
+    The face counts are taken once from the volume; joining works on the region graph.
+
+    Parameters
+    ----------
+    labels : ndarray of int32
+        Regions after `merge_regions`, 0 = background.
+    solid : ndarray of bool
+        Where a face can be a cut (both sides in it): the split's solid.
+    dist : ndarray of float
+        The whole mask's distance map in voxels (deep solid: ≥ `depth`).
+    depth, share_max : float
+        As in `fragment_share` (the fragment check's values).
+    split_dist : ndarray of float, optional
+        The distance map the split worked on (a region's thickness is its largest value there);
+        default `dist`.
+    depth_ratio : float
+        A piece joins only neighbours at most this many times as thick, or as thin, as itself.
+
+    Returns
+    -------
+    labels : ndarray of int32
+        Joined regions (not sequential).
+    joined : int
+        Regions joined to a neighbour.
+    """
+    n = int(labels.max())
+    if n < 2:
+        return labels, 0
+    boundary = np.zeros(n + 1, dtype=np.int64)
+    faces, deep = [], []
+    for axis in range(labels.ndim):
+        lo = [slice(None)] * labels.ndim
+        hi = [slice(None)] * labels.ndim
+        lo[axis], hi[axis] = slice(None, -1), slice(1, None)
+        for here, there in ((tuple(lo), tuple(hi)), (tuple(hi), tuple(lo))):
+            a, b = labels[here], labels[there]
+            face = (a > 0) & (a != b)
+            boundary += np.bincount(a[face], minlength=n + 1)
+            face &= b > 0
+            faces.append(a[face].astype(np.int64) * (n + 1) + b[face])
+            face &= solid[here] & solid[there] & (dist[there] >= depth)
+            deep.append(a[face].astype(np.int64) * (n + 1) + b[face])
+            del a, b, face
+    pair, count = np.unique(np.concatenate(faces), return_counts=True)
+    del faces
+    deep_pair, deep_count = np.unique(np.concatenate(deep), return_counts=True)
+    del deep
+    pa, pb = pair // (n + 1), pair % (n + 1)
+    da, db = deep_pair // (n + 1), deep_pair % (n + 1)
+    thick = label_max(dist if split_dist is None else split_dist, labels)
+    group = np.arange(n + 1)
+    stuck = np.zeros(n + 1, dtype=bool)
+    joined = 0
+    while True:
+        ga, gb = group[pa], group[pb]
+        inner = np.bincount(ga[ga == gb], weights=count[ga == gb], minlength=n + 1)
+        bound = np.bincount(group, weights=boundary, minlength=n + 1) - inner
+        ea, eb = group[da], group[db]
+        out = ea != eb
+        across = np.bincount(ea[out], weights=deep_count[out], minlength=n + 1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            share = np.where(bound > 0, across / np.maximum(bound, 1), 0.0)
+        share[0] = 0.0
+        piece = np.flatnonzero((share > share_max) & ~stuck)
+        if piece.size == 0:
+            break
+        gthick = np.zeros(n + 1)
+        np.maximum.at(gthick, group, thick)
+        moved = False
+        for g in piece:
+            mine = out & (ea == g)
+            to = np.bincount(eb[mine], weights=deep_count[mine], minlength=n + 1)
+            to[(gthick > depth_ratio * gthick[g]) | (depth_ratio * gthick < gthick[g])] = 0
+            if not to.any():
+                stuck[g] = True
+                continue
+            target = int(group[int(np.argmax(to))])
+            if target == group[g]:
+                continue
+            group[group == group[g]] = target
+            stuck[target] = False
+            joined += 1
+            moved = True
+        if not moved:
+            break
+    lut = group.astype(np.int32)
+    lut[0] = 0
+    return lut[labels], joined

@@ -5,7 +5,8 @@ bright) → fill holes → remove specks → split touching grains by a marker-c
 the Euclidean distance transform (by default of the voxels brighter than 0.8 of the way from the
 threshold to the solid's grey, `split_level`: a contact between two grains is dimmed by the gap
 between their surfaces, so flat contacts open that the threshold alone fuses) → merge regions the watershed cut out of one grain
-(mbgen.segment.regions) → drop grains cut by the volume border, whole → fill each grain's own
+(mbgen.segment.regions) → optionally (`join_pieces`) join regions that are pieces by the fragment
+check to the neighbour they were cut from → drop grains cut by the volume border, whole → fill each grain's own
 pores → drop fragments (grains whose boundary lies against deep solid) and small grains → sequential
 labels. Every drop is counted in the report.
 
@@ -39,6 +40,7 @@ import numpy as np
 from scipy import ndimage
 
 from mbgen.segment.regions import fill_pores as _fill_pores
+from mbgen.segment.regions import join_pieces as join_pieces_
 from mbgen.segment.regions import fragment_share, joined_to, label_max, merge_regions
 
 __all__ = ["SegmentResult", "grain_table", "match_labels", "report_markdown", "segment_volume"]
@@ -71,6 +73,8 @@ def segment_volume(
     min_distance: float | None = None,
     merge: bool = True,
     merge_ratio: float = 0.8,
+    join_pieces: bool = False,
+    join_depth_ratio: float = 2.0,
     split_level: float = 0.8,
     border_ratio: float = 0.6,
     fill_pores: bool = True,
@@ -113,6 +117,16 @@ def segment_volume(
     merge_ratio : float
         Merge neighbours when their cut's distance value is ≥ this share of the thinner one's
         largest distance value (dimensionless; a contact neck is far thinner than its grains).
+    join_pieces : bool
+        After the merge, join each region whose boundary lies against deep solid of its
+        neighbours over more than `fragment_share_max` (a piece by the fragment check) to the
+        neighbour holding most of that boundary, until none is left
+        (mbgen.segment.regions.join_pieces): the pieces of a thin curved wall, whose cuts each lie
+        below `merge_ratio`.
+    join_depth_ratio : float
+        With `join_pieces`, a piece joins no neighbour more than this many times as thick or as
+        thin as itself (largest distance value of each on the split's map): a thin wall lying on
+        a thick grain through a bright contact is no piece of it.
     split_level : float
         Split (markers, watershed, merge) on the distance map of the voxels brighter than this
         share of the way from the threshold to the solid's median grey, instead of the whole mask
@@ -239,6 +253,14 @@ def segment_volume(
     if watershed and merge:
         labels, merged = merge_regions(labels, dist, float(merge_ratio))
     report["merged"] = float(merged)
+    if watershed and join_pieces:
+        whole = _edt(mask) if core is not None else dist
+        labels, pieces = join_pieces_(labels, mask if core is None else mask & core, whole,
+                                      float(fragment_depth),
+                                      float(fragment_share_max), split_dist=dist,
+                                      depth_ratio=float(join_depth_ratio))
+        del whole
+        report["joined_pieces"] = float(pieces)
 
     next(it)
     for _ in it:
@@ -472,6 +494,10 @@ def report_markdown(report: dict, units: str = "") -> str:
         lines.append(line)
     lines += [
         f"- {int(report.get('merged', 0))} regions merged into a neighbour they were cut from",
+    ]
+    if "joined_pieces" in report:
+        lines.append(f"- {int(report['joined_pieces'])} pieces (boundary against deep solid) joined to the neighbour they were cut from")
+    lines += [
         f"- {report['grains_found']} grains found; dropped: {report['dropped_border']} at the border (whole: "
         f"{report.get('dropped_beside_border', 0)} of them pieces joined to a border region), "
         f"{report['dropped_fragments']} fragments ({report['fragments']} flagged), {report['dropped_small']} small",

@@ -19,6 +19,12 @@ split_level: 0.8
 # as deep as the thinner of them (a contact neck is much thinner than its grains); dimensionless
 merge: true
 merge_ratio: 0.8
+# join each region that is a piece by the fragment check (more than fragment_share_max of its
+# boundary against deep solid of other regions) to the neighbour holding most of that boundary,
+# never to one more than join_depth_ratio times as thick or thin (a thin wall lying on a thick grain);
+# off by default (experiments/segment/README.md, "Joining the pieces of thin walls")
+join_pieces: false
+join_depth_ratio: 2.0
 fill_pores: true       # each grain keeps the voids it encloses; grains.csv reports its porosity
 # fragment check: a grain with more than fragment_share_max of its boundary against solid at
 # least fragment_depth voxels from void is a piece of a grain (counted; dropped if drop_fragments)
