@@ -299,3 +299,13 @@ def test_join_pieces_never_joins_a_thin_piece_to_a_thick_neighbour():
     assert n == 0 and set(np.unique(kept)) == {0, 1, 2}
     joined, n = join_pieces(labels.copy(), solid, deep, 3.0, 0.05, split_dist=thick, depth_ratio=5.0)
     assert n == 1 and len(np.unique(joined)) == 2 and (joined[solid] == joined[5, 5, 5]).all()
+
+
+def test_peak_window_sets_the_marker_count_and_is_checked():
+    x = _grid((60, 60, 60))
+    cap = _grey(_bumpy_cap(x, 29.5))
+    # a smaller window finds more maxima on the wall's bumps (24 with 3 voxels, 12 with 9, 8 with 15)
+    counts = [segment_volume(cap, min_voxels=50, peak_window=w).report["markers"] for w in (3, 9, 15)]
+    assert counts[0] > counts[1] > counts[2], counts
+    with pytest.raises(ValueError, match="cap.tif: peak_window must be >= 1"):
+        segment_volume(cap, peak_window=0, name="cap.tif")

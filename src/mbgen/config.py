@@ -202,6 +202,8 @@ class SegmentConfig:
     min_speck_voxels: int = 64
     watershed: bool = True
     markers: str = "snow"
+    # snow markers: cube window (voxels) in which a marker is a maximum
+    peak_window: int = 9
     h: float = 60.0
     # None: the median SNOW marker depth
     min_distance: Optional[float] = None
@@ -227,6 +229,7 @@ class SegmentConfig:
                f"must be > 0 or null (estimated from the volume); got {self.min_distance}")
         for key in ("merge_ratio", "border_ratio", "fragment_share_max", "join_depth_ratio"):
             _check(getattr(self, key) > 0, f"segment.{key}", f"must be > 0; got {getattr(self, key)}")
+        _check(self.peak_window >= 1, "segment.peak_window", f"must be >= 1 voxel; got {self.peak_window}")
         _check(0 <= self.split_level < 1, "segment.split_level", f"must be in [0, 1); got {self.split_level}")
         _check(self.fragment_depth >= 0, "segment.fragment_depth", f"must be >= 0; got {self.fragment_depth}")
         if isinstance(self.threshold, str):

@@ -8,7 +8,9 @@ grain is about as thick as at its thickest. So neighbours are merged, most saddl
 while the cut's depth is at least `ratio` × the thinner region's depth (region depth = its
 distance-map maximum). The ratio is dimensionless, so no grain size is needed; it is the relative
 form of the h-maxima "dynamics" criterion (Kong & Fonseca 2018 refine markers per region by the
-same comparison of a saddle with the peaks beside it).
+same comparison of a saddle with the peaks beside it). A thin curved wall defeats the per-cut test
+(its tiles' cuts lie below any ratio that keeps two walls in contact apart); `join_pieces` judges a
+region by its whole boundary instead, as the fragment check does.
 
 The adjacency is computed from face-neighbour pairs with NumPy (no region-adjacency library is
 among the dependencies: skimage.graph's RAG builds a Python object per voxel pair, far too slow at
@@ -20,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-__all__ = ["adjacency", "fill_pores", "fragment_share", "joined_to", "label_max", "merge_regions"]
+__all__ = ["adjacency", "fill_pores", "fragment_share", "join_pieces", "joined_to", "label_max", "merge_regions"]
 
 
 def label_max(values: np.ndarray, labels: np.ndarray) -> np.ndarray:

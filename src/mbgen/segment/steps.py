@@ -11,7 +11,7 @@ pores → drop fragments (grains whose boundary lies against deep solid) and sma
 labels. Every drop is counted in the report.
 
 Markers, scale-free by default (``markers="snow"``): local maxima of the lightly smoothed distance
-map in a 9³ window, thinned by PoreSpy's `trim_nearby_peaks` (a peak nearer to another peak than to
+map in a 9³ window (`peak_window`), thinned by PoreSpy's `trim_nearby_peaks` (a peak nearer to another peak than to
 void goes: each peak's own depth is its spacing), as in PoreSpy's SNOW algorithm. The marker
 spacing therefore follows the grains; the report gives the median marker depth it worked with.
 ``peak_local_max`` (a minimum spacing in physical units, or estimated as that median depth when
@@ -69,6 +69,7 @@ def segment_volume(
     min_speck_voxels: int = 64,
     watershed: bool = True,
     markers: str = "snow",
+    peak_window: int = 9,
     h: float = 1.0,
     min_distance: float | None = None,
     merge: bool = True,
@@ -108,6 +109,10 @@ def segment_volume(
         Split touching grains; False labels connected pieces.
     markers : {"snow", "peak_local_max", "h_maxima"}
         Watershed markers (see the module docstring); "snow" needs no length.
+    peak_window : int
+        "snow" markers: edge of the cube window (voxels) in which a marker is a maximum of the
+        smoothed distance map. Smaller gives more markers, so that a thick grain's basin does not
+        flood far into a thin wall lying on it (the merge and `join_pieces` rejoin the extra cuts).
     h : float
         h-maxima height of the distance map, physical units.
     min_distance : float or None
@@ -180,6 +185,8 @@ def segment_volume(
         raise ValueError(f"{name}: voxel_size must be > 0, got {voxel_size}")
     if not 0 < merge_ratio:
         raise ValueError(f"{name}: merge_ratio must be > 0, got {merge_ratio}")
+    if not int(peak_window) >= 1:
+        raise ValueError(f"{name}: peak_window must be >= 1 voxel, got {peak_window}")
     if not 0 <= split_level < 1:
         raise ValueError(f"{name}: split_level must be in [0, 1), got {split_level}")
     lo, hi = volume.min(), volume.max()
@@ -243,7 +250,8 @@ def segment_volume(
         del dist
         dist = _edt(core)
     if watershed:
-        labels, seeds = _split(mask, dist, float(voxel_size), markers, float(h), min_distance, report, core)
+        labels, seeds = _split(mask, dist, float(voxel_size), markers, float(h), min_distance, report, core,
+                               int(peak_window))
         report["markers"] = float(seeds)
     else:
         labels = ndimage.label(mask)[0].astype(np.int32)
@@ -336,14 +344,14 @@ def _denoise(volume, method, sigma):
                             fast_mode=True, preserve_range=True).astype(np.float32)
 
 
-def _snow_peaks(mask, dist):
+def _snow_peaks(mask, dist, window=9):
     """Marker coordinates as PoreSpy's SNOW picks them (see the module docstring)."""
     from porespy.filters import trim_nearby_peaks
 
     # SNOW smooths the distance map by σ = 0.4 voxel so that voxel noise does not make peaks
     smooth = ndimage.gaussian_filter(dist, sigma=0.4, output=np.float32)
     # a cube window (separable, float32) where PoreSpy's find_peaks takes a ball on float64
-    peaks = ndimage.maximum_filter(smooth, size=9) == smooth
+    peaks = ndimage.maximum_filter(smooth, size=int(window)) == smooth
     peaks &= mask
     del smooth
     peaks = trim_nearby_peaks(peaks, dist)
@@ -353,7 +361,7 @@ def _snow_peaks(mask, dist):
     return seeds.astype(np.int32, copy=False), count, depth
 
 
-def _split(mask, dist, voxel_size, markers, h, min_distance, report, core=None):
+def _split(mask, dist, voxel_size, markers, h, min_distance, report, core=None, window=9):
     from skimage.segmentation import watershed
 
     where = mask if core is None else core
@@ -365,7 +373,7 @@ def _split(mask, dist, voxel_size, markers, h, min_distance, report, core=None):
         seeds, count = ndimage.label(peaks & where)
         del peaks
     elif markers == "snow" or min_distance is None:
-        seeds, count, depth = _snow_peaks(where, dist)
+        seeds, count, depth = _snow_peaks(where, dist, window)
         report["marker_depth_median"] = float(np.median(depth) * voxel_size) if count else 0.0
     if markers == "peak_local_max":
         from skimage.feature import peak_local_max

@@ -9,6 +9,7 @@ watershed: true
 # markers of the distance-transform watershed: snow (PoreSpy's SNOW peaks, scale-free: each
 # marker's depth is its spacing), peak_local_max (spacing min_distance) or h_maxima (height h)
 markers: snow          # snow | peak_local_max | h_maxima
+peak_window: 9         # snow: edge (voxels) of the cube window in which a marker is a maximum
 h: 60.0                # h-maxima height of the distance map, in `data.units`
 min_distance: null     # peak_local_max spacing, in `data.units`; null: the median SNOW marker depth
 # split (markers, watershed, merge, fragment check) on the voxels brighter than this share of the
