@@ -5,12 +5,13 @@ bright) → fill holes → remove specks → split touching grains by a marker-c
 the Euclidean distance transform (by default of the voxels brighter than 0.8 of the way from the
 threshold to the solid's grey, `split_level`: a contact between two grains is dimmed by the gap
 between their surfaces, so flat contacts open that the threshold alone fuses) → merge regions the watershed cut out of one grain
-(mbgen.segment.regions) → drop grains cut by the volume border, whole → fill each grain's own
+(mbgen.segment.regions) → optionally (`join_pieces`) join regions that are pieces by the fragment
+check to the neighbour they were cut from → drop grains cut by the volume border, whole → fill each grain's own
 pores → drop fragments (grains whose boundary lies against deep solid) and small grains → sequential
 labels. Every drop is counted in the report.
 
 Markers, scale-free by default (``markers="snow"``): local maxima of the lightly smoothed distance
-map in a 9³ window, thinned by PoreSpy's `trim_nearby_peaks` (a peak nearer to another peak than to
+map in a 9³ window (`peak_window`), thinned by PoreSpy's `trim_nearby_peaks` (a peak nearer to another peak than to
 void goes: each peak's own depth is its spacing), as in PoreSpy's SNOW algorithm. The marker
 spacing therefore follows the grains; the report gives the median marker depth it worked with.
 ``peak_local_max`` (a minimum spacing in physical units, or estimated as that median depth when
@@ -39,6 +40,7 @@ import numpy as np
 from scipy import ndimage
 
 from mbgen.segment.regions import fill_pores as _fill_pores
+from mbgen.segment.regions import join_pieces as join_pieces_
 from mbgen.segment.regions import fragment_share, joined_to, label_max, merge_regions
 
 __all__ = ["SegmentResult", "grain_table", "match_labels", "report_markdown", "segment_volume"]
@@ -67,10 +69,13 @@ def segment_volume(
     min_speck_voxels: int = 64,
     watershed: bool = True,
     markers: str = "snow",
+    peak_window: int = 9,
     h: float = 1.0,
     min_distance: float | None = None,
     merge: bool = True,
     merge_ratio: float = 0.8,
+    join_pieces: bool = False,
+    join_depth_ratio: float = 2.0,
     split_level: float = 0.8,
     border_ratio: float = 0.6,
     fill_pores: bool = True,
@@ -104,6 +109,10 @@ def segment_volume(
         Split touching grains; False labels connected pieces.
     markers : {"snow", "peak_local_max", "h_maxima"}
         Watershed markers (see the module docstring); "snow" needs no length.
+    peak_window : int
+        "snow" markers: edge of the cube window (voxels) in which a marker is a maximum of the
+        smoothed distance map. Smaller gives more markers, so that a thick grain's basin does not
+        flood far into a thin wall lying on it (the merge and `join_pieces` rejoin the extra cuts).
     h : float
         h-maxima height of the distance map, physical units.
     min_distance : float or None
@@ -113,6 +122,16 @@ def segment_volume(
     merge_ratio : float
         Merge neighbours when their cut's distance value is ≥ this share of the thinner one's
         largest distance value (dimensionless; a contact neck is far thinner than its grains).
+    join_pieces : bool
+        After the merge, join each region whose boundary lies against deep solid of its
+        neighbours over more than `fragment_share_max` (a piece by the fragment check) to the
+        neighbour holding most of that boundary, until none is left
+        (mbgen.segment.regions.join_pieces): the pieces of a thin curved wall, whose cuts each lie
+        below `merge_ratio`.
+    join_depth_ratio : float
+        With `join_pieces`, a piece joins no neighbour more than this many times as thick or as
+        thin as itself (largest distance value of each on the split's map): a thin wall lying on
+        a thick grain through a bright contact is no piece of it.
     split_level : float
         Split (markers, watershed, merge) on the distance map of the voxels brighter than this
         share of the way from the threshold to the solid's median grey, instead of the whole mask
@@ -166,6 +185,8 @@ def segment_volume(
         raise ValueError(f"{name}: voxel_size must be > 0, got {voxel_size}")
     if not 0 < merge_ratio:
         raise ValueError(f"{name}: merge_ratio must be > 0, got {merge_ratio}")
+    if not int(peak_window) >= 1:
+        raise ValueError(f"{name}: peak_window must be >= 1 voxel, got {peak_window}")
     if not 0 <= split_level < 1:
         raise ValueError(f"{name}: split_level must be in [0, 1), got {split_level}")
     lo, hi = volume.min(), volume.max()
@@ -229,7 +250,8 @@ def segment_volume(
         del dist
         dist = _edt(core)
     if watershed:
-        labels, seeds = _split(mask, dist, float(voxel_size), markers, float(h), min_distance, report, core)
+        labels, seeds = _split(mask, dist, float(voxel_size), markers, float(h), min_distance, report, core,
+                               int(peak_window))
         report["markers"] = float(seeds)
     else:
         labels = ndimage.label(mask)[0].astype(np.int32)
@@ -239,6 +261,14 @@ def segment_volume(
     if watershed and merge:
         labels, merged = merge_regions(labels, dist, float(merge_ratio))
     report["merged"] = float(merged)
+    if watershed and join_pieces:
+        whole = _edt(mask) if core is not None else dist
+        labels, pieces = join_pieces_(labels, mask if core is None else mask & core, whole,
+                                      float(fragment_depth),
+                                      float(fragment_share_max), split_dist=dist,
+                                      depth_ratio=float(join_depth_ratio))
+        del whole
+        report["joined_pieces"] = float(pieces)
 
     next(it)
     for _ in it:
@@ -314,14 +344,14 @@ def _denoise(volume, method, sigma):
                             fast_mode=True, preserve_range=True).astype(np.float32)
 
 
-def _snow_peaks(mask, dist):
+def _snow_peaks(mask, dist, window=9):
     """Marker coordinates as PoreSpy's SNOW picks them (see the module docstring)."""
     from porespy.filters import trim_nearby_peaks
 
     # SNOW smooths the distance map by σ = 0.4 voxel so that voxel noise does not make peaks
     smooth = ndimage.gaussian_filter(dist, sigma=0.4, output=np.float32)
     # a cube window (separable, float32) where PoreSpy's find_peaks takes a ball on float64
-    peaks = ndimage.maximum_filter(smooth, size=9) == smooth
+    peaks = ndimage.maximum_filter(smooth, size=int(window)) == smooth
     peaks &= mask
     del smooth
     peaks = trim_nearby_peaks(peaks, dist)
@@ -331,7 +361,7 @@ def _snow_peaks(mask, dist):
     return seeds.astype(np.int32, copy=False), count, depth
 
 
-def _split(mask, dist, voxel_size, markers, h, min_distance, report, core=None):
+def _split(mask, dist, voxel_size, markers, h, min_distance, report, core=None, window=9):
     from skimage.segmentation import watershed
 
     where = mask if core is None else core
@@ -343,7 +373,7 @@ def _split(mask, dist, voxel_size, markers, h, min_distance, report, core=None):
         seeds, count = ndimage.label(peaks & where)
         del peaks
     elif markers == "snow" or min_distance is None:
-        seeds, count, depth = _snow_peaks(where, dist)
+        seeds, count, depth = _snow_peaks(where, dist, window)
         report["marker_depth_median"] = float(np.median(depth) * voxel_size) if count else 0.0
     if markers == "peak_local_max":
         from skimage.feature import peak_local_max
@@ -472,6 +502,10 @@ def report_markdown(report: dict, units: str = "") -> str:
         lines.append(line)
     lines += [
         f"- {int(report.get('merged', 0))} regions merged into a neighbour they were cut from",
+    ]
+    if "joined_pieces" in report:
+        lines.append(f"- {int(report['joined_pieces'])} pieces (boundary against deep solid) joined to the neighbour they were cut from")
+    lines += [
         f"- {report['grains_found']} grains found; dropped: {report['dropped_border']} at the border (whole: "
         f"{report.get('dropped_beside_border', 0)} of them pieces joined to a border region), "
         f"{report['dropped_fragments']} fragments ({report['fragments']} flagged), {report['dropped_small']} small",
