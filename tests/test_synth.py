@@ -138,6 +138,15 @@ def test_a_closed_shell_is_hollow():
     assert m.volume < 0.9 * m.metadata["envelope_volume"]
 
 
+@pytest.mark.slow
+def test_shell_with_nodes_a_hair_from_its_surface_is_closed():
+    # grain 20 of the shell volume of seed 3 (experiments/segment/whole.py): nodes within ~1e-8 of
+    # its inner surface once gave vertices that trimesh merged into an open mesh (RuntimeError)
+    grains = make_grains("shell", 21, seed=np.random.SeedSequence(3).spawn(3)[0])
+    assert all(m.is_watertight and m.volume > 0 for m in grains)
+    assert grains[20].metadata["style"] == "closed" and len(grains[20].split(only_watertight=False)) == 2
+
+
 def _principal(mesh):
     v = mesh.vertices - mesh.vertices.mean(axis=0)
     return np.linalg.svd(v, full_matrices=False)[2].T

@@ -109,7 +109,11 @@ def make_shaped_grain(params: Mapping[str, Any], rng: np.random.Generator) -> tr
     f[[0, -1], :, :] = f[:, [0, -1], :] = f[:, :, [0, -1]] = np.abs(f).max()
     spacing = tuple(float(ax[1] - ax[0]) for ax in axes_1d)
     verts, faces, _, _ = measure.marching_cubes(f, level=0.0, spacing=spacing)
-    mesh = trimesh.Trimesh(verts - box, faces, process=True)
+    # marching cubes' own indexed mesh, unprocessed: its vertices are float32, and two vertices on
+    # the edges around a node a hair from the surface can round to one point, which trimesh's
+    # vertex merging then fuses into an open mesh (a closed shell of
+    # `experiments/segment/whole.py --seeds 3` did); the indexing is already shared
+    mesh = trimesh.Trimesh(verts.astype(np.float64) - box, faces, process=False)
     if mesh.volume < 0:
         mesh.invert()
     if shape == "shell" and drawn["style"] != "closed":
