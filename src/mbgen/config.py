@@ -317,11 +317,16 @@ class OccupancyConfig:
 
 @dataclass
 class FitMetricsConfig:
-    """serializer.metrics: meshing and IoU grid of the fit report, and its feature errors."""
+    """serializer.metrics: meshing and IoU grid of the fit report, its feature errors, and the
+    reconstruction of clouds with no true solid (octree depth)."""
 
     resolution: int = 48
     iou_grid: int = 64
     features: bool = True
+    reconstruct: bool = True
+    reconstruct_depth: int = 8
+    reconstruct_box: float = 1.5
+    reconstruct_gap: float = 5.0
 
 
 @dataclass

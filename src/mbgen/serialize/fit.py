@@ -460,7 +460,11 @@ def _fit_fixed(grains, scfg: SerializerConfig, *, seed: int = 0) -> list[dict]:
         mb = _to_input_frame(h, r["k"], r["centers"])
         met = fit_metrics(mb, h.from_frame(h.points), normals=_oriented_normals(h), mesh=g.mesh,
                           resolution=int(scfg.metrics.resolution),
-                          iou_grid=int(scfg.metrics.iou_grid), features=bool(scfg.metrics.features))
+                          iou_grid=int(scfg.metrics.iou_grid), features=bool(scfg.metrics.features),
+                          cloud=g.points, cloud_normals=g.normals, reconstruct=bool(scfg.metrics.reconstruct),
+                          reconstruct_depth=int(scfg.metrics.reconstruct_depth),
+                          reconstruct_box=float(scfg.metrics.reconstruct_box),
+                          reconstruct_gap=float(scfg.metrics.reconstruct_gap), name=g.name)
         met.update(F_ga=r["F_ga"], F_gs=r["F_gs"], gs_fallback=float(r["gs_fallback"]), evals=float(r["evals"]), seconds=per,
                    n=float(scfg.n))
         out.append(dict(name=g.name, k=r["k"], centers=r["centers"], translation=h.translation, scale=h.scale,

@@ -10,6 +10,8 @@ Hand-written because trimesh's `contains` (ray queries through rtree) ran out of
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import trimesh
 from scipy.spatial import cKDTree
@@ -17,13 +19,20 @@ from scipy.spatial import cKDTree
 from mbgen.features import FEATURES, shape_features
 from mbgen.metaball import Metaball
 
-__all__ = ["FEATURE_ERRORS", "CLOUD_METRICS", "mesh_occupancy", "feature_errors", "cloud_agreement", "fit_metrics",
-           "fit_summary_markdown"]
+log = logging.getLogger(__name__)
+
+__all__ = ["FEATURE_ERRORS", "CLOUD_METRICS", "RECON_METRICS", "mesh_occupancy", "feature_errors", "cloud_agreement",
+           "recon_errors", "fit_metrics", "fit_summary_markdown"]
 
 # relative signed error of each shape feature of the avatar against the true solid: err_<key>
 FEATURE_ERRORS: tuple[str, ...] = tuple(f"err_{key}" for key in FEATURES)
 # agreement with the scanned cloud itself, for grains with no true solid (and with one, too)
 CLOUD_METRICS: tuple[str, ...] = ("cloud_dist_mean", "cloud_dist_p95", "normal_cos")
+# for grains with no true solid: the avatar's area, volume and sphericity against a screened Poisson
+# reconstruction of the whole scanned cloud (`mbgen.serialize.recon`; NaN without pymeshlab)
+# reconstruction of the whole scanned cloud (`mbgen.serialize.recon`; NaN without pymeshlab), and
+# recon_gap, the share of the reconstruction's area that bridges holes of the scan
+RECON_METRICS: tuple[str, ...] = ("recon_err_A", "recon_err_V", "recon_err_phi", "recon_gap")
 
 
 def mesh_occupancy(mesh: trimesh.Trimesh, origin, spacing: float, shape) -> np.ndarray:
@@ -122,12 +131,56 @@ def cloud_agreement(metaball: Metaball, points, normals=None, *, surface: np.nda
     return out
 
 
+def recon_errors(avatar: trimesh.Trimesh, cloud, cloud_normals=None, *, depth: int = 8, box: float = 1.5,
+                 gap_spacings: float = 5.0, name: str = "points", **options) -> dict[str, float]:
+    """recon_err_A, recon_err_V, recon_err_phi: the avatar's area, volume and sphericity relative to
+    those of the scanned cloud's screened Poisson reconstruction (`mbgen.serialize.recon`), minus 1;
+    recon_gap: the share of the reconstruction's area farther than `gap_spacings` point spacings
+    from the cloud (`unsupported_share`), which says how much of it is the library's guess.
+
+    NaN (with the reason logged once) when pymeshlab is absent, or when the reconstruction or its
+    features fail; `options` go to `mbgen.shape_features` for both meshes.
+    """
+    from mbgen.serialize.recon import ReconstructionUnavailable, reconstruct_cloud, unsupported_share
+
+    out = {key: float("nan") for key in RECON_METRICS}
+    try:
+        rec = reconstruct_cloud(cloud, cloud_normals, depth=depth, box=box, name=name)
+        fa, fr = shape_features(avatar, **options), shape_features(rec, **options)
+    except ReconstructionUnavailable as e:
+        _warn_once(str(e))
+        return out
+    except ValueError as e:  # a cloud Poisson cannot close, or a mesh the feature code refuses
+        log.warning("%s: no cloud reconstruction for the fit report: %s", name, e)
+        return out
+    out.update(recon_err_A=float(fa["A"] / fr["A"] - 1.0), recon_err_V=float(fa["V"] / fr["V"] - 1.0),
+               recon_err_phi=float(fa["phi"] / fr["phi"] - 1.0),
+               recon_gap=unsupported_share(rec, cloud, spacings=gap_spacings))
+    return out
+
+
+_WARNED: set[str] = set()
+
+
+def _warn_once(msg: str) -> None:
+    if msg not in _WARNED:
+        _WARNED.add(msg)
+        log.warning("%s; the recon_* columns of the fit report are NaN", msg)
+
+
 def fit_metrics(
     metaball: Metaball,
     points: np.ndarray,
     *,
     normals: np.ndarray | None = None,
     mesh: trimesh.Trimesh | None = None,
+    cloud: np.ndarray | None = None,
+    cloud_normals: np.ndarray | None = None,
+    reconstruct: bool = False,
+    reconstruct_depth: int = 8,
+    reconstruct_box: float = 1.5,
+    reconstruct_gap: float = 5.0,
+    name: str = "points",
     resolution: int = 48,
     iou_grid: int = 64,
     features: bool = True,
@@ -155,6 +208,16 @@ def fit_metrics(
         (`feature_errors`; about 0.3 s per grain, a few seconds for a 80k-face scan).
     feature_options : dict or None
         Keyword options of `mbgen.shape_features` for those (directions, scanlines, ...).
+    cloud, cloud_normals : ndarray of shape (M, 3) or None
+        The grain's whole scanned cloud and its normals (of either sign), for the reconstruction.
+    reconstruct : bool
+        For a grain with no true solid (`mesh` None) and a `cloud`, also report `RECON_METRICS`
+        against a screened Poisson reconstruction of the cloud at octree depth `reconstruct_depth`
+        in a box `reconstruct_box` times the cloud's,
+        with recon_gap measured at `reconstruct_gap` point spacings (`recon_errors`; 3–7 s per
+        stone of 5–19k points, needs pymeshlab).
+    name : str
+        The grain, for messages.
 
     Returns
     -------
@@ -168,7 +231,7 @@ def fit_metrics(
     f = np.asarray(metaball.field(points))
     out = {"rms": float(np.sqrt(np.mean((f - 1.0) ** 2))), "active": float(np.sum(k > 0))}
     nan = float("nan")
-    out.update({key: nan for key in (*FEATURE_ERRORS, *CLOUD_METRICS)})
+    out.update({key: nan for key in (*FEATURE_ERRORS, *CLOUD_METRICS, *RECON_METRICS)})
     try:
         am = metaball.mesh(resolution)
     except ValueError:
@@ -210,6 +273,9 @@ def fit_metrics(
             out.update(feature_errors(am, mesh, **(feature_options or {})))
         except ValueError:  # an avatar mesh the feature code refuses (non-manifold) keeps NaN
             pass
+    if mesh is None and reconstruct and cloud is not None:
+        out.update(recon_errors(am, cloud, cloud_normals, depth=reconstruct_depth, box=reconstruct_box,
+                                gap_spacings=reconstruct_gap, name=name, **(feature_options or {})))
     return out
 
 
@@ -243,6 +309,16 @@ def fit_summary_markdown(metrics: dict[str, np.ndarray], notes: dict[str, str] |
         lines += ["", f"Against the scanned points ({len(d)} grains): median distance to the avatar surface "
                   f"{100 * np.median(d):.2f} % of the equivalent diameter"
                   + (f", median normal agreement |cos| {np.median(c):.3f}" if len(c) else "") + "."]
+    rp = metrics.get("recon_err_phi", np.array([]))
+    ra = metrics.get("recon_err_A", np.array([]))
+    gap = metrics.get("recon_gap", np.array([]))
+    ok = np.isfinite(rp) & np.isfinite(ra) if len(rp) and len(ra) else np.array([], bool)
+    if ok.any():
+        lines += ["", f"Against a screened Poisson reconstruction of the cloud ({int(ok.sum())} grains with no true "
+                  f"solid): median sphericity error {100 * np.median(rp[ok]):+.1f} % (abs. {100 * np.median(np.abs(rp[ok])):.1f} %), "
+                  f"median area error {100 * np.median(ra[ok]):+.1f} % (abs. {100 * np.median(np.abs(ra[ok])):.1f} %)"
+                  + (f"; largest share of a reconstruction bridging holes of its scan {100 * np.nanmax(gap[ok]):.1f} %"
+                     if len(gap) and np.isfinite(gap[ok]).any() else "") + "."]
     ns = metrics.get("n", np.array([]))
     ns = ns[np.isfinite(ns)]
     if len(ns) and ns.min() != ns.max():  # serializer.n=auto

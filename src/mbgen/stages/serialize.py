@@ -24,12 +24,12 @@ from mbgen.config import AppConfig
 from mbgen.io.files import atomic_write, atomic_write_text
 from mbgen.metaball import AvatarSet
 from mbgen.serialize.fit import fit_grains, pad_result
-from mbgen.serialize.metrics import CLOUD_METRICS, FEATURE_ERRORS, fit_summary_markdown
+from mbgen.serialize.metrics import CLOUD_METRICS, FEATURE_ERRORS, RECON_METRICS, fit_summary_markdown
 
 log = logging.getLogger(__name__)
 
-METRIC_KEYS = ("rms", "iou", "vol_err", "area_err", "dist_mean", "dist_max", *FEATURE_ERRORS, *CLOUD_METRICS, "active",
-               "n", "fit_error", "F_ga", "F_gs", "gs_fallback", "evals", "seconds")
+METRIC_KEYS = ("rms", "iou", "vol_err", "area_err", "dist_mean", "dist_max", *FEATURE_ERRORS, *CLOUD_METRICS, *RECON_METRICS,
+               "active", "n", "fit_error", "F_ga", "F_gs", "gs_fallback", "evals", "seconds")
 
 
 def _part_path(parts: Path, name: str) -> Path:
@@ -166,11 +166,11 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
         "seconds_per_grain": float(wall / done) if done else float(np.median(metrics["seconds"])),
     }
     # the fit against the true solids, feature by feature: median |relative error| and median signed
-    for key in (*FEATURE_ERRORS, "vol_err", "area_err", *CLOUD_METRICS):
+    for key in (*FEATURE_ERRORS, "vol_err", "area_err", *CLOUD_METRICS, *RECON_METRICS):
         vals = metrics[key][np.isfinite(metrics[key])]
         if len(vals):
             summary[f"median_{key}"] = float(np.median(vals))
-            if key.startswith("err_"):
+            if key.startswith(("err_", "recon_err_")):
                 summary[f"median_abs_{key}"] = float(np.median(np.abs(vals)))
     summary["truth_solids"] = float(np.sum(np.isfinite(metrics["iou"])))
     summary["median_n"] = float(np.nanmedian(metrics["n"])) if np.any(np.isfinite(metrics["n"])) else float("nan")

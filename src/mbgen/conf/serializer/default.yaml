@@ -105,11 +105,20 @@ occupancy:
   area_batch: 2000
 # the fit report: avatar meshed at `resolution`, volume IoU on `iou_grid` nodes along the longest side;
 # features: the relative error of every shape feature against the true solid, where there is one
-# (err_A ... err_C in fit_report.csv; ~0.3 s per grain, a few s for an 80k-face scan)
+# (err_A ... err_C in fit_report.csv; ~0.3 s per grain, a few s for an 80k-face scan);
+# reconstruct: for a grain with no true solid, the avatar's A, V and sphericity against a screened
+# Poisson reconstruction of its whole cloud at octree depth reconstruct_depth in a box reconstruct_box
+# times the cloud's (1.5: room for the surface to close over a scan's hole) (recon_err_* columns;
+# 3-7 s per stone; needs the optional pymeshlab, `pip install mbgen[recon]`, else NaN), and recon_gap,
+# the share of its area farther than reconstruct_gap median point spacings from the cloud
 metrics:
   resolution: 48
   iou_grid: 64
   features: true
+  reconstruct: true
+  reconstruct_depth: 8
+  reconstruct_box: 1.5
+  reconstruct_gap: 5.0
 # grains fitted at once (vectorised) and worker processes
 batch: 8
 workers: 1
