@@ -57,7 +57,7 @@ def reconstruct_cloud(points, normals=None, *, depth: int = 8, box: float = 1.5,
     ----------
     points : ndarray of shape (m, 3)
         The grain's scanned surface points (any unit; best the whole cloud, not a subsample: from
-        the serializer's 2,000-point hull the stones came out 3–7 % more spherical).
+        the serializer's 2,000-point hull the 8 meshed stones came out +2.7 to +5.5 % more spherical).
     normals : ndarray of shape (m, 3) or None
         Their normals, of either sign (see `radial_normals`); estimated when None.
     depth : int
@@ -95,8 +95,8 @@ def reconstruct_cloud(points, normals=None, *, depth: int = 8, box: float = 1.5,
     c, s = p.mean(axis=0), float(np.ptp(p, axis=0).max()) or 1.0
     ms = pymeshlab.MeshSet()
     ms.add_mesh(pymeshlab.Mesh(vertex_matrix=(p - c) / s, v_normals_matrix=n))
-    # one thread: the default (all cores) is no faster on a shared 2-core machine and its result is
-    # then fixed by the input alone
+    # one thread: with MeshLab's default (2 here) the stones took 25-57 s each on the shared 2-core
+    # machine instead of 3-11 s
     ms.generate_surface_reconstruction_screened_poisson(depth=int(depth), preclean=True, threads=1,
                                                    scale=float(box))
     m = ms.current_mesh()
