@@ -881,7 +881,8 @@ def shape_features(
     ----------
     mesh : trimesh.Trimesh, tuple (vertices (V, 3), faces (F, 3)) or mbgen.Metaball
         A closed, 2-manifold, consistently wound triangle mesh (inward winding is flipped), or a
-        metaball avatar, meshed at `resolution` by `mbgen.mesh_metaball`.
+        metaball avatar, meshed at `resolution` on the grid of `mbgen.mesh_metaball` (by VTK's flying
+        edges; skimage's marching cubes where that surface fails the checks).
     resolution : int
         Marching-cubes cells along the longest side when `mesh` is a metaball.
     directions : int
