@@ -38,6 +38,19 @@ def label_max(values: np.ndarray, labels: np.ndarray) -> np.ndarray:
     return peak
 
 
+def _face_slices(ndim: int, both: bool = False):
+    """(here, there) index tuples of every pair of face-adjacent voxels, one axis at a time:
+    `a[here]` and `a[there]` are the two voxels of each face. With `both`, each axis also gives
+    the pair reversed, so every voxel of a face is once on the `here` side."""
+    for axis in range(ndim):
+        lo = [slice(None)] * ndim
+        hi = [slice(None)] * ndim
+        lo[axis], hi[axis] = slice(None, -1), slice(1, None)
+        yield tuple(lo), tuple(hi)
+        if both:
+            yield tuple(hi), tuple(lo)
+
+
 def adjacency(labels: np.ndarray, dist: np.ndarray):
     """Face-adjacent label pairs, each with its interface size and saddle depth.
 
@@ -59,15 +72,12 @@ def adjacency(labels: np.ndarray, dist: np.ndarray):
     """
     n = int(labels.max())
     keys, depth = [], []
-    for axis in range(labels.ndim):
-        lo = [slice(None)] * labels.ndim
-        hi = [slice(None)] * labels.ndim
-        lo[axis], hi[axis] = slice(None, -1), slice(1, None)
-        a, b = labels[tuple(lo)], labels[tuple(hi)]
+    for lo, hi in _face_slices(labels.ndim):
+        a, b = labels[lo], labels[hi]
         cut = (a != b) & (a > 0) & (b > 0)
         la, lb = a[cut].astype(np.int64), b[cut].astype(np.int64)
         keys.append(np.minimum(la, lb) * (n + 1) + np.maximum(la, lb))
-        depth.append(np.minimum(dist[tuple(lo)][cut], dist[tuple(hi)][cut]).astype(np.float32))
+        depth.append(np.minimum(dist[lo][cut], dist[hi][cut]).astype(np.float32))
         del a, b, cut, la, lb
     keys, depth = np.concatenate(keys), np.concatenate(depth)
     if keys.size == 0:
@@ -153,17 +163,13 @@ def fragment_share(labels: np.ndarray, solid: np.ndarray, dist: np.ndarray, dept
     n = int(labels.max())
     boundary = np.zeros(n + 1, dtype=np.int64)
     deep = np.zeros(n + 1, dtype=np.int64)
-    for axis in range(labels.ndim):
-        lo = [slice(None)] * labels.ndim
-        hi = [slice(None)] * labels.ndim
-        lo[axis], hi[axis] = slice(None, -1), slice(1, None)
-        for here, there in ((tuple(lo), tuple(hi)), (tuple(hi), tuple(lo))):
-            a, b = labels[here], labels[there]
-            face = (a > 0) & (a != b)
-            boundary += np.bincount(a[face], minlength=n + 1)
-            face &= solid[here] & solid[there] & (dist[there] >= depth)
-            deep += np.bincount(a[face], minlength=n + 1)
-            del a, b, face
+    for here, there in _face_slices(labels.ndim, both=True):
+        a, b = labels[here], labels[there]
+        face = (a > 0) & (a != b)
+        boundary += np.bincount(a[face], minlength=n + 1)
+        face &= solid[here] & solid[there] & (dist[there] >= depth)
+        deep += np.bincount(a[face], minlength=n + 1)
+        del a, b, face
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.where(boundary > 0, deep / np.maximum(boundary, 1), 0.0)
 
@@ -292,19 +298,15 @@ def join_pieces(labels: np.ndarray, solid: np.ndarray, dist: np.ndarray, depth: 
         return labels, 0
     boundary = np.zeros(n + 1, dtype=np.int64)
     faces, deep = [], []
-    for axis in range(labels.ndim):
-        lo = [slice(None)] * labels.ndim
-        hi = [slice(None)] * labels.ndim
-        lo[axis], hi[axis] = slice(None, -1), slice(1, None)
-        for here, there in ((tuple(lo), tuple(hi)), (tuple(hi), tuple(lo))):
-            a, b = labels[here], labels[there]
-            face = (a > 0) & (a != b)
-            boundary += np.bincount(a[face], minlength=n + 1)
-            face &= b > 0
-            faces.append(a[face].astype(np.int64) * (n + 1) + b[face])
-            face &= solid[here] & solid[there] & (dist[there] >= depth)
-            deep.append(a[face].astype(np.int64) * (n + 1) + b[face])
-            del a, b, face
+    for here, there in _face_slices(labels.ndim, both=True):
+        a, b = labels[here], labels[there]
+        face = (a > 0) & (a != b)
+        boundary += np.bincount(a[face], minlength=n + 1)
+        face &= b > 0
+        faces.append(a[face].astype(np.int64) * (n + 1) + b[face])
+        face &= solid[here] & solid[there] & (dist[there] >= depth)
+        deep.append(a[face].astype(np.int64) * (n + 1) + b[face])
+        del a, b, face
     pair, count = np.unique(np.concatenate(faces), return_counts=True)
     del faces
     deep_pair, deep_count = np.unique(np.concatenate(deep), return_counts=True)
