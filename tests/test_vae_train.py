@@ -149,3 +149,40 @@ def test_vae_benchmark_trains_what_it_names(settings):
         assert np.isfinite(out[key]) and out[key] > 0, key
     with pytest.raises(ValueError, match="settings"):
         bench_vae(settings="fast")
+
+
+def test_novelty_stop_keeps_the_last_novel_model(tmp_path, monkeypatch):
+    """train.novelty_stop: stops at the first check over max_copy_rate, keeps the last check's state
+    under it, and a resume of the stopped run trains no further."""
+    desc = toy_avatars(N=6).vectors().reshape(6, -1, 4)
+    ns = T.NoveltyStopConfig(enabled=True, every=200, draws=16, max_copy_rate=0.1)
+    tcfg = _tcfg(novelty_stop=ns)
+    # the check itself: a fraction of the draws, on a real (barely trained) model
+    trainer, state, _ = T.fit(desc, SMALL_V, _tcfg(steps=100))
+    rate = T.NoveltyCheck(trainer, desc, ns)(state)
+    assert 0.0 <= rate <= 1.0
+    # scripted rates: checks at 200 and 400 pass, 600 fails, so the model of step 400 is kept
+    rates = iter([0.0, 0.05, 0.5])
+    monkeypatch.setattr(T.NoveltyCheck, "__call__", lambda self, s: next(rates))
+    _, stopped, hist = T.fit(desc, SMALL_V, _tcfg(steps=1000, novelty_stop=ns), checkpoint=tmp_path / "c.npz")
+    assert int(stopped.step) == 400 and int(hist["novelty_stopped"][0]) == 400
+    np.testing.assert_allclose(hist["novelty_step"], [200, 400, 600])
+    np.testing.assert_allclose(hist["novelty_copy_rate"], [0.0, 0.05, 0.5])
+    _, plain, _ = T.fit(desc, SMALL_V, _tcfg(steps=1000), stop_at=400)
+    for a, b in zip(jax.tree_util.tree_leaves(plain.params), jax.tree_util.tree_leaves(stopped.params)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-6, atol=1e-7)
+    # resumed: the stopped run is finished (no check is called again: the script is spent)
+    _, again, _ = T.fit(desc, SMALL_V, _tcfg(steps=1000, novelty_stop=ns), checkpoint=tmp_path / "c.npz")
+    assert int(again.step) == 400
+    with pytest.raises(ValueError, match="train.novelty_stop.max_copy_rate"):
+        T.NoveltyStopConfig(max_copy_rate=1.5)
+
+
+def test_train_stage_records_the_novelty_checks(tmp_path):
+    cfg = small_cfg("train.steps=300", "train.novelty_stop.enabled=true", "train.novelty_stop.every=100",
+                    "train.novelty_stop.draws=16", "train.novelty_stop.max_copy_rate=1.0")
+    fake_stage(tmp_path, "serialize", {"avatars.npz": toy_avatars(N=10).save})
+    metrics = train_stage(cfg, StageContext(run_dir=tmp_path, stage="train"))
+    assert metrics["steps"] == 300 and 0 <= metrics["novelty_copy_rate"] <= 1
+    config = T.load_model(tmp_path / "train" / "model")[2]
+    assert sorted(config["novelty_checks"]) == ["100", "200", "300"] and config["novelty_stopped"] is None

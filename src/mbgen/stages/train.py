@@ -53,6 +53,9 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
         "final": {key: float(history[key][-1]) for key in ("loss", "recon", "kl", "beta")},
         "active_units": au,
     }
+    if "novelty_step" in history:
+        meta["novelty_checks"] = {int(a): float(b) for a, b in zip(history["novelty_step"], history["novelty_copy_rate"])}
+        meta["novelty_stopped"] = int(history["novelty_stopped"][0]) if "novelty_stopped" in history else None
     # reach: each parent's size (ones for a joint model), for latent arithmetic at the parents' sizes
     # cond: each parent's standardised conditions (conditional models; shape (N, 0) otherwise)
     # desc: the parents' own descriptors (canonical frame, physical size), which generate's copy
@@ -83,6 +86,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
         "recon_parents_physical": recon_phys,
         "active_units": float(au),
         "steps": float(state.step),
+        **({"novelty_copy_rate": float(history["novelty_copy_rate"][-1])} if "novelty_copy_rate" in history else {}),
         "seconds": seconds,
         # steps run in this call (fewer than `steps` after a resume), compile time included
         "steps_per_s": trainer.steps_run / max(seconds, 1e-9),

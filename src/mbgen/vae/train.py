@@ -33,6 +33,7 @@ log = logging.getLogger(__name__)
 __all__ = [
     "AnnealerConfig",
     "AugmentConfig",
+    "NoveltyStopConfig",
     "TrainConfig",
     "TrainState",
     "Trainer",
@@ -96,6 +97,36 @@ class AugmentConfig:
 
 
 @dataclasses.dataclass
+class NoveltyStopConfig:
+    """Early stopping on novelty (conf/train/default.yaml, `novelty_stop` block).
+
+    Every `every` steps, `draws` latents z ~ N(0, I) (a fixed set) are decoded with factors drawn
+    as generation draws them (`Standardizer.sample_reach`, `sample_conditions`), and the fraction
+    that copy a parent's shape (`mbgen.compare.nearest_shapes`, nearer than `copy_factor` × the
+    parents' median nearest-other-parent distance: generation's copy filter) is taken. Training
+    stops at the first check over `max_copy_rate` and keeps the state of the last check under it
+    (the first check's, if none was). Why: on a dozen grains the ELBO's optimum is the
+    empirical distribution itself, so a longer-trained model draws more copies (ottawa_10:
+    7 % at 4,000 steps, 33 % at 10,000, experiments/clone_spread); the check is the held-out
+    criterion a set that small cannot spare grains for.
+    """
+
+    enabled: bool = False
+    every: int = 1000
+    draws: int = 256
+    max_copy_rate: float = 0.05
+    copy_factor: float = 0.25
+
+    def __post_init__(self):
+        if self.enabled and (self.every < 1 or self.draws < 1):
+            raise ValueError(f"train.novelty_stop: every and draws must be >= 1, got {self.every}, {self.draws}")
+        if not 0 <= self.max_copy_rate <= 1:
+            raise ValueError(f"train.novelty_stop.max_copy_rate must be in [0, 1], got {self.max_copy_rate}")
+        if self.copy_factor <= 0:
+            raise ValueError(f"train.novelty_stop.copy_factor must be > 0, got {self.copy_factor}")
+
+
+@dataclasses.dataclass
 class TrainConfig:
     """Optimisation settings; the defaults are conf/train/default.yaml's (see there for why), and
     `TrainConfig.paper()` gives the paper's (§3.1)."""
@@ -115,6 +146,7 @@ class TrainConfig:
     checkpoint_every: int = 1000
     annealer: AnnealerConfig = dataclasses.field(default_factory=AnnealerConfig)
     augment: AugmentConfig = dataclasses.field(default_factory=AugmentConfig)
+    novelty_stop: NoveltyStopConfig = dataclasses.field(default_factory=NoveltyStopConfig)
 
     def __post_init__(self):
         for name in ("steps", "batch_size", "scan_steps"):
@@ -340,7 +372,9 @@ def load_checkpoint(path: Path, trainer: Trainer) -> tuple[TrainState, dict[str,
         raise ValueError(f"{path}: checkpoint was trained on a different training set; delete it to start afresh")
     ours, theirs = trainer.tcfg.to_dict(), dict(header.get("train", {}))
     # the step count may grow on resume; anything else that changes the result must match
-    diff = sorted(key for key in ours if key != "steps" and ours[key] != theirs.get(key))
+    # a key the checkpoint predates (novelty_stop) counts as its default, which it was trained with
+    defaults = TrainConfig().to_dict()
+    diff = sorted(key for key in ours if key != "steps" and ours[key] != theirs.get(key, defaults[key]))
     if diff:
         raise ValueError(f"{path}: checkpoint was trained with different settings {diff}; delete it or restore them")
     template = trainer.init_state()
@@ -353,6 +387,31 @@ def load_checkpoint(path: Path, trainer: Trainer) -> tuple[TrainState, dict[str,
 def active_units(mu, threshold: float = 0.01) -> int:
     """Latent dimensions whose posterior mean varies across the data: Var_x(μ_j) > threshold (Burda et al. 2016)."""
     return int(np.sum(np.var(np.asarray(mu), axis=0) > threshold))
+
+
+class NoveltyCheck:
+    """The copy rate of a fixed set of prior draws decoded by a model (`NoveltyStopConfig`)."""
+
+    def __init__(self, trainer: Trainer, desc, ncfg: NoveltyStopConfig):
+        key = jax.random.fold_in(jax.random.key(trainer.tcfg.seed), 5)
+        st = trainer.standardizer
+        self.z = np.asarray(jax.random.normal(jax.random.fold_in(key, 0), (ncfg.draws, trainer.vcfg.latent)))
+        self.reach = None if st.size == "joint" else st.sample_reach(jax.random.fold_in(key, 1), ncfg.draws)
+        self.cond = st.sample_conditions(jax.random.fold_in(key, 2), ncfg.draws) if st.condition_dim else None
+        self.parents = orient_descriptors(as_descriptors(desc, n_control=trainer.vcfg.n_control))
+        self.copy_factor = ncfg.copy_factor
+        self.trainer = trainer
+
+    def __call__(self, state: TrainState) -> float:
+        from mbgen.generate import decode_latents, reject_copies
+
+        # as generation decodes (negative weights clipped) and filters them
+        d = decode_latents(self.trainer.model(state), self.trainer.standardizer, self.z, self.reach, self.cond)
+        # an avatar with no weight left is no copy (generation rejects it as empty)
+        live = d[..., 0].sum(axis=1) > 0
+        if not live.any():
+            return 0.0
+        return float(reject_copies(d[live], self.parents, self.copy_factor).sum() / len(d))
 
 
 def build_trainer(desc, vcfg: VAEConfig, tcfg: TrainConfig) -> Trainer:
@@ -393,7 +452,10 @@ def fit(
     Returns
     -------
     trainer, state, history
-        history maps "step", "loss", "recon", "kl", "beta" to arrays of shape (steps,).
+        history maps "step", "loss", "recon", "kl", "beta" to arrays of shape (steps,). With
+        train.novelty_stop: "novelty_step" and "novelty_copy_rate" (one entry per check) and,
+        once it stopped, "novelty_stopped" (the kept step; the state returned is that step's,
+        the other arrays run on to the check that stopped it).
     """
     from mbgen.progress import progress
 
@@ -411,26 +473,50 @@ def fit(
             )
         log.info("resuming from %s at step %d", checkpoint, int(state.step))
     total = tcfg.steps if stop_at is None else min(tcfg.steps, int(stop_at))
+    ns = tcfg.novelty_stop
+    if "novelty_stopped" in history:
+        # a run the novelty check stopped is finished: its checkpoint holds the kept state
+        total = int(state.step)
     start = int(state.step)
     # chunk boundaries fall on multiples of scan_steps and of checkpoint_every, so an interrupted
     # and resumed run compiles and runs the same chunks as an uninterrupted one
     bounds = sorted(
         {s for s in range(0, tcfg.steps, tcfg.scan_steps)}
         | ({s for s in range(0, tcfg.steps, tcfg.checkpoint_every)} if tcfg.checkpoint_every > 0 else set())
+        | ({s for s in range(ns.every, tcfg.steps, ns.every)} if ns.enabled else set())
         | {tcfg.steps, total}
     )
     chunks = [(a, b) for a, b in zip(bounds[:-1], bounds[1:]) if a >= start and b <= total]
     parts = {key: [np.asarray(val)] for key, val in history.items()}
     # the bar counts optimiser steps (a resumed run starts where it stopped), not chunks
     bar = progress(None, desc="train", total=total, initial=start, unit="step", enabled=progress_enabled)
+    check = NoveltyCheck(trainer, desc, ns) if ns.enabled and chunks else None
+    kept = None  # (step, a copy of the state) at the last check under max_copy_rate
     for a, b in chunks:
         state, metrics = trainer.run_chunk(state, b - a)
         bar.update(b - a)
         parts.setdefault("step", []).append(np.arange(a, b))
         for key, val in metrics.items():
             parts.setdefault(key, []).append(np.asarray(val))
-        if checkpoint is not None and ((tcfg.checkpoint_every > 0 and b % tcfg.checkpoint_every == 0) or b == total):
+        stop = False
+        if check is not None and (b % ns.every == 0 or b == total):
+            rate = check(state)
+            parts.setdefault("novelty_step", []).append(np.array([b]))
+            parts.setdefault("novelty_copy_rate", []).append(np.array([rate]))
+            log.info("novelty check at step %d: %.1f %% of %d prior draws copy a parent", b, 100 * rate, ns.draws)
+            if rate <= ns.max_copy_rate or kept is None:
+                # the state is donated to the next chunk, so the kept one is a copy
+                kept = (b, jax.tree_util.tree_map(jnp.copy, state))
+            if rate > ns.max_copy_rate:
+                stop = True
+                state = kept[1]
+                parts["novelty_stopped"] = [np.array([kept[0]])]
+                log.info("novelty check: %.1f %% > %.1f %%, stopped; the model of step %d is kept", 100 * rate,
+                         100 * ns.max_copy_rate, kept[0])
+        if checkpoint is not None and (stop or (tcfg.checkpoint_every > 0 and b % tcfg.checkpoint_every == 0) or b == total):
             save_checkpoint(Path(checkpoint), trainer, state, {key: np.concatenate(v) for key, v in parts.items()})
+        if stop:
+            break
     bar.close()
     history = {key: np.concatenate(v) for key, v in parts.items()}
     trainer.steps_run = int(state.step) - start

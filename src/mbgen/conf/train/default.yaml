@@ -55,3 +55,13 @@ augment:
   # by default: slots are ordered along the grain's long axis, and shuffling leaves the decoder no
   # order to reconstruct (reconstruction stays at the mean predictor's, experiments/vae_annealer_ablation)
   shuffle: false
+# early stopping on novelty (mbgen.vae.train.NoveltyStopConfig): every `every` steps a fixed set of
+# `draws` prior draws is decoded; training stops at the first check where more than max_copy_rate
+# of them copy a parent (generation's copy filter) and keeps the model of the last check under it.
+# On a dozen grains longer training draws more copies (experiments/small_data)
+novelty_stop:
+  enabled: false
+  every: 1000
+  draws: 256
+  max_copy_rate: 0.05
+  copy_factor: ${evaluate.novelty.copy_factor}
