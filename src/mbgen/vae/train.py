@@ -491,7 +491,9 @@ def fit(
     # the bar counts optimiser steps (a resumed run starts where it stopped), not chunks
     bar = progress(None, desc="train", total=total, initial=start, unit="step", enabled=progress_enabled)
     check = NoveltyCheck(trainer, desc, ns) if ns.enabled and chunks else None
-    kept = None  # (step, a copy of the state) at the last check under max_copy_rate
+    # (step, a copy of the state) at the last check under max_copy_rate; not in the checkpoint, so a
+    # run resumed between checks keeps its first check's state if that one already fails
+    kept = None
     for a, b in chunks:
         state, metrics = trainer.run_chunk(state, b - a)
         bar.update(b - a)
