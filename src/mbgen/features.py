@@ -342,15 +342,37 @@ def _bases(dirs):
 
 def _contour(surface: _Surface, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Projected contour edges along u, oriented with the front face on the left: (E, 2) start and end points."""
-    en = surface.edge_normals
-    f0 = u @ en[0] > 0  # (E,): is face 0 of the edge a front face
-    sel = np.nonzero(f0 != (u @ en[1] > 0))[0]
-    ev = surface.edge_verts[sel]
-    # edge_verts follows face 0's winding; reverse the edges whose front face is face 1
-    flip = ~f0[sel]
-    ev[flip] = ev[flip, ::-1]
-    p = surface.vertices[ev] @ _basis(u)  # (E, 2 ends, 2 coordinates)
-    return p[:, 0], p[:, 1]
+    u = np.ascontiguousarray(u, dtype=np.float64)
+    buffers = [np.empty(len(surface.edge_verts)) for _ in range(4)]
+    m = _contour_edges(surface.vertices, surface.edge_verts, surface.edge_normals, u, _basis(u), *buffers)
+    x0, y0, x1, y1 = (b[:m] for b in buffers)
+    return np.stack([x0, y0], axis=1), np.stack([x1, y1], axis=1)
+
+
+@numba.njit(cache=True, nogil=True)
+def _contour_edges(vertices, edge_verts, edge_normals, u, basis, x0, y0, x1, y1):
+    """The contour edges along unit u: edges between a front face (n · u > 0) and a back face,
+    oriented with the front face on the left (face 0's winding, or reversed), their ends projected
+    on the basis (3, 2) into x0, y0 (start) and x1, y1 (end); returns how many. The one definition
+    of a contour edge, for the shadow areas and the outline perimeter alike."""
+    ux, uy, uz = u[0], u[1], u[2]
+    ax, ay, az = basis[0, 0], basis[1, 0], basis[2, 0]
+    bx, by, bz = basis[0, 1], basis[1, 1], basis[2, 1]
+    m = 0
+    for e in range(edge_verts.shape[0]):
+        front0 = ux * edge_normals[0, 0, e] + uy * edge_normals[0, 1, e] + uz * edge_normals[0, 2, e] > 0
+        front1 = ux * edge_normals[1, 0, e] + uy * edge_normals[1, 1, e] + uz * edge_normals[1, 2, e] > 0
+        if front0 == front1:
+            continue
+        a, b = edge_verts[e, 0], edge_verts[e, 1]
+        if not front0:
+            a, b = b, a
+        x0[m] = vertices[a, 0] * ax + vertices[a, 1] * ay + vertices[a, 2] * az
+        y0[m] = vertices[a, 0] * bx + vertices[a, 1] * by + vertices[a, 2] * bz
+        x1[m] = vertices[b, 0] * ax + vertices[b, 1] * ay + vertices[b, 2] * az
+        y1[m] = vertices[b, 0] * bx + vertices[b, 1] * by + vertices[b, 2] * bz
+        m += 1
+    return m
 
 
 def _shadow_areas(surface: _Surface, dirs: np.ndarray, rows: int) -> np.ndarray:
@@ -368,9 +390,8 @@ def _shadow_areas(surface: _Surface, dirs: np.ndarray, rows: int) -> np.ndarray:
 # overhead and temporaries, ~3x this loop; the shadow search makes ~20 calls per particle.
 @numba.njit(cache=True, nogil=True)
 def _shadow_areas_kernel(vertices, edge_verts, edge_normals, dirs, bases, rows):
-    """`_shadow_areas`: for each direction, its contour edges (an edge between a front face
-    and a back face, oriented with the front face on the left, i.e. in face 0's winding or
-    reversed), projected on the direction's basis (e1, e2); then along each row
+    """`_shadow_areas`: for each direction, its contour edges (`_contour_edges`) projected on
+    the direction's basis (e1, e2); then along each row
     y_j = ymin + (j + 1/2) dy the edges' crossings (half-open in y, so a vertex is crossed
     once), sorted by x, whose running sum of signs (a downward edge adds one) is the winding
     number between them."""
@@ -382,26 +403,11 @@ def _shadow_areas_kernel(vertices, edge_verts, edge_normals, dirs, bases, rows):
     x1 = np.empty(n_edges)
     y1 = np.empty(n_edges)
     for k in range(count):
-        ux, uy, uz = dirs[k, 0], dirs[k, 1], dirs[k, 2]
-        ax, ay, az = bases[k, 0, 0], bases[k, 1, 0], bases[k, 2, 0]
-        bx, by, bz = bases[k, 0, 1], bases[k, 1, 1], bases[k, 2, 1]
-        m = 0
+        m = _contour_edges(vertices, edge_verts, edge_normals, dirs[k], bases[k], x0, y0, x1, y1)
         ymin, ymax = np.inf, -np.inf
-        for e in range(n_edges):
-            front0 = ux * edge_normals[0, 0, e] + uy * edge_normals[0, 1, e] + uz * edge_normals[0, 2, e] > 0
-            front1 = ux * edge_normals[1, 0, e] + uy * edge_normals[1, 1, e] + uz * edge_normals[1, 2, e] > 0
-            if front0 == front1:
-                continue
-            a, b = edge_verts[e, 0], edge_verts[e, 1]
-            if not front0:
-                a, b = b, a
-            x0[m] = vertices[a, 0] * ax + vertices[a, 1] * ay + vertices[a, 2] * az
-            y0[m] = vertices[a, 0] * bx + vertices[a, 1] * by + vertices[a, 2] * bz
-            x1[m] = vertices[b, 0] * ax + vertices[b, 1] * ay + vertices[b, 2] * az
-            y1[m] = vertices[b, 0] * bx + vertices[b, 1] * by + vertices[b, 2] * bz
-            ymin = min(ymin, y0[m], y1[m])
-            ymax = max(ymax, y0[m], y1[m])
-            m += 1
+        for i in range(m):
+            ymin = min(ymin, y0[i], y1[i])
+            ymax = max(ymax, y0[i], y1[i])
         if m == 0 or not ymax > ymin:
             continue
         dy = (ymax - ymin) / rows
@@ -852,7 +858,7 @@ def _as_surface(obj, where: str, resolution: int = 48) -> _Surface:
         except ValueError:
             # skimage's Lewiner marching cubes, the reference: it says why a surface is bad
             verts, faces, _, _ = measure.marching_cubes(values, level=1.0)
-            return _closed_surface(verts * spacing + origin, faces, where)
+        return _closed_surface(verts * spacing + origin, faces, where)
     if isinstance(obj, trimesh.Trimesh):
         return _closed_surface(obj.vertices, obj.faces, where)
     if isinstance(obj, (tuple, list)) and len(obj) == 2:
