@@ -490,23 +490,21 @@ def bench_serialize_grain(names=("2", "3", "9", "10"), batch: int = 4) -> dict:
             "s_first_call_incl_compile": t_first}
 
 
-def bench_serialize_alone(count: int = 10, seed: int = 0) -> dict:
-    """Median seconds per grain fitted alone on Ottawa-like grains of `mbgen.synth`.
+def fit_seconds_alone(cfgs: dict, count: int = 10, seed: int = 0) -> dict[str, list[float]]:
+    """Seconds of each of `count` Ottawa-like grains of `mbgen.synth` fitted alone under each
+    serializer config in `cfgs` (name -> config), the configs alternating grain by grain so that
+    all see the same load.
 
     Each grain is fitted by itself (hull preparation + `fit_hulls`, as the stage's `fit_grains`
-    times it), compile excluded (one warm-up grain per facet bucket); the fit only, not the
-    metrics report. Baseline in the same run: the same fit without the occupancy polish
-    (``occupancy.enabled=false``, the earlier default), alternating grain by grain so that both see
-    the same load.
+    times it), compile excluded (one warm-up grain per facet bucket, under every config); the fit
+    only, not the metrics report.
     """
     from mbgen.io.grains import Grain
-    from mbgen.serialize.fit import fit_hulls, grain_id, hull_from_config, serializer_config
+    from mbgen.serialize.fit import _bucket, fit_hulls, grain_id, hull_from_config
     from mbgen.synth import make_grains
 
     grains = [Grain(name=f"ottawa_{i:05d}", points=m.vertices.copy(), normals=m.vertex_normals.copy(), mesh=m, units="um")
               for i, m in enumerate(make_grains("ottawa", count, seed=0))]
-    cfgs = {"default": serializer_config("default"),
-            "no_polish": serializer_config("default", {"occupancy": {"enabled": False}})}
 
     def fit(g, cfg):
         t = time.perf_counter()
@@ -514,13 +512,12 @@ def bench_serialize_alone(count: int = 10, seed: int = 0) -> dict:
         fit_hulls([h], cfg, seed=seed, grain_ids=[grain_id(g.name)])
         return time.perf_counter() - t
 
-    from mbgen.serialize.fit import _bucket
-
     # compile outside the timing, once per facet bucket (the kernels' shapes; a grain in a new
     # bucket would otherwise pay its compile, as a stage run does once per bucket)
     buckets = {}
+    first = next(iter(cfgs.values()))
     for g in grains:
-        h = hull_from_config(g.points, cfgs["default"], normals=g.normals, seed=seed, name=g.name)
+        h = hull_from_config(g.points, first, normals=g.normals, seed=seed, name=g.name)
         buckets.setdefault(_bucket(len(h.equations)), g)
     for g in buckets.values():
         for cfg in cfgs.values():
@@ -529,6 +526,20 @@ def bench_serialize_alone(count: int = 10, seed: int = 0) -> dict:
     for g in grains:
         for name, cfg in cfgs.items():
             sec[name].append(fit(g, cfg))
+    return sec
+
+
+def bench_serialize_alone(count: int = 10, seed: int = 0) -> dict:
+    """Median seconds per grain fitted alone on Ottawa-like grains of `mbgen.synth`
+    (`fit_seconds_alone`). Baseline in the same run: the same fit without the occupancy polish
+    (``occupancy.enabled=false``, the earlier default), alternating grain by grain so that both see
+    the same load.
+    """
+    from mbgen.serialize.fit import serializer_config
+
+    cfgs = {"default": serializer_config("default"),
+            "no_polish": serializer_config("default", {"occupancy": {"enabled": False}})}
+    sec = fit_seconds_alone(cfgs, count, seed)
     return {"grains": count, **{f"{name}_s_median": float(np.median(v)) for name, v in sec.items()},
             **{f"{name}_s_max": float(np.max(v)) for name, v in sec.items()}}
 
