@@ -6,18 +6,22 @@ import numpy as np
 from mbgen import metaball as mb
 
 
+def _reference(k, c, origin, h, shape):
+    """The reference field `mb._radius_field` on the flattened grid, reshaped to it."""
+    axes = [origin[i] + h * np.arange(shape[i]) for i in range(3)]
+    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    ref = mb._radius_field(jnp.asarray(k, jnp.float32), jnp.asarray(c, jnp.float32), jnp.asarray(grid, jnp.float32))
+    return np.asarray(ref).reshape(shape)
+
+
 def test_radius_field_on_grid_matches_reference_field():
     rng = np.random.default_rng(1)
     k = rng.uniform(0.005, 0.02, 40)
     c = rng.normal(size=(40, 3)) * 0.4
     origin, h, shape = np.array([-1.2, -1.1, -1.0]), 0.05, (20, 23, 26)
     fast = mb.radius_field_on_grid(k, c, origin, h, shape)
-    axes = [origin[i] + h * np.arange(shape[i]) for i in range(3)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    ref = mb._radius_field(jnp.asarray(k, jnp.float32), jnp.asarray(c, jnp.float32), jnp.asarray(grid, jnp.float32))
-    ref = np.asarray(ref).reshape(shape)
     assert fast.shape == shape and fast.dtype == np.float32
-    np.testing.assert_allclose(fast, ref, rtol=2e-5)
+    np.testing.assert_allclose(fast, _reference(k, c, origin, h, shape), rtol=2e-5)
 
 
 def test_grid_node_on_control_point_is_inside():
@@ -42,14 +46,11 @@ def test_grid_equals_its_slices_and_the_reference():
     k = rng.uniform(0.005, 0.02, 5)
     c = rng.normal(size=(5, 3)) * 0.3
     origin, h, shape = np.array([-1.0, -0.9, -1.1]), 0.06, (33, 35, 37)
-    fused = mb.radius_field_on_grid(k, c, origin, h, shape)
+    whole = mb.radius_field_on_grid(k, c, origin, h, shape)
     small = [mb.radius_field_on_grid(k, c, origin + np.array([i * h, 0, 0]), h, (1, 35, 37)) for i in range(33)]
-    assert fused.shape == shape and fused.dtype == np.float32
-    np.testing.assert_allclose(fused, np.concatenate(small), rtol=1e-5)
-    axes = [origin[i] + h * np.arange(shape[i]) for i in range(3)]
-    grid = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
-    ref = mb._radius_field(jnp.asarray(k, jnp.float32), jnp.asarray(c, jnp.float32), jnp.asarray(grid, jnp.float32))
-    np.testing.assert_allclose(fused, np.asarray(ref).reshape(shape), rtol=2e-5)
+    assert whole.shape == shape and whole.dtype == np.float32
+    np.testing.assert_allclose(whole, np.concatenate(small), rtol=1e-5)
+    np.testing.assert_allclose(whole, _reference(k, c, origin, h, shape), rtol=2e-5)
     # a node exactly on a control point: inside, finite
     on = mb.radius_field_on_grid(np.array([1.0]), np.zeros((1, 3)), np.full(3, -2.0), 0.125, (33, 33, 33))
     assert np.isfinite(on).all() and on[16, 16, 16] < 1e-12

@@ -263,7 +263,8 @@ def segment_volume(
     report["merged"] = float(merged)
     if watershed and join_pieces:
         whole = _edt(mask) if core is not None else dist
-        labels, pieces = join_pieces_(labels, mask if core is None else mask & core, whole,
+        # core lies within the mask (core &= mask above): the split's solid
+        labels, pieces = join_pieces_(labels, mask if core is None else core, whole,
                                       float(fragment_depth),
                                       float(fragment_share_max), split_dist=dist,
                                       depth_ratio=float(join_depth_ratio))

@@ -29,7 +29,6 @@ FEATURE_ERRORS: tuple[str, ...] = tuple(f"err_{key}" for key in FEATURES)
 # agreement with the scanned cloud itself, for grains with no true solid (and with one, too)
 CLOUD_METRICS: tuple[str, ...] = ("cloud_dist_mean", "cloud_dist_p95", "normal_cos")
 # for grains with no true solid: the avatar's area, volume and sphericity against a screened Poisson
-# reconstruction of the whole scanned cloud (`mbgen.serialize.recon`; NaN without pymeshlab)
 # reconstruction of the whole scanned cloud (`mbgen.serialize.recon`; NaN without pymeshlab), and
 # recon_gap, the share of the reconstruction's area that bridges holes of the scan
 RECON_METRICS: tuple[str, ...] = ("recon_err_A", "recon_err_V", "recon_err_phi", "recon_gap")
