@@ -198,6 +198,29 @@ def test_many_in_worker_processes_matches_serial():
     np.testing.assert_allclose(parallel.to_numpy(), serial.to_numpy(), rtol=1e-12)
 
 
+def test_worker_tasks_need_neither_jax_nor_trimesh():
+    """The avatars a feature worker is sent unpickle and measure without importing JAX or trimesh
+    (each spawned worker would pay JAX's import, ~3 s CPU, for nothing)."""
+    import pickle
+    import subprocess
+    import sys
+
+    from mbgen.features import _items
+
+    g = grain()
+    items = _items(AvatarSet(k=g.k[None], centers=g.centers[None], names=["g"], scale=np.array([2.0])))
+    code = (
+        "import pickle, sys\n"
+        "from mbgen.features import shape_features\n"
+        f"items = pickle.loads({pickle.dumps(items)!r})\n"
+        "print(shape_features(items[0], resolution=24)['V'])\n"
+        "print(sorted(m for m in ('jax', 'trimesh', 'flax', 'pandas') if m in sys.modules))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split("\n")
+    assert float(out[0]) == pytest.approx(shape_features(Metaball(g.k * 4, g.centers * 2), resolution=24)["V"], rel=1e-9)
+    assert out[1] == "[]"
+
+
 DATA = Path(os.environ.get("MBGEN_DATA", Path(__file__).resolve().parents[1] / ".." / "shared" / "data"))
 STONE = DATA / "stones-eesd20" / "meshes" / "18.stl"
 

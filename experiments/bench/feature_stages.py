@@ -2,7 +2,7 @@
 
     PYTHONPATH=src python experiments/bench/feature_stages.py [--count 80] [--warmup 10]
 
-grid = mbgen.metaball.metaball_grid (both passes), mc = the features' marching cubes (VTK's
+grid = mbgen.grid.metaball_grid (both passes), mc = the features' marching cubes (VTK's
 flying edges where mbgen.features has it, since 2026-12-17; skimage's before), surface =
 mbgen.features._closed_surface (checks and sums), features = mbgen.features._features (the
 principal extents and the largest-shadow search). Seeded bench avatars (mbgen.bench.bench_avatars),
@@ -17,7 +17,7 @@ from skimage import measure
 
 from mbgen import features as F
 from mbgen.bench import bench_avatars
-from mbgen.metaball import metaball_grid
+from mbgen.grid import metaball_grid
 
 
 def main() -> None:

@@ -3,16 +3,26 @@
 The public API is re-exported here by name; importing mbgen has no side effects.
 """
 
-from mbgen.features import FEATURES, shape_features, shape_features_many
-from mbgen.io.export import export_avatars, read_metaball_file
-from mbgen.io.grains import Grain, GrainSet, load_grains
-from mbgen.metaball import AvatarSet, Metaball, field, field_gradient, mesh_metaball
-from mbgen.prior import PriorCheck, check_prior
-from mbgen.segment.steps import segment_volume
-from mbgen.synth.grains import make_grains
-
-# imported on first use, so `import mbgen` does not pull in Flax/Optax, pandas or NLopt
+# every name is imported on first use, so `import mbgen` (and so importing any of its modules, as
+# the spawned feature workers do) pulls in no JAX, Flax, pandas or NLopt that the caller does not use
 _LAZY = {
+    "FEATURES": "mbgen.features",
+    "shape_features": "mbgen.features",
+    "shape_features_many": "mbgen.features",
+    "export_avatars": "mbgen.io.export",
+    "read_metaball_file": "mbgen.io.export",
+    "Grain": "mbgen.io.grains",
+    "GrainSet": "mbgen.io.grains",
+    "load_grains": "mbgen.io.grains",
+    "AvatarSet": "mbgen.metaball",
+    "Metaball": "mbgen.metaball",
+    "field": "mbgen.metaball",
+    "field_gradient": "mbgen.metaball",
+    "mesh_metaball": "mbgen.metaball",
+    "PriorCheck": "mbgen.prior",
+    "check_prior": "mbgen.prior",
+    "segment_volume": "mbgen.segment.steps",
+    "make_grains": "mbgen.synth.grains",
     "VAE": "mbgen.vae.models",
     "VAEConfig": "mbgen.vae.models",
     "TrainConfig": "mbgen.vae.train",
@@ -40,24 +50,5 @@ def __getattr__(name):
     raise AttributeError(f"module 'mbgen' has no attribute '{name}'")
 
 
-__all__ = [
-    "AvatarSet",
-    "FEATURES",
-    "Grain",
-    "GrainSet",
-    "Metaball",
-    "PriorCheck",
-    "check_prior",
-    "export_avatars",
-    "field",
-    "field_gradient",
-    "load_grains",
-    "make_grains",
-    "mesh_metaball",
-    "read_metaball_file",
-    "segment_volume",
-    "shape_features",
-    "shape_features_many",
-    *_LAZY,
-]
+__all__ = sorted(_LAZY)
 __version__ = "0.1.0"

@@ -314,6 +314,7 @@ def bench_mesh_grid(count: int = 20, resolution: int = 48) -> dict:
     import jax.numpy as jnp
 
     from mbgen import metaball as mb
+    from mbgen.grid import radius_field_on_grid
 
     avatars = bench_avatars(count)
     n = resolution + 5
@@ -334,7 +335,7 @@ def bench_mesh_grid(count: int = 20, resolution: int = 48) -> dict:
             fn(a.k, a.centers, origin, h, (n, n, n))
         return (time.perf_counter() - t0) / count
 
-    ours, loop = per_grid(mb.radius_field_on_grid), per_grid(_separable_numpy)
+    ours, loop = per_grid(radius_field_on_grid), per_grid(_separable_numpy)
     print(f"metaball field on a {n}^3 grid, n={avatars.n} control points")
     print(f"  ours: compiled separable loop {1e3 * ours:7.1f} ms/grid")
     print(f"  baseline: separable NumPy     {1e3 * loop:7.1f} ms/grid")

@@ -53,9 +53,10 @@ import dataclasses
 import math
 from typing import Sequence
 
+import sys
+
 import numba
 import numpy as np
-import trimesh
 
 __all__ = [
     "FEATURES",
@@ -839,29 +840,53 @@ def _flying_edges(values: np.ndarray, level: float = 1.0) -> tuple[np.ndarray, n
     return verts, faces
 
 
-def _as_surface(obj, where: str, resolution: int = 48) -> _Surface:
-    from skimage import measure
+@dataclasses.dataclass(frozen=True)
+class _Avatar:
+    """A metaball's arrays as plain NumPy: what the feature workers are sent, so that unpickling it
+    imports neither JAX (the `mbgen.Metaball` pytree) nor trimesh."""
 
-    from mbgen.metaball import Metaball, metaball_grid
+    k: np.ndarray
+    centers: np.ndarray
 
-    if isinstance(obj, _Surface):
+
+def _avatar(obj, where: str) -> _Avatar | None:
+    """`obj` as an `_Avatar` when it is one or an `mbgen.Metaball` (if mbgen.metaball was never
+    imported, `obj` cannot be a Metaball), else None."""
+    if isinstance(obj, _Avatar):
         return obj
-    if isinstance(obj, Metaball):
+    metaball = sys.modules.get("mbgen.metaball")
+    if metaball is not None and isinstance(obj, metaball.Metaball):
         if np.ndim(obj.k) != 1:
             raise ValueError(f"{where}: a batch of metaballs; use shape_features_many")
-        values, origin, spacing = metaball_grid(np.asarray(obj.k), np.asarray(obj.centers), resolution=resolution)
+        return _Avatar(np.asarray(obj.k), np.asarray(obj.centers))
+    return None
+
+
+def _as_surface(obj, where: str, resolution: int = 48) -> _Surface:
+    if isinstance(obj, _Surface):
+        return obj
+    avatar = _avatar(obj, where)
+    if avatar is not None:
+        from mbgen.grid import metaball_grid
+
+        values, origin, spacing = metaball_grid(avatar.k, avatar.centers, resolution=resolution)
         # marching cubes' own indexed vertices: the surface check below needs no trimesh mesh
         # (its vertex merging and volume cost ~40 ms an avatar and change no feature)
         try:
             verts, faces = _flying_edges(values)
             return _closed_surface(verts * spacing + origin, faces, where)
         except ValueError:
+            from skimage import measure
+
             # skimage's Lewiner marching cubes, the reference: it says why a surface is bad
             verts, faces, _, _ = measure.marching_cubes(values, level=1.0)
         return _closed_surface(verts * spacing + origin, faces, where)
-    if isinstance(obj, trimesh.Trimesh):
+    trimesh = sys.modules.get("trimesh")
+    if trimesh is not None and isinstance(obj, trimesh.Trimesh):
         return _closed_surface(obj.vertices, obj.faces, where)
     if isinstance(obj, (tuple, list)) and len(obj) == 2:
+        import trimesh
+
         v, f = obj
         if not np.all(np.isfinite(np.asarray(v, dtype=np.float64))):
             raise ValueError(f"{where}: vertices contain NaN or infinite values")
@@ -974,10 +999,10 @@ def _items(particles) -> list:
 
     if isinstance(particles, AvatarSet):
         # physical size: undo the fit's scaling (translation does not change any feature)
-        return list(particles.physical())
-    if isinstance(particles, Metaball) and np.ndim(particles.k) == 2:
-        return [Metaball(k=particles.k[i], centers=particles.centers[i]) for i in range(len(particles.k))]
-    return list(particles)
+        particles = particles.physical()
+    elif isinstance(particles, Metaball) and np.ndim(particles.k) == 2:
+        particles = [Metaball(k=particles.k[i], centers=particles.centers[i]) for i in range(len(particles.k))]
+    return [_avatar(p, f"particle {i}") or p for i, p in enumerate(particles)]
 
 
 def shape_features_many(

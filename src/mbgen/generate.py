@@ -20,7 +20,8 @@ import numpy as np
 from scipy import ndimage
 
 from mbgen.features import feature_key
-from mbgen.metaball import AvatarSet, grid_mesh, occupied_box, radius_field_on_grid
+from mbgen.grid import occupied_box, radius_field_on_grid
+from mbgen.metaball import AvatarSet, grid_mesh
 
 log = logging.getLogger(__name__)
 
@@ -212,7 +213,7 @@ def solid_grids(desc, *, resolution: int = 24, coarse: int = 16):
 
     Any point of the solid lies within √(Σk) of some control point, which bounds the coarse pass
     (`coarse` nodes a side); the coarse pass's occupied cells (plus one) bound the fine pass of
-    `resolution` cells. Both passes are `mbgen.metaball.radius_field_on_grid`, the evaluation
+    `resolution` cells. Both passes are `mbgen.grid.radius_field_on_grid`, the evaluation
     `mesh_metaball` meshes, on grids of fixed node counts, so every avatar's check costs the same.
 
     Parameters
