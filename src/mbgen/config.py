@@ -1,7 +1,7 @@
 """The structured configs of mbgen (dataclasses in Hydra's ConfigStore) and the one `compose`.
 
 Each config group of ``conf/`` has a dataclass here (or in the library module it configures:
-`mbgen.vae.models.VAEConfig`, `mbgen.vae.train.TrainConfig`) whose defaults are the shipped
+`mbgen.vae.settings.VAEConfig` and `TrainConfig`) whose defaults are the shipped
 YAML's. ``conf/config.yaml`` starts its defaults list from the registered schema
 (``- base_config``), so a wrongly typed value fails when Hydra composes the config; `validate`
 then checks the whole tree (unknown keys, including ones forced in with ``+``, and the value
@@ -21,8 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
-from mbgen.vae.models import VAEConfig
-from mbgen.vae.train import TrainConfig
+from mbgen.vae.settings import TrainConfig, VAEConfig
 
 __all__ = [
     "AppConfig",
@@ -172,7 +171,7 @@ class DataConfig:
     repair: str = "none"
 
     def __post_init__(self):
-        from mbgen.io.grains import LENGTH_UNITS, ON_ERROR, REPAIRS
+        from mbgen.io.options import LENGTH_UNITS, ON_ERROR, REPAIRS
 
         _one_of(self.source, "data.source", SOURCES)
         _check(self.count >= 0, "data.count", f"must be >= 0; got {self.count}")

@@ -101,7 +101,7 @@ from scipy.spatial import cKDTree
 
 from mbgen.io import dem_files
 from mbgen.io.dem_files import quaternion_wxyz
-from mbgen.io.grains import LENGTH_UNITS
+from mbgen.io.options import LENGTH_UNITS
 from mbgen.grid import radius_field_on_grid
 from mbgen.metaball import AvatarSet, Metaball
 

@@ -21,8 +21,8 @@ from typing import Sequence
 import numpy as np
 import trimesh
 
-from mbgen.metaball import grid_mesh
 from mbgen.io.files import read_npz, write_npz
+from mbgen.io.options import LENGTH_UNITS, ON_ERROR, REPAIRS
 
 __all__ = ["Grain", "GrainSet", "load_grains", "grains_from_labels", "read_mesh", "read_ascii_ply_cloud", "GRAINS_FORMAT",
            "LENGTH_UNITS", "ON_ERROR", "REPAIRS", "grain_size", "warn_implausible_sizes"]
@@ -34,14 +34,8 @@ CLOUD_EXT = {".xyz", ".txt", ".csv"}
 VOLUME_EXT = {".tif", ".tiff", ".mat"}
 # .ply and .npy can hold either kind; their content decides
 ALL_EXT = MESH_EXT | CLOUD_EXT | VOLUME_EXT | {".ply", ".npy"}
-# metres per length unit; None for "voxel", the unit of a scan whose voxel size is unknown
-LENGTH_UNITS = {"m": 1.0, "cm": 1e-2, "mm": 1e-3, "um": 1e-6, "µm": 1e-6, "nm": 1e-9, "voxel": None}
 # sizes (equivalent diameter, m) outside this are not soil grains: a unit mix-up, the size check's hint
 PLAUSIBLE_SIZE_M = (1e-6, 1.0)
-# a grain file that cannot be read: stop ("fail") or leave it out and go on ("skip")
-ON_ERROR = ("fail", "skip")
-# "largest_component": a mesh's largest closed piece (and the cavities inside it) is kept, other pieces dropped
-REPAIRS = ("none", "largest_component")
 
 
 class _RepairableMeshError(ValueError):
@@ -658,6 +652,8 @@ def grains_from_labels(
         Physical position of voxel (0, 0, 0).
     """
     from scipy import ndimage
+
+    from mbgen.metaball import grid_mesh  # here, not at the top: the config checks import this module's constants
 
     labels = np.asarray(labels)
     counts = np.bincount(labels.ravel())

@@ -13,58 +13,9 @@ import jax
 import jax.numpy as jnp
 from flax import nnx
 
+from mbgen.vae.settings import VAEConfig
+
 __all__ = ["VAEConfig", "MLP", "Encoder", "Decoder", "VAE"]
-
-
-# not frozen: Hydra merges the YAML into this schema (mbgen.config), which a read-only node refuses;
-# hashable all the same, because the model keeps it as static graph data for jit
-@dataclasses.dataclass(unsafe_hash=True)
-class VAEConfig:
-    """Sizes of the style-learner (conf/model/vae.yaml); the defaults are the paper's (§3.1).
-
-    Parameters
-    ----------
-    n_control : int
-        Control points per avatar; the input size is d = 4 n (160 for n = 40).
-    encoder : tuple of int
-        Hidden widths of the encoder MLP, input side first.
-    latent : int
-        Size of z.
-    decoder : tuple of int
-        Hidden widths of the decoder MLP, latent side first (the mirror of `encoder`).
-    negative_slope : float
-        Slope of the leaky ReLU for negative inputs.
-    condition : int
-        Size of the condition vector c the decoder reads beside z (0: an unconditional VAE, the
-        paper's; the train stage sets it from `train.condition`, see `mbgen.vae.data.Standardizer`).
-    """
-
-    n_control: int = 40
-    encoder: tuple[int, ...] = (1024, 512, 256, 128)
-    latent: int = 128
-    decoder: tuple[int, ...] = (128, 256, 512, 1024)
-    negative_slope: float = 0.01
-    condition: int = 0
-
-    def __post_init__(self):
-        object.__setattr__(self, "encoder", tuple(int(x) for x in self.encoder))
-        object.__setattr__(self, "decoder", tuple(int(x) for x in self.decoder))
-        for name, val in (("n_control", self.n_control), ("latent", self.latent)):
-            if int(val) < 1:
-                raise ValueError(f"model.{name} must be >= 1, got {val}")
-        if int(self.condition) < 0:
-            raise ValueError(f"model.condition must be >= 0, got {self.condition}")
-        for name, widths in (("encoder", self.encoder), ("decoder", self.decoder)):
-            if any(w < 1 for w in widths):
-                raise ValueError(f"model.{name} widths must be >= 1, got {list(widths)}")
-
-    @property
-    def d(self) -> int:
-        """Input dimension 4 n: (k, x, y, z) per control point."""
-        return 4 * int(self.n_control)
-
-    def to_dict(self) -> dict:
-        return {**dataclasses.asdict(self), "encoder": list(self.encoder), "decoder": list(self.decoder)}
 
 
 class MLP(nnx.Module):

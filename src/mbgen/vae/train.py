@@ -26,7 +26,8 @@ from flax import nnx
 from mbgen.io.files import atomic_write, read_npz, write_npz
 from mbgen.vae.data import (Standardizer, as_descriptors, augment_rotations, orient_descriptors,
                             sample_batch, scale_avatars)
-from mbgen.vae.models import VAE, VAEConfig
+from mbgen.vae.models import VAE
+from mbgen.vae.settings import AnnealerConfig, AugmentConfig, NoveltyStopConfig, TrainConfig, VAEConfig
 
 log = logging.getLogger(__name__)
 
@@ -51,126 +52,6 @@ __all__ = [
 CHECKPOINT_FORMAT = "mbgen.vae.checkpoint"
 MODEL_FORMAT = "mbgen.vae.model"
 FORMAT_VERSION = 1
-
-
-# not frozen: these are the schema of the `train` group (mbgen.config), and Hydra merges the YAML
-# into the schema, which a read-only (frozen) node refuses
-@dataclasses.dataclass
-class AnnealerConfig:
-    """Distribution annealer: the weight β of the KL term (paper §2.2; conf/train/default.yaml).
-
-    enabled=False keeps β = 1 from the first step (the ablation). `schedule` "linear" rises from 0
-    to 1 over `steps`; "cyclical" repeats `cycles` ramps within `steps`, each rising over the first
-    `ratio` of its cycle and then holding 1 (Fu et al. 2019); after `steps`, β = 1.
-    """
-
-    enabled: bool = True
-    steps: int = 1000
-    schedule: str = "linear"
-    cycles: int = 4
-    ratio: float = 0.5
-
-    def __post_init__(self):
-        if self.schedule not in ("linear", "cyclical"):
-            raise ValueError(f"train.annealer.schedule must be 'linear' or 'cyclical', got '{self.schedule}'")
-        if self.enabled and self.steps < 1:
-            raise ValueError(f"train.annealer.steps must be >= 1, got {self.steps}")
-        if self.schedule == "cyclical" and (self.cycles < 1 or not 0 < self.ratio <= 1):
-            raise ValueError(f"train.annealer: cycles must be >= 1 and 0 < ratio <= 1, got {self.cycles}, {self.ratio}")
-
-
-@dataclasses.dataclass
-class AugmentConfig:
-    """Training-set augmentation (conf/train/default.yaml, `augment` block).
-
-    rotations: random rotations per grain of the control-point coordinates (9: the paper's x10
-    data; 0: off). shuffle: a fresh random permutation of the control points each time a sample
-    is drawn (paper §3.2).
-    """
-
-    rotations: int = 0
-    shuffle: bool = False
-
-    def __post_init__(self):
-        if self.rotations < 0:
-            raise ValueError(f"train.augment.rotations must be >= 0, got {self.rotations}")
-
-
-@dataclasses.dataclass
-class NoveltyStopConfig:
-    """Early stopping on novelty (conf/train/default.yaml, `novelty_stop` block).
-
-    Every `every` steps, `draws` latents z ~ N(0, I) (a fixed set) are decoded with factors drawn
-    as generation draws them (`Standardizer.sample_reach`, `sample_conditions`), and the fraction
-    that copy a parent's shape (`mbgen.compare.nearest_shapes`, nearer than `copy_factor` × the
-    parents' median nearest-other-parent distance: generation's copy filter) is taken. Training
-    stops at the first check over `max_copy_rate` and keeps the state of the last check under it
-    (the first check's, if none was). Why: on a dozen grains the ELBO's optimum is the
-    empirical distribution itself, so a longer-trained model draws more copies (ottawa_10:
-    7 % at 4,000 steps, 33 % at 10,000, experiments/clone_spread); the check is the held-out
-    criterion a set that small cannot spare grains for.
-    """
-
-    enabled: bool = False
-    every: int = 1000
-    draws: int = 256
-    max_copy_rate: float = 0.05
-    copy_factor: float = 0.25
-
-    def __post_init__(self):
-        if self.enabled and (self.every < 1 or self.draws < 1):
-            raise ValueError(f"train.novelty_stop: every and draws must be >= 1, got {self.every}, {self.draws}")
-        if not 0 <= self.max_copy_rate <= 1:
-            raise ValueError(f"train.novelty_stop.max_copy_rate must be in [0, 1], got {self.max_copy_rate}")
-        if self.copy_factor <= 0:
-            raise ValueError(f"train.novelty_stop.copy_factor must be > 0, got {self.copy_factor}")
-
-
-@dataclasses.dataclass
-class TrainConfig:
-    """Optimisation settings; the defaults are conf/train/default.yaml's (see there for why), and
-    `TrainConfig.paper()` gives the paper's (§3.1)."""
-
-    steps: int = 20000
-    batch_size: int = 64
-    learning_rate: float = 1e-4
-    seed: int = 0
-    standardize: str = "channel"
-    size: str = "factored"
-    slots: str = "matched"
-    slot_radius: float = 0.0
-    condition: str = "aspect"
-    condition_noise: float = 0.0
-    recon_weight: float = 1000.0
-    scan_steps: int = 100
-    checkpoint_every: int = 1000
-    annealer: AnnealerConfig = dataclasses.field(default_factory=AnnealerConfig)
-    augment: AugmentConfig = dataclasses.field(default_factory=AugmentConfig)
-    novelty_stop: NoveltyStopConfig = dataclasses.field(default_factory=NoveltyStopConfig)
-
-    def __post_init__(self):
-        for name in ("steps", "batch_size", "scan_steps"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"train.{name} must be >= 1, got {getattr(self, name)}")
-        if self.learning_rate <= 0:
-            raise ValueError(f"train.learning_rate must be > 0, got {self.learning_rate}")
-        if self.slot_radius < 0:
-            raise ValueError(f"train.slot_radius must be >= 0, got {self.slot_radius}")
-        if self.condition not in ("none", "aspect"):
-            raise ValueError(f"train.condition must be 'none' or 'aspect', got '{self.condition}'")
-        if self.condition_noise < 0:
-            raise ValueError(f"train.condition_noise must be >= 0, got {self.condition_noise}")
-
-    @classmethod
-    def paper(cls, **changes) -> "TrainConfig":
-        """The paper's training (§3.1, §3.2): 3000 steps, physical sizes, sorted slots, no condition,
-        Eq. 2 unweighted, 9 extra rotations and shuffling; `changes` replace any of these."""
-        base = dict(steps=3000, size="joint", slots="sorted", condition="none", recon_weight=1.0,
-                    augment=AugmentConfig(rotations=9, shuffle=True))
-        return cls(**{**base, **changes})
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
 
 
 def beta_schedule(step, annealer: AnnealerConfig):
