@@ -183,5 +183,5 @@ def test_sharded_evaluate_merges_to_the_unsharded_tables_and_resumes(cfg, tmp_pa
 
 def chunked_overrides():
     return ["progress=false", "evaluate.workers=1", "evaluate.resolution=24", "evaluate.directions=32",
-            "evaluate.refine_evals=12", "evaluate.baselines.count=4", "evaluate.plots.formats=[png]",
+            "evaluate.refine_evals=12", "evaluate.baselines.count=4", "evaluate.plots.formats=[]",
             "evaluate.chunk=5"]

@@ -64,7 +64,7 @@ TINY = [
     "generate.count=10", "generate.mesh_resolution=16", "generate.validate.resolution=12", "generate.validate.coarse=8",
     "generate.targeted.count=2", "generate.targeted.max_candidates=20", "generate.targeted.batch=10",
     "evaluate.resolution=16", "evaluate.directions=16", "evaluate.refine_evals=5", "evaluate.scanlines=64",
-    "evaluate.workers=1", "evaluate.plots.formats=[png]",
+    "evaluate.workers=1", "evaluate.plots.formats=[]",
     "prior_check.chains=1", "prior_check.warmup=20", "prior_check.samples=20", "prior_check.ppc.clones=4",
     "prior_check.ppc.resolution=16",
     "progress=false",

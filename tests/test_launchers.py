@@ -51,7 +51,7 @@ def test_joblib_sweep_through_evaluate_with_feature_workers(tmp_path, monkeypatc
     out = subprocess.run(
         [sys.executable, "-m", "mbgen.cli", "-m", "hydra/launcher=local_parallel", "stages=[evaluate]",
          f"run_dir={runs[0]},{runs[1]}", "evaluate.workers=2", "evaluate.resolution=12", "evaluate.directions=8",
-         "evaluate.refine_evals=0", "evaluate.scanlines=16", "evaluate.plots.formats=[png]", "tracking=off",
+         "evaluate.refine_evals=0", "evaluate.scanlines=16", "evaluate.plots.formats=[]", "tracking=off",
          "progress=false"],
         capture_output=True, text=True, cwd=tmp_path, timeout=600, check=False,
     )

@@ -238,7 +238,7 @@ def test_default_run_parent_shows_the_feature_errors(monkeypatch, tmp_path):
         "serializer.ga.generations=2", "serializer.gs.steps=5", "serializer.occupancy.enabled=false",
         "serializer.metrics.resolution=16", "serializer.metrics.iou_grid=16", "model.n_control=12",
         "evaluate.resolution=16", "evaluate.directions=16", "evaluate.refine_evals=5", "evaluate.scanlines=64",
-        "evaluate.workers=1", "evaluate.plots.formats=[png]", "evaluate.baselines.count=8",
+        "evaluate.workers=1", "evaluate.plots.formats=[]", "evaluate.baselines.count=8",
     )
     run_pipeline(cfg, tmp_path / "run")
     client = MlflowClient(tracking_uri=f"sqlite:///{tmp_path / 'mlflow.db'}")

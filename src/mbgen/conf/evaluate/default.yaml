@@ -39,5 +39,6 @@ baselines:
     # centre noise as a fraction of each parent's reach sqrt(sum k); log-normal k noise alike
     scale: 0.05
 plots:
+  # matplotlib formats of the density figures; [] draws none (each figure costs seconds)
   formats: [png, pdf]
   bins: 30
