@@ -198,12 +198,16 @@ def test_grain_cut_by_the_border_is_dropped_whole():
     res = segment_volume(_grey(rod | ball), min_voxels=50)
     assert res.report["grains"] == 1 and res.report["dropped_border"] == 1, res.report
     assert res.table.voxels[0] == ball.sum()
-    # a cut too shallow to merge (merge_ratio 0.95) still joins the inner piece to the border piece
-    pieces = segment_volume(_grey(rod | ball), min_voxels=50, merge_ratio=0.95)
+    # a cut too shallow to merge (merge_ratio 0.95): join_pieces (default) gives the inner piece to
+    # the border piece, which is dropped with it ...
+    joined = segment_volume(_grey(rod | ball), min_voxels=50, merge_ratio=0.95)
+    assert joined.report["grains"] == 1 and joined.report["joined_pieces"] >= 1, joined.report
+    # ... and without the join, the border ratio still drops it beside the border piece
+    pieces = segment_volume(_grey(rod | ball), min_voxels=50, merge_ratio=0.95, join_pieces=False)
     assert pieces.report["grains"] == 1 and pieces.report["dropped_beside_border"] >= 1, pieces.report
     # ... which otherwise is kept, though flagged: its cut face lies in deep solid
     kept = segment_volume(_grey(rod | ball), min_voxels=50, merge_ratio=0.95, border_ratio=0.95,
-                          fragment_share_max=0.03, drop_fragments=False)
+                          fragment_share_max=0.03, drop_fragments=False, join_pieces=False)
     assert kept.report["grains"] == 2 and kept.report["fragments"] == 1 and kept.table.fragment.sum() == 1
 
 
@@ -272,7 +276,7 @@ def test_thin_curved_wall_is_one_grain_with_join_pieces():
     cap = _bumpy_cap(x, 29.5)
     # the watershed cuts the wall into tiles whose cuts each lie below merge_ratio; each tile's
     # boundary lies against deep solid of the next, so the fragment check drops them all ...
-    cut = segment_volume(_grey(cap), min_voxels=50)
+    cut = segment_volume(_grey(cap), min_voxels=50, join_pieces=False, peak_window=9)
     assert cut.report["grains"] == 0 and cut.report["fragments"] >= 4, cut.report
     # ... and joining the pieces gives the wall back whole
     whole = segment_volume(_grey(cap), min_voxels=50, join_pieces=True)
@@ -309,3 +313,48 @@ def test_peak_window_sets_the_marker_count_and_is_checked():
     assert counts[0] > counts[1] > counts[2], counts
     with pytest.raises(ValueError, match="cap.tif: peak_window must be >= 1"):
         segment_volume(cap, peak_window=0, name="cap.tif")
+
+
+def test_merge_never_takes_a_thin_wall_into_a_thick_grain():
+    from mbgen.segment.regions import merge_regions
+
+    labels = np.zeros((30, 20, 20), np.int32)
+    labels[2:22, 2:18, 2:18] = 1  # a thick block, 8 deep
+    labels[22:26, 2:18, 2:18] = 2  # a thin slab on it, 2 deep, its cut as deep as the slab
+    dist = np.where(labels == 1, 8.0, np.where(labels == 2, 2.0, 0.0)).astype(np.float32)
+    merged, n = merge_regions(labels.copy(), dist, 0.8)
+    assert n == 1 and len(np.unique(merged)) == 2
+    kept, n = merge_regions(labels.copy(), dist, 0.8, depth_ratio=2.0)
+    assert n == 0 and set(np.unique(kept)) == {0, 1, 2}
+    # alike in depth, the guard lets the merge be
+    alike = np.where(labels > 0, 2.0, 0.0).astype(np.float32)
+    assert merge_regions(labels.copy(), alike, 0.8, depth_ratio=2.0)[1] == 1
+
+
+def test_join_sees_the_tiles_of_a_wall_thinner_than_twice_the_fragment_depth():
+    from scipy import ndimage
+
+    from mbgen.segment.regions import join_pieces
+
+    # a wall 4 voxels thick (distance to void 1, 2, 2, 1) cut across into two tiles: no voxel is 3
+    # from void, so by the fragment depth alone neither tile has a face against deep solid
+    labels = np.zeros((8, 34, 34), np.int32)
+    labels[2:6, 2:32, 2:17] = 1
+    labels[2:6, 2:32, 17:32] = 2
+    solid = labels > 0
+    dist = ndimage.distance_transform_edt(solid).astype(np.float32)
+    kept, n = join_pieces(labels.copy(), solid, dist, 3.0, 0.02)
+    assert n == 0 and set(np.unique(kept)) == {0, 1, 2}
+    # from 0.6 of the neighbour's depth (1.2 voxels) the middle of the cut is deep: 56 of the
+    # tile's 1,260 boundary faces, 4.4 %
+    joined, n = join_pieces(labels.copy(), solid, dist, 3.0, 0.02, relative_depth=0.6)
+    assert n == 1 and len(np.unique(joined)) == 2
+    assert join_pieces(labels.copy(), solid, dist, 3.0, 0.05, relative_depth=0.6)[1] == 0
+
+
+def test_new_merge_and_join_options_are_checked():
+    v = _grey(np.linalg.norm(_grid((20, 20, 20)) - 9.5, axis=-1) < 6)
+    with pytest.raises(ValueError, match="g.tif: merge_depth_ratio must be > 0"):
+        segment_volume(v, merge_depth_ratio=0.0, name="g.tif")
+    with pytest.raises(ValueError, match="g.tif: join_relative_depth must be > 0"):
+        segment_volume(v, join_relative_depth=-1.0, name="g.tif")

@@ -203,15 +203,19 @@ class SegmentConfig:
     watershed: bool = True
     markers: str = "snow"
     # snow markers: cube window (voxels) in which a marker is a maximum
-    peak_window: int = 9
+    peak_window: int = 5
     h: float = 60.0
     # None: the median SNOW marker depth
     min_distance: Optional[float] = None
     merge: bool = True
     merge_ratio: float = 0.8
+    # never merge regions more than this many times as deep as each other (None: no guard)
+    merge_depth_ratio: Optional[float] = 2.0
     # join regions that are pieces by the fragment check to the neighbour they are cut from
-    join_pieces: bool = False
+    join_pieces: bool = True
     join_depth_ratio: float = 2.0
+    # the join's deep solid: from min(fragment_depth, this × the neighbour's depth) (None: fragment_depth)
+    join_relative_depth: Optional[float] = 0.6
     # split on the voxels brighter than this share of threshold → solid grey (0: the whole mask)
     split_level: float = 0.8
     fill_pores: bool = True
@@ -229,6 +233,9 @@ class SegmentConfig:
                f"must be > 0 or null (estimated from the volume); got {self.min_distance}")
         for key in ("merge_ratio", "border_ratio", "fragment_share_max", "join_depth_ratio"):
             _check(getattr(self, key) > 0, f"segment.{key}", f"must be > 0; got {getattr(self, key)}")
+        for key in ("merge_depth_ratio", "join_relative_depth"):
+            _check(getattr(self, key) is None or getattr(self, key) > 0, f"segment.{key}",
+                   f"must be > 0 or null (no guard); got {getattr(self, key)}")
         _check(self.peak_window >= 1, "segment.peak_window", f"must be >= 1 voxel; got {self.peak_window}")
         _check(0 <= self.split_level < 1, "segment.split_level", f"must be in [0, 1); got {self.split_level}")
         _check(self.fragment_depth >= 0, "segment.fragment_depth", f"must be >= 0; got {self.fragment_depth}")

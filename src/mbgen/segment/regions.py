@@ -91,7 +91,8 @@ def adjacency(labels: np.ndarray, dist: np.ndarray):
     return np.stack([uniq // (n + 1), uniq % (n + 1)], axis=1), faces, saddle
 
 
-def merge_regions(labels: np.ndarray, dist: np.ndarray, ratio: float) -> tuple[np.ndarray, int]:
+def merge_regions(labels: np.ndarray, dist: np.ndarray, ratio: float,
+                  depth_ratio: float | None = None) -> tuple[np.ndarray, int]:
     """Merge neighbours whose shared cut is nearly as deep as the thinner of them (see module doc).
 
     Parameters
@@ -102,6 +103,12 @@ def merge_regions(labels: np.ndarray, dist: np.ndarray, ratio: float) -> tuple[n
         The solid's distance map (any length unit; only ratios are used).
     ratio : float
         Merge when saddle ≥ ratio × min(depth of the two regions); > 1 never merges.
+    depth_ratio : float or None
+        Never merge two groups one of which is more than this many times as deep as the other:
+        the test compares the cut with the thinner side only, so the tiles of a thin wall lying on
+        a thick grain through a contact too bright to open (a cut as deep as the wall) would
+        otherwise merge into the grain (a wall 2.4 voxels deep into a closed shell 28 deep, shells
+        seed 5); None: no guard.
 
     Returns
     -------
@@ -127,7 +134,12 @@ def merge_regions(labels: np.ndarray, dist: np.ndarray, ratio: float) -> tuple[n
     # deepest cuts first, as a flooding would remove them; a group's depth is its deepest member's
     for k in np.argsort(-saddle, kind="stable"):
         ra, rb = root(pairs[k, 0]), root(pairs[k, 1])
-        if ra != rb and saddle[k] >= ratio * min(peak[ra], peak[rb]):
+        if ra == rb:
+            continue
+        lo, hi = min(peak[ra], peak[rb]), max(peak[ra], peak[rb])
+        if depth_ratio is not None and hi > depth_ratio * lo:
+            continue
+        if saddle[k] >= ratio * lo:
             keep, gone = (ra, rb) if peak[ra] >= peak[rb] else (rb, ra)
             parent[gone] = keep
             merged += 1
@@ -252,7 +264,8 @@ def joined_to(labels: np.ndarray, dist: np.ndarray, start: np.ndarray, ratio: fl
 
 
 def join_pieces(labels: np.ndarray, solid: np.ndarray, dist: np.ndarray, depth: float, share_max: float,
-                split_dist: np.ndarray | None = None, depth_ratio: float = 2.0) -> tuple[np.ndarray, int]:
+                split_dist: np.ndarray | None = None, depth_ratio: float = 2.0,
+                relative_depth: float | None = None) -> tuple[np.ndarray, int]:
     """Join each region that is a piece of a grain to the neighbour it is cut from, judged per region.
 
     The saddle test of `merge_regions` looks at one cut at a time, and a thin curved wall (a
@@ -285,6 +298,11 @@ def join_pieces(labels: np.ndarray, solid: np.ndarray, dist: np.ndarray, depth: 
         default `dist`.
     depth_ratio : float
         A piece joins only neighbours at most this many times as thick, or as thin, as itself.
+    relative_depth : float or None
+        Solid of a neighbour counts as deep from min(`depth`, relative_depth × that neighbour's
+        largest `dist`) voxels: a wall only a little over 2 × `depth` thick has deep solid only
+        along its middle, so a cut across it is mostly "shallow" and its tiles' shares stay under
+        `share_max` however large the cut; None: `depth` alone (the fragment check's test).
 
     Returns
     -------
@@ -298,13 +316,20 @@ def join_pieces(labels: np.ndarray, solid: np.ndarray, dist: np.ndarray, depth: 
         return labels, 0
     boundary = np.zeros(n + 1, dtype=np.int64)
     faces, deep = [], []
+    if relative_depth is not None:
+        floor = np.minimum(float(depth), float(relative_depth) * label_max(dist, labels)).astype(np.float32)
     for here, there in _face_slices(labels.ndim, both=True):
         a, b = labels[here], labels[there]
         face = (a > 0) & (a != b)
         boundary += np.bincount(a[face], minlength=n + 1)
         face &= b > 0
         faces.append(a[face].astype(np.int64) * (n + 1) + b[face])
-        face &= solid[here] & solid[there] & (dist[there] >= depth)
+        face &= solid[here] & solid[there]
+        if relative_depth is None:
+            face &= dist[there] >= depth
+        else:
+            # on the candidate faces only (a per-voxel floor would be another volume of float32)
+            face[face] = dist[there][face] >= floor[b[face]]
         deep.append(a[face].astype(np.int64) * (n + 1) + b[face])
         del a, b, face
     pair, count = np.unique(np.concatenate(faces), return_counts=True)

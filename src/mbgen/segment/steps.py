@@ -5,13 +5,14 @@ bright) → fill holes → remove specks → split touching grains by a marker-c
 the Euclidean distance transform (by default of the voxels brighter than 0.8 of the way from the
 threshold to the solid's grey, `split_level`: a contact between two grains is dimmed by the gap
 between their surfaces, so flat contacts open that the threshold alone fuses) → merge regions the watershed cut out of one grain
-(mbgen.segment.regions) → optionally (`join_pieces`) join regions that are pieces by the fragment
-check to the neighbour they were cut from → drop grains cut by the volume border, whole → fill each grain's own
+(mbgen.segment.regions; never two regions more than `merge_depth_ratio` as deep as each other) →
+join regions that are pieces by the fragment check to the neighbour they were cut from
+(`join_pieces`, on by default since 2026-12-17 night) → drop grains cut by the volume border, whole → fill each grain's own
 pores → drop fragments (grains whose boundary lies against deep solid) and small grains → sequential
 labels. Every drop is counted in the report.
 
 Markers, scale-free by default (``markers="snow"``): local maxima of the lightly smoothed distance
-map in a 9³ window (`peak_window`), thinned by PoreSpy's `trim_nearby_peaks` (a peak nearer to another peak than to
+map in a 5³ window (`peak_window`), thinned by PoreSpy's `trim_nearby_peaks` (a peak nearer to another peak than to
 void goes: each peak's own depth is its spacing), as in PoreSpy's SNOW algorithm. The marker
 spacing therefore follows the grains; the report gives the median marker depth it worked with.
 ``peak_local_max`` (a minimum spacing in physical units, or estimated as that median depth when
@@ -69,13 +70,15 @@ def segment_volume(
     min_speck_voxels: int = 64,
     watershed: bool = True,
     markers: str = "snow",
-    peak_window: int = 9,
+    peak_window: int = 5,
     h: float = 1.0,
     min_distance: float | None = None,
     merge: bool = True,
     merge_ratio: float = 0.8,
-    join_pieces: bool = False,
+    merge_depth_ratio: float | None = 2.0,
+    join_pieces: bool = True,
     join_depth_ratio: float = 2.0,
+    join_relative_depth: float | None = 0.6,
     split_level: float = 0.8,
     border_ratio: float = 0.6,
     fill_pores: bool = True,
@@ -122,6 +125,11 @@ def segment_volume(
     merge_ratio : float
         Merge neighbours when their cut's distance value is ≥ this share of the thinner one's
         largest distance value (dimensionless; a contact neck is far thinner than its grains).
+    merge_depth_ratio : float or None
+        Never merge two regions one of which is more than this many times as deep (largest
+        distance value) as the other: the thinner side alone sets the merge test, so the tiles of
+        a thin wall lying on a thick grain through a contact too bright to open would merge into
+        the grain. None: no guard.
     join_pieces : bool
         After the merge, join each region whose boundary lies against deep solid of its
         neighbours over more than `fragment_share_max` (a piece by the fragment check) to the
@@ -132,6 +140,11 @@ def segment_volume(
         With `join_pieces`, a piece joins no neighbour more than this many times as thick or as
         thin as itself (largest distance value of each on the split's map): a thin wall lying on
         a thick grain through a bright contact is no piece of it.
+    join_relative_depth : float or None
+        With `join_pieces`, a neighbour's solid counts as deep from min(`fragment_depth`, this ×
+        the neighbour's largest distance to void) voxels, so that the tiles of a wall only a
+        little thicker than 2 × `fragment_depth` (deep solid along its middle only) are seen as
+        pieces; None: `fragment_depth`, as the fragment check.
     split_level : float
         Split (markers, watershed, merge) on the distance map of the voxels brighter than this
         share of the way from the threshold to the solid's median grey, instead of the whole mask
@@ -185,6 +198,9 @@ def segment_volume(
         raise ValueError(f"{name}: voxel_size must be > 0, got {voxel_size}")
     if not 0 < merge_ratio:
         raise ValueError(f"{name}: merge_ratio must be > 0, got {merge_ratio}")
+    for key, value in (("merge_depth_ratio", merge_depth_ratio), ("join_relative_depth", join_relative_depth)):
+        if value is not None and not value > 0:
+            raise ValueError(f"{name}: {key} must be > 0 or None, got {value}")
     if not int(peak_window) >= 1:
         raise ValueError(f"{name}: peak_window must be >= 1 voxel, got {peak_window}")
     if not 0 <= split_level < 1:
@@ -259,7 +275,8 @@ def segment_volume(
     next(it)
     merged = 0
     if watershed and merge:
-        labels, merged = merge_regions(labels, dist, float(merge_ratio))
+        labels, merged = merge_regions(labels, dist, float(merge_ratio),
+                                       None if merge_depth_ratio is None else float(merge_depth_ratio))
     report["merged"] = float(merged)
     if watershed and join_pieces:
         whole = _edt(mask) if core is not None else dist
@@ -267,7 +284,8 @@ def segment_volume(
         labels, pieces = join_pieces_(labels, mask if core is None else core, whole,
                                       float(fragment_depth),
                                       float(fragment_share_max), split_dist=dist,
-                                      depth_ratio=float(join_depth_ratio))
+                                      depth_ratio=float(join_depth_ratio),
+                                      relative_depth=None if join_relative_depth is None else float(join_relative_depth))
         del whole
         report["joined_pieces"] = float(pieces)
 

@@ -9,7 +9,9 @@ watershed: true
 # markers of the distance-transform watershed: snow (PoreSpy's SNOW peaks, scale-free: each
 # marker's depth is its spacing), peak_local_max (spacing min_distance) or h_maxima (height h)
 markers: snow          # snow | peak_local_max | h_maxima
-peak_window: 9         # snow: edge (voxels) of the cube window in which a marker is a maximum
+# snow: edge (voxels) of the cube window in which a marker is a maximum; 5 gives a thin wall about
+# twice the markers of 9, so a thick neighbour's basin floods less of it (merge and join rejoin them)
+peak_window: 5
 h: 60.0                # h-maxima height of the distance map, in `data.units`
 min_distance: null     # peak_local_max spacing, in `data.units`; null: the median SNOW marker depth
 # split (markers, watershed, merge, fragment check) on the voxels brighter than this share of the
@@ -20,12 +22,19 @@ split_level: 0.8
 # as deep as the thinner of them (a contact neck is much thinner than its grains); dimensionless
 merge: true
 merge_ratio: 0.8
+# ... but never two regions one of which is more than this many times as deep as the other (a thin
+# wall lying on a thick grain through a contact too bright to open); null: no such guard
+merge_depth_ratio: 2.0
 # join each region that is a piece by the fragment check (more than fragment_share_max of its
 # boundary against deep solid of other regions) to the neighbour holding most of that boundary,
-# never to one more than join_depth_ratio times as thick or thin (a thin wall lying on a thick grain);
-# off by default (experiments/segment/README.md, "Joining the pieces of thin walls")
-join_pieces: false
+# never to one more than join_depth_ratio times as thick or thin (a thin wall lying on a thick grain)
+# (experiments/segment/README.md, "Joining the pieces of thin walls", "Shells: the defaults of 2026-12-17 night")
+join_pieces: true
 join_depth_ratio: 2.0
+# for the join, a neighbour's solid is deep from min(fragment_depth, this × the neighbour's largest
+# distance to void) voxels: a wall only a little thicker than 2 × fragment_depth has deep solid
+# along its middle only, so its tiles' shares stay under fragment_share_max; null: fragment_depth
+join_relative_depth: 0.6
 fill_pores: true       # each grain keeps the voids it encloses; grains.csv reports its porosity
 # fragment check: a grain with more than fragment_share_max of its boundary against solid at
 # least fragment_depth voxels from void is a piece of a grain (counted; dropped if drop_fragments)
