@@ -21,7 +21,7 @@ from mbgen.io.volumes import read_volume
 from mbgen.segment import segment_volume
 
 PREVIOUS = dict(markers="peak_local_max", merge=False, fill_pores=False, drop_fragments=False, border_ratio=1.0,
-                split_level=0.0)
+                split_level=0.0, join_pieces=False)
 
 
 def main() -> None:

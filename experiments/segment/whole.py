@@ -27,7 +27,7 @@ from mbgen.synth.volume import make_volume
 # the previous pipeline: peak_local_max markers 0.28 × 503 µm apart (experiments/segment/README.md),
 # no merge, no pore filling, no fragment check
 PREVIOUS = dict(markers="peak_local_max", min_distance=0.28 * 503.0, merge=False, fill_pores=False,
-                drop_fragments=False, border_ratio=1.0, split_level=0.0)
+                drop_fragments=False, border_ratio=1.0, split_level=0.0, join_pieces=False)
 OTTAWA = dict(count=160, shape=[128, 128, 128], voxel_size=19.0)
 
 
@@ -83,7 +83,7 @@ def main() -> None:
     ap.add_argument("--count", type=int, default=40, help="grains offered to the packing (rod, plate, shell)")
     ap.add_argument("--cache", default="/tmp/mbgen_segment_volumes")
     ap.add_argument("--variant", action="append", default=[], metavar="KEY=VALUE",
-                    help="also run the defaults with these segment_volume options changed, KEY=VALUE[,KEY=VALUE] (repeatable: one method each)")
+                    help="also run the defaults with these segment_volume options changed, KEY=VALUE[,KEY=VALUE] (numbers, or none; repeatable: one method each)")
     ap.add_argument("--no-previous", action="store_true", help="skip the previous pipeline")
     ap.add_argument("--summarise", metavar="JSONL", help="print the mean ± sd table of these lines and stop")
     args = ap.parse_args()
@@ -101,7 +101,7 @@ def main() -> None:
             methods = [("ours", {})] + ([] if args.no_previous else [("previous", PREVIOUS)])
             for v in args.variant:
                 opts = dict(kv.split("=", 1) for kv in v.split(","))
-                methods.append((f"ours, {v}", {k: float(x) for k, x in opts.items()}))
+                methods.append((f"ours, {v}", {k: None if x.lower() == "none" else float(x) for k, x in opts.items()}))
             for method, opts in methods:
                 t = time.time()
                 res = segment_volume(vol, voxel_size=h, denoise="gaussian", **opts)

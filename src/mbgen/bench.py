@@ -46,7 +46,8 @@ if which == "label":
     lab, count = ndimage.label(vol > threshold_otsu(vol))
 elif which == "previous":
     res = segment_volume(vol, voxel_size=16.0, denoise="gaussian", markers="peak_local_max", min_distance=140.0,
-                         merge=False, fill_pores=False, drop_fragments=False, border_ratio=1.0, split_level=0.0)
+                         merge=False, fill_pores=False, drop_fragments=False, border_ratio=1.0, split_level=0.0,
+                         join_pieces=False)
     count = res.report["grains"]
 else:
     res = segment_volume(vol, voxel_size=16.0, denoise="gaussian")

@@ -22,7 +22,7 @@ spacing therefore follows the grains; the report gives the median marker depth i
 
 The previous pipeline (no merge, no pore filling, no fragment check, peak_local_max markers) is
 ``segment_volume(..., markers="peak_local_max", min_distance=..., merge=False, fill_pores=False,
-drop_fragments=False, split_level=0)``; the bench runs it as the baseline.
+drop_fragments=False, split_level=0, join_pieces=False)``; the bench runs it as the baseline.
 
 Memory (a 512³ uint16 scan is 256 MiB): the volume is never copied to float64. Denoising writes
 float32; the mask is bool (1 byte/voxel); the distance transform (in voxels; with `split_level`
