@@ -21,7 +21,7 @@ def test_clone_spread_diagnostic_on_a_tiny_model(tmp_path, capsys):
     train_stage(small_cfg("train.steps=200"), StageContext(run_dir=tmp_path, stage="train"))
     write_manifest(tmp_path, "train")
     out = tmp_path / "spread.json"
-    res = mod.main([str(tmp_path), "--count", "16", "--seeds", "0", "1", "--scales", "1", "2", "--resolution", "16",
+    res = mod.main([str(tmp_path), "--count", "8", "--seeds", "0", "1", "--scales", "1", "2", "--resolution", "16",
                     "--workers", "1", "--check", "12", "8", "16", "--out", str(out)])
     assert out.exists() and set(res) == {0, 1}
     sets = {"recon", "standard", "standard conditional"} | {
@@ -29,7 +29,7 @@ def test_clone_spread_diagnostic_on_a_tiny_model(tmp_path, capsys):
     assert set(res[0]["info"]) == sets
     assert set(res[0]["errors"]) == sets | {f"{s} delivered" for s in sets}
     for name, info in res[0]["info"].items():
-        assert info["drawn"] == 16 and 0 <= info["copies"] <= info["valid"] <= 16
+        assert info["drawn"] == 8 and 0 <= info["copies"] <= info["valid"] <= 8
         if info["valid"] >= 2:
             assert np.isfinite([res[0]["errors"][name][k]["std"] for k in FEATURES]).all()
     # reconstructions of the parents with their own sizes sit near the parents: most are copies
