@@ -222,3 +222,33 @@ def test_standardizer_condition_fits_saves_and_draws(tmp_path):
     assert none.sample_conditions(jax.random.key(0), 3).shape == (3, 0)
     with pytest.raises(ValueError, match="train.condition"):
         D.Standardizer.fit(desc, condition="sphericity")
+
+
+def test_park_inactive_keeps_the_solid_and_moves_only_dead_points(tmp_path):
+    desc = D.as_descriptors(_toy(seed=7)).copy()
+    desc[0, [1, 4], 0] = 0.0
+    desc[0, 4, 1:] = [3.0, -2.0, 1.0]  # far out past the surface
+    desc[2, 0, 0] = -0.01  # an anomaly counts as inactive
+    parked = D.park_inactive(desc)
+    pts = np.random.default_rng(8).normal(0, 0.6, (len(desc), 300, 3)).astype(np.float32)
+    np.testing.assert_allclose(field(np.maximum(parked[..., 0], 0), parked[..., 1:], pts),
+                               field(np.maximum(desc[..., 0], 0), desc[..., 1:], pts), rtol=1e-5)
+    live = desc[..., 0] > 0
+    np.testing.assert_array_equal(parked[live], desc[live])
+    for i, p in ((0, 1), (0, 4), (2, 0)):
+        on = np.flatnonzero(live[i])
+        d = np.linalg.norm(desc[i, on, 1:] - desc[i, p, 1:], axis=1)
+        np.testing.assert_allclose(parked[i, p, 1:], desc[i, on[d.argmin()], 1:])
+    # the option is fitted, applied by prepare, saved and read back; an older file reads as keep
+    st = D.Standardizer.fit(desc, size="factored", slots="matched", inactive="park")
+    x, _ = st.prepare(desc)
+    assert np.isclose(np.linalg.norm(x[0, :, 1:][:, None] - x[0, :, 1:][None], axis=-1)
+                      + np.eye(desc.shape[1]) * 9, 0).any()  # the parked point sits on an active one
+    back = D.Standardizer.load(st.save(tmp_path / "st.npz"))
+    assert back.inactive == "park"
+    with np.load(tmp_path / "st.npz") as z:
+        old = {k: z[k] for k in z.files if k != "inactive"}
+    np.savez(tmp_path / "old.npz", **old)
+    assert D.Standardizer.load(tmp_path / "old.npz").inactive == "keep"
+    with pytest.raises(ValueError, match="train.inactive"):
+        D.Standardizer.fit(desc, inactive="drop")

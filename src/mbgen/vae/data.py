@@ -34,6 +34,7 @@ __all__ = [
     "shuffle_control_points",
     "Standardizer",
     "match_slots",
+    "park_inactive",
     "principal_aspects",
     "sample_batch",
 ]
@@ -234,6 +235,9 @@ class Standardizer:
         (n, 4) with their mean weighted radius slot_radius·√k when slot_radius > 0
     slot_radius : float
         `match_slots`' radius_weight (0: slots matched by position only)
+    inactive : {"keep", "park"}
+        What the model sees of control points with k <= 0 (`park_inactive`): "keep" their
+        positions as serialized; "park" each at its avatar's nearest active point.
     condition : {"none", "aspect"}
     cond_mean, cond_cov : ndarray of shape (C,), (C, C)
         Mean and covariance of the parents' conditions (aspect; None for none). The decoder
@@ -251,11 +255,14 @@ class Standardizer:
     condition: str = "none"
     cond_mean: np.ndarray | None = None
     cond_cov: np.ndarray | None = None
+    inactive: str = "keep"
 
     @classmethod
     def fit(cls, desc, *, mode: str = "channel", size: str = "joint", slots: str = "sorted", slot_radius: float = 0.0,
-            condition: str = "none", eps: float = 1e-8) -> "Standardizer":
+            condition: str = "none", inactive: str = "keep", eps: float = 1e-8) -> "Standardizer":
         """Fit on oriented (`orient_descriptors`) training descriptors of shape (N, n, 4) at physical size."""
+        if inactive not in INACTIVE:
+            raise ValueError(f"train.inactive must be one of {list(INACTIVE)}, got '{inactive}'")
         if size not in ("factored", "joint"):
             raise ValueError(f"train.size must be 'factored' or 'joint', got '{size}'")
         if slots not in ("matched", "sorted"):
@@ -274,6 +281,8 @@ class Standardizer:
             log_r = np.log(r)
             log_reach = (float(log_r.mean()), float(log_r.std()))
             desc = scale_avatars(desc, 1.0 / r)
+        if inactive == "park":
+            desc = park_inactive(desc)
         # what `prepare` does with a fitted template; here the template itself is fitted
         if slots == "matched":
             desc, template = match_slots(desc, radius_weight=slot_radius)
@@ -289,7 +298,7 @@ class Standardizer:
         # a constant input (e.g. every k equal) carries no information; std 1 keeps it finite
         std = np.where(std > eps, std, 1.0)
         return cls(mean.astype(np.float32), std.astype(np.float32), mode, size, log_reach, slots, template,
-                   float(slot_radius) if slots == "matched" else 0.0, condition, cond_mean, cond_cov)
+                   float(slot_radius) if slots == "matched" else 0.0, condition, cond_mean, cond_cov, inactive)
 
     @property
     def condition_dim(self) -> int:
@@ -325,6 +334,8 @@ class Standardizer:
         if self.size == "factored":
             r = reach(desc[..., 0])
             desc = scale_avatars(desc, 1.0 / r)
+        if self.inactive == "park":
+            desc = park_inactive(desc)
         if self.slots == "matched":
             desc, _ = match_slots(desc, self.template, radius_weight=self.slot_radius)
         return desc, r
@@ -352,7 +363,8 @@ class Standardizer:
                          template=np.zeros((0, 3)) if self.template is None else self.template,
                          slot_radius=np.float64(self.slot_radius), condition=np.array(self.condition),
                          cond_mean=np.zeros(0) if self.cond_mean is None else self.cond_mean,
-                         cond_cov=np.zeros((0, 0)) if self.cond_cov is None else self.cond_cov)
+                         cond_cov=np.zeros((0, 0)) if self.cond_cov is None else self.cond_cov,
+                         inactive=np.array(self.inactive))
 
         atomic_write(path, write)
         return path
@@ -383,14 +395,52 @@ class Standardizer:
             cond_cov = z["cond_cov"] if condition != "none" else None
             if condition != "none" and (cond_mean.ndim != 1 or cond_cov.shape != (len(cond_mean),) * 2 or not len(cond_mean)):
                 raise ValueError(f"{path}: condition statistics of shapes {cond_mean.shape}, {cond_cov.shape} do not fit")
+            # files written before train.inactive kept the serialized positions
+            inactive = str(z["inactive"]) if "inactive" in z.files else "keep"
+            if inactive not in INACTIVE:
+                raise ValueError(f"{path}: unknown inactive '{inactive}' (known: {list(INACTIVE)})")
             return cls(z["mean"], z["std"], str(z["mode"]), size, log_reach, slots, template, slot_radius, condition,
-                       cond_mean, cond_cov)
+                       cond_mean, cond_cov, inactive)
 
     def to_json(self) -> str:
         return json.dumps({"mode": self.mode, "size": self.size, "log_reach": list(self.log_reach), "slots": self.slots,
-                           "slot_radius": self.slot_radius, "condition": self.condition,
+                           "slot_radius": self.slot_radius, "condition": self.condition, "inactive": self.inactive,
                            "cond_mean": None if self.cond_mean is None else self.cond_mean.tolist(),
                            "mean": self.mean.tolist(), "std": self.std.tolist()})
+
+
+INACTIVE = ("keep", "park")
+
+
+def park_inactive(desc) -> np.ndarray:
+    """Each control point with k <= 0 moved onto the centre of its avatar's nearest active point (k > 0).
+
+    A point of weight 0 adds nothing to the field, so the solid is unchanged, but its position is
+    still a target the decoder learns; as serialized it may lie anywhere, out past the surface.
+    The decoder's linear output never gives exactly 0 for it (on cobble_20 every one of the 56
+    inactive slots of the 20 parents decoded with 0.3-0.9 % of the reach's weight, 6,000 steps,
+    experiments/small_data), and a small positive weight out there is a detached speck that the
+    validity check rightly rejects. Parked on an active point's centre, which lies inside the
+    solid, such a residual weight sits inside the grain. Avatars with no active point are left
+    as they are.
+
+    Parameters
+    ----------
+    desc : ndarray of shape (N, n, 4)
+
+    Returns
+    -------
+    ndarray of shape (N, n, 4), float64: the same solids
+    """
+    desc = np.array(desc, dtype=np.float64, copy=True)
+    k, c = desc[..., 0], desc[..., 1:]
+    for i in range(len(desc)):
+        on, off = np.flatnonzero(k[i] > 0), np.flatnonzero(k[i] <= 0)
+        if not len(on) or not len(off):
+            continue
+        d2 = ((c[i][off][:, None, :] - c[i][on][None, :, :]) ** 2).sum(axis=-1)
+        c[i, off] = c[i, on[d2.argmin(axis=1)]]
+    return desc
 
 
 def _match_one(y, template):

@@ -141,6 +141,7 @@ class TrainConfig:
     slot_radius: float = 0.0
     condition: str = "aspect"
     condition_noise: float = 0.0
+    inactive: str = "keep"
     recon_weight: float = 1000.0
     scan_steps: int = 100
     checkpoint_every: int = 1000
@@ -160,6 +161,8 @@ class TrainConfig:
             raise ValueError(f"train.condition must be 'none' or 'aspect', got '{self.condition}'")
         if self.condition_noise < 0:
             raise ValueError(f"train.condition_noise must be >= 0, got {self.condition_noise}")
+        if self.inactive not in ("keep", "park"):
+            raise ValueError(f"train.inactive must be 'keep' or 'park', got '{self.inactive}'")
 
     @classmethod
     def paper(cls, **changes) -> "TrainConfig":
@@ -421,7 +424,7 @@ def build_trainer(desc, vcfg: VAEConfig, tcfg: TrainConfig) -> Trainer:
     aug_key = jax.random.fold_in(jax.random.key(tcfg.seed), 1)
     data = augment_rotations(desc, aug_key, tcfg.augment.rotations)
     standardizer = Standardizer.fit(data, mode=tcfg.standardize, size=tcfg.size, slots=tcfg.slots, slot_radius=tcfg.slot_radius,
-                                    condition=tcfg.condition)
+                                    condition=tcfg.condition, inactive=tcfg.inactive)
     # the condition's size follows from the standardizer (train.condition), not from model.*
     vcfg = dataclasses.replace(vcfg, condition=standardizer.condition_dim)
     return Trainer(vcfg, tcfg, standardizer.prepare(data)[0], standardizer, standardizer.conditions(data))

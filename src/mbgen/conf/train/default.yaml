@@ -29,6 +29,11 @@ slot_radius: 0.0
 condition: aspect
 # std of Gaussian noise added to the (standardised) conditions in training; 0: none
 condition_noise: 0.0
+# control points of weight k <= 0 (none of the solid): keep, their serialized positions; park, each
+# moved onto its grain's nearest active point (vae.data.park_inactive; the same solids), so that the
+# small weight the decoder gives such a slot lies inside the grain, not out as a detached speck
+# (experiments/small_data, "Pieces")
+inactive: keep
 # weight of the reconstruction term; 1 is exactly the paper's Eq. 2 (see mbgen.vae.train.vae_loss).
 # On standardised descriptors Eq. 2 prices one unit of mean squared error like one nat of KL and
 # the model collapses to the mean grain (experiments/vae_annealer_ablation); 1000 measured best of
