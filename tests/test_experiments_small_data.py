@@ -38,3 +38,18 @@ def test_measure_and_summary_on_a_tiny_model(tmp_path, capsys):
     _load("summary").main([f"tiny={out},{out}"])
     table = capsys.readouterr().out
     assert "| tiny | 2 |" in table and "collapse flag" in table
+    assert "| model | seeds | A |" in table  # the feature table of results with features
+
+
+def test_piece_anatomy_finds_the_detached_points():
+    pieces = _load("pieces")
+    body = [[0.2, 0.0, 0.0, 0.0], [0.2, 0.3, 0.0, 0.0], [0.2, 0.0, 0.3, 0.0]]
+    one = np.array(body + [[0.0, 5.0, 5.0, 5.0]], np.float32)  # an inactive point counts for nothing
+    two = np.array(body + [[0.004, 2.0, 0.0, 0.0]], np.float32)  # a speck far out: its own piece
+    a1, a2 = pieces.piece_anatomy(np.stack([one, two]), fine=24)
+    assert a1["pieces"] == 1 and len(a1["detached"]) == 0 and sorted(a1["main"]) == [0, 1, 2]
+    assert a2["pieces"] == 2 and list(a2["detached"]) == [3] and a2["detached_volume"] < 0.01
+    st = pieces.point_stats(two[None], [a2["detached"]], [a2["main"]])
+    np.testing.assert_allclose(st["share"], [0.004 / 0.604], rtol=1e-5)
+    np.testing.assert_allclose(st["dist"], [1.7 / np.sqrt(0.604)], rtol=1e-5)
+    assert list(st["slot"]) == [3]
