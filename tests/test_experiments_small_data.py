@@ -21,7 +21,7 @@ def _load(name):
     return mod
 
 
-# about 2 min on the shared 2-core VM (a training, the validity check and the features)
+# about 2-3 min on the shared 2-core VM (a training, the validity check, the features, pieces.py)
 @pytest.mark.slow
 def test_measure_and_summary_on_a_tiny_model(tmp_path, capsys):
     fake_stage(tmp_path, "serialize", {"avatars.npz": toy_avatars(N=8).save})
@@ -39,6 +39,11 @@ def test_measure_and_summary_on_a_tiny_model(tmp_path, capsys):
     table = capsys.readouterr().out
     assert "| tiny | 2 |" in table and "collapse flag" in table
     assert "| model | seeds | A |" in table  # the feature table of results with features
+    (diag,) = _load("pieces").main([str(tmp_path), "--count", "6", "--per-parent", "1", "--scales", "1",
+                                    "--temperatures", "0.5"])
+    names = [s["set"] for s in diag["sets"]]
+    assert names == ["parents", "recon mu", "recon q", "standard", "standard t0.5", "aggregate s1"]
+    assert diag["inactive"] == "keep" and all(0 <= s["pieces"] <= s["drawn"] for s in diag["sets"])
 
 
 def test_piece_anatomy_finds_the_detached_points():
