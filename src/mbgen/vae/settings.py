@@ -152,6 +152,7 @@ class TrainConfig:
     slot_radius: float = 0.0
     condition: str = "aspect"
     condition_noise: float = 0.0
+    inactive: str = "keep"
     recon_weight: float = 1000.0
     scan_steps: int = 100
     checkpoint_every: int = 1000
@@ -171,6 +172,8 @@ class TrainConfig:
             raise ValueError(f"train.condition must be 'none' or 'aspect', got '{self.condition}'")
         if self.condition_noise < 0:
             raise ValueError(f"train.condition_noise must be >= 0, got {self.condition_noise}")
+        if self.inactive not in ("keep", "park"):
+            raise ValueError(f"train.inactive must be 'keep' or 'park', got '{self.inactive}'")
 
     @classmethod
     def paper(cls, **changes) -> "TrainConfig":

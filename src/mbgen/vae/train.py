@@ -302,7 +302,7 @@ def build_trainer(desc, vcfg: VAEConfig, tcfg: TrainConfig) -> Trainer:
     aug_key = jax.random.fold_in(jax.random.key(tcfg.seed), 1)
     data = augment_rotations(desc, aug_key, tcfg.augment.rotations)
     standardizer = Standardizer.fit(data, mode=tcfg.standardize, size=tcfg.size, slots=tcfg.slots, slot_radius=tcfg.slot_radius,
-                                    condition=tcfg.condition)
+                                    condition=tcfg.condition, inactive=tcfg.inactive)
     # the condition's size follows from the standardizer (train.condition), not from model.*
     vcfg = dataclasses.replace(vcfg, condition=standardizer.condition_dim)
     return Trainer(vcfg, tcfg, standardizer.prepare(data)[0], standardizer, standardizer.conditions(data))
