@@ -51,9 +51,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Sequence
-
 import sys
+from typing import Sequence
 
 import numba
 import numpy as np

@@ -361,7 +361,7 @@ def feature_densities(
     bins : int
         Histogram bins over the common range of both populations.
     formats : sequence of str
-        Matplotlib output formats.
+        Matplotlib output formats; none: no figure is drawn.
 
     Returns
     -------
@@ -370,6 +370,8 @@ def feature_densities(
     """
     from scipy import stats
 
+    if not formats:  # drawing a figure costs seconds; nothing asked, nothing drawn
+        return []
     cols = 3
     rows = int(np.ceil(len(features) / cols))
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.3 * rows), squeeze=False)

@@ -101,8 +101,8 @@ from scipy.spatial import cKDTree
 
 from mbgen.io import dem_files
 from mbgen.io.dem_files import quaternion_wxyz
-from mbgen.io.options import LENGTH_UNITS
 from mbgen.grid import radius_field_on_grid
+from mbgen.io.options import LENGTH_UNITS
 from mbgen.metaball import AvatarSet, Metaball
 
 __all__ = [

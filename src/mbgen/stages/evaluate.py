@@ -221,7 +221,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     files.append(out / "comparison.md")
     atomic_write(out / "novelty.json", lambda t: Path(t).write_text(json.dumps(novel, indent=1)))
     files.append(out / "novelty.json")
-    for name, df in feats.items() if ev.plots.formats else ():  # formats: [] draws no figure
+    for name, df in feats.items():
         files += plots.feature_densities(
             pf, df, out / f"densities_{name}", label=name, units=parents.units,
             formats=tuple(ev.plots.formats), bins=int(ev.plots.bins),

@@ -24,6 +24,7 @@ import numpy as np
 from mbgen.metaball import (PRINCIPAL_FLIPS, AvatarSet, Metaball, centers_in_principal_frame, control_point_spread, reach,
                             scale_avatars)
 from mbgen.io.files import atomic_write
+from mbgen.vae.settings import INACTIVE
 
 __all__ = [
     "as_descriptors",
@@ -407,9 +408,6 @@ class Standardizer:
                            "slot_radius": self.slot_radius, "condition": self.condition, "inactive": self.inactive,
                            "cond_mean": None if self.cond_mean is None else self.cond_mean.tolist(),
                            "mean": self.mean.tolist(), "std": self.std.tolist()})
-
-
-INACTIVE = ("keep", "park")
 
 
 def park_inactive(desc) -> np.ndarray:

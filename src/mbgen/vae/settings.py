@@ -10,7 +10,10 @@ from __future__ import annotations
 
 import dataclasses
 
-__all__ = ["AnnealerConfig", "AugmentConfig", "NoveltyStopConfig", "TrainConfig", "VAEConfig"]
+__all__ = ["INACTIVE", "AnnealerConfig", "AugmentConfig", "NoveltyStopConfig", "TrainConfig", "VAEConfig"]
+
+# what the model sees of control points with k <= 0 (`mbgen.vae.data.park_inactive`)
+INACTIVE = ("keep", "park")
 
 
 # not frozen: Hydra merges the YAML into this schema (mbgen.config), which a read-only node refuses;
@@ -172,8 +175,8 @@ class TrainConfig:
             raise ValueError(f"train.condition must be 'none' or 'aspect', got '{self.condition}'")
         if self.condition_noise < 0:
             raise ValueError(f"train.condition_noise must be >= 0, got {self.condition_noise}")
-        if self.inactive not in ("keep", "park"):
-            raise ValueError(f"train.inactive must be 'keep' or 'park', got '{self.inactive}'")
+        if self.inactive not in INACTIVE:
+            raise ValueError(f"train.inactive must be one of {list(INACTIVE)}, got '{self.inactive}'")
 
     @classmethod
     def paper(cls, **changes) -> "TrainConfig":
