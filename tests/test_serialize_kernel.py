@@ -71,3 +71,27 @@ def test_surface_misfit_known_answers_for_one_ball():
     t = np.array([[0.0, 1.0, 0], [0, 0.8, -0.6], [1.0, 0, 0]])  # tangent to the sphere: cos = 0
     _, nm = surface_misfit(k, c, jnp.asarray(r * u), jnp.asarray(t))
     np.testing.assert_allclose(np.asarray(nm), 1.0, atol=1e-6)
+
+
+@pytest.mark.parametrize("kind", ["piecewise", "mse", "radial"])
+def test_written_out_gradient_matches_autodiff(kind):
+    # the gradient search's gradient (point_loss_and_grad: dl/df pulled back by hand) against
+    # reverse-mode autodiff of the same loss, with a centre close to a point (the clamp's side)
+    import jax
+
+    from mbgen.serialize.kernel import loss, point_loss_and_grad
+
+    rng = np.random.default_rng(3)
+    H = jnp.asarray(rng.normal(size=(2, 300, 3)), jnp.float32)
+    k = jnp.asarray(rng.uniform(0.01, 0.3, (2, 9)), jnp.float32)
+    c = jnp.asarray(rng.normal(size=(2, 9, 3)) * 0.4, jnp.float32)
+    c = c.at[0, 0].set(H[0, 0] + 1e-3)
+    w = jnp.asarray(rng.uniform(0.0, 1.0, (2, 300)), jnp.float32)
+    per_ad = loss(k, c, H, w, kind)
+    gk_ad, gc_ad = jax.grad(lambda kk, cc: jnp.sum(loss(kk, cc, H, w, kind)), argnums=(0, 1))(k, c)
+    per, (gk, gc) = point_loss_and_grad(k, c, H, w, kind)
+    np.testing.assert_allclose(per, per_ad, rtol=1e-5)
+    np.testing.assert_allclose(gk, gk_ad, rtol=1e-4, atol=1e-5 * float(jnp.max(jnp.abs(gk_ad))))
+    np.testing.assert_allclose(gc, gc_ad, rtol=1e-4, atol=1e-5 * float(jnp.max(jnp.abs(gc_ad))))
+    with pytest.raises(ValueError, match="taubin"):
+        point_loss_and_grad(k, c, H, w, "taubin")

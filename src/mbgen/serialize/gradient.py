@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import optax
 
 from mbgen.serialize.ga import inside
-from mbgen.serialize.kernel import field_at, loss
+from mbgen.serialize.kernel import field_at, loss, point_loss_and_grad
 
 __all__ = ["GSParams", "descend", "gradient_search", "switch_off_stray_points"]
 
@@ -85,9 +85,17 @@ def descend(k, c, H, w, p: GSParams, N=None):
             per = per + p.offset_weight * _offset_loss(params[0], params[1], Hin, Hout, wn)
         return jnp.sum(per), per
 
+    def grad(params):
+        if use_offset or p.loss == "taubin":
+            (_, per), g = jax.value_and_grad(total, has_aux=True)(params)
+            return per, g
+        # the f-only losses: the gradient written out (`point_loss_and_grad`), several times
+        # faster than autodiff through the field's scan for these many small steps
+        return point_loss_and_grad(params[0], params[1], H, wn, p.loss)
+
     def step(state, _):
         params, ost = state
-        (_, per), g = jax.value_and_grad(total, has_aux=True)(params)
+        per, g = grad(params)
         # a centre on a hull point gives an infinite gradient: skip that update, do not poison M
         g = jax.tree.map(lambda a: jnp.where(jnp.isfinite(a), a, 0.0), g)
         upd, ost = opt.update(g, ost, params)

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numba
 import numpy as np
 from scipy.optimize import linprog
 from scipy.spatial import ConvexHull, Delaunay, QhullError, cKDTree
@@ -107,13 +108,47 @@ def farthest_point_subsample(points: np.ndarray, m: int, rng: np.random.Generato
     N = len(points)
     if N <= m:
         return np.arange(N)
+    return _farthest_points(np.ascontiguousarray(points, dtype=np.float64), m, int(rng.integers(N)))
+
+
+# Compiled loops (numba) rather than NumPy: the NumPy forms paid one pass over memory per step
+# (m passes of N points for the subsample, a (points, facets) block for the inside test), about
+# 1 s per grain of the serialize stage's 1.75 s together (cProfile, 2026-12-18); the loops give
+# the same picks and the same test, with the same float64 arithmetic, in one pass each.
+@numba.njit(cache=True, nogil=True)
+def _farthest_points(p, m, first):
+    N = p.shape[0]
     idx = np.empty(m, dtype=np.int64)
-    idx[0] = rng.integers(N)
-    d2 = np.sum((points - points[idx[0]]) ** 2, axis=1)
+    idx[0] = first
+    d2 = np.empty(N)
+    for j in range(N):
+        dx, dy, dz = p[j, 0] - p[first, 0], p[j, 1] - p[first, 1], p[j, 2] - p[first, 2]
+        d2[j] = dx * dx + dy * dy + dz * dz
     for i in range(1, m):
-        idx[i] = int(np.argmax(d2))
-        np.minimum(d2, np.sum((points - points[idx[i]]) ** 2, axis=1), out=d2)
+        best = 0
+        for j in range(1, N):
+            if d2[j] > d2[best]:
+                best = j
+        idx[i] = best
+        for j in range(N):
+            dx, dy, dz = p[j, 0] - p[best, 0], p[j, 1] - p[best, 1], p[j, 2] - p[best, 2]
+            e = dx * dx + dy * dy + dz * dz
+            if e < d2[j]:
+                d2[j] = e
     return idx
+
+
+@numba.njit(cache=True, nogil=True)
+def _inside_facets(x, eq, tol):
+    out = np.empty(x.shape[0], dtype=np.bool_)
+    for i in range(x.shape[0]):
+        ok = True
+        for f in range(eq.shape[0]):
+            if x[i, 0] * eq[f, 0] + x[i, 1] * eq[f, 1] + x[i, 2] * eq[f, 2] + eq[f, 3] > tol:
+                ok = False
+                break
+        out[i] = ok
+    return out
 
 
 def remove_outliers(points: np.ndarray, *, neighbours: int = 8, std: float = 2.0) -> np.ndarray:
@@ -229,22 +264,15 @@ def inside_lp(H, x) -> np.ndarray:
     return out
 
 
-def inside_halfspace(equations, x, tol: float = 1e-9, chunk: int = 256) -> np.ndarray:
+def inside_halfspace(equations, x, tol: float = 1e-9) -> np.ndarray:
     """Exact inside test from convex-hull facets a·x + b <= tol; x of shape (..., 3).
 
-    Float64, in chunks of `chunk` points so that the (chunk, facets) block stays in cache: one
-    (N, facets) block for 16,000 points and ~900 facets took ~0.17–0.4 s, the chunks ~0.02 s
-    (measured while writing this); max ≤ tol is the same test as all ≤ tol.
+    Float64, a compiled loop over points and facets that stops at the first facet a point is
+    outside of (`_inside_facets`).
     """
     x = np.asarray(x, dtype=np.float64)
-    eq = np.asarray(equations, dtype=np.float64)
-    A, b = np.ascontiguousarray(eq[:, :3].T), eq[:, 3]
-    flat = x.reshape(-1, 3)
-    out = np.empty(len(flat), bool)
-    for s in range(0, len(flat), chunk):
-        blk = flat[s : s + chunk] @ A
-        blk += b
-        out[s : s + chunk] = blk.max(axis=1, initial=-np.inf) <= tol
+    flat = np.ascontiguousarray(x.reshape(-1, 3))
+    out = _inside_facets(flat, np.ascontiguousarray(equations, dtype=np.float64), float(tol))
     return out.reshape(x.shape[:-1])
 
 

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["population_fitness", "field_at", "field_at_jit", "field_and_gradient_at", "point_loss", "point_losses", "loss", "loss_and_grad", "numpy_fitness", "LOSSES", "surface_misfit", "taubin_distance"]
+__all__ = ["population_fitness", "field_at", "field_at_jit", "field_and_gradient_at", "point_loss", "point_losses", "loss", "loss_and_grad", "field_pullback", "point_loss_and_grad", "numpy_fitness", "LOSSES", "surface_misfit", "taubin_distance"]
 
 LOSSES = ("piecewise", "mse", "radial", "taubin")
 _EPS = 1e-6
@@ -178,6 +178,48 @@ def taubin_distance(k, centers, x):
 def loss(k, centers, H, w, kind: str = "piecewise"):
     """Σ_j w_j ℓ(f(H_j)) per avatar; k (..., n), centers (..., n, 3), H (..., m, 3), w (..., m)."""
     return jnp.sum(w * point_losses(k, centers, H, kind), axis=-1)
+
+
+def field_pullback(k, centers, x, a, unroll: int = 4):
+    """The gradient in k and the centres of a loss L that reads the field only through f(x), given
+    a = ∂L/∂f at each point: k (..., n), centers (..., n, 3), x (..., B, 3), a (..., B) ->
+    (∂L/∂k (..., n), ∂L/∂c (..., n, 3)).
+
+    With f = Σ_i k_i / max(r_i², ε²): ∂L/∂k_i = Σ_b a_b / max(r², ε²) and
+    ∂L/∂c_i = Σ_b a_b · 2 k_i (x_b − c_i) / r⁴ (0 where r² ≤ ε², as autodiff of the clamp gives).
+    Written out because reverse-mode autodiff through `field_at`'s scan stores the scan's
+    per-step residuals and, for the gradient search's 900 small steps per grain, spends most of
+    its time in that bookkeeping (measured: `python -m mbgen.bench serialize`, experiments/bench).
+    Each sum is one fused pass over the points per control point.
+    """
+    hx, hy, hz = x[..., 0], x[..., 1], x[..., 2]
+
+    def body(_, kc):
+        ki, ci = kc
+        dx = hx - ci[..., 0, None]
+        dy = hy - ci[..., 1, None]
+        dz = hz - ci[..., 2, None]
+        r2 = dx * dx + dy * dy + dz * dz
+        inv = 1.0 / jnp.maximum(r2, _EPS * _EPS)
+        ai = a * inv
+        b = jnp.where(r2 > _EPS * _EPS, ai * inv, 0.0)
+        gc = 2.0 * ki[..., None] * jnp.stack([jnp.sum(b * dx, -1), jnp.sum(b * dy, -1), jnp.sum(b * dz, -1)], -1)
+        return None, (jnp.sum(ai, -1), gc)
+
+    _, (gk, gc) = jax.lax.scan(body, None, (jnp.moveaxis(k, -1, 0), jnp.moveaxis(centers, -2, 0)), unroll=unroll)
+    return jnp.moveaxis(gk, 0, -1), jnp.moveaxis(gc, 0, -2)
+
+
+def point_loss_and_grad(k, centers, H, w, kind: str = "piecewise"):
+    """`loss` per avatar (...) and its gradient (∂/∂k (..., n), ∂/∂c (..., n, 3)) for the losses
+    that read f only (not 'taubin', which reads ∇f too): ∂ℓ/∂f by autodiff of the elementwise
+    ℓ, then `field_pullback`. Equals autodiff of `loss` to float rounding (a test checks)."""
+    if kind == "taubin":
+        raise ValueError("point_loss_and_grad: the 'taubin' loss reads ∇f; differentiate `loss` instead")
+    f = field_at(k, centers, H)
+    ell, pull = jax.vjp(lambda ff: point_loss(ff, kind), f)
+    (a,) = pull(w)
+    return jnp.sum(w * ell, axis=-1), field_pullback(k, centers, H, a)
 
 
 @partial(jax.jit, static_argnames=("kind",))

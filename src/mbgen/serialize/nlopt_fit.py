@@ -18,7 +18,7 @@ import nlopt
 import numpy as np
 
 from mbgen.serialize.hull import Hull
-from mbgen.serialize.kernel import field_at, point_losses
+from mbgen.serialize.kernel import point_loss_and_grad, point_losses
 
 __all__ = ["GLOBAL_ALGORITHMS", "LOCAL_ALGORITHMS", "nlopt_global", "nlopt_polish", "algorithm_id"]
 
@@ -35,13 +35,20 @@ def algorithm_id(name: str, allowed=GLOBAL_ALGORITHMS + LOCAL_ALGORITHMS) -> int
 
 @partial(jax.jit, static_argnames="kind")
 def _value_and_grad(x, H, kind: str):
-    """Objective and gradient at x; H is an argument, not a constant, so grains with the same m share one compile."""
+    """Objective and gradient at x; H is an argument, not a constant, so grains with the same m share one compile.
+
+    The f-only losses take the gradient search's written-out gradient (`point_loss_and_grad`,
+    about 5x faster per evaluation than autodiff through the field's scan); 'taubin' reads ∇f
+    and keeps autodiff."""
+    n = x.shape[0] // 4
+    if kind != "taubin":
+        m = H.shape[0]
+        w = jnp.ones(m, x.dtype) if kind == "fitness" else jnp.full(m, 1.0 / m, x.dtype)
+        v, (gk, gc) = point_loss_and_grad(x[:n], x[n:].reshape(n, 3), H, w, "mse" if kind == "fitness" else kind)
+        return v, jnp.concatenate([gk, gc.reshape(-1)])
 
     def f(x):
-        n = x.shape[0] // 4
         k, c = x[:n], x[n:].reshape(n, 3)
-        if kind == "fitness":
-            return jnp.sum((field_at(k, c, H) - 1.0) ** 2)
         return jnp.sum(point_losses(k, c, H, kind)) / H.shape[0]
 
     return jax.value_and_grad(f)(x)

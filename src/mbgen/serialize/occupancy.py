@@ -36,7 +36,7 @@ from scipy.spatial import cKDTree
 
 from mbgen.serialize.hull import Hull, inside_halfspace
 from mbgen.serialize.init import outward_normals
-from mbgen.serialize.kernel import _EPS, field_at, field_at_jit, loss, surface_misfit, taubin_distance
+from mbgen.serialize.kernel import field_at, field_at_jit, field_pullback, loss, surface_misfit, taubin_distance
 
 __all__ = ["OccParams", "occupancy_params", "occupancy_labels", "pool_area_weights", "smooth_delta", "far_count", "box_iou", "occupancy_loss_and_grad",
            "occupancy_polish"]
@@ -184,32 +184,16 @@ def occupancy_loss_and_grad(k, c, q, y, temperature: float, unroll: int = 4):
     """Per-grain occupancy loss T · mean softplus(−y · log f / T) and its exact gradient in k and c.
 
     k (..., n), c (..., n, 3), q (..., B, 3), y (..., B) -> loss (...), (∂/∂k (..., n), ∂/∂c (..., n, 3)).
-    With a = ∂L/∂f at each point, f = Σ_i k_i / max(r_i², ε²): ∂L/∂k_i = Σ_b a_b / max(r², ε²) and
-    ∂L/∂c_i = Σ_b a_b · 2 k_i (q_b − c_i) / r⁴ (0 where r² ≤ ε², as autodiff of the clamp gives);
-    a = 0 where f is clamped at 1e−30. Each sum is one fused pass over the points per control point.
+    a = ∂L/∂f at each point (0 where f is clamped at 1e−30), pulled back to k and c by
+    `mbgen.serialize.kernel.field_pullback`.
     """
     T = temperature
-    hx, hy, hz = q[..., 0], q[..., 1], q[..., 2]
     f = field_at(k, c, q, unroll=unroll)
     fm = jnp.maximum(f, 1e-30)
     z = -y * jnp.log(fm) / T
     per = T * jnp.mean(jax.nn.softplus(z), axis=-1)
     a = jnp.where(f > 1e-30, -y * jax.nn.sigmoid(z) / (q.shape[-2] * fm), 0.0)
-
-    def body(_, kc):
-        ki, ci = kc
-        dx = hx - ci[..., 0, None]
-        dy = hy - ci[..., 1, None]
-        dz = hz - ci[..., 2, None]
-        r2 = dx * dx + dy * dy + dz * dz
-        inv = 1.0 / jnp.maximum(r2, _EPS * _EPS)
-        ai = a * inv
-        b = jnp.where(r2 > _EPS * _EPS, ai * inv, 0.0)
-        gc = 2.0 * ki[..., None] * jnp.stack([jnp.sum(b * dx, -1), jnp.sum(b * dy, -1), jnp.sum(b * dz, -1)], -1)
-        return None, (jnp.sum(ai, -1), gc)
-
-    _, (gk, gc) = jax.lax.scan(body, None, (jnp.moveaxis(k, -1, 0), jnp.moveaxis(c, -2, 0)), unroll=unroll)
-    return per, (jnp.moveaxis(gk, 0, -1), jnp.moveaxis(gc, 0, -2))
+    return per, field_pullback(k, c, q, a, unroll=unroll)
 
 
 @partial(jax.jit, static_argnames=("p",))
