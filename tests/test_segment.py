@@ -358,3 +358,42 @@ def test_new_merge_and_join_options_are_checked():
         segment_volume(v, merge_depth_ratio=0.0, name="g.tif")
     with pytest.raises(ValueError, match="g.tif: join_relative_depth must be > 0"):
         segment_volume(v, join_relative_depth=-1.0, name="g.tif")
+    with pytest.raises(ValueError, match="g.tif: merge_cut_fill must be > 0"):
+        segment_volume(v, merge_cut_fill=0.0, name="g.tif")
+
+
+def test_plates_fused_at_one_spot_give_two_grains():
+    x = _grid((40, 44, 44))
+    disc = np.hypot(x[..., 1] - 21.5, x[..., 2] - 21.5) < 16
+    lower = disc & (x[..., 0] >= 12) & (x[..., 0] < 20)
+    upper = disc & (x[..., 0] >= 21) & (x[..., 0] < 29)
+    scan = _grey(lower | upper)
+    contact = disc & (x[..., 0] == 20)
+    scan[contact] = 24000
+    # the dim contact is bright as solid on a spot of radius 5 (80 of its 812 voxels): the cut there
+    # is as deep as the plates, but its mean depth is a small share of that
+    scan[contact & (np.hypot(x[..., 1] - 21.5, x[..., 2] - 21.5) < 5)] = 30000
+    res = segment_volume(scan, min_voxels=50)
+    assert res.report["grains"] == 2 and res.report["merged"] == 0, res.report
+    fused = segment_volume(scan, min_voxels=50, merge_cut_fill=None)
+    assert fused.report["grains"] == 1 and fused.report["merged"] == 1, fused.report
+
+
+def test_cut_fill_is_the_mean_depth_over_the_saddle():
+    from mbgen.segment.regions import adjacency, merge_regions
+
+    labels = np.zeros((4, 12, 12), np.int32)
+    labels[:, :, :6], labels[:, :, 6:] = 1, 2
+    dist = np.zeros(labels.shape, np.float32)
+    # across the cut: a tent 1, 2, 3, 2, 1 over 5 of the 12 rows (mean 9 / 12 of 3 per plane), or
+    # a single deep spot (3 of 48 faces at 3, the rest 0)
+    dist[:, 2:7, :] = np.array([1, 2, 3, 2, 1], np.float32)[None, :, None]
+    pairs, faces, saddle, fill = adjacency(labels, dist, fill=True)
+    assert pairs.tolist() == [[1, 2]] and faces[0] == 48 and saddle[0] == 3
+    assert fill[0] == pytest.approx(9 / 12 / 3)
+    assert merge_regions(labels.copy(), dist, 0.8, cut_fill=0.15)[1] == 1
+    spot = np.zeros(labels.shape, np.float32)
+    spot[1, 5, :] = 3.0
+    assert adjacency(labels, spot, fill=True)[3][0] == pytest.approx(1 / 48)
+    assert merge_regions(labels.copy(), spot, 0.8, cut_fill=0.15)[1] == 0
+    assert merge_regions(labels.copy(), spot, 0.8)[1] == 1

@@ -210,6 +210,9 @@ class SegmentConfig:
     merge_ratio: float = 0.8
     # never merge regions more than this many times as deep as each other (None: no guard)
     merge_depth_ratio: Optional[float] = 2.0
+    # never merge across a cut whose mean depth is below this share of its saddle (a contact fused
+    # at one spot; a cut through one grain is solid all across); None: no such test
+    merge_cut_fill: Optional[float] = 0.15
     # join regions that are pieces by the fragment check to the neighbour they are cut from
     join_pieces: bool = True
     join_depth_ratio: float = 2.0
@@ -232,7 +235,7 @@ class SegmentConfig:
                f"must be > 0 or null (estimated from the volume); got {self.min_distance}")
         for key in ("merge_ratio", "border_ratio", "fragment_share_max", "join_depth_ratio"):
             _check(getattr(self, key) > 0, f"segment.{key}", f"must be > 0; got {getattr(self, key)}")
-        for key in ("merge_depth_ratio", "join_relative_depth"):
+        for key in ("merge_depth_ratio", "join_relative_depth", "merge_cut_fill"):
             _check(getattr(self, key) is None or getattr(self, key) > 0, f"segment.{key}",
                    f"must be > 0 or null (no guard); got {getattr(self, key)}")
         _check(self.peak_window >= 1, "segment.peak_window", f"must be >= 1 voxel; got {self.peak_window}")

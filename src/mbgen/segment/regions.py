@@ -51,8 +51,8 @@ def _face_slices(ndim: int, both: bool = False):
             yield tuple(hi), tuple(lo)
 
 
-def adjacency(labels: np.ndarray, dist: np.ndarray):
-    """Face-adjacent label pairs, each with its interface size and saddle depth.
+def adjacency(labels: np.ndarray, dist: np.ndarray, fill: bool = False):
+    """Face-adjacent label pairs, each with its interface size and saddle depth (and its fill).
 
     Parameters
     ----------
@@ -60,6 +60,8 @@ def adjacency(labels: np.ndarray, dist: np.ndarray):
         0 = background.
     dist : ndarray of float, same shape
         The solid's distance map.
+    fill : bool
+        Also return each interface's mean depth over its saddle.
 
     Returns
     -------
@@ -69,6 +71,8 @@ def adjacency(labels: np.ndarray, dist: np.ndarray):
         Voxel faces they share.
     saddle : ndarray of float32, shape (m,)
         Largest distance value along the interface (the lower of the two voxels of each face).
+    fill : ndarray of float64, shape (m,), only with ``fill=True``
+        Mean of that value over the interface's faces, over the saddle (0 where the saddle is 0).
     """
     n = int(labels.max())
     keys, depth = [], []
@@ -81,18 +85,25 @@ def adjacency(labels: np.ndarray, dist: np.ndarray):
         del a, b, cut, la, lb
     keys, depth = np.concatenate(keys), np.concatenate(depth)
     if keys.size == 0:
-        return np.zeros((0, 2), np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32)
+        empty = (np.zeros((0, 2), np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32))
+        return empty + ((np.zeros(0),) if fill else ())
     order = np.argsort(keys, kind="stable")
     keys, depth = keys[order], depth[order]
     starts = np.flatnonzero(np.r_[True, keys[1:] != keys[:-1]])
     uniq = keys[starts]
     faces = np.diff(np.r_[starts, keys.size])
     saddle = np.maximum.reduceat(depth, starts)
-    return np.stack([uniq // (n + 1), uniq % (n + 1)], axis=1), faces, saddle
+    pairs = np.stack([uniq // (n + 1), uniq % (n + 1)], axis=1)
+    if not fill:
+        return pairs, faces, saddle
+    total = np.add.reduceat(depth.astype(np.float64), starts)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        share = np.where(saddle > 0, total / faces / np.maximum(saddle, 1e-30), 0.0)
+    return pairs, faces, saddle, share
 
 
 def merge_regions(labels: np.ndarray, dist: np.ndarray, ratio: float,
-                  depth_ratio: float | None = None) -> tuple[np.ndarray, int]:
+                  depth_ratio: float | None = None, cut_fill: float | None = None) -> tuple[np.ndarray, int]:
     """Merge neighbours whose shared cut is nearly as deep as the thinner of them (see module doc).
 
     Parameters
@@ -109,6 +120,16 @@ def merge_regions(labels: np.ndarray, dist: np.ndarray, ratio: float,
         a thick grain through a contact too bright to open (a cut as deep as the wall) would
         otherwise merge into the grain (a wall 2.4 voxels deep into a closed shell 28 deep, shells
         seed 5); None: no guard.
+    cut_fill : float or None
+        Never merge across a cut whose mean depth (over its faces) is below this share of its
+        saddle. A cut through one grain's solid is solid all across: its depth rises from the
+        surface to the saddle and falls again (mean about 1/2 of the saddle across a slab, 1/3
+        across a ball's disc, a little less with the blurred rim outside the split's solid). A
+        contact between two grains whose surfaces are fused at one spot, too bright there to open,
+        has a deep saddle at that spot but lies in the dimmed gap (depth 0) everywhere else, so its
+        mean is a small share of its saddle (two shells face to face, held-out shell seeds 6 and 7:
+        0.09–0.13, against ≥ 0.22 for 99 % of the cuts within one grain of any kind; shell seeds 0–8,
+        rods, plates, Ottawa seeds 0–2; experiments/segment/README.md). None: no such test.
 
     Returns
     -------
@@ -120,7 +141,13 @@ def merge_regions(labels: np.ndarray, dist: np.ndarray, ratio: float,
     n = int(labels.max())
     if n < 2:
         return labels, 0
-    pairs, _, saddle = adjacency(labels, dist)
+    if cut_fill is None:
+        pairs, _, saddle = adjacency(labels, dist)
+    else:
+        pairs, _, saddle, fill = adjacency(labels, dist, fill=True)
+        # a contact fused at a spot is no cut through a grain (see `cut_fill`)
+        keep = fill >= float(cut_fill)
+        pairs, saddle = pairs[keep], saddle[keep]
     peak = label_max(dist, labels)
     parent = np.arange(n + 1)
 

@@ -76,6 +76,7 @@ def segment_volume(
     merge: bool = True,
     merge_ratio: float = 0.8,
     merge_depth_ratio: float | None = 2.0,
+    merge_cut_fill: float | None = 0.15,
     join_pieces: bool = True,
     join_depth_ratio: float = 2.0,
     join_relative_depth: float | None = 0.6,
@@ -130,6 +131,12 @@ def segment_volume(
         distance value) as the other: the thinner side alone sets the merge test, so the tiles of
         a thin wall lying on a thick grain through a contact too bright to open would merge into
         the grain. None: no guard.
+    merge_cut_fill : float or None
+        Never merge across a cut whose mean distance value over its faces is below this share of
+        its saddle (its largest): a cut through one grain is solid all across (mean about 1/3 to
+        1/2 of the saddle), a contact between two grains fused at one spot too bright to open is
+        dimmed, so void to the split, almost everywhere else (mbgen.segment.regions.merge_regions).
+        None: no such test.
     join_pieces : bool
         After the merge, join each region whose boundary lies against deep solid of its
         neighbours over more than `fragment_share_max` (a piece by the fragment check) to the
@@ -198,7 +205,8 @@ def segment_volume(
         raise ValueError(f"{name}: voxel_size must be > 0, got {voxel_size}")
     if not 0 < merge_ratio:
         raise ValueError(f"{name}: merge_ratio must be > 0, got {merge_ratio}")
-    for key, value in (("merge_depth_ratio", merge_depth_ratio), ("join_relative_depth", join_relative_depth)):
+    for key, value in (("merge_depth_ratio", merge_depth_ratio), ("join_relative_depth", join_relative_depth),
+                       ("merge_cut_fill", merge_cut_fill)):
         if value is not None and not value > 0:
             raise ValueError(f"{name}: {key} must be > 0 or None, got {value}")
     if not int(peak_window) >= 1:
@@ -276,7 +284,8 @@ def segment_volume(
     merged = 0
     if watershed and merge:
         labels, merged = merge_regions(labels, dist, float(merge_ratio),
-                                       None if merge_depth_ratio is None else float(merge_depth_ratio))
+                                       None if merge_depth_ratio is None else float(merge_depth_ratio),
+                                       None if merge_cut_fill is None else float(merge_cut_fill))
     report["merged"] = float(merged)
     if watershed and join_pieces:
         whole = _edt(mask) if core is not None else dist

@@ -25,6 +25,11 @@ merge_ratio: 0.8
 # ... but never two regions one of which is more than this many times as deep as the other (a thin
 # wall lying on a thick grain through a contact too bright to open); null: no such guard
 merge_depth_ratio: 2.0
+# ... nor across a cut whose mean distance value is below this share of its saddle: a cut through
+# one grain is solid all across (mean 1/3 to 1/2 of the saddle), a contact fused at one spot too
+# bright to open lies in the dimmed gap elsewhere (two shells face to face: 0.09-0.13); null: no test
+# (experiments/segment/README.md, "Contacts fused at a spot")
+merge_cut_fill: 0.15
 # join each region that is a piece by the fragment check (more than fragment_share_max of its
 # boundary against deep solid of other regions) to the neighbour holding most of that boundary,
 # never to one more than join_depth_ratio times as thick or thin (a thin wall lying on a thick grain)
