@@ -5,7 +5,8 @@ bright) → fill holes → remove specks → split touching grains by a marker-c
 the Euclidean distance transform (by default of the voxels brighter than 0.8 of the way from the
 threshold to the solid's grey, `split_level`: a contact between two grains is dimmed by the gap
 between their surfaces, so flat contacts open that the threshold alone fuses) → merge regions the watershed cut out of one grain
-(mbgen.segment.regions; never two regions more than `merge_depth_ratio` as deep as each other) →
+(mbgen.segment.regions; never two regions more than `merge_depth_ratio` as deep as each other, nor
+across a cut whose mean depth is under `merge_cut_fill` of its saddle: a contact fused at one spot) →
 join regions that are pieces by the fragment check to the neighbour they were cut from
 (`join_pieces`, on by default since 2026-12-17 night) → drop grains cut by the volume border, whole → fill each grain's own
 pores → drop fragments (grains whose boundary lies against deep solid) and small grains → sequential
