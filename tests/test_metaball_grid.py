@@ -55,3 +55,48 @@ def test_grid_equals_its_slices_and_the_reference():
     # a node exactly on a control point: inside, finite
     on = grid.radius_field_on_grid(np.array([1.0]), np.zeros((1, 3)), np.full(3, -2.0), 0.125, (33, 33, 33))
     assert np.isfinite(on).all() and on[16, 16, 16] < 1e-12
+
+
+def _blob(seed, n=40):
+    rng = np.random.default_rng(seed)
+    axes = rng.uniform(0.5, 1.0, 3)
+    c = rng.normal(size=(n, 3))
+    c *= (rng.uniform(0, 1, (n, 1)) ** (1 / 3) * 0.8 * axes) / np.linalg.norm(c, axis=1, keepdims=True)
+    return rng.uniform(0.005, 0.02, n), c
+
+
+def test_metaball_grid_is_the_cube_cropped_to_the_solid():
+    # the grid's nodes are the cube's (resolution + 5 a side), cropped on the shorter sides; the
+    # values are the cube's at those nodes, and the cropped faces are outside the solid
+    k, c = _blob(3)
+    vals, origin, h = grid.metaball_grid(k, c, resolution=32)
+    n = 32 + 5
+    assert max(vals.shape) == n and min(vals.shape) < n
+    for axis in range(3):
+        if vals.shape[axis] < n:
+            assert np.all(np.take(vals, 0, axis=axis) > 1) and np.all(np.take(vals, -1, axis=axis) > 1)
+    again = grid.radius_field_on_grid(k, c, origin, h, vals.shape)
+    np.testing.assert_allclose(vals, again, rtol=1e-6)
+
+
+def test_bounded_grid_gives_the_same_mesh():
+    # exact=False: the nodes away from the surface hold bounds, on the right side of 1; every node
+    # of a cell the level crosses keeps its value, so marching cubes makes the same mesh
+    from skimage import measure
+
+    for seed in range(4):
+        k, c = _blob(seed)
+        exact, o1, h1 = grid.metaball_grid(k, c, resolution=40)
+        bounded, o2, h2 = grid.metaball_grid(k, c, resolution=40, exact=False)
+        assert exact.shape == bounded.shape and h1 == h2 and np.array_equal(o1, o2)
+        np.testing.assert_array_equal(exact <= 1, bounded <= 1)
+        changed = ~np.isclose(exact, bounded, rtol=1e-6)
+        assert changed.mean() > 0.2  # most far nodes got bounds
+        v1, f1, _, _ = measure.marching_cubes(exact, level=1.0)
+        v2, f2, _, _ = measure.marching_cubes(bounded, level=1.0)
+        np.testing.assert_array_equal(f1, f2)
+        # the summed nodes agree to float32 rounding, which depends on a node's place in the
+        # vectorised row (a row starts at its first summed block); where the level crosses an
+        # edge whose two values nearly equal 1, that rounding moves the vertex by up to ~1e-3 cell
+        np.testing.assert_allclose(v1, v2, atol=5e-3)
+        assert np.median(np.abs(v1 - v2)) < 1e-5

@@ -10,6 +10,7 @@ resolution 48, the default options. Run it at two commits to compare them step b
 """
 
 import argparse
+import inspect
 import time
 
 import numpy as np
@@ -26,10 +27,12 @@ def main() -> None:
     ap.add_argument("--warmup", type=int, default=10)
     args = ap.parse_args()
     opt = F._Options()
+    # the features' grid since 2026-12-18 (bounds away from the surface); older commits have no option
+    grid_options = {"exact": False} if "exact" in inspect.signature(metaball_grid).parameters else {}
     total = dict.fromkeys(("grid", "mc", "surface", "features"), 0.0)
     for i, m in enumerate(bench_avatars(args.count).physical()):
         t0 = time.process_time()
-        values, origin, spacing = metaball_grid(np.asarray(m.k), np.asarray(m.centers), resolution=48)
+        values, origin, spacing = metaball_grid(np.asarray(m.k), np.asarray(m.centers), resolution=48, **grid_options)
         t1 = time.process_time()
         if hasattr(F, "_flying_edges"):
             verts, faces = F._flying_edges(values)

@@ -50,6 +50,7 @@ each). Near the maximum the area is flat, so a direction off by δ radians costs
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import sys
 from typing import Sequence
@@ -160,21 +161,17 @@ def _closed_surface(vertices, faces, where: str) -> _Surface:
         raise ValueError(f"{where}: vertices contain NaN or infinite values")
     if f.min() < 0 or f.max() >= len(v):
         raise ValueError(f"{where}: faces index vertices outside 0..{len(v) - 1}")
-    f = f.astype(np.int64)
     # faces collapsed onto an edge (two equal indices, left by vertex merging) carry no area and
     # would pair their edge a third time; their neighbours meet directly across that edge
-    f = f[(f[:, 0] != f[:, 1]) & (f[:, 1] != f[:, 2]) & (f[:, 2] != f[:, 0])]
+    f = _proper_faces(np.ascontiguousarray(f, dtype=np.int64))
     if len(f) < 4:
         raise ValueError(f"{where}: fewer than 4 non-degenerate faces")
     cross, area, volume, moments = _face_sums(v, f)
-    scale = float(np.ptp(v, axis=0).max())
+    scale = float(_extents(v, np.eye(3)).max())
     if scale <= 0:
         raise ValueError(f"{where}: all vertices coincide; the mesh is degenerate")
-    # half-edges a->b of each face, keyed by their undirected edge; NumPy's stable sort of
-    # integers is a radix sort, faster than numba's
-    a, b = f.reshape(-1), f[:, [1, 2, 0]].reshape(-1)
-    key = np.minimum(a, b) * len(v) + np.maximum(a, b)
-    code, count, edge_normals, edge_verts = _edge_pairs(a, b, key, np.argsort(key, kind="stable"), cross)
+    a, b, skey, order = _half_edges(f, len(v))
+    code, count, edge_normals, edge_verts = _edge_pairs(a, b, skey, order, cross)
     if code == 1:
         raise ValueError(f"{where}: mesh is not closed ({count} boundary edges); features need a watertight solid")
     if code == 2:
@@ -252,10 +249,83 @@ def _face_sums(v, f):
     return cross, 0.5 * area2, volume6 / 6.0, moments
 
 
+# Two small compiled loops: NumPy's column masks and its reductions along axis 0 of a (V, 3) array
+# (strided, ~0.7 ms each on a 15k-face avatar mesh) cost more than the face sums.
 @numba.njit(cache=True, nogil=True)
-def _edge_pairs(a, b, key, order, cross):
+def _proper_faces(f):
+    """The faces (F, 3) whose three vertices differ, in order."""
+    keep = np.empty(f.shape[0], dtype=np.bool_)
+    count = 0
+    for q in range(f.shape[0]):
+        keep[q] = f[q, 0] != f[q, 1] and f[q, 1] != f[q, 2] and f[q, 2] != f[q, 0]
+        count += keep[q]
+    out = np.empty((count, 3), dtype=np.int64)
+    r = 0
+    for q in range(f.shape[0]):
+        if keep[q]:
+            out[r, 0], out[r, 1], out[r, 2] = f[q, 0], f[q, 1], f[q, 2]
+            r += 1
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _extents(v, axes):
+    """The vertices' extents (max - min) along each unit row of axes (3, 3), shape (3,)."""
+    lo = np.full(3, np.inf)
+    hi = np.full(3, -np.inf)
+    for i in range(v.shape[0]):
+        for r in range(3):
+            x = v[i, 0] * axes[r, 0] + v[i, 1] * axes[r, 1] + v[i, 2] * axes[r, 2]
+            lo[r] = min(lo[r], x)
+            hi[r] = max(hi[r], x)
+    return hi - lo
+
+
+# A bucket sort by the lower vertex instead of NumPy's stable argsort of the keys (a radix sort,
+# ~2 ms on a 15k-face avatar mesh, more than the rest of the surface check): a vertex starts only
+# a handful of edges, so each bucket is put in order by the upper vertex with an insertion sort.
+# Both sorts are stable, so `order` is the argsort's exactly and the edges come out in the same order.
+@numba.njit(cache=True, nogil=True)
+def _half_edges(f, n_vertices):
+    """The half-edges a -> b of faces f (F, 3) (3 per face, face q's at 3q..3q+2), their undirected
+    keys min(a, b) · V + max(a, b) in sorted order, and that stable sort order."""
+    h = 3 * f.shape[0]
+    a = np.empty(h, dtype=np.int64)
+    b = np.empty(h, dtype=np.int64)
+    key = np.empty(h, dtype=np.int64)
+    start = np.zeros(n_vertices + 1, dtype=np.int64)
+    for q in range(f.shape[0]):
+        for s in range(3):
+            i, j = f[q, s], f[q, (s + 1) % 3]
+            a[3 * q + s], b[3 * q + s] = i, j
+            lo, hi = min(i, j), max(i, j)
+            key[3 * q + s] = lo * n_vertices + hi
+            start[lo + 1] += 1
+    for v in range(n_vertices):
+        start[v + 1] += start[v]
+    fill = start[:n_vertices].copy()
+    order = np.empty(h, dtype=np.int64)
+    skey = np.empty(h, dtype=np.int64)  # the keys in bucket (then sorted) order, beside `order`
+    for e in range(h):
+        lo = min(a[e], b[e])
+        order[fill[lo]] = e
+        skey[fill[lo]] = key[e]
+        fill[lo] += 1
+    for v in range(n_vertices):
+        for q in range(start[v] + 1, start[v + 1]):
+            e, ke = order[q], skey[q]
+            r = q - 1
+            while r >= start[v] and skey[r] > ke:
+                order[r + 1], skey[r + 1] = order[r], skey[r]
+                r -= 1
+            order[r + 1], skey[r + 1] = e, ke
+    return a, b, skey, order
+
+
+@numba.njit(cache=True, nogil=True)
+def _edge_pairs(a, b, skey, order, cross):
     """The edges of a closed, consistently wound 2-manifold from its half-edges a -> b (3 per
-    face, face q's at 3q..3q+2), their undirected edge keys and the keys' stable sort order.
+    face, face q's at 3q..3q+2), the keys' stable sort order and the keys in that order (`_half_edges`).
 
     A closed 2-manifold pairs every key exactly twice, once in each direction. Returns (code,
     count, edge_normals (2, 3, E), edge_verts (E, 2)): code 0 for a good mesh, 1 not closed
@@ -270,7 +340,7 @@ def _edge_pairs(a, b, key, order, cross):
     boundary, crowded, i = 0, 0, 0
     while i < h:
         j = i + 1
-        while j < h and key[order[j]] == key[order[i]]:
+        while j < h and skey[j] == skey[i]:
             j += 1
         boundary += j - i == 1
         crowded += j - i > 2
@@ -283,15 +353,19 @@ def _edge_pairs(a, b, key, order, cross):
     normals = np.empty((2, 3, n_edges))
     verts = np.empty((n_edges, 2), dtype=np.int64)
     tiny = np.finfo(np.float64).tiny
+    unit = np.empty_like(cross)  # each face's unit normal, once (each face has three edges)
+    for face in range(cross.shape[0]):
+        norm = max(math.sqrt(cross[face, 0] ** 2 + cross[face, 1] ** 2 + cross[face, 2] ** 2), tiny)
+        for c in range(3):
+            unit[face, c] = cross[face, c] / norm
     for e in range(n_edges):
         h0, h1 = order[2 * e], order[2 * e + 1]
         if not (a[h0] == b[h1] and b[h0] == a[h1]):
             return 3, 0, empty_n, empty_v
         for side in range(2):
             face = (h0 if side == 0 else h1) // 3
-            norm = max(math.sqrt(cross[face, 0] ** 2 + cross[face, 1] ** 2 + cross[face, 2] ** 2), tiny)
             for c in range(3):
-                normals[side, c, e] = cross[face, c] / norm
+                normals[side, c, e] = unit[face, c]
         verts[e, 0], verts[e, 1] = a[h0], b[h0]
     return 0, 0, normals, verts
 
@@ -620,8 +694,28 @@ def _fibonacci_hemisphere(count: int) -> np.ndarray:
     return np.stack([r * np.cos(theta), r * np.sin(theta), z], axis=1)
 
 
-def _maximise(areas, u0: np.ndarray, value0: float, step: float, evals: int, fatol: float) -> tuple[np.ndarray, float]:
-    """Search on the half sphere from u0 for the largest areas(u); returns (u, areas(u)).
+@functools.cache
+def _search_design() -> tuple[np.ndarray, np.ndarray]:
+    """The search's ring of `_RING` unit tangent offsets (R, 2) and the pseudo-inverse (6, R + 1)
+    that fits q(t) = c0 + g·t + ½ tᵀ H t to the centre and its ring: [1, x, y, x², xy, y²]."""
+    angles = 2.0 * math.pi * np.arange(_RING) / _RING
+    ring = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    pts = np.vstack([np.zeros(2), ring])
+    design = np.column_stack([np.ones(len(pts)), pts, pts[:, 0] ** 2, pts[:, 0] * pts[:, 1], pts[:, 1] ** 2])
+    return ring, np.linalg.pinv(design)
+
+
+@functools.cache
+def _lattice(count: int) -> np.ndarray:
+    """`_fibonacci_hemisphere`, computed once per count (read-only)."""
+    grid = _fibonacci_hemisphere(count)
+    grid.flags.writeable = False
+    return grid
+
+
+def _maximise(surface: _Surface, cone: _Surface, cos_cone: float, u0: np.ndarray, value0: float, step: float,
+              evals: int, fatol: float, rows: int) -> tuple[np.ndarray, float]:
+    """Search on the half sphere from u0 for the largest shadow area; returns (u, area(u)).
 
     Each round evaluates, in one batched call, a ring of `_RING` directions at angle h around the
     centre (and the centre itself after a model step). The area is smooth near its maximum, so a
@@ -630,49 +724,101 @@ def _maximise(areas, u0: np.ndarray, value0: float, step: float, evals: int, fat
     to a quarter (or to twice the step, if smaller). Where it is not (a ridge, a kink, noise), the
     round falls back to a compass move: the best ring direction if it gains more than `fatol`,
     else h halves. It stops when the next round would exceed `evals` evaluations or h is below
-    the precision that matters (an error of δ rad costs ~δ² of the area). One call costs about
-    its per-call overhead (the contour edges are found once per call, whatever the number of
-    directions), so the fit's two or three rounds replace the six or more of halving alone; the
-    best direction seen is returned, never worse than u0.
+    the precision that matters (an error of δ rad costs ~δ² of the area). The fit's two or three
+    rounds replace the six or more of halving alone; the best direction seen is returned, never
+    worse than u0.
+
+    `cone` holds the edges that can be contours within `cos_cone` of u0 (`_cone_edges`); a round
+    whose directions all lie inside it measures on it, any other on the whole surface.
     """
-    angles = 2.0 * math.pi * np.arange(_RING) / _RING
-    ring = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # (R, 2) tangent-plane offsets
-    # the quadratic's design on the centre and the unit ring: [1, x, y, x², xy, y²]
-    pts = np.vstack([np.zeros(2), ring])
-    design = np.column_stack([np.ones(len(pts)), pts, pts[:, 0] ** 2, pts[:, 0] * pts[:, 1], pts[:, 1] ** 2])
-    solve = np.linalg.pinv(design)
-    best_u, best = u0, value0
-    centre, value, h, used, pending = u0, value0, step, 0, False
-    while used + _RING + pending <= evals and h > _XATOL:
-        basis = _basis(centre)
-        dirs = centre + h * ring @ basis.T
-        if pending:  # the model's peak, not yet measured: measured with its ring
-            dirs = np.vstack([centre[None, :], dirs])
-        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-        vals = areas(dirs)
-        used += len(dirs)
+    ring, solve = _search_design()
+    u, value = _maximise_kernel(
+        surface.vertices, surface.edge_verts, surface.edge_normals, cone.edge_verts, cone.edge_normals,
+        float(cos_cone), np.ascontiguousarray(u0, dtype=np.float64), float(value0), float(step), int(evals),
+        float(fatol), int(rows), ring, solve, _XATOL,
+    )
+    return u, float(value)
+
+
+# The search as one compiled loop (2026-12-18, issue #17): the NumPy version spent ~5 ms a particle
+# in per-round overhead (a pinv, eigvalsh and solve on 2x2 matrices, stacking and norms), more than
+# its ~3 ms of shadow areas. The same rounds, in the same order, with closed forms for the 2x2
+# algebra: every round's directions and decisions are those of the NumPy version to round-off.
+# Each round also narrows the edges it scans to the cone around its centre that holds all its
+# directions (`_cone_kernel`, the bound proved in `_cone_edges`; the kept edges keep their order,
+# so the contours and areas are the same numbers): the rings shrink from step / 2 to ~1e-3 rad, so
+# later rounds scan a few percent of the edges instead of the start's cone.
+@numba.njit(cache=True, nogil=True)
+def _maximise_kernel(vertices, all_verts, all_normals, cone_verts, cone_normals, cos_cone, u0, value0, step,
+                     evals, fatol, rows, ring, solve, xatol):
+    n_ring = ring.shape[0]
+    best_u, best = u0.copy(), value0
+    centre, value, h, used, pending = u0.copy(), value0, step, 0, False
+    vals7 = np.empty(n_ring + 1)
+    while used + n_ring + pending <= evals and h > xatol:
+        basis = _bases(centre.reshape(1, 3))[0]
+        count = n_ring + (1 if pending else 0)
+        dirs = np.empty((count, 3))
+        q0 = 0
         if pending:
-            value, vals, pending = float(vals[0]), vals[1:], False
+            dirs[0] = centre
+            q0 = 1
+        for q in range(n_ring):
+            for c in range(3):
+                dirs[q0 + q, c] = centre[c] + (h * ring[q, 0] * basis[c, 0] + h * ring[q, 1] * basis[c, 1])
+        chord = 0.0  # the largest |dir - centre|: the round's cone
+        inside = True
+        for q in range(count):
+            nrm = math.sqrt(dirs[q, 0] ** 2 + dirs[q, 1] ** 2 + dirs[q, 2] ** 2)
+            for c in range(3):
+                dirs[q, c] /= nrm
+            d2 = (dirs[q, 0] - centre[0]) ** 2 + (dirs[q, 1] - centre[1]) ** 2 + (dirs[q, 2] - centre[2]) ** 2
+            chord = max(chord, math.sqrt(d2))
+            inside &= dirs[q, 0] * u0[0] + dirs[q, 1] * u0[1] + dirs[q, 2] * u0[2] >= cos_cone
+        # the margin keeps every dropped edge's n · u at least 1e-9 from zero, beyond round-off
+        if inside:
+            nrm_k, ev_k = _cone_kernel(cone_normals, cone_verts, centre, chord + 1e-9)
+        else:
+            nrm_k, ev_k = _cone_kernel(all_normals, all_verts, centre, chord + 1e-9)
+        vals = _shadow_areas_kernel(vertices, ev_k, nrm_k, dirs, _bases(dirs), rows)
+        used += count
+        if pending:
+            value = vals[0]
+            pending = False
             if value > best:
-                best_u, best = centre, value
-        i = int(np.argmax(vals))
-        if vals[i] > best:
-            best_u, best = dirs[-_RING:][i], float(vals[i])
+                best_u, best = centre.copy(), value
+        i = 0
+        for q in range(1, n_ring):
+            if vals[q0 + q] > vals[q0 + i]:
+                i = q
+        vi = vals[q0 + i]
+        if vi > best:
+            best_u, best = dirs[q0 + i].copy(), vi
         # coefficients in units of h: q(t) = c0 + g·t + ½ tᵀ H t, t = offset / h
-        c = solve @ np.concatenate([[value], vals])
-        g, hess = c[1:3], np.array([[2.0 * c[3], c[4]], [c[4], 2.0 * c[5]]])
-        if np.all(np.linalg.eigvalsh(hess) < 0):
-            t = -np.linalg.solve(hess, g)
-            norm = float(np.hypot(*t))
+        vals7[0] = value
+        vals7[1:] = vals[q0:]
+        cf = solve @ vals7
+        ha, hb, hd = 2.0 * cf[3], cf[4], 2.0 * cf[5]
+        # H's larger eigenvalue, as numpy.linalg.eigvalsh's: both negative <=> H negative definite
+        if 0.5 * (ha + hd) + math.sqrt((0.5 * (ha - hd)) ** 2 + hb * hb) < 0:
+            det = ha * hd - hb * hb
+            t0 = -(hd * cf[1] - hb * cf[2]) / det
+            t1 = -(ha * cf[2] - hb * cf[1]) / det
+            norm = math.hypot(t0, t1)
             if norm > 2.0:
-                t *= 2.0 / norm
+                t0 *= 2.0 / norm
+                t1 *= 2.0 / norm
                 norm = 2.0
-            peak = centre + h * (basis @ t)
-            centre, pending = peak / np.linalg.norm(peak), True
+            peak = np.empty(3)
+            for c in range(3):
+                peak[c] = centre[c] + h * (basis[c, 0] * t0 + basis[c, 1] * t1)
+            pn = math.sqrt(peak[0] ** 2 + peak[1] ** 2 + peak[2] ** 2)
+            centre = peak / pn
+            pending = True
             h = min(h / 4.0, 2.0 * norm * h) if norm > 0 else h / 4.0
             continue
-        if vals[i] > value + fatol:
-            centre, value = dirs[-_RING:][i], float(vals[i])
+        if vi > value + fatol:
+            centre, value = dirs[q0 + i].copy(), vi
         else:
             h /= 2.0
     return best_u, best
@@ -712,27 +858,43 @@ def _binned_normals(area_normals, bins=12):
     """
     out = np.zeros((6 * bins * bins, 3))
     for q in range(area_normals.shape[0]):
-        n = area_normals[q]
+        # scalars, not a row view per face (the views cost more than the arithmetic)
+        n0, n1, n2 = area_normals[q, 0], area_normals[q, 1], area_normals[q, 2]
         major = 0  # the largest |component|, the first of equals
-        for c in (1, 2):
-            if abs(n[c]) > abs(n[major]):
-                major = c
-        m = abs(n[major])
+        if abs(n1) > abs(n0):
+            major = 1
+        if abs(n2) > abs((n0, n1)[major]):
+            major = 2
+        nm, na, nb = (n0, n1, n2) if major == 0 else ((n1, n2, n0) if major == 1 else (n2, n0, n1))
+        m = abs(nm)
         if not m > 0:
             continue
-        side = major * 2 + (1 if n[major] > 0 else 0)
+        side = major * 2 + (1 if nm > 0 else 0)
         # the two minor coordinates over the major one lie in [-1, 1]
-        c0 = min(int((n[(major + 1) % 3] / m + 1.0) * 0.5 * bins), bins - 1)
-        c1 = min(int((n[(major + 2) % 3] / m + 1.0) * 0.5 * bins), bins - 1)
+        c0 = min(int((na / m + 1.0) * 0.5 * bins), bins - 1)
+        c1 = min(int((nb / m + 1.0) * 0.5 * bins), bins - 1)
         key = (side * bins + c0) * bins + c1
-        for c in range(3):
-            out[key, c] += n[c]
+        out[key, 0] += n0
+        out[key, 1] += n1
+        out[key, 2] += n2
     used = 0
     for key in range(out.shape[0]):
         if out[key, 0] != 0 or out[key, 1] != 0 or out[key, 2] != 0:
             out[used] = out[key]
             used += 1
     return out[:used].copy()
+
+
+@numba.njit(cache=True, nogil=True)
+def _cauchy(normals, grid):
+    """½ Σ_f |a_f n_f · u| for the area normals (K, 3) and each direction of grid (D, 3), shape (D,).
+    (A compiled loop: NumPy's product, abs and strided sum over a (K, D) temporary cost ~0.4 ms.)"""
+    out = np.zeros(grid.shape[0])
+    for q in range(normals.shape[0]):
+        n0, n1, n2 = normals[q, 0], normals[q, 1], normals[q, 2]
+        for d in range(grid.shape[0]):
+            out[d] += abs(n0 * grid[d, 0] + n1 * grid[d, 1] + n2 * grid[d, 2])
+    return 0.5 * out
 
 
 def _cone_edges(surface: _Surface, u0: np.ndarray, angle: float) -> _Surface:
@@ -774,32 +936,25 @@ def _cone_kernel(en, ev, u0, r):
 def _max_projection(surface: _Surface, opt: _Options) -> tuple[float, float, np.ndarray]:
     """(A_p, P_p, u): the largest shadow over all directions, its outline perimeter and direction."""
 
-    def shadows(dirs, part=surface):
-        return _shadow_areas(part, dirs, opt.scanlines)
-
-    grid = _fibonacci_hemisphere(opt.directions)
+    grid = _lattice(opt.directions)
     # Cauchy's formula on the mesh's faces: the shadow area for a convex grain, an upper bound
     # (overlapping layers counted twice) otherwise. It only ranks the lattice directions; the
     # refinement below maximises the true shadow area.
     normals = _binned_normals(surface.area_normals)
-    values = 0.5 * np.abs(normals @ grid.T).sum(axis=0)
+    values = _cauchy(normals, grid)
     step = math.sqrt(2.0 * math.pi / opt.directions)  # the lattice spacing, radians
     starts = grid[_distinct_best(values, grid, opt.candidates, 2.0 * step)]
-    areas0 = shadows(starts)
+    areas0 = _shadow_areas(surface, starts, opt.scanlines)
     best_u, best_area = grid[0], -1.0
     for start, area0 in zip(starts, areas0):
         u, area = start, float(area0)
         if opt.refine_evals > 0:
             # the search stays within ~step of its start (its rings shrink from step / 2), so the
             # edges that can be contours within 2 steps serve every ring; beyond, the whole surface
-            cone, cos_cone = _cone_edges(surface, start, 2.0 * step), math.cos(2.0 * step)
-
-            def near(dirs, start=start, cone=cone, cos_cone=cos_cone):
-                inside = dirs @ start >= cos_cone
-                return shadows(dirs, cone) if inside.all() else shadows(dirs)
-
+            cone = _cone_edges(surface, start, 2.0 * step)
             # the area moves in steps of ~1e-5 as scan lines cross vertices: stop just above that noise
-            u, area = _maximise(near, start, area, step / 2, opt.refine_evals, 1e-5 * area0)
+            u, area = _maximise(surface, cone, math.cos(2.0 * step), start, area, step / 2, opt.refine_evals,
+                                1e-5 * area0, opt.scanlines)
         if area > best_area:
             best_u, best_area = u, area
     p0, p1 = _contour(surface, best_u)
@@ -868,7 +1023,8 @@ def _as_surface(obj, where: str, resolution: int = 48) -> _Surface:
     if avatar is not None:
         from mbgen.grid import metaball_grid
 
-        values, origin, spacing = metaball_grid(avatar.k, avatar.centers, resolution=resolution)
+        # bounds instead of values away from the surface: the same mesh (`mbgen.grid._bounded_field`)
+        values, origin, spacing = metaball_grid(avatar.k, avatar.centers, resolution=resolution, exact=False)
         # marching cubes' own indexed vertices: the surface check below needs no trimesh mesh
         # (its vertex merging and volume cost ~40 ms an avatar and change no feature)
         try:
@@ -956,7 +1112,7 @@ def _check_options(opt: _Options) -> None:
 
 def _features(surface: _Surface, opt: _Options, details: bool) -> dict[str, float]:
     area, volume = surface.area, surface.volume
-    lengths = np.sort(np.ptp(surface.vertices @ surface.axes.T, axis=0))
+    lengths = np.sort(_extents(surface.vertices, surface.axes))
     if lengths[0] <= 1e-6 * lengths[2]:
         raise ValueError(f"mesh is flat: principal extents {lengths.tolist()}")
     a_p, p_p, u = _max_projection(surface, opt)

@@ -8,6 +8,8 @@ second instead of paying JAX's ~3 s import each (issue #17).
 
 from __future__ import annotations
 
+import math
+
 import numba
 import numpy as np
 
@@ -41,15 +43,105 @@ def radius_field_on_grid(k, centers, origin, spacing, shape) -> np.ndarray:
     grid per control point (vectorised along the last axis). `mbgen.metaball._radius_field`
     on a flattened grid stays the reference (tests compare the two).
     """
+    shape = tuple(int(s) for s in shape)
+    return _field_on_axes(k, centers, [origin[i] + spacing * np.arange(shape[i]) for i in range(3)])
+
+
+def _field_on_axes(k, centers, axes, far: bool = False) -> np.ndarray:
+    """`radius_field_on_grid` on the grid of three 1-D node coordinate arrays; with `far`, the
+    nodes far from the surface get bounds of their values instead (`_bounded_field`)."""
     dtype = np.float32  # the f^(-1/2) level set needs no more precision than the grid spacing
     k = np.asarray(k, dtype=np.float64)
     centers = np.asarray(centers, dtype=np.float64)
-    shape = tuple(int(s) for s in shape)
-    axes = [np.asarray(origin[i] + spacing * np.arange(shape[i]), dtype=np.float64) for i in range(3)]
+    axes = [np.asarray(a, dtype=np.float64) for a in axes]
     # squared offsets per axis and control point, shape (n, side); float64 before the cast keeps
     # far-off grids (large translations) from losing digits to cancellation
     d2 = [np.ascontiguousarray(((axes[i][None, :] - centers[:, i : i + 1]) ** 2).astype(dtype)) for i in range(3)]
+    if far:
+        return _bounded_field(k.astype(dtype), *d2, k, centers, *axes, _BLOCK, _MARGIN)
     return _separable_field(k.astype(dtype), *d2)
+
+
+_BLOCK = 4  # nodes a side of `_bounded_field`'s blocks (smaller: tighter bounds, more of them)
+# how far the bounds of f must clear the level (f = 1) for a block to count as decided: well above
+# the float32 sum's relative rounding (~40 terms x 6e-8), so every decided node has the sign its
+# computed value would have
+_MARGIN = 1e-4
+
+
+# The nodes far from the surface (issue #17, 2026-12-18): marching cubes reads a node's value only
+# on a grid edge or cell that the level crosses; elsewhere only its side of the level matters. So
+# the grid is cut into blocks of _BLOCK³ nodes, and for each block and control point the nearest
+# and farthest distance to the block widened by one node on every side bounds k / r², hence f,
+# over the widened block. A block whose bounds put the whole widened block on one side (f > 1 +
+# margin or f < 1 - margin) holds no node of a crossed edge or cell (each node's neighbours,
+# diagonal ones included, lie in the widened block), so its nodes get the bound on their side
+# (f_lo^(-1/2) < 1 inside, f_hi^(-1/2) > 1 outside) instead of the sum; the mesh is unchanged.
+@numba.njit(cache=True, nogil=True, fastmath={"nsz", "arcp", "contract", "afn"}, error_model="numpy")
+def _bounded_field(k, dx2, dy2, dz2, k64, centers, ax, ay, az, block, margin):
+    """`_separable_field` at the nodes near the level f = 1, bounds elsewhere (see above)."""
+    m, nx = dx2.shape
+    ny, nz = dy2.shape[1], dz2.shape[1]
+    bx, by, bz = (nx + block - 1) // block, (ny + block - 1) // block, (nz + block - 1) // block
+    # the squared nearest and farthest offsets per axis, control point and block: r² splits by axis
+    near = [np.empty((m, count)) for count in (bx, by, bz)]
+    far = [np.empty((m, count)) for count in (bx, by, bz)]
+    for a, (nodes, count) in enumerate(((ax, bx), (ay, by), (az, bz))):
+        for p in range(m):
+            c = centers[p, a]
+            for q in range(count):
+                lo, hi = nodes[max(q * block - 1, 0)], nodes[min((q + 1) * block, nodes.shape[0] - 1)]
+                near[a][p, q] = max(0.0, lo - c, c - hi) ** 2
+                far[a][p, q] = max(abs(c - lo), abs(c - hi)) ** 2
+    fill = np.zeros((bx, by, bz), np.float32)  # 0: sum the block's nodes; else their value's bound
+    f_lo = np.empty(bz)
+    f_hi = np.empty(bz)
+    for qi in range(bx):
+        for qj in range(by):
+            f_lo[:] = 0
+            f_hi[:] = 0
+            for p in range(m):
+                n_xy, f_xy, kp = near[0][p, qi] + near[1][p, qj], far[0][p, qi] + far[1][p, qj], k64[p]
+                for ql in range(bz):
+                    f_lo[ql] += kp / (f_xy + far[2][p, ql])
+                    # a control point inside the block: no upper bound (inf, never "outside")
+                    f_hi[ql] += kp / (n_xy + near[2][p, ql])
+            for ql in range(bz):
+                if f_lo[ql] > 1.0 + margin:
+                    fill[qi, qj, ql] = 1.0 / math.sqrt(f_lo[ql])
+                elif f_hi[ql] < 1.0 - margin:
+                    fill[qi, qj, ql] = 1.0 / math.sqrt(f_hi[ql])
+    tiny = np.float32(np.finfo(np.float32).tiny)
+    out = np.empty((nx, ny, nz), np.float32)
+    acc = np.empty(nz, np.float32)
+    for i in range(nx):
+        for j in range(ny):
+            qi, qj = i // block, j // block
+            # one run per row, from its first block to sum to its last: long runs keep the loop
+            # vectorised (runs of single blocks cost more than they saved)
+            lo, hi = bz, -1
+            for ql in range(bz):
+                if fill[qi, qj, ql] == 0:
+                    lo, hi = min(lo, ql), ql
+            for ql in range(bz):
+                if ql < lo or ql > hi:
+                    for l in range(ql * block, min((ql + 1) * block, nz)):
+                        out[i, j, l] = fill[qi, qj, ql]
+            if hi < 0:
+                continue
+            l0, l1 = lo * block, min((hi + 1) * block, nz)
+            width = l1 - l0
+            acc[:width] = 0
+            for p in range(m):
+                b = dx2[p, i] + dy2[p, j]
+                kp = k[p]
+                # a view from 0, not a loop from l0: with a variable start LLVM left it scalar (3x slower)
+                row = dz2[p, l0:l1]
+                for q in range(width):
+                    acc[q] += kp / max(b + row[q], tiny)
+            for q in range(width):
+                out[i, j, l0 + q] = np.float32(1.0) / np.sqrt(acc[q])
+    return out
 
 
 # Written out (numba, installed with PoreSpy) rather than as NumPy or XLA array code: the NumPy
@@ -85,9 +177,16 @@ def _separable_field(k, dx2, dy2, dz2):
     return out
 
 
-def metaball_grid(k, centers, *, resolution: int = 64, coarse: int = 24):
-    """The grid `mbgen.metaball.mesh_metaball` meshes: (values of f^(-1/2) on an (N, N, N) grid, origin (3,), spacing),
-    N = resolution + 5, found in the two passes described there."""
+def metaball_grid(k, centers, *, resolution: int = 64, coarse: int = 24, exact: bool = True):
+    """The grid `mbgen.metaball.mesh_metaball` meshes: (values of f^(-1/2), origin (3,), spacing),
+    found in the two passes described there.
+
+    The grid's nodes are those of a cube of N = resolution + 5 nodes a side centred on the solid's
+    box (resolution cells across its longest side, 2 more on each end), cropped on the shorter
+    sides to the box and the same 2 cells: the longest side is the cube's whole side. With
+    ``exact=False`` the nodes away from the surface hold bounds of f^(-1/2) on their side of 1,
+    not its value (`_bounded_field`): the same marching-cubes mesh for less work.
+    """
     k = np.asarray(k)
     centers = np.asarray(centers)
     if resolution < 8:
@@ -109,10 +208,22 @@ def metaball_grid(k, centers, *, resolution: int = 64, coarse: int = 24):
     h2 = float((hi2 - lo2).max()) / resolution
     pad = 2
     n = resolution + 1 + 2 * pad
-    # a cube grid of fixed size keeps one compiled kernel per resolution
     center = 0.5 * (lo2 + hi2)
     origin = center - h2 * (n - 1) / 2.0
-    vals = radius_field_on_grid(kk, cc, origin, h2, (n, n, n))
+    axes = [origin[i] + h2 * np.arange(n) for i in range(3)]
+    # Only the cube's nodes within `pad` cells of the box on every side: the nodes beyond are
+    # outside the solid (the same assumption the cube already makes along the longest side), so
+    # the crop changes no node's value and no mesh, and it skips ~40 % of a bench avatar's nodes
+    # (issue #17). The kept nodes keep their coordinates (slices of the cube's axes). Should the
+    # solid reach a cropped face anyway, the whole cube is evaluated, as before.
+    first = [max(0, int(np.floor((lo2[i] - origin[i]) / h2)) - pad) for i in range(3)]
+    last = [min(n - 1, int(np.ceil((hi2[i] - origin[i]) / h2)) + pad) for i in range(3)]
+    vals = _field_on_axes(kk, cc, [axes[i][first[i] : last[i] + 1] for i in range(3)], far=not exact)
+    cut = [(first[i] > 0, last[i] < n - 1) for i in range(3)]
+    faces = [np.take(vals, [0, -1][side], axis=i) for i in range(3) for side in range(2) if cut[i][side]]
+    if any(np.any(face <= 1.0) for face in faces):
+        first, vals = [0, 0, 0], _field_on_axes(kk, cc, axes, far=not exact)
+    origin = np.array([axes[i][first[i]] for i in range(3)])
     if not np.any(vals <= 1.0):
         raise ValueError(
             f"metaball solid is empty or thinner than the grid spacing {h2:.3g} at resolution {resolution}"
