@@ -1183,7 +1183,8 @@ def shape_features_many(
     resolution, directions, candidates, refine_evals, scanlines, details
         As in `shape_features`.
     workers : int
-        Processes (spawned, because JAX is not fork-safe); 1 measures in this process.
+        Processes measuring at once: this one and workers - 1 spawned ones (spawned, because JAX
+        is not fork-safe); 1 measures in this process alone.
     errors : {"raise", "nan"}
         What a particle that cannot be measured (open mesh, empty metaball) gives: an error, or a
         row of NaN with the reason in an ``error`` column.
@@ -1249,8 +1250,36 @@ def _run_chunks(items, resolution, opt, details, errors, workers, progress) -> l
         for t in bar(tasks, desc="shape features", enabled=progress):
             rows += _chunk(t)
         return rows
+    from concurrent.futures import FIRST_COMPLETED, wait
+
+    from threadpoolctl import threadpool_limits
+
     from mbgen.workers import process_pool
 
-    with process_pool(workers, initializer=_init_worker) as pool:
-        results = list(bar(pool.map(_chunk, tasks), desc="shape features", total=len(tasks), enabled=progress))
+    # The calling process is one of the `workers`: it measures tasks from the back of the list
+    # while workers - 1 spawned processes take them from the front (two queued each), so the two
+    # ends meet wherever the load puts them. The caller would otherwise only wait, and each spawned
+    # worker pays its start-up (the imports, VTK, loading numba's ~20 cached kernels: ~1.5-2.5 s of
+    # CPU, a tenth of 1,000 avatars' features on 2 cores; issue #17).
+    results: list = [None] * len(tasks)
+    front, back, running = 0, len(tasks), {}
+    with bar(None, desc="shape features", total=len(tasks), enabled=progress) as shown, \
+            process_pool(workers - 1, initializer=_init_worker) as pool, threadpool_limits(1):
+
+        def collect(done):
+            for fut in done:
+                results[running.pop(fut)] = fut.result()
+                shown.update(1)
+
+        while front < back or running:
+            while front < back and len(running) < 2 * (workers - 1):
+                running[pool.submit(_chunk, tasks[front])] = front
+                front += 1
+            collect([f for f in running if f.done()])
+            if front < back:
+                back -= 1
+                results[back] = _chunk(tasks[back])
+                shown.update(1)
+            elif running:
+                collect(wait(running, return_when=FIRST_COMPLETED).done)
     return [row for chunk in results for row in chunk]
