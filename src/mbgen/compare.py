@@ -169,20 +169,23 @@ def descriptor_distances(a: AvatarSet, b: AvatarSet, *, canonical: bool = True, 
     return out
 
 
-def _chamfer_fast(var: np.ndarray, pb: np.ndarray, qb: np.ndarray, wb: np.ndarray) -> np.ndarray:
-    """`_chamfer_one` in float32 by |p|² + |q|² − 2 p·q (one BLAS product), for ranking only.
+def _chamfer_fast(var: np.ndarray, wa: np.ndarray, pb: np.ndarray, qb: np.ndarray, wb: np.ndarray) -> np.ndarray:
+    """`_chamfer_one` for many sets at once, in float32 by |p|² + |q|² − 2 p·q (one BLAS product),
+    for ranking only: shape (A, K).
 
-    var (flips, m, 4), pb (K, n, 4) and qb = |pb|² (K, n) in float32. The rounding of the
-    expansion (~3e-4 of the grain size) is far below the distances between different grains.
+    var (A, flips, n, 4): the rotated variants of A padded sets (inactive points far away, weight
+    0 in wa (A, n), which holds 1 / m for the m active ones); pb (K, n, 4), qb = |pb|² (K, n) and
+    wb (K, n) in float32. The rounding of the expansion (~3e-4 of the grain size) is far below the
+    distances between different grains.
     """
-    d2 = np.einsum("fmc,bnc->fbmn", var, pb, optimize=True)
+    d2 = np.einsum("afmc,bnc->afbmn", var, pb, optimize=True)
     d2 *= -2.0
-    d2 += np.sum(var * var, axis=-1)[:, None, :, None]
-    d2 += qb[None, :, None, :]
+    d2 += np.sum(var * var, axis=-1)[:, :, None, :, None]
+    d2 += qb[None, None, :, None, :]
     np.maximum(d2, 0.0, out=d2)
-    a_to_b = np.sqrt(d2.min(axis=3)).mean(axis=2)
-    b_to_a = np.sum(np.sqrt(d2.min(axis=2)) * wb[None], axis=2)
-    return (0.5 * (a_to_b + b_to_a)).min(axis=0)
+    a_to_b = np.sum(np.sqrt(d2.min(axis=4)) * wa[:, None, None, :], axis=3)
+    b_to_a = np.sum(np.sqrt(d2.min(axis=3)) * wb[None, None], axis=3)
+    return (0.5 * (a_to_b + b_to_a)).min(axis=1)
 
 
 def nearest_descriptors(
@@ -193,23 +196,33 @@ def nearest_descriptors(
     Every pair is ranked with a float32 Chamfer distance (`_chamfer_fast`, ~4x cheaper than the
     exact one), then the `refine` best of each row get the exact float64 distance.
     """
-    pa, ma, _ = _padded(a, canonical)
+    pa, ma, wa = _padded(a, canonical)
     pb, mb, wb = _padded(b, canonical)
     flips = PRINCIPAL_FLIPS if canonical else PRINCIPAL_FLIPS[:1]
     pb32 = pb.astype(np.float32)
     qb = np.sum(pb32 * pb32, axis=-1)
     wb32 = wb.astype(np.float32)
     dead = ~mb.any(axis=1)
+    # the rotated variants of every padded set of a (sqrt(k) does not rotate), ranked against b
+    # many rows per BLAS product: one product per row of a (1,400 rows in the default run's
+    # novelty, each against 24 parents) spent most of its time in einsum's per-call overhead
+    var = np.concatenate([pa[:, None, :, :3] * flips[None, :, None, :],
+                          np.broadcast_to(pa[:, None, :, 3:], (len(pa), len(flips), pa.shape[1], 1))], axis=-1)
+    var = var.astype(np.float32)
+    wa32 = wa.astype(np.float32)
+    cols = min(len(pb), chunk)
+    rows = max(1, 4_000_000 // (len(flips) * pa.shape[1] * pb.shape[1] * cols))  # ~16 MB of d2 a product
+    approx_all = np.empty((len(pa), len(pb)))
+    for r in range(0, len(pa), rows):
+        for s in range(0, len(pb), chunk):
+            approx_all[r : r + rows, s : s + chunk] = _chamfer_fast(
+                var[r : r + rows], wa32[r : r + rows], pb32[s : s + chunk], qb[s : s + chunk], wb32[s : s + chunk])
     idx, dist = np.zeros(len(pa), dtype=np.int64), np.full(len(pa), np.inf)
     for i in range(len(pa)):
         ai = pa[i][ma[i]]
         if len(ai) == 0:
             continue
-        var = np.concatenate([ai[None, :, :3] * flips[:, None, :], np.broadcast_to(ai[None, :, 3:], (len(flips), len(ai), 1))], axis=-1)
-        var = var.astype(np.float32)
-        approx = np.concatenate(
-            [_chamfer_fast(var, pb32[s : s + chunk], qb[s : s + chunk], wb32[s : s + chunk]) for s in range(0, len(pb), chunk)]
-        ).astype(np.float64)
+        approx = approx_all[i]
         approx[dead] = np.inf
         if exclude_self:
             approx[i] = np.inf
