@@ -208,7 +208,7 @@ def add_latents(z1, z2, z3, weights: Sequence[float]) -> np.ndarray:
 # validity and features on a grid of the solid
 
 
-def solid_grids(desc, *, resolution: int = 24, coarse: int = 16):
+def solid_grids(desc, *, resolution: int = 24, coarse: int = 16, exact: bool = True):
     """f^(-1/2) of each avatar on a cube grid fitted to its solid, in two fixed-size passes.
 
     Any point of the solid lies within √(Σk) of some control point, which bounds the coarse pass
@@ -219,6 +219,9 @@ def solid_grids(desc, *, resolution: int = 24, coarse: int = 16):
     Parameters
     ----------
     desc : ndarray of shape (N, n, 4)
+    exact : bool
+        False: nodes away from the surface hold bounds of f^(-1/2) on their side of 1 instead
+        (`mbgen.grid.radius_field_on_grid`): the same inside nodes and the same marching-cubes mesh.
 
     Returns
     -------
@@ -246,7 +249,7 @@ def solid_grids(desc, *, resolution: int = 24, coarse: int = 16):
     for i in range(N):
         box = None
         if not none[i]:
-            box = occupied_box(radius_field_on_grid(k[i], c[i], lo[i], h[i], (coarse,) * 3), lo[i], h[i])
+            box = occupied_box(radius_field_on_grid(k[i], c[i], lo[i], h[i], (coarse,) * 3, exact=exact), lo[i], h[i])
         a, b = box if box is not None else (lo[i], lo[i] + h[i] * (coarse - 1))
         step = float((b - a).max()) / resolution
         centre = 0.5 * (a + b)
@@ -255,7 +258,7 @@ def solid_grids(desc, *, resolution: int = 24, coarse: int = 16):
         origin[i] = centre - step * ((r - 1) / 2.0 - 0.371)
         spacing[i] = step
         if not none[i]:
-            values[i] = radius_field_on_grid(k[i], c[i], origin[i], spacing[i], (r,) * 3)
+            values[i] = radius_field_on_grid(k[i], c[i], origin[i], spacing[i], (r,) * 3, exact=exact)
     return values, origin, spacing
 
 
@@ -313,10 +316,12 @@ def check_solids(desc, *, resolution: int = 24, coarse: int = 16, fine: int | No
     valid : ndarray of bool, shape (N,)
     reasons : dict with counts of "empty" (no control point with k > 0, or no grid node inside at
         this resolution) and "pieces" (more connected pieces than `max_pieces`)
-    grids : (values, origin, spacing) of the screen from `solid_grids`, for meshing without re-evaluation
+    grids : (values, origin, spacing) of the screen from `solid_grids` (exact=False: bounds away from
+        the surface), for meshing without re-evaluation
     """
     desc = np.asarray(desc, np.float32)
-    values, origin, spacing = solid_grids(desc, resolution=resolution, coarse=coarse)
+    # the check reads only which nodes are inside: bounds away from the surface serve (issue #17)
+    values, origin, spacing = solid_grids(desc, resolution=resolution, coarse=coarse, exact=False)
     inside = values <= 1.0
     empty = ~inside.reshape(len(inside), -1).any(axis=1)
     pieces = np.zeros(len(desc), bool)
@@ -334,9 +339,13 @@ def check_solids(desc, *, resolution: int = 24, coarse: int = 16, fine: int | No
             for i in unsure:
                 pieces[i] = _count_pieces(inside[i], origin[i], spacing[i], desc[i, :, 0], desc[i, :, 1:], full) > limit
         elif len(unsure):
-            fv, fo, fs = solid_grids(desc[unsure], resolution=int(fine), coarse=coarse)
-            for j, i in enumerate(unsure):
-                pieces[i] = _count_pieces(fv[j] <= 1.0, fo[j], fs[j], desc[i, :, 0], desc[i, :, 1:], full) > limit
+            # 16 fine grids at a time: all at once took ~1.3 MB each (a baseline's draws, mostly
+            # several pieces, sent hundreds here: hundreds of MB to allocate and fill)
+            for s in range(0, len(unsure), 16):
+                part = unsure[s : s + 16]
+                fv, fo, fs = solid_grids(desc[part], resolution=int(fine), coarse=coarse, exact=False)
+                for j, i in enumerate(part):
+                    pieces[i] = _count_pieces(fv[j] <= 1.0, fo[j], fs[j], desc[i, :, 0], desc[i, :, 1:], full) > limit
     valid = ~empty & ~pieces
     return valid, {"empty": int(empty.sum()), "pieces": int(pieces.sum())}, (values, origin, spacing)
 

@@ -16,7 +16,7 @@ import numpy as np
 __all__ = ["metaball_grid", "occupied_box", "radius_field_on_grid"]
 
 
-def radius_field_on_grid(k, centers, origin, spacing, shape) -> np.ndarray:
+def radius_field_on_grid(k, centers, origin, spacing, shape, *, exact: bool = True) -> np.ndarray:
     """f^(-1/2) of one metaball on a regular grid: the one grid evaluation of the field.
 
     Meshing (`mbgen.metaball.mesh_metaball`), generation's validity check (`mbgen.generate.solid_grids`)
@@ -31,6 +31,9 @@ def radius_field_on_grid(k, centers, origin, spacing, shape) -> np.ndarray:
         Position of node (0, 0, 0); node (i, j, l) sits at origin + spacing · (i, j, l).
     spacing : float
     shape : (3,) int
+    exact : bool
+        False: the nodes away from the level f = 1 hold bounds of f^(-1/2) on their side of 1
+        (`_bounded_field`), for callers that need the solid's nodes or its marching-cubes mesh only.
 
     Returns
     -------
@@ -44,7 +47,7 @@ def radius_field_on_grid(k, centers, origin, spacing, shape) -> np.ndarray:
     on a flattened grid stays the reference (tests compare the two).
     """
     shape = tuple(int(s) for s in shape)
-    return _field_on_axes(k, centers, [origin[i] + spacing * np.arange(shape[i]) for i in range(3)])
+    return _field_on_axes(k, centers, [origin[i] + spacing * np.arange(shape[i]) for i in range(3)], far=not exact)
 
 
 def _field_on_axes(k, centers, axes, far: bool = False) -> np.ndarray:
