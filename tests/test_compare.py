@@ -93,6 +93,21 @@ def test_nearest_descriptors_matches_all_pairs():
     np.testing.assert_allclose(dist, self_d.min(axis=1), rtol=1e-12)
 
 
+def test_nearest_descriptors_with_inactive_points_and_small_chunks():
+    # rows ranked many at a time: switched-off points (k = 0) of either side and column chunks
+    # smaller than b change nothing against the all-pairs distances
+    rng = np.random.default_rng(11)
+    a, b = avatars(rng, 30), avatars(rng, 20)
+    ka, kb = np.array(a.k), np.array(b.k)
+    ka[::3, :3] = 0.0
+    kb[::4, -2:] = 0.0
+    a, b = AvatarSet(k=ka, centers=a.centers), AvatarSet(k=kb, centers=b.centers)
+    d = descriptor_distances(a, b)
+    j, dist = nearest_descriptors(a, b, chunk=7)
+    np.testing.assert_array_equal(j, d.argmin(axis=1))
+    np.testing.assert_allclose(dist, d.min(axis=1), rtol=1e-12)
+
+
 def test_novelty_flags_copies_and_passes_new_draws():
     rng = np.random.default_rng(6)
     parents = avatars(rng, 40)
