@@ -78,7 +78,7 @@ def test_evaluate_stage_writes_table_features_plots_and_metrics(cfg, tmp_path, m
 
     # metric names: the tracker sees them prefixed with the stage, e.g. evaluate/phi/mean_err
     for feat in FEATURES:
-        for stat in ("mean_err", "std_err", "ks", "w1"):
+        for stat in ("mean_err", "std_err", "ks", "ks_p", "w1"):
             assert f"evaluate/{feat}/{stat}" in rec.metrics
             assert f"evaluate/gaussian/{feat}/{stat}" in rec.metrics
     assert rec.metrics["evaluate/phi/mean_err"] == pytest.approx(table.loc[("clones", "phi"), "mean_err"])

@@ -209,8 +209,9 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
             min_nn_ratio=float(ev.novelty.min_nn_ratio),
         )
         files.append(_write_csv(per, out / f"novelty_{name}.csv"))
+        # ks_p beside the four statistics, so that a report can say whether a KS test rejects
         for key, row in tables[name].iterrows():
-            for stat in STATISTICS:
+            for stat in (*STATISTICS, "ks_p"):
                 metrics[f"{prefix}{key}/{stat}"] = float(row[stat])
         for stat, val in novel[name].items():
             metrics[f"{prefix}novelty/{stat}"] = float(val)
