@@ -9,8 +9,9 @@ A study is the `study` tag that an experiment config puts on its parent runs (`t
 or `tracking.tags.study`); a sweep id the tag every job of one `mbgen -m` carries (the sweep
 folder's name). Each parent run becomes one row; its stages' metrics (child runs) are merged into
 that row under their full names (`evaluate/phi/mean_err`). Without `--vary` the report finds the
-params that differ between the runs: the data set alone gives the paper's Appendix B table,
-anything else a table with one row per setting.
+params that differ between the runs: the data set alone, or the data set and the seed, give the
+paper's tables (Appendix B, KS p-values and W1, what else each run measured), with mean ± sd over
+the seeds of a data set; anything else a table with one row per setting.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import platform
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 from mbgen.features import FEATURES
@@ -85,26 +87,147 @@ def _fmt(x, pct=True) -> str:
     return f"{100 * x:.2f}" if pct else f"{x:.3g}"
 
 
+def _values(rows: pd.DataFrame, key: str) -> np.ndarray:
+    """The finite values of metric `key` over `rows` (none when no run logged it)."""
+    if key not in rows:
+        return np.array([])
+    v = pd.to_numeric(rows[key], errors="coerce").to_numpy(dtype=float)
+    return v[np.isfinite(v)]
+
+
+def _mean_sd(values: np.ndarray, scale: float = 100.0, digits: int = 2) -> str:
+    """"m ± sd" over seeds (sd with ddof = 1), the value alone for one seed, "–" for none."""
+    if len(values) == 0:
+        return "–"
+    if len(values) == 1:
+        return f"{scale * values[0]:.{digits}f}"
+    return f"{scale * values.mean():.{digits}f} ± {scale * values.std(ddof=1):.{digits}f}"
+
+
+def by_data_set(df: pd.DataFrame) -> list[tuple[str, pd.DataFrame]]:
+    """The runs per data set (the paper's order first), each data set's runs sorted by seed; an
+    error when the runs of one data set differ in more than the seed (they are not repeats)."""
+    if "param:data.name" not in df:
+        raise ValueError("mbgen.report: the runs carry no data.name param; no table per data set")
+    names = list(dict.fromkeys(df["param:data.name"]))
+    names = [d for d in DATA_ORDER if d in names] + [d for d in names if d not in DATA_ORDER]
+    groups = []
+    for d in names:
+        rows = df[df["param:data.name"] == d]
+        other = [v for v in varying(rows) if v != "seed"] if len(rows) > 1 else []
+        if other:
+            raise ValueError(f"Appendix B has one column per data set, and {d} has several runs here that differ in "
+                             f"{', '.join(other)} (not only the seed); name the params that differ with --vary")
+        if "param:seed" in rows:
+            rows = rows.assign(_seed=pd.to_numeric(rows["param:seed"], errors="coerce")).sort_values("_seed")
+        groups.append((d, rows))
+    return groups
+
+
+def _seeds(rows: pd.DataFrame) -> str:
+    return f" ({len(rows)} seeds)" if len(rows) > 1 else ""
+
+
 def appendix_b_table(df: pd.DataFrame) -> str:
-    """Mean and std errors (%) of the features per data set, ours beside the paper's."""
-    twice = df["param:data.name"][df["param:data.name"].duplicated()].unique()
-    if len(twice):
-        raise ValueError(f"Appendix B has one column per data set, and {', '.join(map(str, twice))} has several runs "
-                         "here; name the params that differ with --vary")
-    df = df.set_index("param:data.name")
-    names = [d for d in DATA_ORDER if d in df.index] + [d for d in df.index if d not in DATA_ORDER]
-    head = "| feature | error | " + " | ".join(f"{d} ours | {d} paper" for d in names) + " |"
-    lines = [head, "|" + "---|" * (2 + 2 * len(names))]
+    """Mean and std errors (%) of the features per data set, ours beside the paper's. Several runs
+    of a data set that differ only in the seed give mean ± sd over the seeds (sd with ddof = 1);
+    below the table, in how many of the paper's reported cells our mean over seeds is lower."""
+    groups = by_data_set(df)
+    head = "| feature | error | " + " | ".join(f"{d} ours{_seeds(r)} | {d} paper" for d, r in groups) + " |"
+    lines = [head, "|" + "---|" * (2 + 2 * len(groups))]
+    better = {d: [0, 0] for d, _ in groups}
     for feat in FEATURES:
         for which, idx in (("mean", 0), ("std", 1)):
             cells = []
-            for d in names:
-                ours = df.loc[d].get(f"evaluate/{feat}/{which}_err")
+            for d, rows in groups:
+                ours = _values(rows, f"evaluate/{feat}/{which}_err")
                 paper = PAPER_APPENDIX_B.get(feat, ([None] * 4, [None] * 4))[idx]
                 pv = paper[DATA_ORDER.index(d)] if d in DATA_ORDER else None
-                cells += [_fmt(ours), "–" if pv is None else f"{pv:.2f}"]
+                cells += [_mean_sd(ours), "–" if pv is None else f"{pv:.2f}"]
+                if pv is not None and len(ours):
+                    better[d][0] += int(100 * ours.mean() < pv)
+                    better[d][1] += 1
             lines.append(f"| {feat} | {which} | " + " | ".join(cells) + " |")
+    counts = [f"{d} {k} of {n}" for d, (k, n) in better.items() if n]
+    if counts:
+        lines += ["", "Ours (mean over seeds) below the paper's error in: " + "; ".join(counts) + " reported cells."]
     return "\n".join(lines)
+
+
+def ks_w1_table(df: pd.DataFrame, alpha: float = 0.05) -> str:
+    """Per feature and data set: the two-sample KS test's p-value between parents and clones
+    (min and median over seeds) and W1 in parent stds (mean ± sd over seeds); below the table,
+    how many features' KS test rejects at `alpha` in at least one seed."""
+    groups = by_data_set(df)
+    head = "| feature | " + " | ".join(f"{d} KS p min | {d} KS p median | {d} W1{_seeds(r)}" for d, r in groups) + " |"
+    lines = [head, "|" + "---|" * (1 + 3 * len(groups))]
+    # per data set the features that reject; None where no run logged a p-value
+    rejects = {d: None for d, _ in groups}
+    for feat in FEATURES:
+        cells = []
+        for d, rows in groups:
+            p = _values(rows, f"evaluate/{feat}/ks_p")
+            cells += [f"{p.min():.3g}" if len(p) else "–", f"{np.median(p):.3g}" if len(p) else "–",
+                      _mean_sd(_values(rows, f"evaluate/{feat}/w1"), scale=1.0, digits=3)]
+            if len(p):
+                rejects[d] = (rejects[d] or []) + ([feat] if p.min() < alpha else [])
+        lines.append(f"| {feat} | " + " | ".join(cells) + " |")
+    said = [f"{d}: {', '.join(f) if f else 'none'}" for d, f in rejects.items() if f is not None]
+    if said:
+        lines += ["", f"Features whose KS test rejects at p < {alpha:g} in at least one seed: " + "; ".join(said) + "."]
+    return "\n".join(lines)
+
+
+def _verdict(row: pd.Series) -> str:
+    """The prior check's verdict from its logged flags (as mbgen.prior.PriorCheck.verdict says it)."""
+    flags = {"collapse": "collapse", "location_mismatch": "location mismatch", "scale_mismatch": "scale mismatch"}
+    got = {k: row.get(f"prior_check/{k}") for k in (*flags, "not_converged")}
+    if any(v is None or pd.isna(v) for v in got.values()):
+        return "–"
+    raised = [name for k, name in flags.items() if got[k]]
+    text = "**" + ", ".join(raised) + "**" if raised else "pass"
+    return text + (" (not converged)" if got["not_converged"] else "")
+
+
+def runs_table(df: pd.DataFrame) -> str:
+    """One row per run: what else it measured (grains, clones delivered, rejected draws, the
+    acceptance rate, novelty, train time, KL / active units, the prior check's verdict)."""
+    def num(row, key, fmt="{:.0f}"):
+        v = row.get(key)
+        return "–" if v is None or pd.isna(v) else fmt.format(float(v))
+
+    head = ("| data set | seed | grains | clones kept / asked | drawn | rejected: pieces / copies / empty | acceptance rate "
+            "| descriptor / shape NN ratio | copying? | train s | KL (nats) / active units | prior check |")
+    lines = [head, "|" + "---|" * 12]
+    for d, rows in by_data_set(df):
+        for _, row in rows.iterrows():
+            copying = row.get("evaluate/novelty/copying")
+            cells = [
+                d, str(row.get("param:seed", "–")), num(row, "serialize/grains"),
+                f"{num(row, 'generate/clones')} / {row.get('param:generate.count', '–')}", num(row, "generate/sampled"),
+                " / ".join(num(row, f"generate/rejected_{k}") for k in ("pieces", "copies", "empty")),
+                num(row, "generate/acceptance_rate", "{:.3f}"),
+                f"{num(row, 'evaluate/novelty/descriptor_nn_ratio', '{:.2f}')} / "
+                f"{num(row, 'evaluate/novelty/shape_nn_ratio', '{:.2f}')}",
+                "–" if copying is None or pd.isna(copying) else ("**yes**" if copying else "no"),
+                num(row, "train/seconds"),
+                f"{num(row, 'train/kl', '{:.1f}')} / {num(row, 'train/active_units')}",
+                _verdict(row),
+            ]
+            lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def study_tables(df: pd.DataFrame) -> str:
+    """The paper study's report: Appendix B, the KS / W1 table and what else each run measured."""
+    return "\n\n".join([
+        "## Appendix B: relative errors (%) of the clones' feature mean and std, ours beside the paper's",
+        appendix_b_table(df),
+        "## KS p-values and W1 (in parent standard deviations), parents vs clones",
+        ks_w1_table(df),
+        "## What else each run measured",
+        runs_table(df),
+    ])
 
 
 def ablation_table(df: pd.DataFrame, vary: list[str], metrics: list[str]) -> str:
@@ -180,8 +303,10 @@ def main(argv=None) -> None:
         ap.error("give --study NAME or --sweep-id ID (or both)")
     df = collect(args.uri, args.study, args.experiment, sweep_id=args.sweep_id)
     vary = args.vary or varying(df)
-    if not args.vary and set(vary) <= {"data.name"} and not df["param:data.name"].duplicated().any():
-        body = appendix_b_table(df)
+    # the data sets, each run once or with several seeds: the paper's tables (mean ± sd over seeds)
+    if not args.vary and not args.metrics and set(vary) <= {"data.name", "seed"} \
+            and any(c.startswith("evaluate/") and c.endswith("/mean_err") for c in df.columns):
+        body = study_tables(df)
     else:
         metrics = args.metrics or [m for m in DEFAULT_METRICS if m in df.columns]
         body = ablation_table(df, vary, metrics)
