@@ -229,16 +229,21 @@ def test_binary_mask_given_as_labels_warns(tmp_path):
         load_grains(tmp_path / "mask.npy")
 
 
-def test_plates_face_to_face_with_a_dim_contact_give_two_grains():
+def _plate_pair():
+    """Two plates 8 voxels thick lying flat on each other: the plane between them is dimmed by the
+    partial volume of the gap between their surfaces, but stays well above the threshold."""
     x = _grid((40, 44, 44))
     disc = np.hypot(x[..., 1] - 21.5, x[..., 2] - 21.5) < 16
     lower = disc & (x[..., 0] >= 12) & (x[..., 0] < 20)
     upper = disc & (x[..., 0] >= 21) & (x[..., 0] < 29)
-    # two plates 8 voxels thick lying flat on each other: the plane between them is dimmed by the
-    # partial volume of the gap between their surfaces, but stays well above the threshold
     scan = _grey(lower | upper)
     contact = disc & (x[..., 0] == 20)
     scan[contact] = 24000
+    return x, scan, lower, upper, contact
+
+
+def test_plates_face_to_face_with_a_dim_contact_give_two_grains():
+    x, scan, lower, upper, contact = _plate_pair()
     res = segment_volume(scan, min_voxels=50)
     assert res.report["grains"] == 2, res.report
     # every voxel of the mask is labelled, the contact plane going to one side or split between them
@@ -363,13 +368,7 @@ def test_new_merge_and_join_options_are_checked():
 
 
 def test_plates_fused_at_one_spot_give_two_grains():
-    x = _grid((40, 44, 44))
-    disc = np.hypot(x[..., 1] - 21.5, x[..., 2] - 21.5) < 16
-    lower = disc & (x[..., 0] >= 12) & (x[..., 0] < 20)
-    upper = disc & (x[..., 0] >= 21) & (x[..., 0] < 29)
-    scan = _grey(lower | upper)
-    contact = disc & (x[..., 0] == 20)
-    scan[contact] = 24000
+    x, scan, _, _, contact = _plate_pair()
     # the dim contact is bright as solid on a spot of radius 5 (80 of its 812 voxels): the cut there
     # is as deep as the plates, but its mean depth is a small share of that
     scan[contact & (np.hypot(x[..., 1] - 21.5, x[..., 2] - 21.5) < 5)] = 30000
