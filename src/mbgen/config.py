@@ -579,7 +579,7 @@ HEADLINE = (
     "train/recon", "train/kl", "train/active_units", "train/steps",
     "generate/sampled", "generate/clones", "generate/rejected",
     "evaluate/n", "evaluate/unmeasurable", "evaluate/*/mean_err", "evaluate/*/std_err", "evaluate/*/ks",
-    "evaluate/*/w1", "evaluate/mean_*", "evaluate/novelty/*",
+    "evaluate/*/ks_p", "evaluate/*/w1", "evaluate/mean_*", "evaluate/novelty/*",
     "prior_check/collapse", "prior_check/location_mismatch", "prior_check/scale_mismatch",
     "prior_check/not_converged", "prior_check/active_units",
     "*/seconds",

@@ -32,6 +32,7 @@ headline:
   - evaluate/*/mean_err
   - evaluate/*/std_err
   - evaluate/*/ks
+  - evaluate/*/ks_p
   - evaluate/*/w1
   - evaluate/mean_*
   - evaluate/novelty/*
