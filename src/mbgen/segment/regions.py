@@ -141,10 +141,8 @@ def merge_regions(labels: np.ndarray, dist: np.ndarray, ratio: float,
     n = int(labels.max())
     if n < 2:
         return labels, 0
-    if cut_fill is None:
-        pairs, _, saddle = adjacency(labels, dist)
-    else:
-        pairs, _, saddle, fill = adjacency(labels, dist, fill=True)
+    pairs, _, saddle, fill = adjacency(labels, dist, fill=True)
+    if cut_fill is not None:
         # a contact fused at a spot is no cut through a grain (see `cut_fill`)
         keep = fill >= float(cut_fill)
         pairs, saddle = pairs[keep], saddle[keep]
