@@ -112,9 +112,10 @@ def farthest_point_subsample(points: np.ndarray, m: int, rng: np.random.Generato
 
 
 # Compiled loops (numba) rather than NumPy: the NumPy forms paid one pass over memory per step
-# (m passes of N points for the subsample, a (points, facets) block for the inside test), about
-# 1 s per grain of the serialize stage's 1.75 s together (cProfile, 2026-12-18); the loops give
-# the same picks and the same test, with the same float64 arithmetic, in one pass each.
+# (m passes of N points for the subsample, a (points, facets) block for the inside test): the hull
+# took 0.47 s of a grain fitted alone, 0.06 s with the loops (profile_grain.py,
+# experiments/serialize_ga_vs_nlopt section 2); the loops give the same picks and the same test,
+# with the same float64 arithmetic, in one pass each.
 @numba.njit(cache=True, nogil=True)
 def _farthest_points(p, m, first):
     N = p.shape[0]

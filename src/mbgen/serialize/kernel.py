@@ -189,8 +189,8 @@ def field_pullback(k, centers, x, a, unroll: int = 4):
     ∂L/∂c_i = Σ_b a_b · 2 k_i (x_b − c_i) / r⁴ (0 where r² ≤ ε², as autodiff of the clamp gives).
     Written out because reverse-mode autodiff through `field_at`'s scan stores the scan's
     per-step residuals and, for the gradient search's 900 small steps per grain, spends most of
-    its time in that bookkeeping (4.4 of 9.6 s per grain under load; experiments/serialize_ga_vs_nlopt,
-    section 2).
+    its time in that bookkeeping (1.32 s of a grain's 2.0 s alone, 0.42 s written out: profile_grain.py,
+    experiments/serialize_ga_vs_nlopt section 2).
     Each sum is one fused pass over the points per control point.
     """
     hx, hy, hz = x[..., 0], x[..., 1], x[..., 2]

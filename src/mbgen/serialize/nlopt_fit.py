@@ -38,8 +38,7 @@ def _value_and_grad(x, H, kind: str):
     """Objective and gradient at x; H is an argument, not a constant, so grains with the same m share one compile.
 
     The f-only losses take the gradient search's written-out gradient (`point_loss_and_grad`,
-    about 5x faster per evaluation than autodiff through the field's scan); 'taubin' reads ∇f
-    and keeps autodiff."""
+    not autodiff through the field's scan); 'taubin' reads ∇f and keeps autodiff."""
     n = x.shape[0] // 4
     if kind != "taubin":
         m = H.shape[0]
