@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from mbgen.serialize.hull import (farthest_point_subsample, inside_delaunay, inside_halfspace, inside_lp,
+from mbgen.serialize.hull import (farthest_point_subsample, inside_delaunay, inside_halfspace, inside_lp, orient_normals,
                                   prepare_hull, remove_outliers)
 
 
@@ -75,3 +75,67 @@ def test_non_positive_scale_is_an_error():
         prepare_hull(_sphere_points(), m=100, scale=0.0)
     with pytest.raises(ValueError, match="scale"):
         prepare_hull(_sphere_points(), m=100, scale=-1.0)
+
+
+def _ellipsoid(n=2000, seed=0, axes=(2.0, 1.2, 0.6)):
+    """Points on an ellipsoid and their true outward normals."""
+    u = _sphere_points(n, seed)
+    a = np.asarray(axes)
+    p = u * a
+    nrm = u / a
+    return p, nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+
+
+def test_orient_normals_leaves_a_consistent_field_alone():
+    p, n = _ellipsoid()
+    out, note = orient_normals(p, n)
+    np.testing.assert_array_equal(out, n)
+    assert note == ""
+    # the whole field turned inward (a scanner's other convention) is left to the caller's global flip
+    out, note = orient_normals(p, -n)
+    assert np.all(np.sum(out * n, axis=1) > 0) and note == ""
+
+
+def test_orient_normals_turns_a_flipped_patch_and_strays():
+    p, n = _ellipsoid(seed=1)
+    given = n.copy()
+    cap = p[:, 0] > 1.4                       # one end's patch turned in
+    strays = np.random.default_rng(2).choice(len(p), 40, replace=False)
+    given[cap] *= -1
+    given[strays] *= -1
+    assert 0.05 < np.mean(np.sum(given * n, axis=1) < 0) < 0.2
+    out, note = orient_normals(p, given)
+    assert np.all(np.sum(out * n, axis=1) > 0)
+    assert note == ""
+
+
+def test_orient_normals_falls_back_to_the_centroid_rule_on_a_camera_facing_field():
+    # a flat grain whose underside's normals face in, the field turning smoothly through the rim
+    # (through the upward tangent), as stone 1's: no patch or neighbour test can see it
+    p, n = _ellipsoid(4000, seed=3, axes=(2.0, 1.5, 0.5))
+    up = np.array([0.0, 0.0, 1.0]) - n[:, 2:3] * n
+    up /= np.maximum(np.linalg.norm(up, axis=1, keepdims=True), 1e-12)
+    w = np.tanh(p[:, 2:3] / 0.1)
+    smooth = w * n + (1.0 - np.abs(w)) * up
+    smooth /= np.linalg.norm(smooth, axis=1, keepdims=True)
+    assert np.mean(np.sum(smooth * n, axis=1) < 0) > 0.3
+    out, note = orient_normals(p, smooth, name="stone 1")
+    assert np.mean(np.sum(out * n, axis=1) > 0) > 0.99
+    assert note.startswith("stone 1:") and "turned away from the centroid" in note
+
+
+def test_prepare_hull_orients_the_normals_it_keeps():
+    p, n = _ellipsoid(seed=4)
+    given = n.copy()
+    given[p[:, 1] > 0.9] *= -1
+    h = prepare_hull(p, normals=given, m=500, orient=True)
+    ref = prepare_hull(p, normals=n, m=500)
+    assert np.all(np.sum(h.normals * ref.normals, axis=1) > 0)
+    assert np.any(np.sum(prepare_hull(p, normals=given, m=500).normals * ref.normals, axis=1) < 0)
+
+
+@pytest.mark.parametrize("kw", [dict(neighbours=0), dict(agree=1.0), dict(inward_max=-0.1)])
+def test_orient_normals_bad_settings_are_clear_errors(kw):
+    p, n = _ellipsoid(200)
+    with pytest.raises(ValueError, match="grain 7: orienting normals needs"):
+        orient_normals(p, n, name="grain 7", **kw)

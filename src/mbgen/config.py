@@ -360,6 +360,10 @@ class SerializerConfig:
     normalise: bool = True
     outlier_neighbours: int = 8
     outlier_std: float = 2.0
+    orient_normals: bool = True
+    orient_neighbours: int = 10
+    orient_agree: float = 0.5
+    orient_inward_max: float = 0.1
     init: str = "interior"
     init_grid: int = 24
     init_edge_fraction: float = 0.0

@@ -13,15 +13,20 @@ equivalents for a point set in general position, checked against the LP in the t
 from __future__ import annotations
 
 import dataclasses
+import logging
 
 import numba
 import numpy as np
 from scipy.optimize import linprog
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, Delaunay, QhullError, cKDTree
 
-__all__ = ["Hull", "prepare_hull", "remove_outliers", "farthest_point_subsample", "inside_lp", "inside_halfspace", "inside_delaunay"]
+__all__ = ["Hull", "prepare_hull", "remove_outliers", "orient_normals", "farthest_point_subsample", "inside_lp", "inside_halfspace", "inside_delaunay"]
 
 MIN_POINTS = 10
+
+log = logging.getLogger(__name__)
 
 
 @dataclasses.dataclass
@@ -167,6 +172,63 @@ def remove_outliers(points: np.ndarray, *, neighbours: int = 8, std: float = 2.0
     return md <= md.mean() + std * md.std()
 
 
+def orient_normals(points: np.ndarray, normals: np.ndarray, *, neighbours: int = 10, agree: float = 0.5,
+                   inward_max: float = 0.1, name: str = "points") -> tuple[np.ndarray, str]:
+    """A scan's normals with one orientation, outward; returns (normals (N, 3), note).
+
+    Scanners export normals whose sign is set per patch or towards a camera, not by the solid, and
+    the shared stones show both: stone 3 has 6.7 % of its points' normals pointing into the stone
+    (against its true mesh), in patches; stone 1, a flat stone, has the whole underside's normals
+    turned in (35 % of its points). The fit's occupancy labels and edge seeds read these signs.
+
+    1. Patches: points joined to a neighbour (of `neighbours` nearest) whose normal agrees to
+       n_i · n_j > `agree` belong to one patch; a patch takes the sign for which its normals
+       point away from the centroid, summed over its points (a concave dent inside a patch keeps
+       its inward-looking normals; a flipped patch is turned as a whole).
+    2. Points that disagree with most of their neighbours are turned (ten sweeps).
+    3. When more than `inward_max` of the normals still point towards the centroid, the field is
+       not one consistent orientation (the signs wrap through a smooth edge, as a camera-facing
+       orientation does): each normal is turned away from the centroid, the right choice for a
+       star-shaped grain, and the note says so.
+
+    Local propagation alone (Hoppe et al. 1992's spanning tree) cannot mend case 3 and was
+    measured worse than the centroid rule there (experiments/fit_angular, "Normals").
+    """
+    if int(neighbours) < 1 or not -1.0 < float(agree) < 1.0 or not 0.0 <= float(inward_max) <= 1.0:
+        raise ValueError(f"{name}: orienting normals needs neighbours >= 1, -1 < agree < 1 and 0 <= inward_max <= 1, "
+                         f"got {neighbours}, {agree}, {inward_max}")
+    P = np.asarray(points, dtype=np.float64)
+    N = np.asarray(normals, dtype=np.float64).copy()
+    m = len(P)
+    k = min(int(neighbours), m - 1)
+    if k < 1:
+        return N, ""
+    _, nb = cKDTree(P).query(P, k=k + 1)
+    nb = nb[:, 1:]
+    c = P.mean(axis=0)
+    radial = np.sum((P - c) * N, axis=1)
+    rows = np.repeat(np.arange(m), k)
+    cols = nb.ravel()
+    tied = np.sum(N[rows] * N[cols], axis=1) > agree
+    graph = coo_matrix((np.ones(int(tied.sum())), (rows[tied], cols[tied])), shape=(m, m))
+    _, patch = connected_components(graph, directed=False)
+    turn = np.bincount(patch, weights=radial) < 0
+    N[turn[patch]] *= -1.0
+    for _ in range(10):
+        against = np.einsum("ij,ikj->i", N, N[nb]) < 0
+        if not against.any():
+            break
+        N[against] *= -1.0
+    inward = float(np.mean(np.sum((P - c) * N, axis=1) < 0))
+    if inward > inward_max:
+        N[np.sum((P - c) * N, axis=1) < 0] *= -1.0
+        note = (f"{name}: {100 * inward:.0f} % of the scan's normals point into the grain after mending flipped "
+                f"patches (more than {100 * inward_max:.0f} %): each normal was turned away from the centroid")
+        log.warning(note)
+        return N, note
+    return N, ""
+
+
 def prepare_hull(
     points,
     *,
@@ -174,6 +236,10 @@ def prepare_hull(
     outlier_neighbours: int = 8,
     outlier_std: float = 0.0,
     normals=None,
+    orient: bool = False,
+    orient_neighbours: int = 10,
+    orient_agree: float = 0.5,
+    orient_inward_max: float = 0.1,
     normalise: bool = True,
     scale: float | None = None,
     rng: np.random.Generator | int = 0,
@@ -189,6 +255,8 @@ def prepare_hull(
         Most hull points to keep (farthest-point subsampling).
     normals : array of shape (N, 3) or None
         Outward normals at `points`.
+    orient, orient_neighbours, orient_agree, orient_inward_max : bool, int, float, float
+        Give the hull's normals one outward orientation (`orient_normals`).
     outlier_neighbours, outlier_std : int, float
         Statistical outlier removal before subsampling (`remove_outliers`); std <= 0 disables.
     normalise : bool
@@ -239,6 +307,9 @@ def prepare_hull(
     if normals is not None:
         nrm = normals[idx]
         nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+        if orient:
+            nrm, _ = orient_normals(H, nrm, neighbours=orient_neighbours, agree=orient_agree,
+                                    inward_max=orient_inward_max, name=name)
     return Hull(points=H, normals=nrm, translation=translation, scale=s, equations=hull.equations,
                 lo=H.min(axis=0), hi=H.max(axis=0))
 

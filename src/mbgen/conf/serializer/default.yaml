@@ -19,6 +19,15 @@ normalise: true
 # statistical outlier removal before subsampling (std <= 0: off); scans carry stray table points
 outlier_neighbours: 8
 outlier_std: 2.0
+# give the scan's normals one outward orientation (mbgen.serialize.hull.orient_normals): flipped
+# patches (points joined by neighbours whose normals agree to a dot product > orient_agree) are
+# turned to face away from the centroid, stray points to agree with their orient_neighbours; when
+# more than orient_inward_max of the normals still face in, each is turned away from the centroid.
+# Scans set signs per patch or towards a camera (stone 3: 6.7 % turned in; stone 1: 35 %)
+orient_normals: true
+orient_neighbours: 10
+orient_agree: 0.5
+orient_inward_max: 0.1
 # random: the paper's start (uniform inside the convex hull); interior: k-means of interior points
 init: interior
 # candidate grid points per axis for the interior seed
