@@ -74,6 +74,7 @@ def test_validate_gives_typed_values(default_cfg):
     ("on_stale=maybe", ["on_stale must be one of fail, rerun"]),
     ("serializer.gs.optimizer=lbfgs", ["serializer.gs.optimizer must be one of sgd, adam"]),
     ("serializer.n=0", ["serializer.n must be >= 1", "got 0"]),
+    ("serializer.orient_agree=1.5", ["serializer.orient_agree must be in (-1, 1)", "got 1.5"]),
     ("data.units=furlongs", ["data.units must be one of m, cm, mm, um", "got 'furlongs'"]),
     ("data.on_error=ignore", ["data.on_error must be one of fail, skip"]),
     ("data.repair=fill", ["data.repair must be one of none, largest_component"]),

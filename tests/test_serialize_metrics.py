@@ -102,3 +102,17 @@ def test_fit_summary_lists_medians_and_what_was_done_to_the_truth():
     assert "2 of 3 grains have a true solid" in md and "median 0.925" in md
     assert "+4.0 % | 4.0 % | +6.0 %" in md and "2.00 % of the equivalent diameter" in md
     assert "a: re-wound outward" in md and "b:" not in md
+
+
+def test_poor_fits_names_each_grain_and_why():
+    from mbgen.serialize.metrics import fit_summary_markdown, poor_fits
+
+    nan = np.nan
+    cols = {key: np.array([nan, nan, nan]) for key in (*FEATURE_ERRORS, *CLOUD_METRICS)}
+    cols.update(rms=np.array([0.1, 0.2, 0.1]), iou=np.array([0.95, 0.87, nan]),
+                cloud_dist_p95=np.array([0.02, 0.03, 0.086]), cloud_dist_mean=np.array([0.01, 0.01, 0.03]))
+    poor = poor_fits(["a", "b", "1"], cols, cloud_p95=0.05, iou=0.9)
+    assert poor == {"b": "IoU 0.870 < 0.9", "1": "cloud p95 distance 8.6 % of D_eq > 5 %"}
+    md = fit_summary_markdown(cols, None, poor)
+    assert "Poorest fits (2 of 3 grains" in md and "1: cloud p95 distance 8.6 %" in md
+    assert poor_fits(["a", "b", "1"], cols, cloud_p95=0.1, iou=0.8) == {}

@@ -342,6 +342,8 @@ class FitMetricsConfig:
     reconstruct_depth: int = 8
     reconstruct_box: float = 1.5
     reconstruct_gap: float = 5.0
+    flag_cloud_p95: float = 0.05
+    flag_iou: float = 0.9
 
 
 @dataclass
@@ -390,6 +392,11 @@ class SerializerConfig:
                f"(the cap of n=auto) must be >= serializer.n_min={self.n_min}; got {self.n_max}")
         _check(self.tolerance > 0, "serializer.tolerance", f"must be > 0 (a relative error, e.g. 0.02); got {self.tolerance}")
         _check(self.m >= 4, "serializer.m", f"must be >= 4 (hull points); got {self.m}")
+        _check(self.orient_neighbours >= 1, "serializer.orient_neighbours", f"must be >= 1; got {self.orient_neighbours}")
+        _check(-1.0 < self.orient_agree < 1.0, "serializer.orient_agree",
+               f"must be in (-1, 1) (a dot product of unit normals); got {self.orient_agree}")
+        _check(0.0 <= self.orient_inward_max <= 1.0, "serializer.orient_inward_max",
+               f"must be in [0, 1] (a share of the normals); got {self.orient_inward_max}")
         _one_of(self.init, "serializer.init", ("random", "interior"))
         _check(0.0 <= self.init_edge_fraction <= 1.0, "serializer.init_edge_fraction",
                f"must be in [0, 1] (share of n seeded at edges); got {self.init_edge_fraction}")

@@ -22,7 +22,7 @@ from mbgen.metaball import Metaball
 log = logging.getLogger(__name__)
 
 __all__ = ["FEATURE_ERRORS", "CLOUD_METRICS", "RECON_METRICS", "mesh_occupancy", "feature_errors", "cloud_agreement",
-           "recon_errors", "fit_metrics", "fit_summary_markdown"]
+           "recon_errors", "fit_metrics", "fit_summary_markdown", "poor_fits"]
 
 # relative signed error of each shape feature of the avatar against the true solid: err_<key>
 FEATURE_ERRORS: tuple[str, ...] = tuple(f"err_{key}" for key in FEATURES)
@@ -278,7 +278,28 @@ def fit_metrics(
     return out
 
 
-def fit_summary_markdown(metrics: dict[str, np.ndarray], notes: dict[str, str] | None = None) -> str:
+def poor_fits(names, metrics: dict[str, np.ndarray], *, cloud_p95: float, iou: float) -> dict[str, str]:
+    """Grains fitted worse than the thresholds, each with why: {name: "IoU 0.87; cloud p95 8.6 % of D_eq"}.
+
+    A grain is named when its volume IoU against the true solid is below `iou`, or when the cloud's
+    95th-percentile distance to the avatar surface over the equivalent diameter exceeds `cloud_p95`.
+    """
+    out = {}
+    for i, name in enumerate(names):
+        why = []
+        v = float(metrics["iou"][i])
+        if np.isfinite(v) and v < iou:
+            why.append(f"IoU {v:.3f} < {iou:g}")
+        d = float(metrics["cloud_dist_p95"][i])
+        if np.isfinite(d) and d > cloud_p95:
+            why.append(f"cloud p95 distance {100 * d:.1f} % of D_eq > {100 * cloud_p95:g} %")
+        if why:
+            out[str(name)] = "; ".join(why)
+    return out
+
+
+def fit_summary_markdown(metrics: dict[str, np.ndarray], notes: dict[str, str] | None = None,
+                         poor: dict[str, str] | None = None) -> str:
     """The fit report's medians over grains as Markdown (the run summary's "Fit" section).
 
     Parameters
@@ -287,6 +308,8 @@ def fit_summary_markdown(metrics: dict[str, np.ndarray], notes: dict[str, str] |
         Per-grain `fit_metrics` columns (NaN where a grain has no true solid).
     notes : dict of grain name -> str, optional
         What was done to each true solid's file (`mbgen.io.grains.outer_shell`); listed when not "".
+    poor : dict of grain name -> str, optional
+        Grains fitted worse than the thresholds (`poor_fits`), listed with why.
     """
     from mbgen.features import feature_label
 
@@ -324,6 +347,9 @@ def fit_summary_markdown(metrics: dict[str, np.ndarray], notes: dict[str, str] |
         vals, counts = np.unique(ns.astype(int), return_counts=True)
         lines += ["", "Control points per grain (n=auto): " + ", ".join(f"n = {v}: {c}" for v, c in zip(vals, counts))
                   + f"; median {np.median(ns):g}."]
+    if poor:
+        lines += ["", f"Poorest fits ({len(poor)} of {n} grains; check their scans): "
+                  + "; ".join(f"{a}: {b}" for a, b in poor.items()) + "."]
     changed = {a: b for a, b in (notes or {}).items() if b}
     if changed:
         lines += ["", "True solids as read: " + "; ".join(f"{a}: {b}" for a, b in changed.items()) + "."]

@@ -24,7 +24,7 @@ from mbgen.config import AppConfig
 from mbgen.io.files import atomic_write, atomic_write_text
 from mbgen.metaball import AvatarSet
 from mbgen.serialize.fit import fit_grains, pad_result
-from mbgen.serialize.metrics import CLOUD_METRICS, FEATURE_ERRORS, RECON_METRICS, fit_summary_markdown
+from mbgen.serialize.metrics import CLOUD_METRICS, FEATURE_ERRORS, RECON_METRICS, fit_summary_markdown, poor_fits
 
 log = logging.getLogger(__name__)
 
@@ -154,8 +154,12 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     atomic_write(report, write_csv)
     ctx.log_artifact(path)
     ctx.log_artifact(report)
+    mc = cfg.serializer.metrics
+    poor = poor_fits(names, metrics, cloud_p95=float(mc.flag_cloud_p95), iou=float(mc.flag_iou))
+    for name, why in poor.items():
+        log.warning("serialize: grain %s fitted poorly (%s); its scan may carry inner or stray points", name, why)
     if num_shards == 1:
-        md = fit_summary_markdown(metrics, {g.name: g.truth_note for g in grains})
+        md = fit_summary_markdown(metrics, {g.name: g.truth_note for g in grains}, poor)
         ctx.log_artifact(atomic_write_text(ctx.stage_dir / "fit_summary.md", md))
     done = len(todo)
     summary = {
@@ -173,6 +177,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
             if key.startswith(("err_", "recon_err_")):
                 summary[f"median_abs_{key}"] = float(np.median(np.abs(vals)))
     summary["truth_solids"] = float(np.sum(np.isfinite(metrics["iou"])))
+    summary["poor_fits"] = float(len(poor))
     summary["median_n"] = float(np.nanmedian(metrics["n"])) if np.any(np.isfinite(metrics["n"])) else float("nan")
     ctx.log_metrics(summary)
     # a shard is part of the stage: the stage is done when a plain run has merged all shards

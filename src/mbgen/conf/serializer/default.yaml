@@ -128,6 +128,11 @@ metrics:
   reconstruct_depth: 8
   reconstruct_box: 1.5
   reconstruct_gap: 5.0
+  # the fit summary names (and the stage warns of) grains fitted worse than these: the cloud's
+  # 95th-percentile distance to the avatar surface over D_eq above flag_cloud_p95, or a volume IoU
+  # against the true solid below flag_iou (the 20 stones' median p95 is ~3 %, stones 1 and 6 8-11 %)
+  flag_cloud_p95: 0.05
+  flag_iou: 0.9
 # grains fitted at once (vectorised) and worker processes
 batch: 8
 workers: 1
