@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from mbgen.serialize.hull import (farthest_point_subsample, inside_delaunay, inside_halfspace, inside_lp, orient_normals,
+from mbgen.serialize.hull import (farthest_point_subsample, inside_delaunay, inside_halfspace, inside_lp, orient_normals, remove_hidden,
                                   prepare_hull, remove_outliers)
 
 
@@ -139,3 +139,18 @@ def test_orient_normals_bad_settings_are_clear_errors(kw):
     p, n = _ellipsoid(200)
     with pytest.raises(ValueError, match="grain 7: orienting normals needs"):
         orient_normals(p, n, name="grain 7", **kw)
+
+
+def test_remove_hidden_drops_an_inner_shell_and_keeps_the_skin():
+    outer = _sphere_points(3000, seed=5)
+    inner = 0.5 * _sphere_points(600, seed=6)
+    pts = np.vstack([outer, inner])
+    # gamma 1.5 on a convex skin (the default 2.0 is the lenient one that hid no point of the
+    # stones' skins, experiments/fit_angular "Normals")
+    keep = remove_hidden(pts, views=40, sample=2000, gamma=1.5)
+    assert keep[:3000].all()
+    assert not keep[3000:].any()
+    # off by default in prepare_hull, and then the hull is exactly as before
+    np.testing.assert_array_equal(prepare_hull(pts, m=500).points, prepare_hull(pts, m=500, hidden_views=0).points)
+    h = prepare_hull(pts, m=500, hidden_views=40, hidden_gamma=1.5)
+    assert np.all(np.linalg.norm(h.points * h.scale, axis=1) > 0.9)

@@ -362,6 +362,9 @@ class SerializerConfig:
     normalise: bool = True
     outlier_neighbours: int = 8
     outlier_std: float = 2.0
+    hidden_views: int = 0
+    hidden_gamma: float = 2.0
+    hidden_gap: float = 0.01
     orient_normals: bool = True
     orient_neighbours: int = 10
     orient_agree: float = 0.5
@@ -392,6 +395,9 @@ class SerializerConfig:
                f"(the cap of n=auto) must be >= serializer.n_min={self.n_min}; got {self.n_max}")
         _check(self.tolerance > 0, "serializer.tolerance", f"must be > 0 (a relative error, e.g. 0.02); got {self.tolerance}")
         _check(self.m >= 4, "serializer.m", f"must be >= 4 (hull points); got {self.m}")
+        _check(self.hidden_views >= 0, "serializer.hidden_views", f"must be >= 0 (0: off); got {self.hidden_views}")
+        _check(self.hidden_gamma > 0, "serializer.hidden_gamma", f"must be > 0; got {self.hidden_gamma}")
+        _check(self.hidden_gap >= 0, "serializer.hidden_gap", f"must be >= 0 (a share of the cloud's length); got {self.hidden_gap}")
         _check(self.orient_neighbours >= 1, "serializer.orient_neighbours", f"must be >= 1; got {self.orient_neighbours}")
         _check(-1.0 < self.orient_agree < 1.0, "serializer.orient_agree",
                f"must be in (-1, 1) (a dot product of unit normals); got {self.orient_agree}")

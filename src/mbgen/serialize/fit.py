@@ -392,7 +392,8 @@ def hull_from_config(points, cfg: SerializerConfig, *, normals=None, seed: int =
     """`prepare_hull` with the serializer config's m, outlier removal and normalisation."""
     return prepare_hull(points, m=int(cfg.m), normals=normals, normalise=bool(cfg.normalise),
                         outlier_neighbours=int(cfg.outlier_neighbours), outlier_std=float(cfg.outlier_std),
-                        orient=bool(cfg.orient_normals), orient_neighbours=int(cfg.orient_neighbours),
+                        hidden_views=int(cfg.hidden_views), hidden_gamma=float(cfg.hidden_gamma),
+                        hidden_gap=float(cfg.hidden_gap), orient=bool(cfg.orient_normals), orient_neighbours=int(cfg.orient_neighbours),
                         orient_agree=float(cfg.orient_agree), orient_inward_max=float(cfg.orient_inward_max),
                         rng=seed, name=name)
 

@@ -22,7 +22,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import ConvexHull, Delaunay, QhullError, cKDTree
 
-__all__ = ["Hull", "prepare_hull", "remove_outliers", "orient_normals", "farthest_point_subsample", "inside_lp", "inside_halfspace", "inside_delaunay"]
+__all__ = ["Hull", "prepare_hull", "remove_outliers", "orient_normals", "remove_hidden", "visible_points", "farthest_point_subsample", "inside_lp", "inside_halfspace", "inside_delaunay"]
 
 MIN_POINTS = 10
 
@@ -172,6 +172,56 @@ def remove_outliers(points: np.ndarray, *, neighbours: int = 8, std: float = 2.0
     return md <= md.mean() + std * md.std()
 
 
+def _sphere_directions(n: int) -> np.ndarray:
+    """n near-uniform unit vectors (Fibonacci sphere); shape (n, 3)."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    r = np.sqrt(1.0 - z * z)
+    t = np.pi * (1.0 + 5.0**0.5) * i
+    return np.stack([r * np.cos(t), r * np.sin(t), z], axis=1)
+
+
+def visible_points(points: np.ndarray, *, views: int = 40, gamma: float = 2.0, distance: float = 3.0) -> np.ndarray:
+    """Points of a cloud seen from at least one of `views` viewpoints around it; bool (N,).
+
+    Hidden point removal of Katz, Tal and Basri (2007, "Direct visibility of point sets"): seen
+    from a viewpoint C, the points are flipped spherically about C (q -> q + 2 (R - |q|) q / |q|,
+    R = 10^gamma max |q|) and a point is visible when it is a vertex of the convex hull of the
+    flipped set and C. The viewpoints lie on a sphere of `distance` times the cloud's radius.
+    Written here with SciPy's Qhull because Open3D (which has one view of it) is not a dependency.
+    """
+    P = np.asarray(points, dtype=np.float64)
+    c = P.mean(axis=0)
+    r0 = float(np.linalg.norm(P - c, axis=1).max())
+    seen = np.zeros(len(P), bool)
+    for d in _sphere_directions(int(views)):
+        q = P - (c + d * distance * r0)
+        nq = np.maximum(np.linalg.norm(q, axis=1, keepdims=True), 1e-300)
+        flipped = q + 2.0 * (nq.max() * 10.0**gamma - nq) * q / nq
+        v = ConvexHull(np.vstack([flipped, np.zeros(3)])).vertices
+        seen[v[v < len(P)]] = True
+    return seen
+
+
+def remove_hidden(points: np.ndarray, *, views: int = 40, gamma: float = 2.0, gap: float = 0.01,
+                  sample: int = 4000) -> np.ndarray:
+    """Keep-mask (N,) that drops the points of a cloud lying inside the grain, not on its skin.
+
+    Visibility is judged on a farthest-point sample of `sample` points (cost): a sample point is
+    hidden when `visible_points` does not see it from outside and it lies farther than `gap` times
+    the cloud's longest extent from every seen one; every point takes its nearest sample point's verdict.
+    """
+    P = np.asarray(points, dtype=np.float64)
+    if views <= 0 or len(P) < MIN_POINTS:
+        return np.ones(len(P), bool)
+    sub = P[farthest_point_subsample(P, min(int(sample), len(P)), 0)]
+    seen = visible_points(sub, views=views, gamma=gamma)
+    d, _ = cKDTree(sub[seen]).query(sub)
+    keep_sub = d <= gap * float(np.ptp(P, axis=0).max())
+    _, j = cKDTree(sub).query(P)
+    return keep_sub[j]
+
+
 def orient_normals(points: np.ndarray, normals: np.ndarray, *, neighbours: int = 10, agree: float = 0.5,
                    inward_max: float = 0.1, name: str = "points") -> tuple[np.ndarray, str]:
     """A scan's normals with one orientation, outward; returns (normals (N, 3), note).
@@ -235,6 +285,9 @@ def prepare_hull(
     m: int = 2000,
     outlier_neighbours: int = 8,
     outlier_std: float = 0.0,
+    hidden_views: int = 0,
+    hidden_gamma: float = 2.0,
+    hidden_gap: float = 0.01,
     normals=None,
     orient: bool = False,
     orient_neighbours: int = 10,
@@ -283,6 +336,8 @@ def prepare_hull(
     keep = remove_outliers(pts, neighbours=outlier_neighbours, std=outlier_std)
     if keep.sum() < MIN_POINTS:
         raise ValueError(f"{name}: outlier removal left {int(keep.sum())} points (need >= {MIN_POINTS})")
+    if hidden_views > 0:
+        keep[keep] = remove_hidden(pts[keep], views=hidden_views, gamma=hidden_gamma, gap=hidden_gap)
     pts = pts[keep]
     if normals is not None:
         normals = normals[keep]

@@ -157,7 +157,8 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     mc = cfg.serializer.metrics
     poor = poor_fits(names, metrics, cloud_p95=float(mc.flag_cloud_p95), iou=float(mc.flag_iou))
     for name, why in poor.items():
-        log.warning("serialize: grain %s fitted poorly (%s); its scan may carry inner or stray points", name, why)
+        log.warning("serialize: grain %s fitted poorly (%s); its scan may carry inner or stray points "
+                    "(serializer.hidden_views=40 removes inner ones)", name, why)
     if num_shards == 1:
         md = fit_summary_markdown(metrics, {g.name: g.truth_note for g in grains}, poor)
         ctx.log_artifact(atomic_write_text(ctx.stage_dir / "fit_summary.md", md))

@@ -19,6 +19,12 @@ normalise: true
 # statistical outlier removal before subsampling (std <= 0: off); scans carry stray table points
 outlier_neighbours: 8
 outlier_std: 2.0
+# removal of points inside the grain before subsampling (mbgen.serialize.hull.remove_hidden; views 0: off):
+# a point goes when no one of hidden_views viewpoints around the cloud sees it (hidden point removal,
+# radius 10^hidden_gamma) and it lies over hidden_gap x the cloud's length from every seen point
+hidden_views: 0
+hidden_gamma: 2.0
+hidden_gap: 0.01
 # give the scan's normals one outward orientation (mbgen.serialize.hull.orient_normals): flipped
 # patches (points joined by neighbours whose normals agree to a dot product > orient_agree) are
 # turned to face away from the centroid, stray points to agree with their orient_neighbours; when
