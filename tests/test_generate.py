@@ -53,6 +53,38 @@ def test_check_solids_rejects_a_speck_below_the_grid_spacing():
     from scipy import ndimage
     assert ndimage.label(values[0] <= 1.0, structure=np.ones((3, 3, 3)))[1] == 1
 
+def test_check_solids_stray_shortcut_keeps_the_full_fine_checks_decisions():
+    """Draws the fine check settles from a stray speck's corner nodes get the decision of the full
+    fine grid and its labelling (the check before the shortcut)."""
+    from scipy import ndimage
+
+    rng = np.random.default_rng(3)
+    # blobs with specks: a fifth of the control points get a tiny weight (as clipped PCA draws do)
+    c = rng.normal(0.0, 0.2, (300, 8, 3))
+    k = np.where(rng.random((300, 8)) < 0.2, 10 ** rng.uniform(-5, -2.5, (300, 8)), rng.uniform(0.01, 0.05, (300, 8)))
+    desc = np.concatenate([k[..., None], c], axis=-1).astype(np.float32)
+    res, fine = 16, 32
+    valid, reasons, _ = G.check_solids(desc, resolution=res, coarse=12, fine=fine, max_pieces=1)
+    # the reference: every avatar the screen does not clear gets its fine grid labelled
+    v, o, s = G.solid_grids(desc, resolution=res, coarse=12, exact=False)
+    fv, fo, fs = G.solid_grids(desc, resolution=fine, coarse=12, exact=False)
+    face, full = ndimage.generate_binary_structure(3, 1), np.ones((3, 3, 3), bool)
+    ref, unsure, fine_count = np.zeros(len(desc), bool), np.zeros(len(desc), bool), np.zeros(len(desc), int)
+    for i in range(len(desc)):
+        if not (v[i] <= 1).any():
+            continue
+        fine_count[i] = G._count_pieces(fv[i] <= 1, fo[i], fs[i], desc[i, :, 0], desc[i, :, 1:], full)
+        unsure[i] = G._count_pieces(v[i] <= 1, o[i], s[i], desc[i, :, 0], desc[i, :, 1:], face) > 1
+        ref[i] = fine_count[i] == 1 if unsure[i] else True
+    assert np.array_equal(valid, ref) and valid.sum() >= 100
+    # the shortcut settles a good part of the unsure draws here, and every draw it calls two pieces
+    # is two or more on the fine grid (those the screen clears included)
+    fo2, fs2 = G._grid_frames(G._solid_boxes(desc, 12, exact=False), fine)
+    two = G._strays_with_a_solid_node(desc, fo2, fs2, fine)
+    assert np.array_equal(fo2, fo) and np.array_equal(fs2, fs)
+    assert (two & unsure).sum() >= 20 and np.all(fine_count[two] >= 2)
+
+
 def test_draw_until_delivers_the_count_and_stops_at_its_cap():
     rng = np.random.default_rng(0)
 

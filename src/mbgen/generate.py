@@ -231,6 +231,15 @@ def solid_grids(desc, *, resolution: int = 24, coarse: int = 16, exact: bool = T
     spacing : ndarray of shape (N,)
     """
     desc = np.asarray(desc, np.float32)
+    return _grids_in_boxes(desc, _solid_boxes(desc, coarse, exact), resolution, exact)
+
+
+def _solid_boxes(desc, coarse: int, exact: bool = True):
+    """The coarse pass of `solid_grids`: each avatar's box (a list of (low (3,), high (3,)), kept in
+    the dtype the pass gives them) and whether it has no active control point ((N,) bool). It does
+    not depend on the second pass's resolution, so the validity check's screen and its fine check
+    share it."""
+    desc = np.asarray(desc, np.float32)
     N = len(desc)
     k, c = desc[..., 0], desc[..., 1:]
     active = k > 0
@@ -242,21 +251,39 @@ def solid_grids(desc, *, resolution: int = 24, coarse: int = 16, exact: bool = T
     reach = np.sqrt(np.maximum(k.sum(axis=1), 1e-12))[:, None]
     lo, hi = lo - reach, hi + reach
     h = (hi - lo).max(axis=1) / (coarse - 1)
-    r = resolution + 4
-    values = np.full((N, r, r, r), np.inf, np.float32)
-    origin = np.empty((N, 3), np.float32)
-    spacing = np.empty(N, np.float32)
+    boxes = []
     for i in range(N):
         box = None
         if not none[i]:
             box = occupied_box(radius_field_on_grid(k[i], c[i], lo[i], h[i], (coarse,) * 3, exact=exact), lo[i], h[i])
-        a, b = box if box is not None else (lo[i], lo[i] + h[i] * (coarse - 1))
+        boxes.append(box if box is not None else (lo[i], lo[i] + h[i] * (coarse - 1)))
+    return boxes, none
+
+
+def _grid_frames(boxes, resolution: int):
+    """Origin (N, 3) and spacing (N,) of the `resolution` grids in `boxes` (`_solid_boxes`)."""
+    N = len(boxes[0])
+    r = resolution + 4
+    origin = np.empty((N, 3), np.float32)
+    spacing = np.empty(N, np.float32)
+    for i, (a, b) in enumerate(boxes[0]):
         step = float((b - a).max()) / resolution
         centre = 0.5 * (a + b)
         # an off-node shift keeps grid nodes off the surface of symmetric solids, where
         # marching cubes would emit degenerate triangles and leave holes after cleaning
         origin[i] = centre - step * ((r - 1) / 2.0 - 0.371)
         spacing[i] = step
+    return origin, spacing
+
+
+def _grids_in_boxes(desc, boxes, resolution: int, exact: bool):
+    """The second pass of `solid_grids` on the boxes of its first (`_solid_boxes`)."""
+    k, c = desc[..., 0], desc[..., 1:]
+    none = boxes[1]
+    r = resolution + 4
+    origin, spacing = _grid_frames(boxes, resolution)
+    values = np.full((len(desc), r, r, r), np.inf, np.float32)
+    for i in range(len(desc)):
         if not none[i]:
             values[i] = radius_field_on_grid(k[i], c[i], origin[i], spacing[i], (r,) * 3, exact=exact)
     return values, origin, spacing
@@ -286,6 +313,54 @@ def _count_pieces(inside, origin, spacing, k, centers, structure) -> int:
     seen = np.where(on_grid, labels[at[..., 0], at[..., 1], at[..., 2]], 0)
     stray = ~(seen > 0).any(axis=1)
     return int(count) + int(stray.any())
+
+
+def _take_boxes(boxes, index):
+    """The boxes (`_solid_boxes`) of the avatars at `index`."""
+    return [boxes[0][i] for i in index], boxes[1][index]
+
+
+# how far from the level f = 1 a corner's float64 field must be for `_strays_with_a_solid_node` to
+# trust its side: as `mbgen.grid._MARGIN`, well above the float32 rounding of the grid's own sum
+_CORNER_MARGIN = 1e-4
+
+
+def _strays_with_a_solid_node(desc, origin, spacing, resolution: int) -> np.ndarray:
+    """Which avatars have, on their `resolution` grid (origin (N, 3), spacing (N,), as
+    `_grids_in_boxes` lays it out), a control point that `_count_pieces` counts as a stray piece
+    and another whose cell has a corner node inside: two pieces at least, found from the cells'
+    corner nodes alone, without the grid (issue #17: most of a Gaussian baseline's draws that the
+    screen sends to the fine check have such a speck; the fine grid and its labelling cost ~20 ms
+    each).
+
+    The corners are the grid's nodes (the same node coordinates `radius_field_on_grid` builds),
+    their field is summed in float64, and a corner whose field lies within `_CORNER_MARGIN` of 1
+    (where the grid's float32 sum could fall on the other side) leaves its avatar undecided
+    (False), as does an avatar with no stray or no inside corner: those get the full fine check.
+    """
+    r = resolution + 4
+    out = np.zeros(len(desc), bool)
+    nodes = np.arange(r)
+    for i in range(len(desc)):
+        k, c = desc[i, :, 0], desc[i, :, 1:]
+        act = k > 0
+        cell = np.floor((c[act] - origin[i]) / spacing[i]).astype(np.int64)
+        corners = cell[:, None, :] + _CELL_CORNERS[None]  # (m, 8, 3)
+        on_grid = np.all((corners >= 0) & (corners < r), axis=-1)
+        # node coordinates as radius_field_on_grid's axes: origin + spacing * index, per axis
+        axes = [origin[i][a] + spacing[i] * nodes for a in range(3)]
+        at = np.clip(corners, 0, r - 1)
+        pos = np.stack([axes[a][at[..., a]] for a in range(3)], axis=-1).astype(np.float64)  # (m, 8, 3)
+        d2 = np.sum((pos[:, :, None, :] - c[None, None].astype(np.float64)) ** 2, axis=-1)
+        with np.errstate(divide="ignore"):
+            f = np.sum(k.astype(np.float64)[None, None] / d2, axis=-1)  # a node on a centre: inf, inside
+        sure = (f > 1.0 + _CORNER_MARGIN) | (f < 1.0 - _CORNER_MARGIN)
+        if not sure[on_grid].all():
+            continue
+        inside = on_grid & (f > 1.0)
+        stray = ~inside.any(axis=1)
+        out[i] = bool(stray.any() and inside.any())
+    return out
 
 
 def check_solids(desc, *, resolution: int = 24, coarse: int = 16, fine: int | None = 64,
@@ -320,8 +395,10 @@ def check_solids(desc, *, resolution: int = 24, coarse: int = 16, fine: int | No
         the surface), for meshing without re-evaluation
     """
     desc = np.asarray(desc, np.float32)
-    # the check reads only which nodes are inside: bounds away from the surface serve (issue #17)
-    values, origin, spacing = solid_grids(desc, resolution=resolution, coarse=coarse, exact=False)
+    # the check reads only which nodes are inside: bounds away from the surface serve (issue #17);
+    # the coarse pass's boxes serve the screen and the fine check alike
+    boxes = _solid_boxes(desc, coarse, exact=False)
+    values, origin, spacing = _grids_in_boxes(desc, boxes, resolution, exact=False)
     inside = values <= 1.0
     empty = ~inside.reshape(len(inside), -1).any(axis=1)
     pieces = np.zeros(len(desc), bool)
@@ -339,11 +416,18 @@ def check_solids(desc, *, resolution: int = 24, coarse: int = 16, fine: int | No
             for i in unsure:
                 pieces[i] = _count_pieces(inside[i], origin[i], spacing[i], desc[i, :, 0], desc[i, :, 1:], full) > limit
         elif len(unsure):
+            if limit == 1:
+                # a stray speck beside a solid node is two pieces on the fine grid: settled from
+                # the corner nodes of the control points' cells, without building that grid
+                fo, fs = _grid_frames(_take_boxes(boxes, unsure), int(fine))
+                two = _strays_with_a_solid_node(desc[unsure], fo, fs, int(fine))
+                pieces[unsure[two]] = True
+                unsure = unsure[~two]
             # 16 fine grids at a time: all at once took ~1.3 MB each (a baseline's draws, mostly
             # several pieces, sent hundreds here: hundreds of MB to allocate and fill)
             for s in range(0, len(unsure), 16):
                 part = unsure[s : s + 16]
-                fv, fo, fs = solid_grids(desc[part], resolution=int(fine), coarse=coarse, exact=False)
+                fv, fo, fs = _grids_in_boxes(desc[part], _take_boxes(boxes, part), int(fine), exact=False)
                 for j, i in enumerate(part):
                     pieces[i] = _count_pieces(fv[j] <= 1.0, fo[j], fs[j], desc[i, :, 0], desc[i, :, 1:], full) > limit
     valid = ~empty & ~pieces
