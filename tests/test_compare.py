@@ -94,7 +94,7 @@ def test_nearest_descriptors_matches_all_pairs():
 
 
 def test_nearest_descriptors_with_inactive_points_and_small_chunks():
-    # rows ranked many at a time: switched-off points (k = 0) of either side and column chunks
+    # rows ranked and refined many at a time: switched-off points (k = 0) of either side and column chunks
     # smaller than b change nothing against the all-pairs distances
     rng = np.random.default_rng(11)
     a, b = avatars(rng, 30), avatars(rng, 20)
@@ -105,7 +105,9 @@ def test_nearest_descriptors_with_inactive_points_and_small_chunks():
     d = descriptor_distances(a, b)
     j, dist = nearest_descriptors(a, b, chunk=7)
     np.testing.assert_array_equal(j, d.argmin(axis=1))
-    np.testing.assert_allclose(dist, d.min(axis=1), rtol=1e-12)
+    # the refinement stacks rows of as many active points (here 3 and 6) and gives the bits the
+    # one-row Chamfer distance of descriptor_distances gives
+    np.testing.assert_array_equal(dist, d.min(axis=1))
 
 
 def test_novelty_flags_copies_and_passes_new_draws():

@@ -138,6 +138,21 @@ def _chamfer_one(ai: np.ndarray, pb: np.ndarray, wb: np.ndarray, flips: np.ndarr
     return (0.5 * (a_to_b + b_to_a)).min(axis=0)
 
 
+def _chamfer_many(ai: np.ndarray, pb: np.ndarray, wb: np.ndarray, flips: np.ndarray) -> np.ndarray:
+    """`_chamfer_one` for G rows at once: active point sets ai (G, m, 4) of as many points each,
+    against their own padded sets pb (G, K, n, 4) with weights wb (G, K, n); shape (G, K).
+
+    The same operations as `_chamfer_one`, with one more leading axis: every reduction runs along
+    the same trailing axis of a contiguous array as there, so the results are the same bits.
+    """
+    var = np.concatenate([ai[:, None, :, :3] * flips[None, :, None, :],
+                          np.broadcast_to(ai[:, None, :, 3:], (len(ai), len(flips), ai.shape[1], 1))], axis=-1)
+    d = np.sqrt(np.sum((var[:, :, None, :, None, :] - pb[:, None, :, None, :, :]) ** 2, axis=-1))  # (G, flips, K, m, n)
+    a_to_b = d.min(axis=4).mean(axis=3)
+    b_to_a = np.sum(d.min(axis=3) * wb[:, None], axis=3)
+    return (0.5 * (a_to_b + b_to_a)).min(axis=1)
+
+
 def _padded(avatars: AvatarSet, canonical: bool):
     pts, mask = _point_sets(avatars, canonical)
     span = float(np.abs(pts[mask]).max()) if mask.any() else 1.0
@@ -218,9 +233,10 @@ def nearest_descriptors(
             approx_all[r : r + rows, s : s + chunk] = _chamfer_fast(
                 var[r : r + rows], wa32[r : r + rows], pb32[s : s + chunk], qb[s : s + chunk], wb32[s : s + chunk])
     idx, dist = np.zeros(len(pa), dtype=np.int64), np.full(len(pa), np.inf)
+    cands, groups = {}, {}
     for i in range(len(pa)):
-        ai = pa[i][ma[i]]
-        if len(ai) == 0:
+        m = int(ma[i].sum())
+        if m == 0:
             continue
         approx = approx_all[i]
         approx[dead] = np.inf
@@ -231,8 +247,22 @@ def nearest_descriptors(
         cand = cand[np.isfinite(approx[cand])]
         if len(cand) == 0:
             continue
-        d = _chamfer_one(ai, pb[cand], wb[cand], flips)
-        idx[i], dist[i] = cand[d.argmin()], d.min()
+        cands[i] = cand
+        groups.setdefault((m, len(cand)), []).append(i)
+    # the exact distances of the candidates, many rows at once: rows of as many active points and
+    # candidates stack into one array and go through `_chamfer_one`'s operations in its order
+    # along the same trailing axes, so each row's distances are bit for bit the ones `_chamfer_one`
+    # gives (tests/test_compare.py); one call per row cost most of the default run's novelty
+    for (m, r), rows in groups.items():
+        step = max(1, 2_000_000 // (len(flips) * r * m * pb.shape[1]))
+        for s in range(0, len(rows), step):
+            part = np.asarray(rows[s : s + step])
+            cand = np.stack([cands[i] for i in part])  # (G, r)
+            ai = np.stack([pa[i][ma[i]] for i in part])  # (G, m, 4)
+            d = _chamfer_many(ai, pb[cand], wb[cand], flips)  # (G, r)
+            best = d.argmin(axis=1)
+            idx[part] = cand[np.arange(len(part)), best]
+            dist[part] = d.min(axis=1)
     return idx, dist
 
 
