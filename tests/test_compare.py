@@ -86,11 +86,34 @@ def test_nearest_descriptors_matches_all_pairs():
     d = descriptor_distances(a, b)
     j, dist = nearest_descriptors(a, b, refine=2)
     np.testing.assert_array_equal(j, d.argmin(axis=1))
-    np.testing.assert_allclose(dist, d.min(axis=1), rtol=1e-12)
+    np.testing.assert_array_equal(dist, d.min(axis=1))
     self_d = descriptor_distances(b, b, exclude_self=True)
     j, dist = nearest_descriptors(b, b, exclude_self=True)
     assert np.all(j != np.arange(len(b)))
     np.testing.assert_allclose(dist, self_d.min(axis=1), rtol=1e-12)
+
+
+def test_ranking_error_stays_under_the_bound_the_refinement_skips_by():
+    """_chamfer_fast is within _RANK_ERROR (R_a + R_b) of the exact distance (the derivation's
+    7.7e-4 included), near pairs and self pairs (where the square root amplifies most) included."""
+    from mbgen import compare as C
+
+    rng = np.random.default_rng(12)
+    a = avatars(rng, 40, n=10)
+    b = AvatarSet(k=np.concatenate([a.k[:10], avatars(rng, 10, n=10).k]),
+                  centers=np.concatenate([a.centers[:10] + 1e-4, avatars(rng, 10, n=10).centers]))
+    pa, ma, wa = C._padded(a, True)
+    pb, mb, wb = C._padded(b, True)
+    flips = C.PRINCIPAL_FLIPS
+    var = np.concatenate([pa[:, None, :, :3] * flips[None, :, None, :],
+                          np.broadcast_to(pa[:, None, :, 3:], (len(pa), len(flips), pa.shape[1], 1))], axis=-1)
+    pb32 = pb.astype(np.float32)
+    approx = C._chamfer_fast(var.astype(np.float32), wa.astype(np.float32), pb32, np.sum(pb32 * pb32, -1),
+                             wb.astype(np.float32))
+    exact = descriptor_distances(a, b)
+    ra = np.linalg.norm(pa, axis=-1).max(axis=1, where=ma, initial=0.0)
+    rb = np.linalg.norm(pb, axis=-1).max(axis=1, where=mb, initial=0.0)
+    assert np.all(np.abs(approx - exact) <= 7.7e-4 * (ra[:, None] + rb[None])) and 7.7e-4 < C._RANK_ERROR
 
 
 def test_nearest_descriptors_with_inactive_points_and_small_chunks():

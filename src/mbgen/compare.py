@@ -184,6 +184,17 @@ def descriptor_distances(a: AvatarSet, b: AvatarSet, *, canonical: bool = True, 
     return out
 
 
+# A bound on |_chamfer_fast - _chamfer_one| over R_a + R_b, the largest |(x, y, z, sqrt k)| of the
+# two sets' active points (|v|, |q| below). With u = 2^-24 (float32): the casts move each point by
+# <= u |v|, so a distance by <= u (|v| + |q|); the float32 |v|^2 + |q|^2 - 2 v.q (a 4-term BLAS dot,
+# two 4-term squared norms, two adds) is off |v - q|^2 by <= ~10 u (|v| + |q|)^2 (the dot's error
+# <= 4u |v||q| by Cauchy-Schwarz); the clamp at 0 only lowers that, and |sqrt x' - sqrt x| <=
+# sqrt|x' - x|, so each point distance is off by <= sqrt(10 u) (|v| + |q|) ~ 7.7e-4 (R_a + R_b);
+# the mins, the weighted means (float32 sums of <= 40 terms: relative 40 u more), the average of
+# the two directions and the min over flips keep that bound. Taken 5x wider here.
+_RANK_ERROR = 4e-3
+
+
 def _chamfer_fast(var: np.ndarray, wa: np.ndarray, pb: np.ndarray, qb: np.ndarray, wb: np.ndarray) -> np.ndarray:
     """`_chamfer_one` for many sets at once, in float32 by |p|² + |q|² − 2 p·q (one BLAS product),
     for ranking only: shape (A, K).
@@ -209,7 +220,9 @@ def nearest_descriptors(
     """Nearest set of `b` to each set of `a` by `descriptor_distances`: (index (len(a),), distance (len(a),)).
 
     Every pair is ranked with a float32 Chamfer distance (`_chamfer_fast`, ~4x cheaper than the
-    exact one), then the `refine` best of each row get the exact float64 distance.
+    exact one); the `refine` best of each row are the candidates, and the nearest of them by the
+    exact float64 distance is returned. Candidates that the ranking's error bound (`_RANK_ERROR`)
+    puts beyond the best-ranked one's exact distance are not computed: they cannot be it.
     """
     pa, ma, wa = _padded(a, canonical)
     pb, mb, wb = _padded(b, canonical)
@@ -233,7 +246,11 @@ def nearest_descriptors(
             approx_all[r : r + rows, s : s + chunk] = _chamfer_fast(
                 var[r : r + rows], wa32[r : r + rows], pb32[s : s + chunk], qb[s : s + chunk], wb32[s : s + chunk])
     idx, dist = np.zeros(len(pa), dtype=np.int64), np.full(len(pa), np.inf)
-    cands, groups = {}, {}
+    # |approx - exact| <= _RANK_ERROR (R_a + R_b) for every pair (see _RANK_ERROR), R the largest
+    # |(x, y, z, sqrt k)| of a set's active points
+    ra = np.array([np.linalg.norm(pa[i][ma[i]], axis=-1).max() if ma[i].any() else 0.0 for i in range(len(pa))])
+    rb = np.array([np.linalg.norm(pb[j][mb[j]], axis=-1).max() if mb[j].any() else 0.0 for j in range(len(pb))])
+    cands, first = {}, {}
     for i in range(len(pa)):
         m = int(ma[i].sum())
         if m == 0:
@@ -248,22 +265,45 @@ def nearest_descriptors(
         if len(cand) == 0:
             continue
         cands[i] = cand
-        groups.setdefault((m, len(cand)), []).append(i)
-    # the exact distances of the candidates, many rows at once: rows of as many active points and
-    # candidates stack into one array and go through `_chamfer_one`'s operations in its order
-    # along the same trailing axes, so each row's distances are bit for bit the ones `_chamfer_one`
-    # gives (tests/test_compare.py); one call per row cost most of the default run's novelty
+        first.setdefault((m, 1), []).append((i, [int(cand[approx[cand].argmin()])]))
+    # the exact distance of each row's best-ranked candidate first; a candidate whose ranked distance
+    # less the ranking's error bound still exceeds it cannot be the nearest (nor tie it), so only the
+    # others get their exact distance: on the default run's clones ~1.5 of the 4 candidates a row
+    # instead of 4. The nearest among those left, first in `cand` order, is the one the exact
+    # distances of all `refine` candidates give, with the same bits.
+    best = _exact_rows(first, pa, ma, pb, wb, flips)
+    second = {}
+    for i, cand in cands.items():
+        j0, d0 = next(iter(best[i].items()))
+        more = [int(j) for j in cand if j != j0 and approx_all[i, j] - _RANK_ERROR * (ra[i] + rb[j]) <= d0]
+        if more:
+            second.setdefault((int(ma[i].sum()), len(more)), []).append((i, more))
+    rest = _exact_rows(second, pa, ma, pb, wb, flips)
+    for i, cand in cands.items():
+        exact = {**best[i], **rest.get(i, {})}
+        keep = [int(j) for j in cand if int(j) in exact]
+        d = np.array([exact[j] for j in keep])
+        idx[i], dist[i] = keep[int(d.argmin())], d.min()
+    return idx, dist
+
+
+def _exact_rows(groups, pa, ma, pb, wb, flips) -> dict:
+    """Exact distances {row: {candidate: distance}} of `groups` {(active points, count): [(row,
+    candidates)]}: rows of as many active points and candidates stack into one array and go through
+    `_chamfer_one`'s operations in its order along the same trailing axes (`_chamfer_many`), so each
+    distance is bit for bit the one `_chamfer_one` gives (tests/test_compare.py); one call per row
+    cost most of the default run's novelty."""
+    out = {}
     for (m, r), rows in groups.items():
         step = max(1, 2_000_000 // (len(flips) * r * m * pb.shape[1]))
         for s in range(0, len(rows), step):
-            part = np.asarray(rows[s : s + step])
-            cand = np.stack([cands[i] for i in part])  # (G, r)
-            ai = np.stack([pa[i][ma[i]] for i in part])  # (G, m, 4)
+            part = rows[s : s + step]
+            cand = np.array([c for _, c in part])  # (G, r)
+            ai = np.stack([pa[i][ma[i]] for i, _ in part])  # (G, m, 4)
             d = _chamfer_many(ai, pb[cand], wb[cand], flips)  # (G, r)
-            best = d.argmin(axis=1)
-            idx[part] = cand[np.arange(len(part)), best]
-            dist[part] = d.min(axis=1)
-    return idx, dist
+            for g, (i, c) in enumerate(part):
+                out[i] = dict(zip(c, d[g].tolist()))
+    return out
 
 
 def nearest_shapes(generated: AvatarSet, parents: AvatarSet, *, canonical: bool = True) -> tuple[np.ndarray, float]:
