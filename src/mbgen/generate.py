@@ -303,15 +303,22 @@ def _count_pieces(inside, origin, spacing, k, centers, structure) -> int:
     box cannot reach) therefore sits in a piece below the grid spacing, detached from the
     labelled ones: one more piece than the labelling sees.
     """
-    labels, count = ndimage.label(inside, structure=structure)
+    # the pieces lie in the box of the inside nodes, so only that box is labelled: the same count
+    # (the fine check's cube is much larger than an elongated solid; issue #17), and a corner node
+    # has a label exactly when it is inside
+    span = [np.flatnonzero(inside.any(axis=tuple(b for b in range(3) if b != a))) for a in range(3)]
+    count = 0
+    if len(span[0]):
+        box = inside[span[0][0] : span[0][-1] + 1, span[1][0] : span[1][-1] + 1, span[2][0] : span[2][-1] + 1]
+        count = ndimage.label(box, structure=structure)[1]
     c = centers[k > 0]
     cell = np.floor((c - origin) / spacing).astype(np.int64)
     corners = cell[:, None, :] + _CELL_CORNERS[None]
-    shape = np.asarray(labels.shape)
+    shape = np.asarray(inside.shape)
     on_grid = np.all((corners >= 0) & (corners < shape), axis=-1)
     at = np.clip(corners, 0, shape - 1)
-    seen = np.where(on_grid, labels[at[..., 0], at[..., 1], at[..., 2]], 0)
-    stray = ~(seen > 0).any(axis=1)
+    seen = on_grid & inside[at[..., 0], at[..., 1], at[..., 2]]
+    stray = ~seen.any(axis=1)
     return int(count) + int(stray.any())
 
 
