@@ -268,9 +268,9 @@ def nearest_descriptors(
         first.setdefault((m, 1), []).append((i, [int(cand[approx[cand].argmin()])]))
     # the exact distance of each row's best-ranked candidate first; a candidate whose ranked distance
     # less the ranking's error bound still exceeds it cannot be the nearest (nor tie it), so only the
-    # others get their exact distance: on the default run's clones ~1.5 of the 4 candidates a row
-    # instead of 4. The nearest among those left, first in `cand` order, is the one the exact
-    # distances of all `refine` candidates give, with the same bits.
+    # others get their exact distance: on the default run's clones at most ~1.6 (descriptors) and
+    # ~1.3 (shapes) of the 4 candidates a row. The nearest among those left, first in `cand`
+    # order, is the one the exact distances of all `refine` candidates give, with the same bits.
     best = _exact_rows(first, pa, ma, pb, wb, flips)
     second = {}
     for i, cand in cands.items():

@@ -336,9 +336,9 @@ def _strays_with_a_solid_node(desc, origin, spacing, resolution: int) -> np.ndar
     """Which avatars have, on their `resolution` grid (origin (N, 3), spacing (N,), as
     `_grids_in_boxes` lays it out), a control point that `_count_pieces` counts as a stray piece
     and another whose cell has a corner node inside: two pieces at least, found from the cells'
-    corner nodes alone, without the grid (issue #17: most of a Gaussian baseline's draws that the
-    screen sends to the fine check have such a speck; the fine grid and its labelling cost ~20 ms
-    each).
+    corner nodes alone, without the grid (issue #17: 297 of the 1,067 draws of the default run's
+    gaussian baseline that the screen sends to the fine check have such a speck; the fine grid and
+    its labelling cost ~21 ms each there at load ~3.4).
 
     The corners are the grid's nodes (the same node coordinates `radius_field_on_grid` builds),
     their field is summed in float64, and a corner whose field lies within `_CORNER_MARGIN` of 1
