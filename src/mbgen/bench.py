@@ -403,7 +403,9 @@ def bench_evaluate(clones: int = 1000, parents: int = 100, workers: int = 2) -> 
             ours = time.perf_counter() - t0
     finally:
         pipeline.STAGES.update(saved)
-    total = parents + 3 * clones  # parents, clones and two baselines of as many
+    # parents, clones and the two baselines of evaluate.baselines.count valid avatars each (null: as many as clones)
+    per_baseline = clones if cfg.evaluate.baselines.count is None else min(int(cfg.evaluate.baselines.count), clones)
+    total = parents + clones + 2 * per_baseline
     nb = min(50, clones)
     t0 = time.perf_counter()
     for i in range(nb):
@@ -411,8 +413,8 @@ def bench_evaluate(clones: int = 1000, parents: int = 100, workers: int = 2) -> 
     feats = (time.perf_counter() - t0) / nb * total
     t0 = time.perf_counter()
     descriptor_distances(bench_avatars(20, rng=2), p)
-    nov = (time.perf_counter() - t0) / 20 * 3 * clones
-    print(f"evaluate stage: {parents} parents, {clones} clones, 2 baselines of {clones}, {workers} workers")
+    nov = (time.perf_counter() - t0) / 20 * (clones + 2 * per_baseline)
+    print(f"evaluate stage: {parents} parents, {clones} clones, 2 baselines of {per_baseline}, {workers} workers")
     print(f"  load average at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     print(f"  ours: the stage                         {ours:7.1f} s")
     print(f"  baseline: one at a time + exact pairs   {feats + nov:7.1f} s (features {feats:.0f} s, novelty {nov:.0f} s; scaled from samples)")
