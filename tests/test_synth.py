@@ -169,3 +169,10 @@ def test_packed_grains_touch_without_overlap():
     assert column[1:11].min() > 0.99 and column[12:].max() == 0
     assert column.sum() == pytest.approx(10.6, abs=0.34)
     assert fraction.sum() == pytest.approx(2 * slab.volume, abs=0.34 * 36)
+
+
+def test_ottawa_grain_whose_processed_mesh_opens_is_closed():
+    # grain 21 of `data=ottawa_100 seed=2`: trimesh's vertex merging fused two float32 marching-cubes
+    # vertices into an open mesh (RuntimeError, the paper study's run stopped); the unprocessed mesh is closed
+    grain = make_grains("ottawa", 22, seed=2)[21]
+    assert grain.is_watertight and grain.is_winding_consistent and grain.volume > 0

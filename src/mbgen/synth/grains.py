@@ -201,14 +201,27 @@ def make_grain(params: Mapping[str, Any], rng: np.random.Generator) -> trimesh.T
     # a closed surface needs the solid strictly inside the grid
     f[[0, -1], :, :] = f[:, [0, -1], :] = f[:, :, [0, -1]] = np.abs(f).max()
     verts, faces, _, _ = measure.marching_cubes(f, level=0.0, spacing=(ax[1] - ax[0],) * 3)
-    mesh = trimesh.Trimesh(verts - half, faces, process=True)
-    if mesh.volume < 0:
-        mesh.invert()
-    # a lobe can come out as a separate piece when it barely touches; keep the largest body
-    bodies = mesh.split(only_watertight=False) if features["lobe"] else [mesh]
-    if len(bodies) > 1:
-        mesh = max(bodies, key=lambda m: abs(m.volume))
-    if not (mesh.is_watertight and mesh.is_winding_consistent and mesh.volume > 0):
+
+    def closed_body(processed: bool) -> trimesh.Trimesh:
+        # processed: exactly the mesh made before the fallback existed (float32 vertices shifted as such)
+        m = trimesh.Trimesh((verts if processed else verts.astype(np.float64)) - half, faces, process=processed)
+        if m.volume < 0:
+            m.invert()
+        # a lobe can come out as a separate piece when it barely touches; keep the largest body
+        bodies = m.split(only_watertight=False) if features["lobe"] else [m]
+        return max(bodies, key=lambda b: abs(b.volume)) if len(bodies) > 1 else m
+
+    def is_closed(m: trimesh.Trimesh) -> bool:
+        return bool(m.is_watertight and m.is_winding_consistent and m.volume > 0)
+
+    mesh = closed_body(True)
+    if not is_closed(mesh):
+        # trimesh's vertex merging can fuse two float32 vertices on the edges around a node a hair
+        # from the surface into one point and open the mesh (data=ottawa_100 seed=2 did); marching
+        # cubes' own indexing is already shared, so the unprocessed mesh is the closed one
+        # (as in mbgen.synth.shapes); every grain that closed before is kept exactly as it was
+        mesh = closed_body(False)
+    if not is_closed(mesh):
         raise RuntimeError("synthetic grain mesh is not closed; raise `resolution`")  # pragma: no cover
     scale = d_eq / np.cbrt(6.0 * mesh.volume / np.pi)
     mesh.apply_translation(-mesh.center_mass)
