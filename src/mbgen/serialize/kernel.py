@@ -23,6 +23,15 @@ LOSSES = ("piecewise", "mse", "radial", "taubin")
 _EPS = 1e-6
 
 
+def _offsets(hx, hy, hz, ci):
+    """x, y, z offsets of the points from one control point ci (..., 3), and their squared length:
+    the step every scan over control points below begins with."""
+    dx = hx - ci[..., 0, None]
+    dy = hy - ci[..., 1, None]
+    dz = hz - ci[..., 2, None]
+    return dx, dy, dz, dx * dx + dy * dy + dz * dz
+
+
 def field_at(k, centers, H, unroll: int = 4):
     """f at hull points: k (..., n), centers (..., n, 3), H (..., m, 3) -> (..., m).
 
@@ -35,10 +44,8 @@ def field_at(k, centers, H, unroll: int = 4):
 
     def body(f, kc):
         ki, ci = kc
-        dx = hx - ci[..., 0, None]
-        dy = hy - ci[..., 1, None]
-        dz = hz - ci[..., 2, None]
-        return f + ki[..., None] / jnp.maximum(dx * dx + dy * dy + dz * dz, _EPS * _EPS), None
+        _, _, _, r2 = _offsets(hx, hy, hz, ci)
+        return f + ki[..., None] / jnp.maximum(r2, _EPS * _EPS), None
 
     f0 = jnp.zeros(jnp.broadcast_shapes(k.shape[:-1] + (1,), H.shape[:-1]), k.dtype)
     f, _ = jax.lax.scan(body, f0, (jnp.moveaxis(k, -1, 0), jnp.moveaxis(centers, -2, 0)), unroll=unroll)
@@ -68,10 +75,8 @@ def _field_and_gradient_parts(k, centers, H, unroll: int = 4):
     def body(acc, kc):
         f, gx, gy, gz = acc
         ki, ci = kc
-        dx = hx - ci[..., 0, None]
-        dy = hy - ci[..., 1, None]
-        dz = hz - ci[..., 2, None]
-        inv = 1.0 / jnp.maximum(dx * dx + dy * dy + dz * dz, _EPS * _EPS)
+        dx, dy, dz, r2 = _offsets(hx, hy, hz, ci)
+        inv = 1.0 / jnp.maximum(r2, _EPS * _EPS)
         t = ki[..., None] * inv
         s = -2.0 * t * inv
         return (f + t, gx + s * dx, gy + s * dy, gz + s * dz), None
@@ -197,10 +202,7 @@ def field_pullback(k, centers, x, a, unroll: int = 4):
 
     def body(_, kc):
         ki, ci = kc
-        dx = hx - ci[..., 0, None]
-        dy = hy - ci[..., 1, None]
-        dz = hz - ci[..., 2, None]
-        r2 = dx * dx + dy * dy + dz * dz
+        dx, dy, dz, r2 = _offsets(hx, hy, hz, ci)
         inv = 1.0 / jnp.maximum(r2, _EPS * _EPS)
         ai = a * inv
         b = jnp.where(r2 > _EPS * _EPS, ai * inv, 0.0)
