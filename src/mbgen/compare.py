@@ -129,22 +129,19 @@ def _chamfer_one(ai: np.ndarray, pb: np.ndarray, wb: np.ndarray, flips: np.ndarr
     """Chamfer distance of one active point set ai (m, 4) to each padded set pb (K, n, 4), shape (K,).
 
     Inactive points of pb sit far away (never a nearest point) and have weight 0 in wb (K, n).
+    `_chamfer_many` with one row.
     """
-    # the rotated variants of a_i, (flips, m, 4); sqrt(k) does not rotate
-    var = np.concatenate([ai[None, :, :3] * flips[:, None, :], np.broadcast_to(ai[None, :, 3:], (len(flips), len(ai), 1))], axis=-1)
-    d = np.sqrt(np.sum((var[:, None, :, None, :] - pb[None, :, None, :, :]) ** 2, axis=-1))  # (flips, K, m, n)
-    a_to_b = d.min(axis=3).mean(axis=2)
-    b_to_a = np.sum(d.min(axis=2) * wb[None], axis=2)
-    return (0.5 * (a_to_b + b_to_a)).min(axis=0)
+    return _chamfer_many(ai[None], pb[None], wb[None], flips)[0]
 
 
 def _chamfer_many(ai: np.ndarray, pb: np.ndarray, wb: np.ndarray, flips: np.ndarray) -> np.ndarray:
     """`_chamfer_one` for G rows at once: active point sets ai (G, m, 4) of as many points each,
     against their own padded sets pb (G, K, n, 4) with weights wb (G, K, n); shape (G, K).
 
-    The same operations as `_chamfer_one`, with one more leading axis: every reduction runs along
-    the same trailing axis of a contiguous array as there, so the results are the same bits.
+    Every reduction runs along a trailing axis of a contiguous array, so a row's distances are the
+    same bits whether it comes alone or stacked with others (tests/test_compare.py).
     """
+    # the rotated variants of each a_i, (G, flips, m, 4); sqrt(k) does not rotate
     var = np.concatenate([ai[:, None, :, :3] * flips[None, :, None, :],
                           np.broadcast_to(ai[:, None, :, 3:], (len(ai), len(flips), ai.shape[1], 1))], axis=-1)
     d = np.sqrt(np.sum((var[:, :, None, :, None, :] - pb[:, None, :, None, :, :]) ** 2, axis=-1))  # (G, flips, K, m, n)
