@@ -293,6 +293,16 @@ def _grids_in_boxes(desc, boxes, resolution: int, exact: bool):
 _CELL_CORNERS = np.array([[i, j, l] for i in (0, 1) for j in (0, 1) for l in (0, 1)])
 
 
+def _cell_corner_nodes(centers, origin, spacing, shape):
+    """The 8 corner nodes of the grid cell holding each control point: indices (m, 8, 3), clipped to
+    the grid of `shape`, and whether each corner lies on it (m, 8)."""
+    cell = np.floor((centers - origin) / spacing).astype(np.int64)
+    corners = cell[:, None, :] + _CELL_CORNERS[None]
+    shape = np.asarray(shape)
+    on_grid = np.all((corners >= 0) & (corners < shape), axis=-1)
+    return np.clip(corners, 0, shape - 1), on_grid
+
+
 def _count_pieces(inside, origin, spacing, k, centers, structure) -> int:
     """Connected pieces of one solid on its grid, the ones too small for the grid included.
 
@@ -311,12 +321,7 @@ def _count_pieces(inside, origin, spacing, k, centers, structure) -> int:
     if len(span[0]):
         box = inside[span[0][0] : span[0][-1] + 1, span[1][0] : span[1][-1] + 1, span[2][0] : span[2][-1] + 1]
         count = ndimage.label(box, structure=structure)[1]
-    c = centers[k > 0]
-    cell = np.floor((c - origin) / spacing).astype(np.int64)
-    corners = cell[:, None, :] + _CELL_CORNERS[None]
-    shape = np.asarray(inside.shape)
-    on_grid = np.all((corners >= 0) & (corners < shape), axis=-1)
-    at = np.clip(corners, 0, shape - 1)
+    at, on_grid = _cell_corner_nodes(centers[k > 0], origin, spacing, inside.shape)
     seen = on_grid & inside[at[..., 0], at[..., 1], at[..., 2]]
     stray = ~seen.any(axis=1)
     return int(count) + int(stray.any())
@@ -350,13 +355,9 @@ def _strays_with_a_solid_node(desc, origin, spacing, resolution: int) -> np.ndar
     nodes = np.arange(r)
     for i in range(len(desc)):
         k, c = desc[i, :, 0], desc[i, :, 1:]
-        act = k > 0
-        cell = np.floor((c[act] - origin[i]) / spacing[i]).astype(np.int64)
-        corners = cell[:, None, :] + _CELL_CORNERS[None]  # (m, 8, 3)
-        on_grid = np.all((corners >= 0) & (corners < r), axis=-1)
+        at, on_grid = _cell_corner_nodes(c[k > 0], origin[i], spacing[i], (r,) * 3)  # (m, 8, 3), (m, 8)
         # node coordinates as radius_field_on_grid's axes: origin + spacing * index, per axis
         axes = [origin[i][a] + spacing[i] * nodes for a in range(3)]
-        at = np.clip(corners, 0, r - 1)
         pos = np.stack([axes[a][at[..., a]] for a in range(3)], axis=-1).astype(np.float64)  # (m, 8, 3)
         d2 = np.sum((pos[:, :, None, :] - c[None, None].astype(np.float64)) ** 2, axis=-1)
         with np.errstate(divide="ignore"):
