@@ -255,8 +255,8 @@ def orient_normals(points: np.ndarray, normals: np.ndarray, *, neighbours: int =
         return N, ""
     _, nb = cKDTree(P).query(P, k=k + 1)
     nb = nb[:, 1:]
-    c = P.mean(axis=0)
-    radial = np.sum((P - c) * N, axis=1)
+    out = P - P.mean(axis=0)  # from the centroid
+    radial = np.sum(out * N, axis=1)
     rows = np.repeat(np.arange(m), k)
     cols = nb.ravel()
     tied = np.sum(N[rows] * N[cols], axis=1) > agree
@@ -269,9 +269,10 @@ def orient_normals(points: np.ndarray, normals: np.ndarray, *, neighbours: int =
         if not against.any():
             break
         N[against] *= -1.0
-    inward = float(np.mean(np.sum((P - c) * N, axis=1) < 0))
+    facing_in = np.sum(out * N, axis=1) < 0
+    inward = float(np.mean(facing_in))
     if inward > inward_max:
-        N[np.sum((P - c) * N, axis=1) < 0] *= -1.0
+        N[facing_in] *= -1.0
         note = (f"{name}: {100 * inward:.0f} % of the scan's normals point into the grain after mending flipped "
                 f"patches (more than {100 * inward_max:.0f} %): each normal was turned away from the centroid")
         log.warning(note)
