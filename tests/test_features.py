@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 from skimage import draw, measure
 
 from mbgen import AvatarSet, Metaball
-from mbgen.features import FEATURES, projected_area, projected_outline, shape_features, shape_features_many
+from mbgen.features import FEATURES, projected_area, projected_outline, shape_features, shape_features_many, sphericities
 
 RES = 48  # conf/evaluate/default.yaml resolution
 
@@ -277,3 +277,20 @@ def test_registry_is_the_one_table_of_features():
     assert (feature_unit("V", "mm"), feature_unit("Dn", "mm"), feature_unit("phi", "mm"), feature_unit("A", "")) == ("mm³", "mm", "", "")
     assert feature_label("A", "m") == r"surface area $A$ (m²)" and feature_label("C", "m") == r"circularity $C$"
     assert feature_label("L_s", "m") == "L_s"
+
+
+def test_sphericities_are_shape_features_phi_without_the_shadow_search():
+    rng = np.random.default_rng(4)
+    k = rng.uniform(0.05, 0.3, (3, 6))
+    c = rng.normal(0, 0.4, (3, 6, 3))
+    desc = np.concatenate([k[..., None], c], axis=-1)
+    phi = sphericities(desc, resolution=32)
+    for i in range(3):
+        assert phi[i] == shape_features(Metaball(k=k[i], centers=c[i]), resolution=32)["phi"]
+    # one control point is a ball: its mesh's phi is 1 to the meshing error
+    ball = sphericities(np.array([[[1.0, 0.0, 0.0, 0.0]]]))
+    assert 0.97 < ball[0] < 1.0
+    with pytest.raises(ValueError, match=r"\(N, n, 4\)"):
+        sphericities(desc[0])
+    with pytest.raises(ValueError, match="particle 1"):
+        sphericities(np.stack([desc[0], np.zeros_like(desc[0])]))

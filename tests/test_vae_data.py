@@ -224,6 +224,27 @@ def test_standardizer_condition_fits_saves_and_draws(tmp_path):
         D.Standardizer.fit(desc, condition="sphericity")
 
 
+def test_aspect_sphericity_condition_reads_the_avatars_sphericity(tmp_path):
+    from mbgen.features import sphericities
+    from mbgen.vae.settings import TrainConfig
+
+    desc = D.as_descriptors(_toy(N=12))
+    c = D.aspects_and_sphericity(desc)
+    assert c.shape == (12, 3)
+    np.testing.assert_array_equal(c[:, :2], D.principal_aspects(desc))
+    # the third column is logit phi of the evaluate stage's mesh, inverted exactly
+    np.testing.assert_allclose(1.0 / (1.0 + np.exp(-c[:, 2])), sphericities(desc), rtol=1e-12)
+    st = D.Standardizer.fit(desc, condition="aspect_sphericity")
+    assert st.condition_dim == 3
+    np.testing.assert_allclose(st.conditions(desc).std(axis=0), 1.0, atol=1e-4)
+    st2 = D.Standardizer.load(st.save(tmp_path / "s.npz"))
+    assert st2.condition == "aspect_sphericity"
+    np.testing.assert_allclose(st2.conditions(desc), st.conditions(desc))
+    assert TrainConfig(condition="aspect_sphericity").condition == "aspect_sphericity"
+    with pytest.raises(ValueError, match="aspect_sphericity"):
+        TrainConfig(condition="roundness")
+
+
 def test_park_inactive_keeps_the_solid_and_moves_only_dead_points(tmp_path):
     desc = D.as_descriptors(_toy(seed=7)).copy()
     desc[0, [1, 4], 0] = 0.0

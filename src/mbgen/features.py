@@ -1110,6 +1110,11 @@ def _check_options(opt: _Options) -> None:
         )
 
 
+def _sphericity(volume: float, area: float) -> float:
+    """Wadell's sphericity (Eq. 5): the area of the sphere of the same volume over the area."""
+    return math.pi ** (1.0 / 3.0) * (6.0 * volume) ** (2.0 / 3.0) / area
+
+
 def _features(surface: _Surface, opt: _Options, details: bool) -> dict[str, float]:
     area, volume = surface.area, surface.volume
     lengths = np.sort(_extents(surface.vertices, surface.axes))
@@ -1125,7 +1130,7 @@ def _features(surface: _Surface, opt: _Options, details: bool) -> dict[str, floa
         "Dn": dn,
         "Ds": ds,
         "Dns": dn / ds,
-        "phi": math.pi ** (1.0 / 3.0) * (6.0 * volume) ** (2.0 / 3.0) / area,
+        "phi": _sphericity(volume, area),
         "C": math.pi * ds / p_p,
     }
     if details:
@@ -1230,6 +1235,31 @@ def shape_features_many(
     df = df.reindex(columns=columns)
     df.index = pd.Index(list(names) if names is not None else range(len(items)), name="name")
     return df
+
+
+def sphericities(desc, *, resolution: int = 48) -> np.ndarray:
+    """Sphericity φ (Eq. 5) of metaball descriptors (N, n, 4) = (k, x, y, z) per control point, shape (N,).
+
+    The same mesh and the same φ as `shape_features` at `resolution`, from the surface's area and
+    volume alone: without the search for the largest shadow (most of `shape_features`' cost), so
+    that a training set's sphericities cost a few milliseconds a grain.
+
+    Raises
+    ------
+    ValueError
+        For descriptors of the wrong shape, or an avatar that cannot be meshed (the message names it).
+    """
+    desc = np.asarray(desc, dtype=np.float64)
+    if desc.ndim != 3 or desc.shape[-1] != 4:
+        raise ValueError(f"sphericities: descriptors must have shape (N, n, 4), got {desc.shape}")
+    out = np.empty(len(desc))
+    for i, d in enumerate(desc):
+        try:
+            s = _as_surface(_Avatar(d[:, 0], d[:, 1:]), "mesh", resolution)
+        except ValueError as exc:
+            raise ValueError(f"particle {i}: {exc}") from exc
+        out[i] = _sphericity(s.volume, s.area)
+    return out
 
 
 def _init_worker() -> None:

@@ -143,8 +143,25 @@ def principal_aspects(desc) -> np.ndarray:
     return np.log(s[:, 1:] / s[:, :1])
 
 
+def aspects_and_sphericity(desc) -> np.ndarray:
+    """The aspect ratios (`principal_aspects`) and logit φ of descriptors (N, n, 4), shape (N, 3).
+
+    φ is the avatar's sphericity as the evaluate stage measures it (`mbgen.features.sphericities`,
+    mesh resolution 48). Why a third condition: the decoder's blends of parents come out rounder
+    and more uniform in φ than the parents (the clones of the Ottawa-like sets are 1.3-1.8 % rounder
+    and their φ std 10-14 % narrower, experiments/paper_datasets), and φ is what a DEM grain's
+    friction depends on; given its φ the decoder has no roundness to average away. Logit, so that
+    a normal fitted to it never draws φ outside (0, 1).
+    """
+    from mbgen.features import sphericities
+
+    desc = np.asarray(desc, dtype=np.float64)
+    phi = np.clip(sphericities(desc), 1e-6, 1.0 - 1e-6)
+    return np.concatenate([principal_aspects(desc), np.log(phi / (1.0 - phi))[:, None]], axis=1)
+
+
 # the conditions a conditional style-learner can read beside z: name -> descriptors (N, n, 4) -> (N, C)
-CONDITIONS = {"none": None, "aspect": principal_aspects}
+CONDITIONS = {"none": None, "aspect": principal_aspects, "aspect_sphericity": aspects_and_sphericity}
 
 
 def random_rotations(key: jax.Array, count: int) -> jax.Array:
@@ -239,7 +256,7 @@ class Standardizer:
     inactive : {"keep", "park"}
         What the model sees of control points with k <= 0 (`park_inactive`): "keep" their
         positions as serialized; "park" each at its avatar's nearest active point.
-    condition : {"none", "aspect"}
+    condition : {"none", "aspect", "aspect_sphericity"}
     cond_mean, cond_cov : ndarray of shape (C,), (C, C)
         Mean and covariance of the parents' conditions (aspect; None for none). The decoder
         reads them standardised, (c − mean) / sqrt(diag cov).

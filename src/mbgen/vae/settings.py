@@ -171,8 +171,8 @@ class TrainConfig:
             raise ValueError(f"train.learning_rate must be > 0, got {self.learning_rate}")
         if self.slot_radius < 0:
             raise ValueError(f"train.slot_radius must be >= 0, got {self.slot_radius}")
-        if self.condition not in ("none", "aspect"):
-            raise ValueError(f"train.condition must be 'none' or 'aspect', got '{self.condition}'")
+        if self.condition not in ("none", "aspect", "aspect_sphericity"):
+            raise ValueError(f"train.condition must be 'none', 'aspect' or 'aspect_sphericity', got '{self.condition}'")
         if self.condition_noise < 0:
             raise ValueError(f"train.condition_noise must be >= 0, got {self.condition_noise}")
         if self.inactive not in INACTIVE:

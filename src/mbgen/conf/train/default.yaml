@@ -25,7 +25,8 @@ slot_radius: 0.0
 # control points along the 2nd and 3rd principal axes over the 1st, vae.data.principal_aspects)
 # beside z, each clone's drawn from a normal fitted to the parents'; none: the paper's VAE.
 # Aspect measured best: on the stones the clones' CSF / D_ns / sphericity std errors 5.5 / 7.9 / 9.0 %
-# against 26.7 / 22.4 / 29.8 % unconditional (experiments/vae_size/probe.md)
+# against 26.7 / 22.4 / 29.8 % unconditional (experiments/vae_size/probe.md). aspect_sphericity: the
+# aspects and the avatar's sphericity (logit phi, vae.data.aspects_and_sphericity), drawn jointly
 condition: aspect
 # std of Gaussian noise added to the (standardised) conditions in training; 0: none
 condition_noise: 0.0
