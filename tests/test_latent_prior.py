@@ -114,3 +114,24 @@ def test_parent_factors_are_the_picked_parents_with_jitter():
         draw_factors(jax.random.key(1), z[:5], kind="parent", mu=mu, logvar=None, factors=f, pick=none)
     with pytest.raises(ValueError, match="generate.factors: 'copula' is not one of"):
         draw_factors(jax.random.key(1), z[:5], kind="copula", mu=mu, logvar=None, factors=f)
+
+
+def test_smoothed_factors_keep_the_parents_mean_and_variance():
+    from mbgen.latent_prior import draw_factors
+
+    rng = np.random.default_rng(3)
+    mu = rng.normal(size=(12, 4))
+    f = rng.normal([0.5, -1.0], [0.3, 2.0], (12, 2))
+    z, pick = sample_prior(jax.random.key(0), 40000, 4, kind="aggregate", mu=mu, logvar=np.zeros_like(mu), with_pick=True)
+    kw = dict(mu=mu, logvar=None, factors=f, pick=pick, jitter=0.5)
+    smoothed = draw_factors(jax.random.key(1), z, kind="smoothed", **kw)
+    parent = draw_factors(jax.random.key(1), z, kind="parent", **kw)
+    # the parents' (ML) mean and variance, which the picks alone reproduce up to sampling noise
+    np.testing.assert_allclose(smoothed.mean(axis=0), f[pick].mean(axis=0), atol=0.02 * f.std(axis=0).max())
+    np.testing.assert_allclose(smoothed.var(axis=0), f[pick].var(axis=0), rtol=0.03)
+    # the plain jitter widens each variance by 1 + j^2
+    np.testing.assert_allclose(parent.var(axis=0), 1.25 * f[pick].var(axis=0), rtol=0.03)
+    # the same draws, shrunk about the parents' mean
+    np.testing.assert_allclose(smoothed, f.mean(axis=0) + (parent - f.mean(axis=0)) / np.sqrt(1.25), rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="smoothed needs generate.prior=aggregate"):
+        draw_factors(jax.random.key(1), z[:5], kind="smoothed", mu=mu, logvar=None, factors=f, pick=-np.ones(5, int))

@@ -29,11 +29,19 @@ standardised aspects) (generate.factors, `draw_factors`):
   normal (`draw_factors`), so f's marginal is the parents' normal;
 * ``parent`` — with the aggregate prior only: the picked parent's own f plus a jitter of
   `jitter` × each factor's parents' std (a parent's posterior with its own factors, as the
-  reconstruction; the jitter moves the draws away from copies).
+  reconstruction; the jitter moves the draws away from copies);
+* ``smoothed`` — with the aggregate prior only: the picked parent's f, shrunk towards the
+  parents' mean and jittered so that each factor keeps the parents' mean and variance:
+  f = f̄ + (f_i − f̄ + j s ε) / sqrt(1 + j²), with s the parents' std and j `jitter` (Silverman's
+  shrunk smoothed bootstrap, 1986, §6.4.1). ``parent`` widens each factor's variance by 1 + j²
+  (at j = 0.5 the clones' sizes spread 12 % wider than the parents', experiments/clone_spread);
+  this draw does not. The factors stay those of the parent whose z was drawn, so z and f agree:
+  a z read with another grain's aspects decodes to a rounder grain (the same experiments).
 
 References
 ----------
-Paper §2.3 (sampling from N(0, 1)); Tomczak & Welling (2018), "VAE with a VampPrior", AISTATS.
+Paper §2.3 (sampling from N(0, 1)); Tomczak & Welling (2018), "VAE with a VampPrior", AISTATS;
+Silverman (1986), "Density Estimation for Statistics and Data Analysis", §6.4.1 (shrunk smoothed bootstrap).
 """
 
 from __future__ import annotations
@@ -44,7 +52,7 @@ import numpy as np
 __all__ = ["PRIORS", "FACTOR_DRAWS", "sample_prior", "aggregate_cov", "fit_conditional", "draw_factors"]
 
 PRIORS = ("standard", "aggregate")
-FACTOR_DRAWS = ("independent", "conditional", "parent")
+FACTOR_DRAWS = ("independent", "conditional", "parent", "smoothed")
 
 
 def sample_prior(key: jax.Array, count: int, latent: int, *, kind: str = "standard", mu=None, logvar=None,
@@ -166,10 +174,14 @@ def draw_factors(key: jax.Array, z, *, kind: str, mu, logvar, factors, pick=None
         w, v = np.linalg.eigh(resid)
         root = v * np.sqrt(np.maximum(w, 0.0))
         return (fm + (z - zm) @ coef.T + eps @ root.T).astype(np.float32)
-    if kind == "parent":
+    if kind in ("parent", "smoothed"):
         if pick is None or np.any(np.asarray(pick) < 0):
-            raise ValueError("generate.factors=parent needs generate.prior=aggregate (each draw's parent)")
+            raise ValueError(f"generate.factors={kind} needs generate.prior=aggregate (each draw's parent)")
         if not jitter >= 0:
             raise ValueError(f"generate.factor_jitter must be >= 0, got {jitter}")
-        return (f[np.asarray(pick)] + float(jitter) * f.std(axis=0) * eps).astype(np.float32)
+        drawn = f[np.asarray(pick)] + float(jitter) * f.std(axis=0) * eps
+        if kind == "smoothed":
+            mean = f.mean(axis=0)
+            drawn = mean + (drawn - mean) / np.sqrt(1.0 + float(jitter) ** 2)
+        return drawn.astype(np.float32)
     raise ValueError(f"generate.factors: '{kind}' is not one of {list(FACTOR_DRAWS)}")

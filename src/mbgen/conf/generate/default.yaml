@@ -14,7 +14,9 @@ prior_scale: 1.0
 # (mbgen.latent_prior): independent, from the parents' fitted normals apart from z (before issue #19);
 # conditional, from the Gaussian conditional f | z of a joint normal of (z, f) fitted to the parents,
 # z's covariance Cov(mu) + mean sigma^2 + factor_ridge * I; parent (prior=aggregate only), the picked
-# parent's own f plus factor_jitter x the parents' std of each factor
+# parent's own f plus factor_jitter x the parents' std of each factor; smoothed (prior=aggregate only), the
+# same shrunk towards the parents' mean by 1 / sqrt(1 + factor_jitter^2), so that each factor keeps the
+# parents' mean and variance (mbgen.latent_prior)
 factors: independent
 factor_ridge: 0.0
 factor_jitter: 0.25
