@@ -316,12 +316,13 @@ def test_clone_factors_independent_is_the_old_draw_and_joint_draws_have_the_pare
     reach, cond = G.draw_clone_factors(st, key, mu[pick], kind="parent", pick=pick, jitter=0.0, **parents)
     np.testing.assert_allclose(np.log(reach), parents["log_reach"][pick], rtol=1e-5)
     np.testing.assert_allclose(cond, parents["cond"][pick], rtol=1e-5, atol=1e-6)
-    with pytest.raises(ValueError, match="generate.factors"):
-        small_cfg("generate.factors=parent")
+    for kind in ("parent", "smoothed"):
+        with pytest.raises(ValueError, match="generate.factors"):
+            small_cfg(f"generate.factors={kind}", "generate.prior=standard")
 
 
 def test_generate_stage_draws_factors_jointly_when_asked(tmp_path):
-    cfg = small_cfg("train.steps=100", "generate.factors=conditional", "generate.count=20",
+    cfg = small_cfg("train.steps=100", "generate.prior=standard", "generate.factors=conditional", "generate.count=20",
                     "generate.arithmetic.enabled=false", "generate.targeted.enabled=false",
                     "generate.validate.resolution=16", "generate.validate.max_pieces=null", "generate.mesh_resolution=16")
     fake_stage(tmp_path, "serialize", {"avatars.npz": toy_avatars(N=8).save})

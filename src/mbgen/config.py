@@ -466,11 +466,11 @@ class GenerateConfig:
     seed: int = 0
     max_draws: int = 10000
     batch: int = 1000
-    prior: str = "standard"
-    prior_scale: float = 1.0
-    factors: str = "independent"
+    prior: str = "aggregate"
+    prior_scale: float = 2.0
+    factors: str = "smoothed"
     factor_ridge: float = 0.0
-    factor_jitter: float = 0.25
+    factor_jitter: float = 0.5
     validate: ValidityConfig = field(default_factory=ValidityConfig)
     reject_copies: bool = True
     copy_factor: float = 0.25

@@ -7,9 +7,14 @@ max_draws: 10000
 # most candidates decoded and checked in one round
 batch: 1000
 # what z is drawn from (mbgen.latent_prior): standard, N(0, I) as in the paper; aggregate, the mixture
-# of the parents' encoder posteriors q(z | x_i), each of width prior_scale x its sigma
-prior: standard
-prior_scale: 1.0
+# of the parents' encoder posteriors q(z | x_i), each of width prior_scale x its sigma.
+# Default aggregate x2 with factors=smoothed: z and the size/aspects come from one parent, because a z
+# read with drawn aspects decodes rounder (clones' phi mean +1.6 % on ottawa_100, +2.4 % on cobble_20,
+# KS rejecting phi and C in 13 of 72 seed-features over ottawa_10/100 and cobble_20, 3 seeds each;
+# with this draw +0.6 / +1.0 % and 2 of 72), at a narrower CSF spread (std error -9 -> -15 / -22 %)
+# and clones nearer their parents (experiments/clone_spread, "Why the clones are rounder")
+prior: aggregate
+prior_scale: 2.0
 # how a size-factored / aspect-conditioned model's factors f = (log reach, aspects) are drawn beside z
 # (mbgen.latent_prior): independent, from the parents' fitted normals apart from z (before issue #19);
 # conditional, from the Gaussian conditional f | z of a joint normal of (z, f) fitted to the parents,
@@ -17,9 +22,9 @@ prior_scale: 1.0
 # parent's own f plus factor_jitter x the parents' std of each factor; smoothed (prior=aggregate only), the
 # same shrunk towards the parents' mean by 1 / sqrt(1 + factor_jitter^2), so that each factor keeps the
 # parents' mean and variance (mbgen.latent_prior)
-factors: independent
+factors: smoothed
 factor_ridge: 0.0
-factor_jitter: 0.25
+factor_jitter: 0.5
 # validity check on a grid fitted to each solid: reject empty solids and, when max_pieces is set,
 # solids of more than max_pieces connected pieces (null: do not check connectedness). Pieces are
 # screened at `resolution` and settled at `fine` (the export mesh's resolution; null: at
