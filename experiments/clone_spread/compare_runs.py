@@ -1,13 +1,14 @@
 """Clones against parents, run against run: signed errors and KS over seeds, from finished run folders.
 
-    python experiments/clone_spread/compare_runs.py LABEL=RUN[,RUN...] [LABEL=RUN,...] [--md]
+    python experiments/clone_spread/compare_runs.py LABEL=RUN[,RUN...] [LABEL=RUN,...] [--md] [--paper=DATA]
 
 Each RUN is a run folder whose evaluate stage finished (evaluate/comparison.csv) and whose
 generate stage wrote generate/DONE.json. For each label (one setting, its runs one per seed) it
 prints, per feature, the signed relative error of the clones' mean and std against the parents'
 (%), the KS p-value, as mean ± sd over the runs, how many runs KS rejects at p < 0.05, and the
 acceptance rate of generation (--md: one Markdown row per label, each feature's cell "mean error /
-std error"). Signed, unlike the evaluate stage's |errors|: "rounder" and
+std error"; --paper=DATA, e.g. ottawa_100: a last column counting the paper's Appendix-B cells of
+that data set, `mbgen.report.PAPER_APPENDIX_B`, where the mean over the runs of |error| is lower). Signed, unlike the evaluate stage's |errors|: "rounder" and
 "narrower" are what the runs are read for.
 """
 
@@ -45,6 +46,7 @@ def pm(values, digits=1) -> str:
 
 def main(argv):
     md = "--md" in argv
+    paper = next((a.split("=", 1)[1] for a in argv if a.startswith("--paper=")), None)
     groups = [a.split("=", 1) for a in argv if not a.startswith("--")]
     if not groups or any(len(g) != 2 for g in groups):
         raise SystemExit(__doc__)
@@ -61,13 +63,20 @@ def main(argv):
                          "KS p": " / ".join(f"{x:.2g}" for x in p), "KS rejects": f"{sum(x < 0.05 for x in p)} of {len(p)}",
                          "acceptance": " / ".join(f"{a:.3f}" for a in acc)})
         rejects = {f: sum(t.loc[f, "ks_p"] < 0.05 for t in tables) for f in FEATURES}
+        beaten = ""
+        if paper:
+            from mbgen.report import DATA_ORDER, PAPER_APPENDIX_B
+
+            cells = [(np.mean([abs(t.loc[f, col]) for t in tables]), PAPER_APPENDIX_B[f][i][DATA_ORDER.index(paper)])
+                     for f in PAPER_APPENDIX_B for i, col in ((0, "mean"), (1, "std"))]
+            beaten = f"{sum(ours < theirs for ours, theirs in cells)} of {len(cells)}"
         wide.append([label, str(len(runs))]
                     + [f"{pm([t.loc[f, 'mean'] for t in tables])} / {pm([t.loc[f, 'std'] for t in tables])}" for f in FEATURES]
                     + [", ".join(f"{f} {n}" for f, n in rejects.items() if n) or "none",
-                       " / ".join(f"{a:.3f}" for a in acc)])
+                       " / ".join(f"{a:.3f}" for a in acc)] + ([beaten] if paper else []))
     if md:
         # one row per setting: each feature's signed mean / std error (%, mean ± sd over the runs)
-        head = ["setting", "runs", *FEATURES, "KS rejects (runs)", "acceptance"]
+        head = ["setting", "runs", *FEATURES, "KS rejects (runs)", "acceptance"] + (["paper cells beaten"] if paper else [])
         print("| " + " | ".join(head) + " |\n|" + "---|" * len(head))
         for r in wide:
             print("| " + " | ".join(r) + " |")
