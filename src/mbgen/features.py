@@ -1241,8 +1241,8 @@ def sphericities(desc, *, resolution: int = 48) -> np.ndarray:
     """Sphericity φ (Eq. 5) of metaball descriptors (N, n, 4) = (k, x, y, z) per control point, shape (N,).
 
     The same mesh and the same φ as `shape_features` at `resolution`, from the surface's area and
-    volume alone: without the search for the largest shadow (most of `shape_features`' cost), so
-    that a training set's sphericities cost a few milliseconds a grain.
+    volume alone: without the search for the largest shadow (most of `shape_features`' cost; 100
+    Ottawa-like avatars in 8 s on one core, the first call's compilation included).
 
     Raises
     ------

@@ -34,7 +34,8 @@ standardised aspects) (generate.factors, `draw_factors`):
   parents' mean and jittered so that each factor keeps the parents' mean and variance:
   f = f̄ + (f_i − f̄ + j s ε) / sqrt(1 + j²), with s the parents' std and j `jitter` (Silverman's
   shrunk smoothed bootstrap, 1986, §6.4.1). ``parent`` widens each factor's variance by 1 + j²
-  (at j = 0.5 the clones' sizes spread 12 % wider than the parents', experiments/clone_spread);
+  (at j = 0.5 on ottawa_100 the clones' A and V spread 15-17 % wider than the parents',
+  experiments/clone_spread);
   this draw does not. The factors stay those of the parent whose z was drawn, so z and f agree:
   a z read with another grain's aspects decodes to a rounder grain (the same experiments).
 
