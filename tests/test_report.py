@@ -110,3 +110,13 @@ def test_report_main_writes_the_study_tables_for_seeded_runs(monkeypatch, tmp_pa
     text = out.read_text()
     assert text.startswith(study_tables(_seeded_runs()))
     assert "## KS p-values and W1" in text and "--out " + str(out) in text
+
+
+def test_provenance_names_the_commits_in_the_order_the_runs_started():
+    import pandas as pd
+
+    from mbgen.report import provenance
+
+    df = pd.DataFrame({"tag:git_commit": ["ebe504a1234", "ebe504a1234", "b5a824c9876"]})
+    text = provenance("sqlite:///x.db", "paper_datasets", df)
+    assert "code at commit ebe504a, b5a824c;" in text

@@ -259,7 +259,8 @@ def varying(df: pd.DataFrame) -> list[str]:
 
 def provenance(uri: str, study: str | None, df: pd.DataFrame | None = None, command: str | None = None) -> str:
     """Where and when the table was made, and the command that remakes it."""
-    commits = sorted(set(df["tag:git_commit"].str[:7])) if df is not None and "tag:git_commit" in df else []
+    # in the order the runs started (`collect` sorts them so), not alphabetical
+    commits = list(dict.fromkeys(df["tag:git_commit"].str[:7])) if df is not None and "tag:git_commit" in df else []
     command = command or f"python -m mbgen.report --uri {uri} --study {study}"
     return (
         f"Measured {time.strftime('%Y-%m-%d')} on {platform.machine()} ({platform.processor() or 'cpu'}), "
@@ -312,8 +313,9 @@ def main(argv=None) -> None:
         body = ablation_table(df, vary, metrics)
     text = f"{body}\n\n{provenance(args.uri, args.study, df, _command(args))}\n"
     if args.out:
-        args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.write_text(text)
+        from mbgen.io.files import atomic_write_text
+
+        atomic_write_text(args.out, text)
     print(text)
 
 
