@@ -217,11 +217,14 @@ def test_unmeasurable_candidate_is_not_accepted(monkeypatch):
     assert np.isnan(table[0, 0]) and abs(table[1, 0] - 1.0) < 0.02
 
 
-def test_factored_model_draws_sizes_from_the_parents(tmp_path):
-    """train.size=factored: shapes at unit reach, each clone's reach from the parents' log-normal."""
+@pytest.mark.parametrize("draw", [(), ("generate.prior=standard", "generate.factors=independent")],
+                         ids=["default smoothed parents", "paper N(0, I) and fitted normals"])
+def test_factored_model_draws_sizes_from_the_parents(tmp_path, draw):
+    """train.size=factored: shapes at unit reach, each clone's reach with the parents' log-reach mean
+    and spread: from their fitted log-normal, or (the default) its parent's, smoothed."""
     from mbgen.metaball import reach
 
-    cfg = small_cfg("train.steps=100", "train.size=factored", "train.condition=none", "generate.count=200",
+    cfg = small_cfg("train.steps=100", "train.size=factored", "train.condition=none", "generate.count=200", *draw,
                     "generate.targeted.enabled=false",
                     "generate.validate.resolution=16", "generate.validate.max_pieces=null", "generate.mesh_resolution=16")
     av = toy_avatars(N=12)
@@ -234,7 +237,8 @@ def test_factored_model_draws_sizes_from_the_parents(tmp_path):
     generate_stage(cfg, StageContext(run_dir=tmp_path, stage="generate"))
     clones = AvatarSet.load(tmp_path / "generate" / "clones.npz")
     got = np.log(clones.metrics["reach"])
-    # 200 draws of N(m, s) (fewer after rejection): the mean within 4 standard errors, the spread within 25 %
+    # 200 draws with the parents' mean m and spread s (fewer after rejection): the mean within 4
+    # standard errors, the spread within 25 %
     assert abs(got.mean() - log_r.mean()) < 4 * log_r.std() / np.sqrt(len(got))
     assert got.std() == pytest.approx(log_r.std(), rel=0.25)
     # interpolation runs from parent 0 at its size to parent 1 at its size

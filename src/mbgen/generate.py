@@ -1,6 +1,7 @@
 """New avatars from the trained style-learner (paper §2.3, §3.4; SPEC §4); the stage is mbgen.stages.generate.
 
-* sampling: z ~ N(0, I) → decoder → standardisation undone → anomaly cleaning (k < 0 → 0) →
+* sampling: z from the prior (`mbgen.latent_prior`: N(0, I), the paper's, or the parents' aggregate
+  posterior, the default) with each clone's size and aspects → decoder → standardisation undone → anomaly cleaning (k < 0 → 0) →
   validity check (the solid is not empty at the check grid; optionally one connected piece);
 * latent arithmetic: noise around a parent, interpolation between two parents, and
   addition/subtraction z₃ + w (z₁ − z₂), each written by the stage as avatars, STL meshes and a picture strip;

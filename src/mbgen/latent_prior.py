@@ -33,7 +33,9 @@ standardised aspects) (generate.factors, `draw_factors`):
 * ``smoothed`` — with the aggregate prior only: the picked parent's f, shrunk towards the
   parents' mean and jittered so that each factor keeps the parents' mean and variance:
   f = f̄ + (f_i − f̄ + j s ε) / sqrt(1 + j²), with s the parents' std and j `jitter` (Silverman's
-  shrunk smoothed bootstrap, 1986, §6.4.1). ``parent`` widens each factor's variance by 1 + j²
+  shrunk smoothed bootstrap, 1986, §6.4.1, with a kernel per factor: the correlations between
+  factors shrink by 1 / (1 + j²), 0.8 at j = 0.5; a kernel shaped like the factors' covariance
+  would keep them too). ``parent`` widens each factor's variance by 1 + j²
   (at j = 0.5 on ottawa_100 the clones' A and V spread 15-17 % wider than the parents',
   experiments/clone_spread);
   this draw does not. The factors stay those of the parent whose z was drawn, so z and f agree:

@@ -1,6 +1,8 @@
-"""Prior check (SPEC §6): is the learned latent space the N(0, I) that generation samples from?
+"""Prior check (SPEC §6): is the learned latent space the paper's N(0, I) prior?
 
-Generation decodes z ~ N(0, I). That gives parent-like grains only if the *aggregate posterior*
+The paper's generation decodes z ~ N(0, I) (`generate.prior=standard`; the default draws from the
+aggregate posterior itself, `mbgen.latent_prior`, and then this check says whether the latent space
+collapsed and whether N(0, I) would do as well). N(0, I) gives parent-like grains only if the *aggregate posterior*
 of the encoded parents, q(z) = (1/N) Σ_i N(z; μ_i, diag σ_i²), is close to that prior, and only
 if the latent space did not collapse (every q(z | x_i) ≈ N(0, 1), so z carries no information).
 

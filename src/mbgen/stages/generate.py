@@ -165,7 +165,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
                                scale=float(g.prior_scale), with_pick=True)
         # a size-factored model draws each clone's size, a conditional one its aspects: apart from z
         # from the parents' fitted normals (factors=independent), or jointly with z (conditional,
-        # parent; mbgen.latent_prior); the keys are folded from the sampling key, so z is the same
+        # parent, smoothed; mbgen.latent_prior); the keys are folded from the sampling key, so z is the same
         # draw as an unconditional joint model's
         reach, cond = draw_clone_factors(st, key, z, kind=str(g.factors), pick=pick, mu=parent_mu,
                                          logvar=parent_logvar, log_reach=parent_log_reach, cond=parent_cond,
@@ -220,7 +220,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     _refuse_short(delivery, count, f"generate.count={count}", f"generate.max_draws={int(g.max_draws)}", model_dir)
     names = [f"clone_{i:05d}" for i in range(len(clones))]
     meta = {"model": str(model_dir), "seed": int(g.seed), "prior": str(g.prior), "prior_scale": float(g.prior_scale),
-            "factors": str(g.factors),
+            "factors": str(g.factors), "factor_jitter": float(g.factor_jitter),
             "sampled": delivery.drawn, "accepted": delivery.accepted,
             "acceptance_rate": delivery.acceptance_rate, "rejected": reasons}
     AvatarSet(k=clones[..., 0], centers=clones[..., 1:], names=names, units=units,

@@ -1,5 +1,5 @@
-"""Stage `prior_check`: is the aggregate posterior of the encoded parents the N(0, I) that generation
-samples from? (SPEC §6, `mbgen.prior`)
+"""Stage `prior_check`: is the aggregate posterior of the encoded parents the paper's N(0, I) prior,
+and did the latent space collapse? (SPEC §6, `mbgen.prior`)
 """
 
 from __future__ import annotations

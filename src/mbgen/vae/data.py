@@ -148,8 +148,8 @@ def aspects_and_sphericity(desc) -> np.ndarray:
 
     φ is the avatar's sphericity as the evaluate stage measures it (`mbgen.features.sphericities`,
     mesh resolution 48). Why a third condition: the decoder's blends of parents come out rounder
-    and more uniform in φ than the parents (the clones of the Ottawa-like sets are 1.3-1.8 % rounder
-    and their φ std 10-14 % narrower, experiments/paper_datasets), and φ is what a DEM grain's
+    and more uniform in φ than the parents (with the draw of before d092d8b, ottawa_100's clones φ
+    mean +1.6 %, std −7.5 % over 3 seeds, ottawa_290's +1.7 / −13.9 %, experiments/paper_datasets), and φ is what a DEM grain's
     friction depends on; given its φ the decoder has no roundness to average away. Logit, so that
     a normal fitted to it never draws φ outside (0, 1).
     """

@@ -115,7 +115,9 @@ class NoveltyStopConfig:
     """Early stopping on novelty (conf/train/default.yaml, `novelty_stop` block).
 
     Every `every` steps, `draws` latents z ~ N(0, I) (a fixed set) are decoded with factors drawn
-    as generation draws them (`Standardizer.sample_reach`, `sample_conditions`), and the fraction
+    from the parents' fitted normals (`Standardizer.sample_reach`, `sample_conditions`): the paper's
+    draw, `generate.prior=standard generate.factors=independent`, not the default aggregate one,
+    which depends on the posteriors being trained. The fraction
     that copy a parent's shape (`mbgen.compare.nearest_shapes`, nearer than `copy_factor` × the
     parents' median nearest-other-parent distance: generation's copy filter) is taken. Training
     stops at the first check over `max_copy_rate` and keeps the state of the last check under it

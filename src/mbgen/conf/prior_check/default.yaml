@@ -1,5 +1,6 @@
-# Prior check (SPEC §6, mbgen.prior): is the aggregate posterior of the encoded parents the N(0, I)
-# that generation samples from? One NumPyro model for all latent dimensions, NUTS.
+# Prior check (SPEC §6, mbgen.prior): is the aggregate posterior of the encoded parents the paper's
+# N(0, I) prior (generate.prior=standard; the default generate.prior=aggregate draws from that
+# aggregate posterior itself)? It also flags collapse. One NumPyro model for all latent dimensions, NUTS.
 chains: 4
 warmup: 500
 samples: 500

@@ -9,8 +9,8 @@ seed: ${seed}
 # input standardisation fitted on the (augmented) training set: channel (one mean/std per k, x, y, z;
 # the same under any permutation of control points, so it suits shuffling) | feature (one per input)
 standardize: channel
-# factored: the VAE learns shapes at unit reach r = sqrt(sum k) and each clone's size is drawn from a
-# log-normal fitted to the parents' reaches (vae.data.Standardizer); joint: physical descriptors, as in
+# factored: the VAE learns shapes at unit reach r = sqrt(sum k) and each clone gets its own size (a
+# log-normal fitted to the parents' reaches, vae.data.Standardizer, or its parent's: generate.factors); joint: physical descriptors, as in
 # the paper. Factored measured best: a decoder's blends of parents shrink the size spread
 # (experiments/vae_size)
 size: factored
@@ -23,9 +23,9 @@ slots: matched
 slot_radius: 0.0
 # aspect: a conditional VAE whose decoder reads each grain's aspect ratios (log spreads of its
 # control points along the 2nd and 3rd principal axes over the 1st, vae.data.principal_aspects)
-# beside z, each clone's drawn from a normal fitted to the parents'; none: the paper's VAE.
+# beside z, each clone's from a normal fitted to the parents' or its parent's (generate.factors); none: the paper's VAE.
 # Aspect measured best: on the stones the clones' CSF / D_ns / sphericity std errors 5.5 / 7.9 / 9.0 %
-# against 26.7 / 22.4 / 29.8 % unconditional (experiments/vae_size/probe.md). aspect_sphericity: the
+# against 26.7 / 22.4 / 29.8 % unconditional (experiments/vae_size/probe.md, clones from z ~ N(0, I)). aspect_sphericity: the
 # aspects and the avatar's sphericity (logit phi, vae.data.aspects_and_sphericity), drawn jointly
 condition: aspect
 # std of Gaussian noise added to the (standardised) conditions in training; 0: none
