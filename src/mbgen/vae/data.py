@@ -277,8 +277,11 @@ class Standardizer:
 
     @classmethod
     def fit(cls, desc, *, mode: str = "channel", size: str = "joint", slots: str = "sorted", slot_radius: float = 0.0,
-            condition: str = "none", inactive: str = "keep", eps: float = 1e-8) -> "Standardizer":
-        """Fit on oriented (`orient_descriptors`) training descriptors of shape (N, n, 4) at physical size."""
+            condition: str = "none", inactive: str = "keep", eps: float = 1e-8, raw_conditions=None) -> "Standardizer":
+        """Fit on oriented (`orient_descriptors`) training descriptors of shape (N, n, 4) at physical size.
+
+        `raw_conditions`: the descriptors' conditions `CONDITIONS[condition](desc)` (N, C), when the
+        caller has them already (``aspect_sphericity`` meshes every avatar); computed here otherwise."""
         if inactive not in INACTIVE:
             raise ValueError(f"train.inactive must be one of {list(INACTIVE)}, got '{inactive}'")
         if size not in ("factored", "joint"):
@@ -290,7 +293,7 @@ class Standardizer:
         desc = np.asarray(desc, dtype=np.float64)
         log_reach, template, cond_mean, cond_cov = (0.0, 0.0), None, None, None
         if condition != "none":
-            c = CONDITIONS[condition](desc)
+            c = CONDITIONS[condition](desc) if raw_conditions is None else np.asarray(raw_conditions, np.float64)
             # maximum likelihood (ddof 0), as the reach: rotated copies repeat a parent's aspects
             cond_mean, cond_cov = c.mean(axis=0), np.atleast_2d(np.cov(c, rowvar=False, ddof=0))
         if size == "factored":
@@ -323,11 +326,13 @@ class Standardizer:
         """Size of the decoder's condition vector (0: unconditional)."""
         return 0 if self.condition == "none" else len(self.cond_mean)
 
-    def conditions(self, desc) -> np.ndarray:
-        """Descriptors (N, n, 4), any frame, order or size → the decoder's standardised conditions (N, C)."""
+    def conditions(self, desc, raw=None) -> np.ndarray:
+        """Descriptors (N, n, 4), any frame, order or size → the decoder's standardised conditions (N, C).
+
+        `raw`: their unstandardised conditions `CONDITIONS[self.condition](desc)`, if already computed."""
         if self.condition == "none":
             return np.zeros((len(desc), 0), np.float32)
-        c = CONDITIONS[self.condition](desc)
+        c = CONDITIONS[self.condition](desc) if raw is None else np.asarray(raw, np.float64)
         return ((c - self.cond_mean) / self._cond_scale()).astype(np.float32)
 
     def sample_conditions(self, key: jax.Array, count: int) -> np.ndarray:

@@ -24,7 +24,7 @@ import optax
 from flax import nnx
 
 from mbgen.io.files import atomic_write, read_npz, write_npz
-from mbgen.vae.data import (Standardizer, as_descriptors, augment_rotations, orient_descriptors,
+from mbgen.vae.data import (CONDITIONS, Standardizer, as_descriptors, augment_rotations, orient_descriptors,
                             sample_batch, scale_avatars)
 from mbgen.vae.models import VAE
 from mbgen.vae.settings import AnnealerConfig, AugmentConfig, NoveltyStopConfig, TrainConfig, VAEConfig
@@ -301,11 +301,14 @@ def build_trainer(desc, vcfg: VAEConfig, tcfg: TrainConfig) -> Trainer:
     desc = orient_descriptors(as_descriptors(desc, n_control=vcfg.n_control))
     aug_key = jax.random.fold_in(jax.random.key(tcfg.seed), 1)
     data = augment_rotations(desc, aug_key, tcfg.augment.rotations)
+    # the training set's conditions, computed once for the fit and the trainer (aspect_sphericity
+    # meshes every avatar)
+    raw = CONDITIONS[tcfg.condition](data) if tcfg.condition != "none" else None
     standardizer = Standardizer.fit(data, mode=tcfg.standardize, size=tcfg.size, slots=tcfg.slots, slot_radius=tcfg.slot_radius,
-                                    condition=tcfg.condition, inactive=tcfg.inactive)
+                                    condition=tcfg.condition, inactive=tcfg.inactive, raw_conditions=raw)
     # the condition's size follows from the standardizer (train.condition), not from model.*
     vcfg = dataclasses.replace(vcfg, condition=standardizer.condition_dim)
-    return Trainer(vcfg, tcfg, standardizer.prepare(data)[0], standardizer, standardizer.conditions(data))
+    return Trainer(vcfg, tcfg, standardizer.prepare(data)[0], standardizer, standardizer.conditions(data, raw))
 
 
 def fit(
