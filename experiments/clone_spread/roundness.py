@@ -20,6 +20,7 @@ RUN is a finished run folder (serialize/avatars.npz, train/model). Each row deco
 """
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import jax
@@ -36,18 +37,48 @@ from mbgen.vae.data import orient_descriptors
 COPY_FACTOR = 0.25  # evaluate.novelty.copy_factor
 
 
+@dataclasses.dataclass
+class Run:
+    """A finished run's parents (physical descriptors), trained model and the parents' posteriors and factors."""
+
+    desc: np.ndarray
+    model: object
+    st: object
+    mu: np.ndarray
+    logvar: np.ndarray
+    log_r: np.ndarray
+    own_c: np.ndarray | None
+
+    @classmethod
+    def load(cls, run: Path) -> "Run":
+        parents = AvatarSet.load(run / "serialize" / "avatars.npz").physical()
+        desc = parents.vectors().reshape(len(parents), -1, 4)
+        model, st, _ = T.load_model(run / "train" / "model")
+        mu, logvar = T.encode(model, st, orient_descriptors(desc))
+        return cls(desc, model, st, mu, logvar, np.log(reach(parents.k)), st.conditions(desc) if st.condition_dim else None)
+
+
+def draw_clones(r: Run, count: int, prior: str, scale: float, kind: str, jitter: float):
+    """`count` clones drawn as the generate stage draws them (`generate.prior`, `prior_scale`,
+    `factors`, `factor_jitter`), fixed keys: (descriptors, drawn conditions, valid, copies among the valid)."""
+    z, pick = sample_prior(jax.random.key(1), count, r.mu.shape[1], kind=prior, mu=r.mu, logvar=r.logvar, scale=scale,
+                           with_pick=True)
+    reach_, cond = draw_clone_factors(r.st, jax.random.key(2), z, kind=kind, pick=pick, mu=r.mu, logvar=r.logvar,
+                                      log_reach=r.log_r, cond=r.own_c, prior=prior, jitter=jitter)
+    d = decode_latents(r.model, r.st, np.asarray(z, np.float32), reach_, cond)
+    ok, _, _ = check_solids(d)
+    return d, cond, ok, reject_copies(d[ok], r.desc, COPY_FACTOR)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("run", type=Path)
     ap.add_argument("--draws", type=int, default=400)
     args = ap.parse_args()
-    parents = AvatarSet.load(args.run / "serialize" / "avatars.npz").physical()
-    desc = parents.vectors().reshape(len(parents), -1, 4)
-    model, st, _ = T.load_model(args.run / "train" / "model")
-    mu, logvar = T.encode(model, st, orient_descriptors(desc))
+    parents = Run.load(args.run)
+    model, st, desc, mu, logvar, own_c = parents.model, parents.st, parents.desc, parents.mu, parents.logvar, parents.own_c
     phi0 = sphericities(desc)
-    log_r = np.log(reach(parents.k))
-    own_r, own_c = sized(st, log_r), st.conditions(desc) if st.condition_dim else None
+    own_r = sized(st, parents.log_r)
     drawn_r, drawn_c = sample_factors(st, jax.random.key(2), len(desc))
     other = np.random.default_rng(0).permutation(len(desc))
     eps = np.asarray(jax.random.normal(jax.random.key(3), mu.shape))
@@ -71,12 +102,7 @@ def main():
     for prior, scale, kind, jitter in [("standard", 1.0, "independent", 0.0), ("aggregate", 1.0, "independent", 0.0),
                                        ("aggregate", 2.0, "parent", 0.5), ("aggregate", 2.0, "smoothed", 0.5),
                                        ("aggregate", 1.5, "smoothed", 0.5)]:
-        z, pick = sample_prior(jax.random.key(1), m, mu.shape[1], kind=prior, mu=mu, logvar=logvar, scale=scale, with_pick=True)
-        r, c = draw_clone_factors(st, jax.random.key(2), z, kind=kind, pick=pick, mu=mu, logvar=logvar, log_reach=log_r,
-                                  cond=own_c, prior=prior, jitter=jitter)
-        d = decode_latents(model, st, np.asarray(z, np.float32), r, c)
-        ok, _, _ = check_solids(d)
-        copy = reject_copies(d[ok], desc, COPY_FACTOR)
+        d, _, ok, copy = draw_clones(parents, m, prior, scale, kind, jitter)
         phi = sphericities(d[ok][~copy])
         name = f"{prior}" + (f" x{scale:g}" if prior == "aggregate" else "") + f" {kind}" + (f" j{jitter:g}" if jitter else "")
         row(name, phi, ks=f"{stats.ks_2samp(phi0, phi).pvalue:.2g}", valid=f"{ok.sum()} / {m}",
