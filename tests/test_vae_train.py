@@ -77,6 +77,29 @@ def test_toy_vae_beats_mean_predictor_and_keeps_kl():
     assert hist["beta"][-1] == 1.0
 
 
+def test_encoding_each_training_row_once_gives_the_same_step():
+    """Fewer parents than a batch, no shuffling: the trainer encodes the 10 rows once and gathers.
+    One step from the same state, batch and ε must equal encoding all 32 batch rows (to round-off)."""
+    av = toy_avatars(N=10)
+    desc = av.vectors().reshape(len(av), -1, 4)
+    tcfg = _tcfg(rotations=0, shuffle=False, standardize="feature")
+    once = T.build_trainer(desc, SMALL_V, tcfg)
+    every = T.build_trainer(desc, SMALL_V, tcfg, encode_once=False)
+    assert once.encode_rows is not None and every.encode_rows is None
+    (x, c, rows), key = once.batch_and_key(jnp.asarray(5))
+    assert len(np.unique(np.asarray(rows))) < len(rows)  # the batch repeats parents
+    params = once.init_state().params
+    (loss_a, _), grads_a = once.loss_and_grads(params, (x, c, rows), key, 0.5)
+    (loss_b, _), grads_b = every.loss_and_grads(params, (x, c, rows), key, 0.5)
+    np.testing.assert_allclose(float(loss_a), float(loss_b), rtol=1e-6)
+    for a, b in zip(jax.tree_util.tree_leaves(grads_a), jax.tree_util.tree_leaves(grads_b)):
+        scale = float(np.abs(np.asarray(b)).max())
+        assert scale > 0
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=0, atol=1e-5 * scale)
+    # shuffled slots make every drawn row new: nothing to share
+    assert T.build_trainer(desc, SMALL_V, _tcfg(rotations=0, shuffle=True)).encode_rows is None
+
+
 def test_resume_gives_the_same_result(tmp_path):
     desc = toy_avatars(N=12).vectors().reshape(12, -1, 4)
     tcfg = _tcfg()

@@ -226,6 +226,19 @@ def bench_vae(*, settings: str = "default", n_parents: int = 24, chunk: int = 20
     out["scan_compile_s"] = time.perf_counter() - t0
     out["scan_ms_per_step"] = 1e3 * _timeit(run_scan, repeat) / chunk
     out["scan_20k_steps_s"] = 20_000 * out["scan_ms_per_step"] / 1e3
+    out["encode_once"] = int(trainer.encode_rows is not None)
+    if trainer.encode_rows is not None:
+        # the same scanned step encoding every batch row (the step before encode-once), same run
+        every = build_trainer(desc, cfg.model, tcfg, encode_once=False)
+        state_every = every.init_state()
+
+        def run_every():
+            nonlocal state_every
+            state_every, m = every.run_chunk(state_every, chunk)
+            jax.block_until_ready(m["loss"])
+
+        run_every()
+        out["scan_every_row_ms_per_step"] = 1e3 * _timeit(run_every, repeat) / chunk
     out["nnx_jit_20k_steps_s"] = 20_000 * out["nnx_jit_ms_per_step"] / 1e3
 
     m = trainer.model(state)

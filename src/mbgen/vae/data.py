@@ -38,6 +38,7 @@ __all__ = [
     "park_inactive",
     "principal_aspects",
     "sample_batch",
+    "sample_batch_rows",
 ]
 
 
@@ -548,10 +549,16 @@ def sample_batch(key: jax.Array, data, batch_size: int, *, shuffle: bool, mean, 
     With `cond` (M, C), the same rows' conditions come too: returns (batch, conditions).
     Pure JAX, so it runs inside the scanned training loop without leaving the device.
     """
+    x, c, _ = sample_batch_rows(key, data, batch_size, shuffle=shuffle, mean=mean, std=std, cond=cond)
+    return x if cond is None else (x, c)
+
+
+def sample_batch_rows(key: jax.Array, data, batch_size: int, *, shuffle: bool, mean, std, cond=None):
+    """`sample_batch`, also returning the rows of `data` drawn: (batch, conditions or None, rows (batch_size,))."""
     k_idx, k_perm = jax.random.split(key)
     idx = jax.random.randint(k_idx, (batch_size,), 0, data.shape[0])
     x = data[idx]
     if shuffle:
         x = shuffle_control_points(k_perm, x)
     x = (x.reshape(batch_size, -1) - mean) / std
-    return x if cond is None else (x, cond[idx])
+    return x, None if cond is None else cond[idx], idx

@@ -97,6 +97,10 @@ class VAE(nnx.Module):
     def __call__(self, x, key: jax.Array, c=None):
         """Returns (x̂, μ, log σ²) with z = μ + σ ⊙ ε, ε ~ N(0, I) drawn from `key` (q(z | x); c goes to the decoder)."""
         mu, logvar = self.encode(x)
+        return self.decode(self.sample(mu, logvar, key), c), mu, logvar
+
+    @staticmethod
+    def sample(mu, logvar, key: jax.Array):
+        """z = μ + σ ⊙ ε with ε ~ N(0, I) drawn from `key` (paper Eq. 1), one ε per row of μ."""
         eps = jax.random.normal(key, mu.shape, mu.dtype)
-        z = mu + jnp.exp(0.5 * logvar) * eps
-        return self.decode(z, c), mu, logvar
+        return mu + jnp.exp(0.5 * logvar) * eps

@@ -25,7 +25,7 @@ from flax import nnx
 
 from mbgen.io.files import atomic_write, read_npz, write_npz
 from mbgen.vae.data import (CONDITIONS, Standardizer, as_descriptors, augment_rotations, orient_descriptors,
-                            sample_batch, scale_avatars)
+                            sample_batch_rows, scale_avatars)
 from mbgen.vae.models import VAE
 from mbgen.vae.settings import AnnealerConfig, AugmentConfig, NoveltyStopConfig, TrainConfig, VAEConfig
 
@@ -109,9 +109,14 @@ class Trainer:
     standardizer : Standardizer
     cond : ndarray of shape (M, C), optional
         Their standardised conditions (`Standardizer.conditions`), for a conditional model.
+    encode_once : bool
+        Encode the M rows once per step and gather, when M < batch size and slots are not
+        shuffled (the same gradient in exact arithmetic; False encodes every batch row, the
+        benchmark's reference).
     """
 
-    def __init__(self, vcfg: VAEConfig, tcfg: TrainConfig, data: np.ndarray, standardizer: Standardizer, cond=None):
+    def __init__(self, vcfg: VAEConfig, tcfg: TrainConfig, data: np.ndarray, standardizer: Standardizer, cond=None,
+                 encode_once: bool = True):
         self.vcfg, self.tcfg = vcfg, tcfg
         self.standardizer = standardizer
         self.data = jnp.asarray(data, jnp.float32)
@@ -122,6 +127,14 @@ class Trainer:
         self.cond = jnp.asarray(cond)
         self.mean = jnp.asarray(standardizer.mean)
         self.std = jnp.asarray(standardizer.std)
+        # With fewer training rows than a batch and no slot shuffling (a dozen parents, the default
+        # augmentation), every batch repeats rows. The encoder is deterministic, so encoding each row
+        # of the training set once and gathering gives the batch's μ and log σ² and, through the
+        # gather's scatter-add, the same gradient as encoding the repeats: about a third fewer
+        # FLOPs per step on 24 parents (experiments/bench). ε is still drawn per batch row.
+        self.encode_rows = None
+        if encode_once and not tcfg.augment.shuffle and len(data) < tcfg.batch_size:
+            self.encode_rows = (self.data.reshape(len(data), -1) - self.mean) / self.std
         self.tx = optax.adam(tcfg.learning_rate)
         model = VAE(vcfg, rngs=nnx.Rngs(params=tcfg.seed))
         self.graphdef, params = nnx.split(model)
@@ -139,18 +152,27 @@ class Trainer:
     def model(self, state: TrainState) -> VAE:
         return nnx.merge(self.graphdef, state.params)
 
-    def _train_step(self, state: TrainState, batch, key):
-        """One Adam step on `batch` ((B, d) descriptors, (B, C) conditions) with reparameterisation noise from `key`."""
-        beta = beta_schedule(state.step, self.tcfg.annealer)
-        x, c = batch
+    def loss_and_grads(self, params, batch, key, beta):
+        """((loss, (reconstruction, KL)), ∂loss/∂params) of Eq. 2 on `batch` ((B, d) descriptors,
+        (B, C) conditions, (B,) their rows of the training set), reparameterisation noise from `key`."""
+        x, c, rows = batch
 
         def loss_fn(params):
             model = nnx.merge(self.graphdef, params)
-            x_hat, mu, logvar = model(x, key, c)
+            if self.encode_rows is None:
+                mu, logvar = model.encode(x)
+            else:
+                mu, logvar = (m[rows] for m in model.encode(self.encode_rows))
+            x_hat = model.decode(model.sample(mu, logvar, key), c)
             loss, recon, kl = vae_loss(x, x_hat, mu, logvar, beta, self.tcfg.recon_weight)
             return loss, (recon, kl)
 
-        (loss, (recon, kl)), grads = jax.value_and_grad(loss_fn, has_aux=True)(state.params)
+        return jax.value_and_grad(loss_fn, has_aux=True)(params)
+
+    def _train_step(self, state: TrainState, batch, key):
+        """One Adam step on `batch` (as `loss_and_grads` takes it) with reparameterisation noise from `key`."""
+        beta = beta_schedule(state.step, self.tcfg.annealer)
+        (loss, (recon, kl)), grads = self.loss_and_grads(state.params, batch, key, beta)
         updates, opt_state = self.tx.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         metrics = {"loss": loss, "recon": recon, "kl": kl, "beta": beta}
@@ -159,13 +181,13 @@ class Trainer:
     def batch_and_key(self, step):
         """The batch and noise key of step `step` (deterministic in the seed and the step)."""
         k_batch, k_eps = jax.random.split(jax.random.fold_in(self.train_key, step))
-        x, c = sample_batch(k_batch, self.data, self.tcfg.batch_size, shuffle=self.tcfg.augment.shuffle, mean=self.mean, std=self.std,
-                            cond=self.cond)
+        x, c, rows = sample_batch_rows(k_batch, self.data, self.tcfg.batch_size, shuffle=self.tcfg.augment.shuffle, mean=self.mean,
+                                       std=self.std, cond=self.cond)
         if self.tcfg.condition_noise > 0:
             # a noisy condition cannot name its parent, so z must still carry the shape (a key of
             # its own, so the batches and ε are those of a run without noise)
             c = c + self.tcfg.condition_noise * jax.random.normal(jax.random.fold_in(k_batch, 7), c.shape, c.dtype)
-        return (x, c), k_eps
+        return (x, c, rows), k_eps
 
     def _chunk_fn(self, length: int) -> Callable:
         if length not in self._chunks:
@@ -295,7 +317,7 @@ class NoveltyCheck:
         return float(reject_copies(d[live], self.parents, self.copy_factor).sum() / len(d))
 
 
-def build_trainer(desc, vcfg: VAEConfig, tcfg: TrainConfig) -> Trainer:
+def build_trainer(desc, vcfg: VAEConfig, tcfg: TrainConfig, *, encode_once: bool = True) -> Trainer:
     """The parents → the trainer `fit` runs: principal frame (`orient_descriptors`), rotations,
     standardiser (size, slots, conditions) fitted on them, and the model's condition size set from it."""
     desc = orient_descriptors(as_descriptors(desc, n_control=vcfg.n_control))
@@ -308,7 +330,8 @@ def build_trainer(desc, vcfg: VAEConfig, tcfg: TrainConfig) -> Trainer:
                                     condition=tcfg.condition, inactive=tcfg.inactive, raw_conditions=raw)
     # the condition's size follows from the standardizer (train.condition), not from model.*
     vcfg = dataclasses.replace(vcfg, condition=standardizer.condition_dim)
-    return Trainer(vcfg, tcfg, standardizer.prepare(data)[0], standardizer, standardizer.conditions(data, raw))
+    return Trainer(vcfg, tcfg, standardizer.prepare(data)[0], standardizer, standardizer.conditions(data, raw),
+                   encode_once=encode_once)
 
 
 def fit(
