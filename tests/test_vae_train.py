@@ -184,6 +184,15 @@ def test_novelty_stop_keeps_the_last_novel_model(tmp_path, monkeypatch):
     trainer, state, _ = T.fit(desc, SMALL_V, _tcfg(steps=100))
     rate = T.NoveltyCheck(trainer, desc, ns)(state)
     assert 0.0 <= rate <= 1.0
+    # it draws as generate does (train.novelty_stop.prior etc. take generate's): around the
+    # posteriors of the model being checked
+    import mbgen.generate as G
+    seen = {}
+    real = G.draw_clone_inputs
+    monkeypatch.setattr(G, "draw_clone_inputs", lambda *a, **kw: seen.update(kw) or real(*a, **kw))
+    T.NoveltyCheck(trainer, desc, ns)(state)
+    assert (seen["prior"], seen["prior_scale"], seen["factors"]) == ("aggregate", 2.0, "smoothed")
+    np.testing.assert_allclose(seen["mu"], T.encode(trainer.model(state), trainer.standardizer, desc)[0], atol=1e-6)
     # scripted rates: checks at 200 and 400 pass, 600 fails, so the model of step 400 is kept
     rates = iter([0.0, 0.05, 0.5])
     monkeypatch.setattr(T.NoveltyCheck, "__call__", lambda self, s: next(rates))

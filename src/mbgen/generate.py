@@ -32,6 +32,7 @@ __all__ = [
     "check_solids",
     "draw_until",
     "draw_clone_factors",
+    "draw_clone_inputs",
     "validity_options",
     "reject_copies",
     "sample_latents",
@@ -99,6 +100,24 @@ def draw_clone_factors(standardizer, key: jax.Array, z, *, kind: str = "independ
                      pick=pick, ridge=ridge, jitter=jitter, prior=prior)
     reach = np.exp(f[:, 0].astype(np.float64)) if factored else None
     return reach, (f[:, int(factored):] if nc else None)
+
+
+def draw_clone_inputs(standardizer, key: jax.Array, count: int, latent: int, *, prior: str, prior_scale: float,
+                      factors: str, jitter: float, ridge: float, mu, logvar, log_reach, cond):
+    """What a round of `count` clones decodes, drawn as the generate stage draws it: latents z
+    (`mbgen.latent_prior.sample_prior`: `prior` at `prior_scale`) and beside them (reach, conditions)
+    (`draw_clone_factors`: `factors`), from the parents' posteriors (mu, logvar), log reaches and
+    conditions. Returns (z, reach or None, conditions or None)."""
+    from mbgen.latent_prior import sample_prior
+
+    z, pick = sample_prior(key, count, latent, kind=prior, mu=mu, logvar=logvar, scale=prior_scale, with_pick=True)
+    # a size-factored model draws each clone's size, a conditional one its aspects: apart from z
+    # from the parents' fitted normals (factors=independent), or jointly with z (conditional,
+    # parent, smoothed; mbgen.latent_prior); the keys are folded from the sampling key, so z is the same
+    # draw as an unconditional joint model's
+    reach, c = draw_clone_factors(standardizer, key, z, kind=factors, pick=pick, mu=mu, logvar=logvar,
+                                  log_reach=log_reach, cond=cond, ridge=ridge, jitter=jitter, prior=prior)
+    return z, reach, c
 
 
 @dataclasses.dataclass

@@ -25,10 +25,9 @@ import numpy as np
 from mbgen import plots
 from mbgen.config import AppConfig
 from mbgen.generate import (add_latents, check_solids, decode_latents, interpolate_latents, noise_latents,
-                            reject_copies, round_key, draw_clone_factors, sample_latents, sized, targeted_generation,
+                            reject_copies, round_key, draw_clone_inputs, sample_latents, sized, targeted_generation,
                             Delivery, draw_until, validity_options)
 from mbgen.io.files import atomic_write
-from mbgen.latent_prior import sample_prior
 from mbgen.metaball import AvatarSet, Metaball
 from mbgen.vae.train import load_model
 
@@ -161,16 +160,10 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     def draw_with(k_stream, size, round_):
         key = round_key(k_stream, round_)
         t0 = time.time()
-        z, pick = sample_prior(key, size, model.cfg.latent, kind=str(g.prior), mu=parent_mu, logvar=parent_logvar,
-                               scale=float(g.prior_scale), with_pick=True)
-        # a size-factored model draws each clone's size, a conditional one its aspects: apart from z
-        # from the parents' fitted normals (factors=independent), or jointly with z (conditional,
-        # parent, smoothed; mbgen.latent_prior); the keys are folded from the sampling key, so z is the same
-        # draw as an unconditional joint model's
-        reach, cond = draw_clone_factors(st, key, z, kind=str(g.factors), pick=pick, mu=parent_mu,
-                                         logvar=parent_logvar, log_reach=parent_log_reach, cond=parent_cond,
-                                         ridge=float(g.factor_ridge), jitter=float(g.factor_jitter),
-                                         prior=str(g.prior))
+        z, reach, cond = draw_clone_inputs(st, key, size, model.cfg.latent, prior=str(g.prior),
+                                           prior_scale=float(g.prior_scale), factors=str(g.factors),
+                                           jitter=float(g.factor_jitter), ridge=float(g.factor_ridge), mu=parent_mu,
+                                           logvar=parent_logvar, log_reach=parent_log_reach, cond=parent_cond)
         desc = decode_latents(model, st, z, reach, cond)
         t1 = time.time()
         valid, why, _ = check_solids(desc, **vcheck)

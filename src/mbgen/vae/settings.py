@@ -114,10 +114,11 @@ class AugmentConfig:
 class NoveltyStopConfig:
     """Early stopping on novelty (conf/train/default.yaml, `novelty_stop` block).
 
-    Every `every` steps, `draws` latents z ~ N(0, I) (a fixed set) are decoded with factors drawn
-    from the parents' fitted normals (`Standardizer.sample_reach`, `sample_conditions`): the paper's
-    draw, `generate.prior=standard generate.factors=independent`, not the default aggregate one,
-    which depends on the posteriors being trained. The fraction
+    Every `every` steps, `draws` clones are drawn as the generate stage draws them (`prior`,
+    `prior_scale`, `factors`, `factor_jitter`, `factor_ridge`: conf/train/default.yaml takes
+    generate's; an aggregate prior reads the parents' posteriors as the model being trained
+    encodes them at that check; the keys are fixed, so the checks differ only by the model), and
+    decoded. The fraction
     that copy a parent's shape (`mbgen.compare.nearest_shapes`, nearer than `copy_factor` × the
     parents' median nearest-other-parent distance: generation's copy filter) is taken. Training
     stops at the first check over `max_copy_rate` and keeps the state of the last check under it
@@ -132,8 +133,15 @@ class NoveltyStopConfig:
     draws: int = 256
     max_copy_rate: float = 0.05
     copy_factor: float = 0.25
+    prior: str = "aggregate"
+    prior_scale: float = 2.0
+    factors: str = "smoothed"
+    factor_jitter: float = 0.5
+    factor_ridge: float = 0.0
 
     def __post_init__(self):
+        if self.prior not in ("standard", "aggregate"):
+            raise ValueError(f"train.novelty_stop.prior: '{self.prior}' is not one of ['standard', 'aggregate']")
         if self.enabled and (self.every < 1 or self.draws < 1):
             raise ValueError(f"train.novelty_stop: every and draws must be >= 1, got {self.every}, {self.draws}")
         if not 0 <= self.max_copy_rate <= 1:

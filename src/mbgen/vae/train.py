@@ -293,28 +293,39 @@ def active_units(mu, threshold: float = 0.01) -> int:
 
 
 class NoveltyCheck:
-    """The copy rate of a fixed set of prior draws decoded by a model (`NoveltyStopConfig`)."""
+    """The copy rate of a fixed set of draws decoded by a model (`NoveltyStopConfig`), drawn as the
+    generate stage draws them (`mbgen.generate.draw_clone_inputs`) from the model being trained:
+    with an aggregate prior, around the parents' posteriors as the model encodes them at the check."""
 
     def __init__(self, trainer: Trainer, desc, ncfg: NoveltyStopConfig):
-        key = jax.random.fold_in(jax.random.key(trainer.tcfg.seed), 5)
+        self.key = jax.random.fold_in(jax.random.key(trainer.tcfg.seed), 5)
         st = trainer.standardizer
-        self.z = np.asarray(jax.random.normal(jax.random.fold_in(key, 0), (ncfg.draws, trainer.vcfg.latent)))
-        self.reach = None if st.size == "joint" else st.sample_reach(jax.random.fold_in(key, 1), ncfg.draws)
-        self.cond = st.sample_conditions(jax.random.fold_in(key, 2), ncfg.draws) if st.condition_dim else None
-        self.parents = orient_descriptors(as_descriptors(desc, n_control=trainer.vcfg.n_control))
-        self.copy_factor = ncfg.copy_factor
+        desc = as_descriptors(desc, n_control=trainer.vcfg.n_control)
+        self.desc = desc
+        self.parents = orient_descriptors(desc)
+        # the parents' sizes and conditions as the train stage saves them beside their latents
+        _, reach = st.prepare(self.parents)
+        self.log_reach = np.log(np.asarray(reach, np.float64))
+        self.cond = st.conditions(desc) if st.condition_dim else np.zeros((len(desc), 0), np.float32)
+        self.ncfg = ncfg
         self.trainer = trainer
 
     def __call__(self, state: TrainState) -> float:
-        from mbgen.generate import decode_latents, reject_copies
+        from mbgen.generate import decode_latents, draw_clone_inputs, reject_copies
 
+        model, st, ns = self.trainer.model(state), self.trainer.standardizer, self.ncfg
+        mu, logvar = encode(model, st, self.desc)
+        z, reach, cond = draw_clone_inputs(st, self.key, ns.draws, self.trainer.vcfg.latent, prior=ns.prior,
+                                           prior_scale=ns.prior_scale, factors=ns.factors, jitter=ns.factor_jitter,
+                                           ridge=ns.factor_ridge, mu=mu, logvar=logvar, log_reach=self.log_reach,
+                                           cond=self.cond)
         # as generation decodes (negative weights clipped) and filters them
-        d = decode_latents(self.trainer.model(state), self.trainer.standardizer, self.z, self.reach, self.cond)
+        d = decode_latents(model, st, z, reach, cond)
         # an avatar with no weight left is no copy (generation rejects it as empty)
         live = d[..., 0].sum(axis=1) > 0
         if not live.any():
             return 0.0
-        return float(reject_copies(d[live], self.parents, self.copy_factor).sum() / len(d))
+        return float(reject_copies(d[live], self.parents, ns.copy_factor).sum() / len(d))
 
 
 def build_trainer(desc, vcfg: VAEConfig, tcfg: TrainConfig, *, encode_once: bool = True) -> Trainer:

@@ -71,3 +71,10 @@ novelty_stop:
   draws: 256
   max_copy_rate: 0.05
   copy_factor: ${evaluate.novelty.copy_factor}
+  # the checks draw as the generate stage draws (an aggregate prior: around the posteriors the model
+  # being trained gives the parents at that check)
+  prior: ${generate.prior}
+  prior_scale: ${generate.prior_scale}
+  factors: ${generate.factors}
+  factor_jitter: ${generate.factor_jitter}
+  factor_ridge: ${generate.factor_ridge}
