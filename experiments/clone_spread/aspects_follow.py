@@ -1,7 +1,9 @@
 """Does the decoder follow the aspects it is given? CSF / D_ns spread and the decoded aspect ratios' spread
 before and after the copy filter, for three draws of one trained run (600 draws each).
 
-    python experiments/clone_spread/aspects_follow.py RUN
+    python experiments/clone_spread/aspects_follow.py RUN [PRIOR:SCALE:FACTORS:JITTER ...]
+
+(default: standard:1:independent:0 aggregate:2:smoothed:0.5 aggregate:1:smoothed:0)
 
 RUN: a finished run folder (serialize/avatars.npz, train/model, evaluate/features_parents.csv).
 "all": every valid draw; "kept": after generation's copy filter. "decoded aspect std err": the std of
@@ -28,12 +30,14 @@ def std_err(x, ref) -> str:
     return f"{100 * (x.std() / ref.std() - 1):+.1f}"
 
 
-def main(run: Path):
+DEFAULT_DRAWS = [("standard", 1, "independent", 0), ("aggregate", 2, "smoothed", 0.5), ("aggregate", 1, "smoothed", 0.0)]
+
+
+def main(run: Path, draws=DEFAULT_DRAWS):
     r = Run.load(run)
     pf = pd.read_csv(run / "evaluate" / "features_parents.csv")
     pa = principal_aspects(r.desc)
-    for prior, scale, kind, j in [("standard", 1, "independent", 0), ("aggregate", 2, "smoothed", 0.5),
-                                  ("aggregate", 1, "smoothed", 0.0)]:
+    for prior, scale, kind, j in draws:
         d, c, ok, copy = draw_clones(r, DRAWS, prior, scale, kind, j)
         f = shape_features_many(AvatarSet.from_descriptors(d[ok]), workers=1, errors="nan")
         ca = principal_aspects(d[ok])
@@ -44,4 +48,5 @@ def main(run: Path):
 
 
 if __name__ == "__main__":
-    main(Path(sys.argv[1]))
+    specs = [a.split(":") for a in sys.argv[2:]]
+    main(Path(sys.argv[1]), [(p, float(s), k, float(j)) for p, s, k, j in specs] or DEFAULT_DRAWS)
