@@ -120,6 +120,13 @@ def test_resume_gives_the_same_result(tmp_path):
         T.fit(desc[::-1].copy(), SMALL_V, tcfg, checkpoint=tmp_path / "b.npz")
     with pytest.raises(ValueError, match="different settings"):
         T.fit(desc, SMALL_V, _tcfg(learning_rate=3e-4), checkpoint=tmp_path / "b.npz")
+    # a checkpoint that predates a key inside a block (novelty_stop.prior, d6096c6) resumes: it
+    # was trained with that key's default
+    from mbgen.io.files import read_npz, write_npz
+    arrays, header = read_npz(tmp_path / "b.npz", T.CHECKPOINT_FORMAT, T.FORMAT_VERSION, "VAE")
+    del header["train"]["novelty_stop"]["prior"]
+    write_npz(tmp_path / "old.npz", arrays, header)
+    T.load_checkpoint(tmp_path / "old.npz", trainer)
     # fewer steps than the checkpoint holds: refused, not the longer-trained model handed back
     with pytest.raises(ValueError, match=r"checkpoint at step 600 > train.steps=400; delete"):
         T.fit(desc, SMALL_V, _tcfg(steps=400), checkpoint=tmp_path / "b.npz")

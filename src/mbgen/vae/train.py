@@ -275,9 +275,15 @@ def load_checkpoint(path: Path, trainer: Trainer) -> tuple[TrainState, dict[str,
         raise ValueError(f"{path}: checkpoint was trained on a different training set; delete it to start afresh")
     ours, theirs = trainer.tcfg.to_dict(), dict(header.get("train", {}))
     # the step count may grow on resume; anything else that changes the result must match
-    # a key the checkpoint predates (novelty_stop) counts as its default, which it was trained with
+    # a key the checkpoint predates (novelty_stop; inside a block too, as novelty_stop.prior) counts
+    # as its default, which it was trained with
     defaults = TrainConfig().to_dict()
-    diff = sorted(key for key in ours if key != "steps" and ours[key] != theirs.get(key, defaults[key]))
+
+    def saved(key):
+        val = theirs.get(key, defaults[key])
+        return {**defaults[key], **val} if isinstance(defaults[key], dict) and isinstance(val, dict) else val
+
+    diff = sorted(key for key in ours if key != "steps" and ours[key] != saved(key))
     if diff:
         raise ValueError(f"{path}: checkpoint was trained with different settings {diff}; delete it or restore them")
     template = trainer.init_state()
