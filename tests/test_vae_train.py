@@ -127,6 +127,11 @@ def test_resume_gives_the_same_result(tmp_path):
     del header["train"]["novelty_stop"]["prior"]
     write_npz(tmp_path / "old.npz", arrays, header)
     T.load_checkpoint(tmp_path / "old.npz", trainer)
+    # novelty_stop off: its draw (generate's, through the YAML) does not change the training
+    off = T.NoveltyStopConfig(prior_scale=3.0)
+    T.fit(desc, SMALL_V, _tcfg(novelty_stop=off), checkpoint=tmp_path / "b.npz")
+    with pytest.raises(ValueError, match="different settings"):
+        T.fit(desc, SMALL_V, _tcfg(novelty_stop=T.NoveltyStopConfig(enabled=True)), checkpoint=tmp_path / "b.npz")
     # fewer steps than the checkpoint holds: refused, not the longer-trained model handed back
     with pytest.raises(ValueError, match=r"checkpoint at step 600 > train.steps=400; delete"):
         T.fit(desc, SMALL_V, _tcfg(steps=400), checkpoint=tmp_path / "b.npz")

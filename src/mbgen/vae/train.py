@@ -283,7 +283,10 @@ def load_checkpoint(path: Path, trainer: Trainer) -> tuple[TrainState, dict[str,
         val = theirs.get(key, defaults[key])
         return {**defaults[key], **val} if isinstance(defaults[key], dict) and isinstance(val, dict) else val
 
-    diff = sorted(key for key in ours if key != "steps" and ours[key] != saved(key))
+    # novelty_stop off in both changes nothing, whatever its draw (which follows generate.*: a
+    # resume with another generate.prior_scale trains the same)
+    same = {"steps"} | ({"novelty_stop"} if not (ours["novelty_stop"]["enabled"] or saved("novelty_stop")["enabled"]) else set())
+    diff = sorted(key for key in ours if key not in same and ours[key] != saved(key))
     if diff:
         raise ValueError(f"{path}: checkpoint was trained with different settings {diff}; delete it or restore them")
     template = trainer.init_state()
