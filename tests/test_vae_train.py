@@ -180,7 +180,10 @@ def test_vae_benchmark_trains_what_it_names(settings):
         assert (out["size"], out["slots"], out["condition_dim"], out["rotations"]) == ("factored", "matched", 2, 0)
     else:  # TrainConfig.paper()
         assert (out["size"], out["slots"], out["condition_dim"], out["rotations"], out["shuffle"]) == ("joint", "sorted", 0, 9, 1)
-    for key in ("nnx_jit_ms_per_step", "plain_step_ms_per_step", "scan_ms_per_step", "decode_1000_s"):
+    keys = ["nnx_jit_ms_per_step", "plain_step_ms_per_step", "scan_ms_per_step", "decode_1000_s"]
+    # 4 parents < batch 64: the default (unshuffled) trainer encodes them once, timed beside every-row
+    assert out["encode_once"] == int(settings == "default")
+    for key in keys + (["scan_every_row_ms_per_step"] if out["encode_once"] else []):
         assert np.isfinite(out[key]) and out[key] > 0, key
     with pytest.raises(ValueError, match="settings"):
         bench_vae(settings="fast")
@@ -220,6 +223,11 @@ def test_novelty_stop_keeps_the_last_novel_model(tmp_path, monkeypatch):
     assert int(again.step) == 400
     with pytest.raises(ValueError, match="train.novelty_stop.max_copy_rate"):
         T.NoveltyStopConfig(max_copy_rate=1.5)
+    # its draw is checked as generate's is, naming train.novelty_stop
+    with pytest.raises(ValueError, match="train.novelty_stop.factors 'smoothed' needs train.novelty_stop.prior=aggregate"):
+        T.NoveltyStopConfig(enabled=True, prior="standard", factors="smoothed")
+    with pytest.raises(ValueError, match="train.novelty_stop.prior_scale must be > 0"):
+        T.NoveltyStopConfig(enabled=True, prior_scale=0.0)
 
 
 def test_train_stage_records_the_novelty_checks(tmp_path):
@@ -230,3 +238,10 @@ def test_train_stage_records_the_novelty_checks(tmp_path):
     assert metrics["steps"] == 300 and 0 <= metrics["novelty_copy_rate"] <= 1
     config = T.load_model(tmp_path / "train" / "model")[2]
     assert sorted(config["novelty_checks"]) == ["100", "200", "300"] and config["novelty_stopped"] is None
+    # the checks drew with the parents' sizes and aspects as the stage saved them beside their latents
+    desc = toy_avatars(N=10).vectors().reshape(10, -1, 4)
+    check = T.NoveltyCheck(T.build_trainer(desc, cfg.model, cfg.train), desc, cfg.train.novelty_stop)
+    with np.load(tmp_path / "train" / "model" / "latents.npz") as z:
+        assert check.cond.shape[1] == 2  # the default model is aspect-conditioned and size-factored
+        np.testing.assert_allclose(check.log_reach, np.log(z["reach"]), rtol=1e-6)
+        np.testing.assert_allclose(check.cond, z["cond"], rtol=1e-6)

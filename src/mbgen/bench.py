@@ -242,7 +242,8 @@ def bench_vae(*, settings: str = "default", n_parents: int = 24, chunk: int = 20
     out["nnx_jit_20k_steps_s"] = 20_000 * out["nnx_jit_ms_per_step"] / 1e3
 
     m = trainer.model(state)
-    # what the generate stage draws for each clone: z, and its size and aspects where the model has them
+    # z ~ N(0, I), size and aspects from the parents' fitted normals (the paper's draw); the generate
+    # stage's default since d092d8b draws around the parents' posteriors instead, at the same decode cost
     z = sample_latents(jax.random.key(3), clones, vcfg.latent)
     reach, c = sample_factors(st, jax.random.key(4), clones)
     decode_latents(m, st, z, reach, c)

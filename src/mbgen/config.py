@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
-from mbgen.vae.settings import TrainConfig, VAEConfig
+from mbgen.vae.settings import TrainConfig, VAEConfig, check_draw
 
 __all__ = [
     "AppConfig",
@@ -487,13 +487,7 @@ class GenerateConfig:
         _check(self.max_draws >= self.count, "generate.max_draws",
                f"must be >= generate.count ({self.count}); got {self.max_draws}")
         _check(self.batch >= 1, "generate.batch", f"must be >= 1; got {self.batch}")
-        _one_of(self.prior, "generate.prior", ("standard", "aggregate"))
-        _check(self.prior_scale > 0, "generate.prior_scale", f"must be > 0; got {self.prior_scale}")
-        _one_of(self.factors, "generate.factors", ("independent", "conditional", "parent", "smoothed"))
-        _check(self.factors not in ("parent", "smoothed") or self.prior == "aggregate", "generate.factors",
-               f"'{self.factors}' needs generate.prior=aggregate; got prior={self.prior}")
-        _check(self.factor_ridge >= 0, "generate.factor_ridge", f"must be >= 0; got {self.factor_ridge}")
-        _check(self.factor_jitter >= 0, "generate.factor_jitter", f"must be >= 0; got {self.factor_jitter}")
+        check_draw(self, "generate")
 
 
 @dataclass

@@ -52,10 +52,10 @@ from __future__ import annotations
 import jax
 import numpy as np
 
-__all__ = ["PRIORS", "FACTOR_DRAWS", "sample_prior", "aggregate_cov", "fit_conditional", "draw_factors"]
+# the names are the settings' (one list, which the jax-free config checks read too)
+from mbgen.vae.settings import FACTOR_DRAWS, PRIORS
 
-PRIORS = ("standard", "aggregate")
-FACTOR_DRAWS = ("independent", "conditional", "parent", "smoothed")
+__all__ = ["PRIORS", "FACTOR_DRAWS", "sample_prior", "aggregate_cov", "fit_conditional", "draw_factors"]
 
 
 def sample_prior(key: jax.Array, count: int, latent: int, *, kind: str = "standard", mu=None, logvar=None,

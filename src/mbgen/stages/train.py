@@ -37,9 +37,8 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     mu, logvar = encode(model, trainer.standardizer, desc)
     # the parents as the model sees them (slots matched, if so), at physical size: the decoder's
     # slot order is the prepared one, not orient_descriptors' sorted one
-    prepared, parent_reach = trainer.standardizer.prepare(orient_descriptors(desc))
+    prepared, parent_reach, parent_cond = trainer.standardizer.parents(desc)
     factored = tcfg.size == "factored"
-    parent_cond = trainer.standardizer.conditions(desc)
     x_hat = decode(model, trainer.standardizer, mu, parent_reach if factored else None, parent_cond)
     target = scale_avatars(prepared, parent_reach) if factored else prepared
     recon_phys = float(np.mean((x_hat - target) ** 2))

@@ -350,6 +350,13 @@ class Standardizer:
     def _cond_scale(self) -> np.ndarray:
         return np.sqrt(np.maximum(np.diag(self.cond_cov), 1e-12))
 
+    def parents(self, desc) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Descriptors (N, n, 4) in any frame → as the model sees them, what the train stage saves
+        beside their latents: (`prepare` of their principal frame, their reaches (N,), their
+        standardised conditions (N, C))."""
+        prepared, r = self.prepare(orient_descriptors(desc))
+        return prepared, r, self.conditions(desc)
+
     def prepare(self, desc) -> tuple[np.ndarray, np.ndarray]:
         """Canonical descriptors (N, n, 4) → (the model's input: unit reach if factored, slots
         matched if matched, still unstandardised; reaches (N,), ones for joint)."""

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 
-__all__ = ["INACTIVE", "AnnealerConfig", "AugmentConfig", "NoveltyStopConfig", "TrainConfig", "VAEConfig"]
+__all__ = ["INACTIVE", "PRIORS", "FACTOR_DRAWS", "check_draw", "AnnealerConfig", "AugmentConfig", "NoveltyStopConfig", "TrainConfig", "VAEConfig"]
 
 # what the model sees of control points with k <= 0 (`mbgen.vae.data.park_inactive`)
 INACTIVE = ("keep", "park")
@@ -110,6 +110,26 @@ class AugmentConfig:
             raise ValueError(f"train.augment.rotations must be >= 0, got {self.rotations}")
 
 
+PRIORS = ("standard", "aggregate")
+FACTOR_DRAWS = ("independent", "conditional", "parent", "smoothed")
+
+
+def check_draw(cfg, where: str) -> None:
+    """The clone draw's settings (`prior`, `prior_scale`, `factors`, `factor_ridge`, `factor_jitter`
+    of `cfg`), as generate and train.novelty_stop take them; a ValueError names `where`.<key>."""
+    def need(ok, key, message):
+        if not ok:
+            raise ValueError(f"{where}.{key} {message}")
+
+    need(cfg.prior in PRIORS, "prior", f"must be one of {', '.join(PRIORS)}; got {cfg.prior!r}")
+    need(cfg.prior_scale > 0, "prior_scale", f"must be > 0; got {cfg.prior_scale}")
+    need(cfg.factors in FACTOR_DRAWS, "factors", f"must be one of {', '.join(FACTOR_DRAWS)}; got {cfg.factors!r}")
+    need(cfg.factors not in ("parent", "smoothed") or cfg.prior == "aggregate", "factors",
+         f"'{cfg.factors}' needs {where}.prior=aggregate; got prior={cfg.prior}")
+    need(cfg.factor_ridge >= 0, "factor_ridge", f"must be >= 0; got {cfg.factor_ridge}")
+    need(cfg.factor_jitter >= 0, "factor_jitter", f"must be >= 0; got {cfg.factor_jitter}")
+
+
 @dataclasses.dataclass
 class NoveltyStopConfig:
     """Early stopping on novelty (conf/train/default.yaml, `novelty_stop` block).
@@ -140,8 +160,8 @@ class NoveltyStopConfig:
     factor_ridge: float = 0.0
 
     def __post_init__(self):
-        if self.prior not in ("standard", "aggregate"):
-            raise ValueError(f"train.novelty_stop.prior: '{self.prior}' is not one of ['standard', 'aggregate']")
+        if self.enabled:  # off, its draw settings (generate's, through the YAML) are generate's to check
+            check_draw(self, "train.novelty_stop")
         if self.enabled and (self.every < 1 or self.draws < 1):
             raise ValueError(f"train.novelty_stop: every and draws must be >= 1, got {self.every}, {self.draws}")
         if not 0 <= self.max_copy_rate <= 1:

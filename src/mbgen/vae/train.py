@@ -313,9 +313,8 @@ class NoveltyCheck:
         self.desc = desc
         self.parents = orient_descriptors(desc)
         # the parents' sizes and conditions as the train stage saves them beside their latents
-        _, reach = st.prepare(self.parents)
+        _, reach, self.cond = st.parents(desc)
         self.log_reach = np.log(np.asarray(reach, np.float64))
-        self.cond = st.conditions(desc) if st.condition_dim else np.zeros((len(desc), 0), np.float32)
         self.ncfg = ncfg
         self.trainer = trainer
 
