@@ -65,6 +65,8 @@ VARIANTS = {
     "sharp": dict(T0=0.1, T1=0.01, steps=6000, lr=1e-3, band=0.15, tight=0.03, tight_share=0.5, far=0.15, batch=4000),
     # sharper still and longer, lower final lr
     "sharp2": dict(T0=0.05, T1=0.003, steps=12000, lr=5e-4, band=0.1, tight=0.015, tight_share=0.6, far=0.1, batch=4000),
+    # sharp's pool and temperatures, 3x the peak lr and twice the steps: does a bigger step leave the plateau?
+    "hot": dict(T0=0.1, T1=0.01, steps=12000, lr=3e-3, band=0.15, tight=0.03, tight_share=0.5, far=0.15, batch=4000),
 }
 
 
@@ -169,6 +171,16 @@ def _pool_stats(k, c, Q, Y, n_far, T):
     return loss, wrong, iou
 
 
+def error_kinds(k, c, Q, Y, n_far):
+    """Of the pool's band points (not the box ones), the share the avatar misses (inside the true solid,
+    f < 1: rounded edges and corners) and the share it adds (outside the solid, f >= 1: bridged
+    concavities, bulges), mean over grains."""
+    f = np.concatenate([np.asarray(field_at_jit(jnp.asarray(k, jnp.float32), jnp.asarray(c, jnp.float32),
+                                                Q[:, i:i + 20000])) for i in range(0, Q.shape[1] - n_far, 20000)], axis=1)
+    y = np.asarray(Y)[:, :f.shape[1]]
+    return float(np.mean((y > 0) & (f < 1.0))), float(np.mean((y < 0) & (f >= 1.0)))
+
+
 def split(k, c, n2, rng):
     """n -> n2 control points: the largest-k centres split into two at +-0.01 along a random direction."""
     k, c = np.array(k), np.array(c)
@@ -225,7 +237,9 @@ def main():
     ap.add_argument("--overrides", default="{}")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--variants", default="base,sharp")
-    ap.add_argument("--n2", type=int, default=0, help="also the oracle at this n, split from the last variant's avatar")
+    ap.add_argument("--n2", default="", help="also the oracle at these n (comma-separated, increasing), each split "
+                    "from the one before, the first from --n2-variant's n=40 avatar")
+    ap.add_argument("--n2-variant", default="sharp", help="the variant (settings, pool) of the larger-n fits")
     ap.add_argument("--samples", type=int, default=200000)
     ap.add_argument("--out", default="experiments/fit_angular/oracle")
     ap.add_argument("--reuse", action="store_true", help="read the stage fit from DIR/stage_CONFIG_sSEED.npz if there")
@@ -271,6 +285,7 @@ def main():
     print(f"# exact labels: {time.perf_counter() - t1:.0f} s; node spacing (fitting frame) "
           f"{cands[0]['spacing']:.4f}; inside share x box volume / mesh volume: "
           + " ".join(f"{g.name}:{c['vol_check']:.4f}" for g, c in zip(grains, cands)), flush=True)
+    done = {}
     for name in args.variants.split(","):
         v = dict(VARIANTS[name], **({"steps": args.steps} if args.steps else {}))
         P = [draw_pool(c, samples=args.samples, band=v["band"], tight=v["tight"], tight_share=v["tight_share"],
@@ -282,24 +297,32 @@ def main():
         print(f"# oracle {name} {v}: {sec:.1f} s/grain; curve (step, loss at T1, misclassified, box IoU):", flush=True)
         for row in curve:
             print(f"  {row[0]:6d} {row[1]:.5f} {row[2]:.4f} {row[3]:.4f}", flush=True)
+        print("  band points missed / added: start %.4f / %.4f, oracle %.4f / %.4f"
+              % (*error_kinds(k0, c0, Q, Y, n_far), *error_kinds(k1, c1, Q, Y, n_far)), flush=True)
         rows = [{"name": g.name, **measure(g, h, k1[i], c1[i], cfg), "seconds": sec}
                 for i, (g, h) in enumerate(zip(grains, hulls))]
         summary(f"oracle {name} n={k1.shape[1]} seed {args.seed}", rows)
         write(out / f"oracle_{name}_n{k1.shape[1]}_s{args.seed}.csv", rows)
         np.savez(out / f"oracle_{name}_n{k1.shape[1]}_s{args.seed}.npz", k=k1, c=c1)
-        last = (name, v, Q, Y, n_far, k1, c1)
-    if args.n2:
-        name, v, Q, Y, n_far, k1, c1 = last
-        ks, cs = zip(*[split(k1[i], c1[i], args.n2, rng) for i in range(len(grains))])
+        done[name] = (Q, Y, n_far, k1, c1)
+    for n2 in [int(x) for x in args.n2.split(",") if x]:
+        name = args.n2_variant
+        v = dict(VARIANTS[name], **({"steps": args.steps} if args.steps else {}))
+        Q, Y, n_far, k1, c1 = done[name] if n2 == int(args.n2.split(",")[0]) else last
+        ks, cs = zip(*[split(k1[i], c1[i], n2, rng) for i in range(len(grains))])
+        t1 = time.perf_counter()
         k2, c2, curve = oracle_polish(np.stack(ks), np.stack(cs), Q, Y, n_far, v, args.seed)
-        print(f"# oracle {name} at n={args.n2}, split from n={k1.shape[1]}; curve:", flush=True)
+        sec = (time.perf_counter() - t1) / len(grains)
+        print(f"# oracle {name} at n={n2}, split from n={k1.shape[1]}: {sec:.1f} s/grain; curve:", flush=True)
         for row in curve:
             print(f"  {row[0]:6d} {row[1]:.5f} {row[2]:.4f} {row[3]:.4f}", flush=True)
-        rows = [{"name": g.name, **measure(g, h, k2[i], c2[i], cfg), "seconds": np.nan}
+        print("  band points missed / added: oracle %.4f / %.4f" % error_kinds(k2, c2, Q, Y, n_far), flush=True)
+        rows = [{"name": g.name, **measure(g, h, k2[i], c2[i], cfg), "seconds": sec}
                 for i, (g, h) in enumerate(zip(grains, hulls))]
-        summary(f"oracle {name} n={args.n2} seed {args.seed}", rows)
-        write(out / f"oracle_{name}_n{args.n2}_s{args.seed}.csv", rows)
-        np.savez(out / f"oracle_{name}_n{args.n2}_s{args.seed}.npz", k=k2, c=c2)
+        summary(f"oracle {name} n={n2} seed {args.seed}", rows)
+        write(out / f"oracle_{name}_n{n2}_s{args.seed}.csv", rows)
+        np.savez(out / f"oracle_{name}_n{n2}_s{args.seed}.npz", k=k2, c=c2)
+        last = (Q, Y, n_far, k2, c2)
 
 
 if __name__ == "__main__":
