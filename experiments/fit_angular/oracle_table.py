@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-COLS = [("iou", "IoU", 1, False), ("err_phi", "φ err", 100, False), ("err_A", "A err", 100, False),
-        ("err_V", "V err", 100, False), ("err_C", "C err", 100, False)]
+COLS = [("iou", "IoU", 1, False), ("err_phi", "φ err (%)", 100, False), ("err_A", "A err (%)", 100, False),
+        ("err_V", "V err (%)", 100, False), ("err_C", "C err (%)", 100, False)]
 
 
 def main():
@@ -38,7 +38,8 @@ def main():
         print(f"| {name} | " + " | ".join(cells) + " |")
     print(f"\nPer stone, mean over seeds {a.seeds} (IoU; φ, A, V, C errors in %):\n")
     names = list(data)
-    print("| stone | " + " | ".join(f"{lab}: " + " → ".join(names) for _, lab, _, _ in COLS) + " |")
+    print("Each cell: " + " → ".join(names) + ".\n")
+    print("| stone | " + " | ".join(lab for _, lab, _, _ in COLS) + " |")
     print("|---" * (1 + len(COLS)) + "|")
     stones = data[names[0]][0]["name"].tolist()
     for st in stones:
