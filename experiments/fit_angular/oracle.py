@@ -19,13 +19,15 @@ when the data were read; checked again here):
    (`mbgen.serialize.occupancy.occupancy_loss_and_grad`: the hand-written gradient `field_pullback`),
    with k projected onto k >= 0 after each step, n fixed, centres and k free, from the stage's avatar;
    a variant per --variants (temperature schedule, band, steps, lr);
-4. (c) the same from the oracle avatar split to --n2 control points (each centre into two at
-   +-0.01 along a random direction, k halved: the same field up to that offset);
+4. (c) the same from the --n2-variant's oracle avatar split to each --n2 (every centre into two at
+   +-0.01 along a random direction, k halved: nearly the same field), each n from the one before;
 5. every avatar measured by the stage's report (`mbgen.serialize.metrics.fit_metrics` with the
    config's metrics block, i.e. the fit_report.csv columns), and A and phi again with the avatar
    meshed at 96 instead of 48 cells (the report's own meshing error).
 
-Writes DIR/<variant>_s<seed>.csv (quick.py's columns, readable by seeds.py) and prints loss curves.
+Writes DIR/stage_<config>_s<seed>.csv and DIR/oracle_<variant>_n<n>_s<seed>.csv (quick.py's columns plus
+err_A_r96, err_phi_r96; oracle_table.py and seeds.py read them), the avatars (fitting frame) as .npz, and
+prints the loss curves.
 """
 
 from __future__ import annotations
