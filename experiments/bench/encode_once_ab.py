@@ -5,12 +5,11 @@ encoding every batch row, alternating chunk by chunk in one process (the bench's
 """
 import dataclasses, time, sys
 import jax, numpy as np
-from mbgen.bench import _compose
+from mbgen.bench import _compose, vae_parents
 from mbgen.vae.train import build_trainer
 n_par = int(sys.argv[1]) if len(sys.argv) > 1 else 24
 cfg = _compose(); tcfg = dataclasses.replace(cfg.train, steps=20000, scan_steps=200)
-rng = np.random.default_rng(0); n = cfg.model.n_control
-desc = np.concatenate([rng.uniform(0.01, 0.05, (n_par, n, 1)), rng.normal(0, 0.15, (n_par, n, 3))], -1)
+desc = vae_parents(n_par, cfg.model.n_control)
 tr = {"once": build_trainer(desc, cfg.model, tcfg), "every": build_trainer(desc, cfg.model, tcfg, encode_once=False)}
 st = {k: t.init_state() for k, t in tr.items()}
 def run(k):

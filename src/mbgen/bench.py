@@ -171,8 +171,7 @@ def bench_vae(*, settings: str = "default", n_parents: int = 24, chunk: int = 20
     tcfg = cfg.train if settings == "default" else TrainConfig.paper(batch_size=64)
     tcfg = dataclasses.replace(tcfg, steps=20_000, scan_steps=chunk)
     rng = np.random.default_rng(0)
-    n = vcfg.n_control
-    desc = np.concatenate([rng.uniform(0.01, 0.05, (n_parents, n, 1)), rng.normal(0, 0.15, (n_parents, n, 3))], -1)
+    desc = vae_parents(n_parents, vcfg.n_control, rng)
     trainer = build_trainer(desc, vcfg, tcfg)
     vcfg, st = trainer.vcfg, trainer.standardizer
     out = {"settings": settings, "size": tcfg.size, "slots": tcfg.slots, "condition_dim": vcfg.condition,
@@ -263,6 +262,13 @@ def _cpu() -> float:
 # ---------------------------------------------------------------------------------------------
 # evaluate: shape features and metaball meshing
 # ---------------------------------------------------------------------------------------------
+
+
+def vae_parents(count: int, n: int, rng: np.random.Generator | int = 0) -> np.ndarray:
+    """Seeded random training descriptors (count, n, 4) for the VAE benchmarks: weights k in
+    [0.01, 0.05], centres N(0, 0.15²). The step's cost depends on their number, not their shapes."""
+    rng = np.random.default_rng(rng) if isinstance(rng, (int, np.integer)) else rng
+    return np.concatenate([rng.uniform(0.01, 0.05, (count, n, 1)), rng.normal(0, 0.15, (count, n, 3))], -1)
 
 
 def bench_avatars(count: int, n: int = 40, rng: np.random.Generator | int = 0):
@@ -612,14 +618,12 @@ if what == "serialize":
     out["median_iou"] = float(np.nanmedian([r["metrics"]["iou"] for r in res]))
 elif what == "train":
     import dataclasses
-    from mbgen.bench import _compose
+    from mbgen.bench import _compose, vae_parents
     from mbgen.vae.train import build_trainer
     cfg = _compose()
     chunk = min(int(cfg.train.scan_steps), size)
     tcfg = dataclasses.replace(cfg.train, steps=size, scan_steps=chunk)
-    rng = np.random.default_rng(0)
-    n = cfg.model.n_control
-    desc = np.concatenate([rng.uniform(0.01, 0.05, (64, n, 1)), rng.normal(0, 0.15, (64, n, 3))], -1)
+    desc = vae_parents(64, cfg.model.n_control)
     trainer = build_trainer(desc, cfg.model, tcfg)
     state = trainer.init_state()
     t = time.perf_counter()
