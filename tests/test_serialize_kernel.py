@@ -95,3 +95,25 @@ def test_written_out_gradient_matches_autodiff(kind):
     np.testing.assert_allclose(gc, gc_ad, rtol=1e-4, atol=1e-5 * float(jnp.max(jnp.abs(gc_ad))))
     with pytest.raises(ValueError, match="taubin"):
         point_loss_and_grad(k, c, H, w, "taubin")
+
+
+def test_scan_unroll_is_a_speed_knob_only():
+    # one grain's pass takes 10 control points per scan iteration, a batch's 4 (scan_unroll);
+    # the sums run in the same order either way, so f, its gradient and the pullback are bit for bit equal
+    import jax
+
+    from mbgen.serialize.kernel import field_and_gradient_at, field_at, field_pullback, scan_unroll
+
+    rng = np.random.default_rng(5)
+    k = jnp.asarray(rng.uniform(0.01, 0.3, (1, 40)), jnp.float32)
+    c = jnp.asarray(rng.normal(size=(1, 40, 3)) * 0.4, jnp.float32)
+    H = jnp.asarray(rng.normal(size=(1, 2000, 3)), jnp.float32)
+    a = jnp.asarray(rng.normal(size=(1, 2000)), jnp.float32)
+    assert scan_unroll(k, H) == 10
+    assert scan_unroll(jnp.zeros((8, 40)), jnp.zeros((8, 2000, 3))) == 4
+    assert scan_unroll(jnp.zeros((8, 8, 40)), jnp.zeros((8, 1, 2000, 3))) == 4  # the GA's population pass
+    assert scan_unroll(k, H, 3) == 3
+    for fn, args in [(field_at, (k, c, H)), (field_and_gradient_at, (k, c, H)), (field_pullback, (k, c, H, a))]:
+        auto = jax.tree.leaves(jax.jit(fn)(*args))
+        four = jax.tree.leaves(jax.jit(fn, static_argnames="unroll")(*args, unroll=4))
+        assert all(np.array_equal(x, y) for x, y in zip(auto, four)), fn.__name__

@@ -167,7 +167,7 @@ def remove_outliers(points: np.ndarray, *, neighbours: int = 8, std: float = 2.0
     """
     if std <= 0 or len(points) <= neighbours + 1:
         return np.ones(len(points), dtype=bool)
-    d, _ = cKDTree(points).query(points, k=neighbours + 1)
+    d, _ = cKDTree(points).query(points, k=neighbours + 1, workers=-1)
     md = d[:, 1:].mean(axis=1)
     return md <= md.mean() + std * md.std()
 
@@ -216,9 +216,9 @@ def remove_hidden(points: np.ndarray, *, views: int = 40, gamma: float = 2.0, ga
         return np.ones(len(P), bool)
     sub = P[farthest_point_subsample(P, min(int(sample), len(P)), 0)]
     seen = visible_points(sub, views=views, gamma=gamma)
-    d, _ = cKDTree(sub[seen]).query(sub)
+    d, _ = cKDTree(sub[seen]).query(sub, workers=-1)
     keep_sub = d <= gap * float(np.ptp(P, axis=0).max())
-    _, j = cKDTree(sub).query(P)
+    _, j = cKDTree(sub).query(P, workers=-1)
     return keep_sub[j]
 
 
@@ -253,7 +253,7 @@ def orient_normals(points: np.ndarray, normals: np.ndarray, *, neighbours: int =
     k = min(int(neighbours), m - 1)
     if k < 1:
         return N, ""
-    _, nb = cKDTree(P).query(P, k=k + 1)
+    _, nb = cKDTree(P).query(P, k=k + 1, workers=-1)
     nb = nb[:, 1:]
     out = P - P.mean(axis=0)  # from the centroid
     radial = np.sum(out * N, axis=1)

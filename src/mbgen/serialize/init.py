@@ -62,7 +62,7 @@ def interior_points(hull: Hull, *, grid: int = 24) -> tuple[np.ndarray, np.ndarr
     axes = [np.linspace(hull.lo[i], hull.hi[i], grid) for i in range(3)]
     q = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
     q = q[inside_halfspace(hull.equations, q, tol=-1e-9)]
-    d, j = cKDTree(H).query(q)
+    d, j = cKDTree(H).query(q, workers=-1)
     sd = np.sum((q - H[j]) * nrm[j], axis=1)
     keep = sd < 0
     if keep.sum() < 4:
@@ -74,7 +74,7 @@ def interior_points(hull: Hull, *, grid: int = 24) -> tuple[np.ndarray, np.ndarr
 def edge_scores(points: np.ndarray, normals: np.ndarray, neighbours: int = 16):
     """How much the surface turns around each point: 1 − |mean of its neighbours' unit normals|
     (0 on a flat face, larger on edges and corners), and that mean normal, unit length; (m,), (m, 3)."""
-    _, nb = cKDTree(points).query(points, k=min(neighbours, len(points)))
+    _, nb = cKDTree(points).query(points, k=min(neighbours, len(points)), workers=-1)
     mean = normals[nb].mean(axis=1)
     norm = np.linalg.norm(mean, axis=1)
     return 1.0 - norm, mean / np.maximum(norm, 1e-12)[:, None]

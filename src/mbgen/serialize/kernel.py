@@ -17,10 +17,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["population_fitness", "field_at", "field_at_jit", "field_and_gradient_at", "point_loss", "point_losses", "loss", "loss_and_grad", "field_pullback", "point_loss_and_grad", "numpy_fitness", "LOSSES", "surface_misfit", "taubin_distance"]
+__all__ = ["population_fitness", "field_at", "field_at_jit", "field_and_gradient_at", "point_loss", "point_losses", "loss", "loss_and_grad", "field_pullback", "point_loss_and_grad", "numpy_fitness", "scan_unroll", "LOSSES", "surface_misfit", "taubin_distance"]
 
 LOSSES = ("piecewise", "mse", "radial", "taubin")
 _EPS = 1e-6
+# points in one pass (all avatars together) up to which the scans take 10 control points per iteration
+_SHORT_PASS = 4000
 
 
 def _offsets(hx, hy, hz, ci):
@@ -32,13 +34,32 @@ def _offsets(hx, hy, hz, ci):
     return dx, dy, dz, dx * dx + dy * dy + dz * dz
 
 
-def field_at(k, centers, H, unroll: int = 4):
+def scan_unroll(k, H, unroll: int | None = None) -> int:
+    """Control points per iteration of the kernels' scans (`lax.scan`'s unroll): `unroll` when given,
+    else chosen by the size of one pass, the points of every avatar together (k (..., n), H (..., m, 3)).
+
+    A pass over one grain's hull or polish batch (<= 4,000 points) is so short that the loop's own
+    cost per iteration shows (with two threads, their hand-over): 10 control points per iteration cut
+    one grain's 300 gradient steps (n = 40) from 187 to 119 ms at 2,000 points and from 317 to 202 ms
+    at 4,000, while for 8 grains at once 10 gave 680 -> 623 ms at 2,000 points and 1,122 -> 1,407 ms
+    (slower) at 4,000, so longer passes keep 4 (2026-12-18, medians of 10 alternating runs,
+    experiments/serialize_ga_vs_nlopt/unroll_ab.py, its README
+    section 2). The sums run in the same order whatever the unroll: the results are bit for bit the same.
+    """
+    if unroll is not None:
+        return int(unroll)
+    size = int(np.prod(jnp.broadcast_shapes(k.shape[:-1] + (1,), H.shape[:-1]), dtype=np.int64))
+    return 10 if size <= _SHORT_PASS else 4
+
+
+def field_at(k, centers, H, unroll: int | None = None):
     """f at hull points: k (..., n), centers (..., n, 3), H (..., m, 3) -> (..., m).
 
     The sum runs as a `lax.scan` over control points, each step one fused elementwise pass over
     the hull points that XLA vectorises along m. Broadcasting a (..., m, n, 3) block and reducing
-    over n instead ran ~6x slower on this CPU, and a fully unrolled Python loop compiled for over
-    a minute under `grad` (both measured while writing this; see `mbgen.bench`).
+    over n instead ran ~6x slower on this CPU (and in either layout, (m, n) or (n, m), 6-10x slower
+    for the gradient search's steps, 2026-12-18), and a fully unrolled Python loop compiled for over
+    a minute under `grad` (both measured while writing this; see `mbgen.bench`). `unroll`: `scan_unroll`.
     """
     hx, hy, hz = H[..., 0], H[..., 1], H[..., 2]
 
@@ -48,7 +69,7 @@ def field_at(k, centers, H, unroll: int = 4):
         return f + ki[..., None] / jnp.maximum(r2, _EPS * _EPS), None
 
     f0 = jnp.zeros(jnp.broadcast_shapes(k.shape[:-1] + (1,), H.shape[:-1]), k.dtype)
-    f, _ = jax.lax.scan(body, f0, (jnp.moveaxis(k, -1, 0), jnp.moveaxis(centers, -2, 0)), unroll=unroll)
+    f, _ = jax.lax.scan(body, f0, (jnp.moveaxis(k, -1, 0), jnp.moveaxis(centers, -2, 0)), unroll=scan_unroll(k, H, unroll))
     return f
 
 
@@ -59,7 +80,7 @@ def field_at(k, centers, H, unroll: int = 4):
 field_at_jit = jax.jit(field_at, static_argnames=("unroll",))
 
 
-def field_and_gradient_at(k, centers, H, unroll: int = 4):
+def field_and_gradient_at(k, centers, H, unroll: int | None = None):
     """f and |∇f| at hull points: k (..., n), centers (..., n, 3), H (..., m, 3) -> two (..., m).
 
     ∇f = Σ_i −2 k_i (x − x_i) / |x − x_i|⁴, summed in the same scan over control points as f.
@@ -68,7 +89,7 @@ def field_and_gradient_at(k, centers, H, unroll: int = 4):
     return f, jnp.sqrt(gx * gx + gy * gy + gz * gz)
 
 
-def _field_and_gradient_parts(k, centers, H, unroll: int = 4):
+def _field_and_gradient_parts(k, centers, H, unroll: int | None = None):
     """f and the three components of ∇f at H, in one scan over the control points (see above)."""
     hx, hy, hz = H[..., 0], H[..., 1], H[..., 2]
 
@@ -83,7 +104,7 @@ def _field_and_gradient_parts(k, centers, H, unroll: int = 4):
 
     z = jnp.zeros(jnp.broadcast_shapes(k.shape[:-1] + (1,), H.shape[:-1]), k.dtype)
     (f, gx, gy, gz), _ = jax.lax.scan(body, (z, z, z, z), (jnp.moveaxis(k, -1, 0), jnp.moveaxis(centers, -2, 0)),
-                                      unroll=unroll)
+                                      unroll=scan_unroll(k, H, unroll))
     return f, gx, gy, gz
 
 
@@ -185,7 +206,7 @@ def loss(k, centers, H, w, kind: str = "piecewise"):
     return jnp.sum(w * point_losses(k, centers, H, kind), axis=-1)
 
 
-def field_pullback(k, centers, x, a, unroll: int = 4):
+def field_pullback(k, centers, x, a, unroll: int | None = None):
     """The gradient in k and the centres of a loss L that reads the field only through f(x), given
     a = ∂L/∂f at each point: k (..., n), centers (..., n, 3), x (..., B, 3), a (..., B) ->
     (∂L/∂k (..., n), ∂L/∂c (..., n, 3)).
@@ -209,7 +230,8 @@ def field_pullback(k, centers, x, a, unroll: int = 4):
         gc = 2.0 * ki[..., None] * jnp.stack([jnp.sum(b * dx, -1), jnp.sum(b * dy, -1), jnp.sum(b * dz, -1)], -1)
         return None, (jnp.sum(ai, -1), gc)
 
-    _, (gk, gc) = jax.lax.scan(body, None, (jnp.moveaxis(k, -1, 0), jnp.moveaxis(centers, -2, 0)), unroll=unroll)
+    _, (gk, gc) = jax.lax.scan(body, None, (jnp.moveaxis(k, -1, 0), jnp.moveaxis(centers, -2, 0)),
+                               unroll=scan_unroll(k, x, unroll))
     return jnp.moveaxis(gk, 0, -1), jnp.moveaxis(gc, 0, -2)
 
 

@@ -118,7 +118,7 @@ def cloud_agreement(metaball: Metaball, points, normals=None, *, surface: np.nda
     the fit.
     """
     points = np.asarray(points, dtype=np.float64)
-    d, _ = cKDTree(surface).query(points)
+    d, _ = cKDTree(surface).query(points, workers=-1)
     out = {"cloud_dist_mean": float(d.mean() / d_eq), "cloud_dist_p95": float(np.percentile(d, 95) / d_eq),
            "normal_cos": float("nan")}
     if normals is not None:
@@ -261,8 +261,8 @@ def fit_metrics(
         ref_pts, vol = points, float(am.volume)
     d_eq = (6.0 * vol / np.pi) ** (1.0 / 3.0)
     av_pts = np.concatenate([am.vertices, trimesh.sample.sample_surface(am, max(2 * len(points), 5000), seed=0)[0]])
-    d1, _ = cKDTree(av_pts).query(ref_pts)
-    d2, _ = cKDTree(ref_pts).query(am.vertices)
+    d1, _ = cKDTree(av_pts).query(ref_pts, workers=-1)
+    d2, _ = cKDTree(ref_pts).query(am.vertices, workers=-1)
     d = np.concatenate([d1, d2])
     out["dist_mean"] = float(d.mean() / d_eq)
     out["dist_max"] = float(d.max() / d_eq)
