@@ -5,10 +5,23 @@ Hydra's joblib launcher (which runs each job in a loky worker process).
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 from concurrent.futures import Executor
 
 
-def process_pool(workers: int, *, initializer=None) -> Executor:
+def _pin_to_core(counter, cores, then) -> None:
+    """A spawned worker's first act: take the next core of `cores` (round robin, by `counter`) as the
+    only one it runs on, before it imports JAX (whose threads inherit the affinity), then `then()`."""
+    with counter.get_lock():
+        i = counter.value
+        counter.value += 1
+    if cores:
+        os.sched_setaffinity(0, {cores[i % len(cores)]})
+    if then is not None:
+        then()
+
+
+def process_pool(workers: int, *, initializer=None, pin_cores: bool = False) -> Executor:
     """A pool of `workers` fresh (spawned) Python processes, usable as a context manager.
 
     JAX is not fork-safe, so workers are spawned, never forked. A spawned child restores its
@@ -16,6 +29,14 @@ def process_pool(workers: int, *, initializer=None) -> Executor:
     method is "loky", which a plain multiprocessing child does not know ("cannot find context for
     'loky'", then BrokenProcessPool). There the pool is loky's own, whose children import loky first;
     it has the same Executor interface.
+
+    pin_cores: each worker runs on one core of this process's affinity set, round robin (Linux;
+    elsewhere, and under loky, the workers are not pinned). For JAX work of small kernels: each
+    process would otherwise run XLA's threads over every core, and `workers` such processes contend
+    for them (measured on 2 cores, 16 Ottawa-like grains fitted per process in batches of 8, two
+    rounds: one process 1.15 / 1.27 s per grain; two processes pinned to a core each 1.51-1.57 /
+    1.42-1.45 s, 1.5-1.75x the throughput; two unpinned 1.93-1.99 / 1.86-2.00 s, 1.2-1.3x;
+    experiments/serialize_ga_vs_nlopt section 2).
     """
     if mp.get_start_method(allow_none=True) == "loky":
         from joblib.externals.loky import ProcessPoolExecutor as LokyPool
@@ -23,4 +44,9 @@ def process_pool(workers: int, *, initializer=None) -> Executor:
         return LokyPool(max_workers=workers, initializer=initializer)
     from concurrent.futures import ProcessPoolExecutor
 
-    return ProcessPoolExecutor(max_workers=workers, mp_context=mp.get_context("spawn"), initializer=initializer)
+    ctx = mp.get_context("spawn")
+    if pin_cores and hasattr(os, "sched_setaffinity"):
+        cores = sorted(os.sched_getaffinity(0))
+        return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_pin_to_core,
+                                   initargs=(ctx.Value("i", 0), cores, initializer))
+    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=initializer)
