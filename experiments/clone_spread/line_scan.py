@@ -21,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from roundness import COPY_FACTOR, Run  # noqa: E402
 
 from mbgen.compare import nearest_shapes  # noqa: E402
-from mbgen.generate import clip_negative_weights, decode_latents  # noqa: E402
+from mbgen.generate import clip_negative_weights  # noqa: E402
 from mbgen.metaball import AvatarSet  # noqa: E402
 from mbgen.vae.data import orient_descriptors  # noqa: E402
 
@@ -35,7 +35,7 @@ def main():
     n = len(r.mu)
     rng = np.random.default_rng(0)
     ts = np.linspace(-0.5, 1.5, 21)
-    f = np.concatenate([r.log_r.reshape(-1, 1)] + ([r.own_c] if r.own_c is not None else []), 1)
+    f = r.factors()
     parents = AvatarSet.from_descriptors(r.desc)
     oriented = orient_descriptors(r.desc)
     dec, lin = [], []
@@ -43,8 +43,7 @@ def main():
         i, j = rng.choice(n, 2, replace=False)
         z = r.mu[i] + ts[:, None] * (r.mu[j] - r.mu[i])
         fd = f[i] + ts[:, None] * (f[j] - f[i])
-        d = decode_latents(r.model, r.st, z.astype(np.float32), np.exp(fd[:, 0]),
-                           fd[:, 1:].astype(np.float32) if r.own_c is not None else None)
+        d = r.decode(z, fd)
         dist, med = nearest_shapes(AvatarSet.from_descriptors(d), parents)
         dec.append(dist / med)
         line = clip_negative_weights(oriented[i] + ts[:, None, None] * (oriented[j] - oriented[i]))

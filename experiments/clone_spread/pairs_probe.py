@@ -32,7 +32,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 from roundness import COPY_FACTOR, Run, draw_clones  # noqa: E402
 
 from mbgen.features import shape_features_many  # noqa: E402
-from mbgen.generate import check_solids, decode_latents, reject_copies  # noqa: E402
+from mbgen.generate import check_solids, reject_copies  # noqa: E402
 from mbgen.metaball import AvatarSet  # noqa: E402
 
 FEATURES = ["A", "V", "CSF", "Dn", "Ds", "Dns", "phi", "C"]
@@ -50,11 +50,8 @@ def pair_draw(r: Run, count: int, a: float, b: float, noise: float, seed: int = 
     z = r.mu[i] + t[:, None] * (r.mu[j] - r.mu[i])
     if noise:
         z = z + noise * np.exp(0.5 * r.logvar[i]) * rng.standard_normal(z.shape)
-    f = np.concatenate([r.log_r.reshape(-1, 1)] + ([r.own_c] if r.own_c is not None else []), 1)
-    fd = f[i] + t[:, None] * (f[j] - f[i])
-    reach = np.exp(fd[:, 0])
-    cond = fd[:, 1:].astype(np.float32) if r.own_c is not None else None
-    d = decode_latents(r.model, r.st, np.asarray(z, np.float32), reach, cond)
+    f = r.factors()
+    d = r.decode(z, f[i] + t[:, None] * (f[j] - f[i]))
     ok, _, _ = check_solids(d)
     return d, ok, reject_copies(d[ok], r.desc, COPY_FACTOR)
 

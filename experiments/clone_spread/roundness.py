@@ -57,6 +57,15 @@ class Run:
         mu, logvar = T.encode(model, st, orient_descriptors(desc))
         return cls(desc, model, st, mu, logvar, np.log(reach(parents.k)), st.conditions(desc) if st.condition_dim else None)
 
+    def factors(self) -> np.ndarray:
+        """The parents' factors f = (log reach, conditions) as the decoder reads them, (N, 1 + C)."""
+        return np.concatenate([self.log_r.reshape(-1, 1)] + ([self.own_c] if self.own_c is not None else []), 1)
+
+    def decode(self, z, f) -> np.ndarray:
+        """Descriptors of latents z (count, L) read with factors f (count, 1 + C), anomaly-cleaned (a size-factored model)."""
+        return decode_latents(self.model, self.st, np.asarray(z, np.float32), np.exp(np.asarray(f)[:, 0]),
+                              np.asarray(f)[:, 1:].astype(np.float32) if self.own_c is not None else None)
+
 
 def draw_clones(r: Run, count: int, prior: str, scale: float, kind: str, jitter: float):
     """`count` clones drawn as the generate stage draws them (`generate.prior`, `prior_scale`,
