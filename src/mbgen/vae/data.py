@@ -24,7 +24,7 @@ import numpy as np
 from mbgen.metaball import (PRINCIPAL_FLIPS, AvatarSet, Metaball, centers_in_principal_frame, control_point_spread, reach,
                             scale_avatars)
 from mbgen.io.files import atomic_write
-from mbgen.vae.settings import INACTIVE
+from mbgen.vae.settings import CONDITION_NAMES, INACTIVE
 
 __all__ = [
     "as_descriptors",
@@ -161,8 +161,9 @@ def aspects_and_sphericity(desc) -> np.ndarray:
     return np.concatenate([principal_aspects(desc), np.log(phi / (1.0 - phi))[:, None]], axis=1)
 
 
-# the conditions a conditional style-learner can read beside z: name -> descriptors (N, n, 4) -> (N, C)
-CONDITIONS = {"none": None, "aspect": principal_aspects, "aspect_sphericity": aspects_and_sphericity}
+# the conditions a conditional style-learner can read beside z: name -> descriptors (N, n, 4) -> (N, C);
+# the names are the settings' (one list, which the jax-free config checks read)
+CONDITIONS = dict(zip(CONDITION_NAMES, (None, principal_aspects, aspects_and_sphericity), strict=True))
 
 
 def random_rotations(key: jax.Array, count: int) -> jax.Array:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 
-__all__ = ["INACTIVE", "PRIORS", "FACTOR_DRAWS", "check_draw", "AnnealerConfig", "AugmentConfig", "NoveltyStopConfig", "TrainConfig", "VAEConfig"]
+__all__ = ["INACTIVE", "PRIORS", "CONDITION_NAMES", "FACTOR_DRAWS", "check_draw", "AnnealerConfig", "AugmentConfig", "NoveltyStopConfig", "TrainConfig", "VAEConfig"]
 
 # what the model sees of control points with k <= 0 (`mbgen.vae.data.park_inactive`)
 INACTIVE = ("keep", "park")
@@ -111,6 +111,8 @@ class AugmentConfig:
 
 
 PRIORS = ("standard", "aggregate")
+# what a conditional decoder reads beside z (mbgen.vae.data.CONDITIONS maps each to its function)
+CONDITION_NAMES = ("none", "aspect", "aspect_sphericity")
 FACTOR_DRAWS = ("independent", "conditional", "parent", "smoothed")
 
 
@@ -201,8 +203,8 @@ class TrainConfig:
             raise ValueError(f"train.learning_rate must be > 0, got {self.learning_rate}")
         if self.slot_radius < 0:
             raise ValueError(f"train.slot_radius must be >= 0, got {self.slot_radius}")
-        if self.condition not in ("none", "aspect", "aspect_sphericity"):
-            raise ValueError(f"train.condition must be 'none', 'aspect' or 'aspect_sphericity', got '{self.condition}'")
+        if self.condition not in CONDITION_NAMES:
+            raise ValueError(f"train.condition must be one of {', '.join(CONDITION_NAMES)}; got '{self.condition}'")
         if self.condition_noise < 0:
             raise ValueError(f"train.condition_noise must be >= 0, got {self.condition_noise}")
         if self.inactive not in INACTIVE:
