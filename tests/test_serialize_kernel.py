@@ -117,3 +117,9 @@ def test_scan_unroll_is_a_speed_knob_only():
         auto = jax.tree.leaves(jax.jit(fn)(*args))
         four = jax.tree.leaves(jax.jit(fn, static_argnames="unroll")(*args, unroll=4))
         assert all(np.array_equal(x, y) for x, y in zip(auto, four)), fn.__name__
+    # a scan of one loop trip (n < 20 with unroll 10) was not bit-equal for the field-and-gradient scan
+    assert scan_unroll(k[:, :16], H) == 4
+    k16, c16 = k[:, :16], c[:, :16]
+    auto = jax.jit(field_and_gradient_at)(k16, c16, H)
+    four = jax.jit(field_and_gradient_at, static_argnames="unroll")(k16, c16, H, unroll=4)
+    assert all(np.array_equal(x, y) for x, y in zip(auto, four))

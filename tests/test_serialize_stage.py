@@ -42,8 +42,8 @@ def test_stage_writes_avatars_report_and_resumes(tmp_path, monkeypatch):
     monkeypatch.setattr(st, "fit_grains", lambda b, *a, **k: refitted.extend(x.name for x in b) or real_fit(b, *a, **k))
     cfg.serializer.gs.steps = 30
     run_stage(cfg, tmp_path, "serialize")
-    # the last batch (g2 alone) is padded to the batch size with a copy of g2, whose fit is dropped
-    assert sorted(refitted) == ["g0", "g1", "g2", "g2"]
+    # the last batch (g2 alone) is padded inside fit_hulls, not with a second grain g2
+    assert sorted(refitted) == ["g0", "g1", "g2"]
     # a shard does part of the stage: it writes no manifest, and the one before no longer holds
     # (the shard refitted its grains); the plain run after it merges
     cfg.serializer.gs.steps = 20

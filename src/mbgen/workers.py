@@ -9,14 +9,18 @@ import os
 from concurrent.futures import Executor
 
 
-def _pin_to_core(counter, cores, then) -> None:
-    """A spawned worker's first act: take the next core of `cores` (round robin, by `counter`) as the
-    only one it runs on, before it imports JAX (whose threads inherit the affinity), then `then()`."""
+def _pin_to_core(counter, cores, then, workers: int = 0) -> None:
+    """A spawned worker's first act: take the next share of `cores` (by `counter`) as the only cores
+    it runs on, before it imports JAX (whose threads inherit the affinity), then `then()`. With
+    `workers` <= len(cores) the shares are disjoint and together cover `cores` (16 cores, 2 workers:
+    8 each, not 1); with more workers than cores, one core each, round robin."""
     with counter.get_lock():
         i = counter.value
         counter.value += 1
     if cores:
-        os.sched_setaffinity(0, {cores[i % len(cores)]})
+        w = int(workers) if 0 < int(workers) <= len(cores) else len(cores)
+        j = i % w
+        os.sched_setaffinity(0, set(cores[j * len(cores) // w : (j + 1) * len(cores) // w]))
     if then is not None:
         then()
 
@@ -30,7 +34,8 @@ def process_pool(workers: int, *, initializer=None, pin_cores: bool = False) -> 
     'loky'", then BrokenProcessPool). There the pool is loky's own, whose children import loky first;
     it has the same Executor interface.
 
-    pin_cores: each worker runs on one core of this process's affinity set, round robin (Linux;
+    pin_cores: each worker runs on its own share of this process's affinity set (one core each when
+    workers >= cores, round robin; Linux;
     elsewhere, and under loky, the workers are not pinned). For JAX work of small kernels: each
     process would otherwise run XLA's threads over every core, and `workers` such processes contend
     for them (measured on 2 cores, 16 Ottawa-like grains fitted per process in batches of 8, two
@@ -48,5 +53,5 @@ def process_pool(workers: int, *, initializer=None, pin_cores: bool = False) -> 
     if pin_cores and hasattr(os, "sched_setaffinity"):
         cores = sorted(os.sched_getaffinity(0))
         return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_pin_to_core,
-                                   initargs=(ctx.Value("i", 0), cores, initializer))
+                                   initargs=(ctx.Value("i", 0), cores, initializer, workers))
     return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=initializer)

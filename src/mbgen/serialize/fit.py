@@ -398,16 +398,18 @@ def hull_from_config(points, cfg: SerializerConfig, *, normals=None, seed: int =
                         rng=seed, name=name)
 
 
-def fit_grains(grains, scfg: SerializerConfig, *, seed: int = 0) -> list[dict]:
+def fit_grains(grains, scfg: SerializerConfig, *, seed: int = 0, pad_to: int | None = None) -> list[dict]:
     """Fit a batch of grains at once; returns per grain k, centers (fitting frame), hull frame, metrics.
 
     A grain's result depends on its points, its name (its random stream) and the settings, not
     on the other grains of the batch: the serialize stage and the experiments fit through this.
     With ``scfg.n == "auto"`` each grain gets the fewest control points that fit it within
     ``scfg.tolerance`` (`fit_error`), and every result is padded with k = 0 to ``scfg.n_max``.
+    pad_to: fixed n and the batched GA only, fit_hulls runs on that many hulls (the last one repeated)
+    so that a short batch reuses the compiled shapes; the copies get no hull, metrics or result.
     """
     if scfg.n != "auto":
-        return _fit_fixed(grains, scfg, seed=seed)
+        return _fit_fixed(grains, scfg, seed=seed, pad_to=pad_to)
     if not bool(scfg.metrics.features):
         raise ValueError("serializer.n=auto measures each fit's sphericity and area errors: it needs "
                          "serializer.metrics.features=true")
@@ -453,10 +455,14 @@ def pad_result(r: dict, n: int) -> dict:
             "centers": np.concatenate([c, np.zeros((extra, 3), c.dtype)])}
 
 
-def _fit_fixed(grains, scfg: SerializerConfig, *, seed: int = 0) -> list[dict]:
+def _fit_fixed(grains, scfg: SerializerConfig, *, seed: int = 0, pad_to: int | None = None) -> list[dict]:
     t0 = time.perf_counter()
     hulls = [hull_from_config(g.points, scfg, normals=g.normals, seed=seed, name=g.name) for g in grains]
-    res = fit_hulls(hulls, scfg, seed=seed, grain_ids=[grain_id(g.name) for g in grains])
+    ids = [grain_id(g.name) for g in grains]
+    # NLopt's global stage runs one grain at a time: copies there would cost a full search each
+    extra = max(int(pad_to or 0) - len(hulls), 0) if str(scfg.optimizer.name) == "ga" else 0
+    res = fit_hulls(hulls + hulls[-1:] * extra, scfg, seed=seed, grain_ids=ids + ids[-1:] * extra)[: len(hulls)]
+    # seconds: the batch's time over its real grains (the copies' share is what padding cost them)
     per = (time.perf_counter() - t0) / len(grains)
     out = []
     for g, h, r in zip(grains, hulls, res):

@@ -128,7 +128,7 @@ def occupancy_labels(hull: Hull, *, samples: int, band: float, far_fraction: flo
     pad = 0.05 * (hull.hi - hull.lo)
     q = np.concatenate([near, rng.uniform(hull.lo - pad, hull.hi + pad, size=(n_far, 3))])
     kk = min(neighbours, len(H))
-    # the query on every core: the same neighbours, 68 -> 48 ms for 32,000 points on 2 cores (2026-12-18)
+    # the query on every core of this process: the same neighbours, in less time
     d, j = cKDTree(H).query(q, k=kk, workers=-1)
     d, j = d.reshape(len(q), kk), j.reshape(len(q), kk)
     wgt = 1.0 / np.maximum(d, 1e-9)

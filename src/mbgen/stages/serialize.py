@@ -82,13 +82,13 @@ def _load_part(path: Path) -> dict:
 
 
 def _fit_batch(batch, scfg, seed: int, size: int) -> list[dict]:
-    """`fit_grains` of `batch`, padded to `size` grains with copies of its last one whose fits are
-    dropped: a run's last, shorter batch then has the shapes the full batches compiled. Recompiling
+    """`fit_grains` of `batch` with `fit_hulls` padded to `size` hulls (copies of its last one, no
+    hull building or fit metrics for them, fits dropped): a run's last, shorter batch then has the
+    batch size the full batches compiled (the facet bucket may still differ). Recompiling
     for it cost about 13 s on ottawa_100 (4 grains in 18 s against ~10 s per batch of 8), more than
     fitting the copies. A grain's fit does not depend on its neighbours (`fit_grains`), to float
     rounding. With `n=auto` each round refits a different subset anyway: not padded."""
-    pad = [batch[-1]] * (size - len(batch)) if scfg.n != "auto" else []
-    return fit_grains(list(batch) + pad, scfg, seed=seed)[: len(batch)]
+    return fit_grains(list(batch), scfg, seed=seed, pad_to=size if scfg.n != "auto" else None)
 
 
 def run(cfg: AppConfig, ctx) -> dict[str, float]:
