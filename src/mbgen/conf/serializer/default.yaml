@@ -140,7 +140,7 @@ metrics:
   flag_cloud_p95: 0.05
   flag_iou: 0.9
 # grains fitted at once (vectorised), and worker processes fitting batches in parallel, each on its own
-# share of the cores (ottawa_100 on 2 cores: 153 s with 1, 120 s with 2; experiments/serialize_ga_vs_nlopt section 2)
+# share of the cores (ottawa_100 on 2 cores: 153 s with 1, 109-121 s with 2; experiments/serialize_ga_vs_nlopt section 2)
 batch: 8
 workers: 1
 shard: 0
