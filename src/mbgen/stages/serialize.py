@@ -133,8 +133,8 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     else:
         from mbgen.workers import process_pool
 
-        # one core per worker: the fit's kernels are small, and XLA's threads of several processes
-        # over the same cores cost more than they bring (mbgen.workers.process_pool)
+        # each worker on its own share of the cores: the fit's kernels are small, and XLA's threads of
+        # several processes over the same cores cost more than they bring (mbgen.workers.process_pool)
         with process_pool(workers, pin_cores=True) as ex:
             futs = {ex.submit(_fit_batch, b, scfg, seed, size): b for b in batches}
             for fut in cf.as_completed(futs):
