@@ -1,4 +1,4 @@
-"""mbgen.workers.process_pool: spawned workers, optionally one core each."""
+"""mbgen.workers.process_pool: spawned workers, optionally each on its own share of the cores."""
 
 import os
 
@@ -20,21 +20,29 @@ def test_pinned_workers_each_run_on_one_core_of_the_parent_set():
 
 
 @pinnable
-def test_pinning_goes_round_robin_over_the_cores_and_then_runs_the_initializer():
+@pytest.mark.parametrize("workers", [0, 2])
+def test_pinning_shares_the_cores_and_then_runs_the_initializer(workers):
+    # workers 0 (unknown) or more than the cores: one core each, round robin; workers <= cores:
+    # disjoint shares that together cover the parent's set
     import multiprocessing as mp
 
-    from mbgen.workers import _pin_to_core
+    from mbgen.workers import _pin_to_cores
 
     parent = os.sched_getaffinity(0)
     cores = sorted(parent)
-    counter, calls = mp.get_context("spawn").Value("i", 0), []
+    counter, calls, got = mp.get_context("spawn").Value("i", 0), [], []
+    rounds = len(cores) + 1 if workers == 0 else workers
     try:
-        for i in range(len(cores) + 1):
-            _pin_to_core(counter, cores, lambda: calls.append(1))
-            assert os.sched_getaffinity(0) == {cores[i % len(cores)]}
+        for _ in range(rounds):
+            _pin_to_cores(counter, cores, lambda: calls.append(1), workers=workers)
+            got.append(os.sched_getaffinity(0))
     finally:
         os.sched_setaffinity(0, parent)
-    assert counter.value == len(cores) + 1 and len(calls) == len(cores) + 1
+    assert counter.value == rounds and len(calls) == rounds
+    if workers == 0:
+        assert got == [{cores[i % len(cores)]} for i in range(rounds)]
+    else:
+        assert got[0] | got[1] == parent and not got[0] & got[1] or len(cores) < 2
 
 
 def test_unpinned_workers_keep_the_parent_affinity():
@@ -43,20 +51,3 @@ def test_unpinned_workers_keep_the_parent_affinity():
     with process_pool(1) as ex:
         assert ex.submit(os.sched_getaffinity, 0).result() == os.sched_getaffinity(0)
 
-
-@pinnable
-def test_pinned_workers_split_the_parent_set_when_there_are_more_cores_than_workers():
-    import multiprocessing as mp
-
-    from mbgen.workers import _pin_to_core
-
-    parent = os.sched_getaffinity(0)
-    cores = sorted(parent)
-    counter, got = mp.get_context("spawn").Value("i", 0), []
-    try:
-        for _ in range(2):
-            _pin_to_core(counter, cores, None, workers=2)
-            got.append(os.sched_getaffinity(0))
-    finally:
-        os.sched_setaffinity(0, parent)
-    assert got[0] | got[1] == parent and not got[0] & got[1] or len(cores) < 2

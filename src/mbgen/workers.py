@@ -9,7 +9,7 @@ import os
 from concurrent.futures import Executor
 
 
-def _pin_to_core(counter, cores, then, workers: int = 0) -> None:
+def _pin_to_cores(counter, cores, then, workers: int = 0) -> None:
     """A spawned worker's first act: take the next share of `cores` (by `counter`) as the only cores
     it runs on, before it imports JAX (whose threads inherit the affinity), then `then()`. With
     `workers` <= len(cores) the shares are disjoint and together cover `cores` (16 cores, 2 workers:
@@ -35,8 +35,8 @@ def process_pool(workers: int, *, initializer=None, pin_cores: bool = False) -> 
     it has the same Executor interface.
 
     pin_cores: each worker runs on its own share of this process's affinity set (one core each when
-    workers >= cores, round robin; Linux;
-    elsewhere, and under loky, the workers are not pinned). For JAX work of small kernels: each
+    there are at least as many workers as cores, round robin; Linux only: elsewhere, and under loky,
+    the workers are not pinned). For JAX work of small kernels: each
     process would otherwise run XLA's threads over every core, and `workers` such processes contend
     for them (measured on 2 cores, 16 Ottawa-like grains fitted per process in batches of 8, two
     rounds: one process 1.15 / 1.27 s per grain; two processes pinned to a core each 1.51-1.57 /
@@ -52,6 +52,6 @@ def process_pool(workers: int, *, initializer=None, pin_cores: bool = False) -> 
     ctx = mp.get_context("spawn")
     if pin_cores and hasattr(os, "sched_setaffinity"):
         cores = sorted(os.sched_getaffinity(0))
-        return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_pin_to_core,
+        return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_pin_to_cores,
                                    initargs=(ctx.Value("i", 0), cores, initializer, workers))
     return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=initializer)

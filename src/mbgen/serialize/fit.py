@@ -405,8 +405,12 @@ def fit_grains(grains, scfg: SerializerConfig, *, seed: int = 0, pad_to: int | N
     on the other grains of the batch: the serialize stage and the experiments fit through this.
     With ``scfg.n == "auto"`` each grain gets the fewest control points that fit it within
     ``scfg.tolerance`` (`fit_error`), and every result is padded with k = 0 to ``scfg.n_max``.
-    pad_to: fixed n and the batched GA only, fit_hulls runs on that many hulls (the last one repeated)
-    so that a short batch reuses the compiled shapes; the copies get no hull, metrics or result.
+    pad_to: with a fixed n and the GA, `fit_hulls` runs on that many hulls, the last one repeated
+    (the copies get no hull building, fit report or result), so that a run's last, shorter batch has
+    the batch size the full ones compiled (its facet bucket may still differ). Recompiling for it cost
+    about 13 s on ottawa_100 (4 grains in 18 s against ~10 s per batch of 8), more than fitting the
+    copies. Not under NLopt, whose global stage runs one grain at a time, nor with n=auto, whose
+    rounds refit different subsets anyway.
     """
     if scfg.n != "auto":
         return _fit_fixed(grains, scfg, seed=seed, pad_to=pad_to)

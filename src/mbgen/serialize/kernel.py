@@ -43,8 +43,7 @@ def scan_unroll(k, H, unroll: int | None = None) -> int:
     one grain's 300 gradient steps (n = 40) from 187 to 119 ms at 2,000 points and from 317 to 202 ms
     at 4,000, while for 8 grains at once 10 gave 680 -> 623 ms at 2,000 points and 1,122 -> 1,407 ms
     (slower) at 4,000, so longer passes keep 4 (2026-12-18, medians of 10 alternating runs,
-    experiments/serialize_ga_vs_nlopt/unroll_ab.py, its README
-    section 2). The sums run in the same order whatever the unroll, and for n >= 20 the results were
+    experiments/serialize_ga_vs_nlopt/unroll_ab.py and its README section 2). The sums run in the same order whatever the unroll, and for n >= 20 the results were
     equal bit for bit at every n tried (20-45, 80, 160; a test checks n = 40); with fewer control points
     unroll 10 is one loop trip, which XLA fuses differently (the field-and-gradient scan then differed in
     the last bit at n = 8-19), so those keep 4.
@@ -52,9 +51,6 @@ def scan_unroll(k, H, unroll: int | None = None) -> int:
     if unroll is not None:
         return int(unroll)
     size = int(np.prod(jnp.broadcast_shapes(k.shape[:-1] + (1,), H.shape[:-1]), dtype=np.int64))
-    # below 2 x 10 control points the unrolled scan runs at most one loop trip, which XLA flattens and
-    # fuses differently: the field-and-gradient scan then differs from unroll 4 in the last bit
-    # (n = 8-19, 2026-12-18 review); from 20 on it was equal for every n tried (20-45, 80, 160)
     return 10 if size <= _SHORT_PASS and k.shape[-1] >= 20 else 4
 
 

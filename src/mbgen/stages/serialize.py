@@ -81,16 +81,6 @@ def _load_part(path: Path) -> dict:
                     metrics=json.loads(str(z["metrics"])))
 
 
-def _fit_batch(batch, scfg, seed: int, size: int) -> list[dict]:
-    """`fit_grains` of `batch` with `fit_hulls` padded to `size` hulls (copies of its last one, no
-    hull building or fit metrics for them, fits dropped): a run's last, shorter batch then has the
-    batch size the full batches compiled (the facet bucket may still differ). Recompiling
-    for it cost about 13 s on ottawa_100 (4 grains in 18 s against ~10 s per batch of 8), more than
-    fitting the copies. A grain's fit does not depend on its neighbours (`fit_grains`), to float
-    rounding. With `n=auto` each round refits a different subset anyway: not padded."""
-    return fit_grains(list(batch), scfg, seed=seed, pad_to=size if scfg.n != "auto" else None)
-
-
 def run(cfg: AppConfig, ctx) -> dict[str, float]:
     """Read segment/grains.npz, writes serialize/avatars.npz and fit_report.csv.
 
@@ -123,11 +113,11 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     batches = [todo[i : i + B] for i in range(0, len(todo), B)]
     bar = progress(range(len(todo)), desc="serialize", total=len(todo), enabled=bool(cfg.progress))
     t0 = time.perf_counter()
-    # a lone batch is its own shape; in a run of several, the last is padded to B (`_fit_batch`)
+    # a lone batch is its own shape; in a run of several, the last is padded to B (`fit_grains`' pad_to)
     size = B if len(batches) > 1 else len(todo)
     if workers == 1 or len(batches) <= 1:
         for b in batches:
-            for r in _fit_batch(b, scfg, seed, size):
+            for r in fit_grains(b, scfg, seed=seed, pad_to=size):
                 _save_part(parts, {**r, "fingerprint": prints[r["name"]]})
             bar.update(len(b))
     else:
@@ -136,7 +126,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
         # each worker on its own share of the cores: the fit's kernels are small, and XLA's threads of
         # several processes over the same cores cost more than they bring (mbgen.workers.process_pool)
         with process_pool(workers, pin_cores=True) as ex:
-            futs = {ex.submit(_fit_batch, b, scfg, seed, size): b for b in batches}
+            futs = {ex.submit(fit_grains, b, scfg, seed=seed, pad_to=size): b for b in batches}
             for fut in cf.as_completed(futs):
                 for r in fut.result():
                     _save_part(parts, {**r, "fingerprint": prints[r["name"]]})
