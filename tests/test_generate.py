@@ -83,6 +83,36 @@ def test_check_solids_stray_shortcut_keeps_the_full_fine_checks_decisions():
     two = G._strays_with_a_solid_node(desc, fo2, fs2, fine)
     assert np.array_equal(fo2, fo) and np.array_equal(fs2, fs)
     assert (two & unsure).sum() >= 20 and np.all(fine_count[two] >= 2)
+    # so does the shortcut from the field's bounds over the screen's cells (pieces apart)
+    apart = G._apart_by_cell_bounds(desc, o, s, res, fo, fs, fine)
+    assert (apart & unsure).sum() >= 20 and np.all(fine_count[apart] >= 2)
+    assert (apart & ~two).sum() >= 5  # it settles draws the stray shortcut does not
+
+
+def test_cells_reaching_bounds_the_field_and_cells_apart_follows_26_neighbours():
+    from mbgen.grid import cells_apart, cells_reaching
+
+    rng = np.random.default_rng(4)
+    k, c = rng.uniform(0.001, 0.01, 6), rng.normal(0.0, 0.3, (6, 3))
+    axes = [np.linspace(-1.0, 1.0, 9)] * 3
+    level = 0.5
+    reach = cells_reaching(k, c, axes, level)
+    # a cell that does not reach holds no point with f >= level: sample each cell's points densely
+    u = np.linspace(0.0, 1.0, 6)
+    for i, j, l in np.argwhere(~reach):
+        lo, h = np.array([axes[0][i], axes[1][j], axes[2][l]]), axes[0][1] - axes[0][0]
+        pts = lo + h * np.stack(np.meshgrid(u, u, u, indexing="ij"), -1).reshape(-1, 3)
+        f = (k / ((pts[:, None] - c[None]) ** 2).sum(-1)).sum(-1)
+        assert f.max() < level
+    # every cell holding a control point reaches
+    cell = np.floor((c - axes[0][0]) / (axes[0][1] - axes[0][0])).astype(int)
+    assert reach[cell[:, 0], cell[:, 1], cell[:, 2]].all()
+    grid = np.zeros((5, 5, 5), bool)
+    grid[0, 0, 0] = grid[1, 1, 1] = grid[3, 3, 3] = True  # a diagonal step joins, a gap does not
+    at = lambda *p: np.array(p, np.int64)
+    assert not cells_apart(grid, at([0, 0, 0], [1, 1, 1]))
+    assert cells_apart(grid, at([0, 0, 0], [3, 3, 3]))
+    assert not cells_apart(grid, at([2, 2, 2], [3, 3, 3]))  # the first cell is not in the grid's solid
 
 
 def test_draw_until_delivers_the_count_and_stops_at_its_cap():

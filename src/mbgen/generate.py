@@ -357,6 +357,20 @@ def _take_boxes(boxes, index):
 _CORNER_MARGIN = 1e-4
 
 
+def _corner_fields(desc_i, origin_i, spacing_i, r: int, points=None):
+    """The float64 field at the 8 corner nodes of each active control point's cell (or of the cells
+    of the control points at index `points`) on one avatar's grid of r³ nodes (the node coordinates
+    `radius_field_on_grid` builds): (f (m, 8), on_grid (m, 8))."""
+    k, c = desc_i[:, 0], desc_i[:, 1:]
+    at, on_grid = _cell_corner_nodes(c[k > 0] if points is None else c[points], origin_i, spacing_i, (r,) * 3)
+    nodes = np.arange(r)
+    axes = [origin_i[a] + spacing_i * nodes for a in range(3)]
+    pos = np.stack([axes[a][at[..., a]] for a in range(3)], axis=-1).astype(np.float64)  # (m, 8, 3)
+    d2 = np.sum((pos[:, :, None, :] - c[None, None].astype(np.float64)) ** 2, axis=-1)
+    with np.errstate(divide="ignore"):
+        return np.sum(k.astype(np.float64)[None, None] / d2, axis=-1), on_grid  # a node on a centre: inf
+
+
 def _strays_with_a_solid_node(desc, origin, spacing, resolution: int) -> np.ndarray:
     """Which avatars have, on their `resolution` grid (origin (N, 3), spacing (N,), as
     `_grids_in_boxes` lays it out), a control point that `_count_pieces` counts as a stray piece
@@ -365,29 +379,66 @@ def _strays_with_a_solid_node(desc, origin, spacing, resolution: int) -> np.ndar
     gaussian baseline that the screen sends to the fine check have such a speck; the fine grid and
     its labelling cost ~21 ms each there at load ~3.4).
 
-    The corners are the grid's nodes (the same node coordinates `radius_field_on_grid` builds),
-    their field is summed in float64, and a corner whose field lies within `_CORNER_MARGIN` of 1
-    (where the grid's float32 sum could fall on the other side) leaves its avatar undecided
-    (False), as does an avatar with no stray or no inside corner: those get the full fine check.
+    The corners are the grid's nodes, their field is summed in float64 (`_corner_fields`), and a
+    corner whose field lies within `_CORNER_MARGIN` of 1 (where the grid's float32 sum could fall
+    on the other side) leaves its avatar undecided (False), as does an avatar with no stray or no
+    inside corner: those get the full fine check.
     """
     r = resolution + 4
     out = np.zeros(len(desc), bool)
-    nodes = np.arange(r)
     for i in range(len(desc)):
-        k, c = desc[i, :, 0], desc[i, :, 1:]
-        at, on_grid = _cell_corner_nodes(c[k > 0], origin[i], spacing[i], (r,) * 3)  # (m, 8, 3), (m, 8)
-        # node coordinates as radius_field_on_grid's axes: origin + spacing * index, per axis
-        axes = [origin[i][a] + spacing[i] * nodes for a in range(3)]
-        pos = np.stack([axes[a][at[..., a]] for a in range(3)], axis=-1).astype(np.float64)  # (m, 8, 3)
-        d2 = np.sum((pos[:, :, None, :] - c[None, None].astype(np.float64)) ** 2, axis=-1)
-        with np.errstate(divide="ignore"):
-            f = np.sum(k.astype(np.float64)[None, None] / d2, axis=-1)  # a node on a centre: inf, inside
+        f, on_grid = _corner_fields(desc[i], origin[i], spacing[i], r)
         sure = (f > 1.0 + _CORNER_MARGIN) | (f < 1.0 - _CORNER_MARGIN)
         if not sure[on_grid].all():
             continue
         inside = on_grid & (f > 1.0)
         stray = ~inside.any(axis=1)
         out[i] = bool(stray.any() and inside.any())
+    return out
+
+
+def _apart_by_cell_bounds(desc, origin, spacing, screen: int, fine_origin, fine_spacing, fine: int) -> np.ndarray:
+    """Which avatars are two pieces at least on their `fine` grid, settled from bounds of the field
+    over the cells of their screen grid (origin (N, 3), spacing (N,), `screen` cells), without the
+    fine grid (issue #17: most of the gaussian baseline's draws are pieces far apart, and the fine
+    grid and its labelling were most of the evaluate stage's validity checks).
+
+    A screen cell whose upper bound of f (`mbgen.grid.cells_reaching`, the cell widened by 1 % of
+    its side) stays below 1 - `_CORNER_MARGIN` holds no node the fine grid counts as inside. The
+    fine grid lies within the screen's (checked), and its spacing is smaller, so two 26-neighbouring
+    fine nodes lie in the same or touching screen cells: a 26-connected piece of the fine grid lies
+    in one 26-connected group of the other cells. When the active control points fall in two or
+    more such groups, each group either holds a fine inside node (a labelled piece of its own) or
+    leaves its control point's fine cell without an inside corner (a stray, which `_count_pieces`
+    adds once); with one control point's fine cell having a corner surely inside (float64,
+    `_CORNER_MARGIN` from the level), the fine count is 2 or more. Anything else is left undecided
+    (False) for the fine check.
+    """
+    from mbgen.grid import cells_apart, cells_reaching
+
+    rc, rf = screen + 4, fine + 4
+    out = np.zeros(len(desc), bool)
+    for i in range(len(desc)):
+        k, c = desc[i, :, 0].astype(np.float64), desc[i, :, 1:].astype(np.float64)
+        active = k > 0
+        co, cs = origin[i].astype(np.float64), float(spacing[i])
+        fo, fs = fine_origin[i].astype(np.float64), float(fine_spacing[i])
+        top = co + cs * (rc - 1)
+        if not (fs <= cs and np.all(fo >= co) and np.all(fo + fs * (rf - 1) <= top)):
+            continue
+        if not np.all((c[active] >= co) & (c[active] <= top)):
+            continue
+        axes = [co[a] + cs * np.arange(rc) for a in range(3)]
+        reach = cells_reaching(np.maximum(k, 0.0), c, axes, 1.0 - _CORNER_MARGIN, widen=0.01 * cs)
+        cell = np.clip(np.floor((c[active] - co) / cs).astype(np.int64), 0, rc - 2)
+        if not cells_apart(reach, cell):
+            continue
+        # the witness: the heaviest control point's fine cell first (almost always enough), then all
+        for points in ([int(np.argmax(k))], None):
+            f, on_grid = _corner_fields(desc[i], fine_origin[i], fine_spacing[i], rf, points)
+            if np.any(on_grid & (f > 1.0 + _CORNER_MARGIN)):
+                out[i] = True
+                break
     return out
 
 
@@ -445,10 +496,14 @@ def check_solids(desc, *, resolution: int = 24, coarse: int = 16, fine: int | No
                 pieces[i] = _count_pieces(inside[i], origin[i], spacing[i], desc[i, :, 0], desc[i, :, 1:], full) > limit
         elif len(unsure):
             if limit == 1:
-                # a stray speck beside a solid node is two pieces on the fine grid: settled from
-                # the corner nodes of the control points' cells, without building that grid
+                # two pieces on the fine grid settled without building it: pieces apart by more
+                # than a screen cell where the field's bound stays outside, then a stray speck
+                # beside a solid node, read from the corner nodes of the control points' cells
                 fo, fs = _grid_frames(_take_boxes(boxes, unsure), int(fine))
-                two = _strays_with_a_solid_node(desc[unsure], fo, fs, int(fine))
+                two = _apart_by_cell_bounds(desc[unsure], origin[unsure], spacing[unsure], int(resolution), fo, fs,
+                                            int(fine))
+                rest = ~two
+                two[rest] = _strays_with_a_solid_node(desc[unsure[rest]], fo[rest], fs[rest], int(fine))
                 pieces[unsure[two]] = True
                 unsure = unsure[~two]
             # 16 fine grids at a time: all at once took ~1.3 MB each (a baseline's draws, mostly

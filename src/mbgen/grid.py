@@ -241,3 +241,110 @@ def occupied_box(values, origin, spacing, level: float = 1.0):
     if len(inside) == 0:
         return None
     return origin + (inside.min(axis=0) - 1) * spacing, origin + (inside.max(axis=0) + 1) * spacing
+
+
+def cells_reaching(k, centers, axes, level: float, widen: float = 0.0) -> np.ndarray:
+    """Which cells of the grid on `axes` may hold a point with f ≥ `level`: an upper bound of f over
+    each closed cell (widened by `widen` on every side), Σ_i k_i / d_i², d_i the distance from
+    control point i to the cell, reaches `level`. Cells that do not hold f < `level` everywhere.
+
+    k (n,) with k ≥ 0, centers (n, 3), axes three 1-D node coordinate arrays (X,), (Y,), (Z,)
+    → bool (X - 1, Y - 1, Z - 1). A cell holding a control point with k > 0 always reaches.
+    """
+    k = np.asarray(k, np.float64)
+    centers = np.asarray(centers, np.float64)
+    if np.any(k < 0):
+        raise ValueError("cells_reaching: the bound needs k >= 0")
+    # squared distance from each control point to each cell's span, per axis: r² splits by axis
+    near = []
+    for a in range(3):
+        lo = np.asarray(axes[a], np.float64)[:-1, None] - widen
+        hi = np.asarray(axes[a], np.float64)[1:, None] + widen
+        c = centers[None, :, a]
+        near.append(np.ascontiguousarray((np.maximum(0.0, np.maximum(lo - c, c - hi)) ** 2).T))  # (n, cells)
+    return _cells_reaching(k, near[0], near[1], near[2], float(level))
+
+
+# Written out in numba like `_bounded_field`: blocks of cells first (the distance to a block is the
+# least of its cells' per axis), so the cells far from every piece cost one sum per block; a cell
+# stops summing as soon as its bound reaches the level. NumPy would build every (n, X, Y, Z) term.
+@numba.njit(cache=True, nogil=True)
+def _bound_reaches(k, nx, ny, nz, i, j, l, level):
+    s = 0.0
+    for p in range(k.shape[0]):
+        if k[p] <= 0.0:
+            continue
+        d2 = nx[p, i] + ny[p, j] + nz[p, l]
+        if d2 <= 0.0:
+            return True
+        s += k[p] / d2
+        if s >= level:
+            return True
+    return False
+
+
+@numba.njit(cache=True, nogil=True)
+def _block_near(near, block):
+    m, cells = near.shape
+    count = (cells + block - 1) // block
+    out = np.empty((m, count))
+    for p in range(m):
+        for q in range(count):
+            out[p, q] = near[p, q * block : min((q + 1) * block, cells)].min()
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _cells_reaching(k, nx, ny, nz, level, block=4):
+    cx, cy, cz = nx.shape[1], ny.shape[1], nz.shape[1]
+    bx, by, bz = _block_near(nx, block), _block_near(ny, block), _block_near(nz, block)
+    out = np.zeros((cx, cy, cz), np.bool_)
+    for qi in range(bx.shape[1]):
+        for qj in range(by.shape[1]):
+            for ql in range(bz.shape[1]):
+                if not _bound_reaches(k, bx, by, bz, qi, qj, ql, level):
+                    continue
+                for i in range(qi * block, min((qi + 1) * block, cx)):
+                    for j in range(qj * block, min((qj + 1) * block, cy)):
+                        for l in range(ql * block, min((ql + 1) * block, cz)):
+                            out[i, j, l] = _bound_reaches(k, nx, ny, nz, i, j, l, level)
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def cells_apart(reach, cells) -> bool:
+    """Whether the cells at `cells` (m, 3) of the bool grid `reach` lie in more than one 26-connected
+    group of its True cells (False when the first is not True): a flood fill from the first that
+    stops once it has met all the others. Written out because only the group of one cell is
+    needed: `scipy.ndimage.label` labels the whole grid (~0.5 ms a 27³ grid, ten times this)."""
+    cx, cy, cz = reach.shape
+    if not reach[cells[0, 0], cells[0, 1], cells[0, 2]]:
+        return False
+    seen = np.zeros((cx, cy, cz), np.bool_)
+    want = np.zeros((cx, cy, cz), np.bool_)
+    left = 0
+    for p in range(cells.shape[0]):
+        i, j, l = cells[p, 0], cells[p, 1], cells[p, 2]
+        if not want[i, j, l]:
+            want[i, j, l] = True
+            left += 1
+    stack = np.empty((cx * cy * cz, 3), np.int64)
+    stack[0] = cells[0]
+    seen[cells[0, 0], cells[0, 1], cells[0, 2]] = True
+    top = 1
+    while top > 0:
+        top -= 1
+        i, j, l = stack[top, 0], stack[top, 1], stack[top, 2]
+        if want[i, j, l]:
+            left -= 1
+            if left == 0:
+                return False
+        for di in range(-1, 2):
+            for dj in range(-1, 2):
+                for dl in range(-1, 2):
+                    a, b, c = i + di, j + dj, l + dl
+                    if 0 <= a < cx and 0 <= b < cy and 0 <= c < cz and reach[a, b, c] and not seen[a, b, c]:
+                        seen[a, b, c] = True
+                        stack[top, 0], stack[top, 1], stack[top, 2] = a, b, c
+                        top += 1
+    return True
