@@ -146,13 +146,27 @@ def test_sharded_evaluate_merges_to_the_unsharded_tables_and_resumes(cfg, tmp_pa
     from mbgen.stages import evaluate as stage
 
     measured = []
-    real = stage.shape_features_many
+    real, real_alongside = stage.shape_features_many, stage.shape_features_alongside
 
     def counting(items, **kw):
         measured.append(len(items))
         return real(items, **kw)
 
+    def counting_alongside(items, alongside, **kw):
+        # the items `alongside` returns are measured in the same call
+        count = [len(items)]
+
+        def counted():
+            got = alongside()
+            count[0] += len(got)
+            return got
+
+        result = real_alongside(items, counted if alongside is not None else None, **kw)
+        measured.append(count[0])
+        return result
+
     monkeypatch.setattr(stage, "shape_features_many", counting)
+    monkeypatch.setattr(stage, "shape_features_alongside", counting_alongside)
     for shard in (0, 1):
         cfg_s = compose([*chunked_overrides(), f"evaluate.shard={shard}", "evaluate.num_shards=2"])
         head = pipeline.run_stage(cfg_s, sharded_dir, "evaluate")

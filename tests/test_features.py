@@ -294,3 +294,31 @@ def test_sphericities_are_shape_features_phi_without_the_shadow_search():
         sphericities(desc[0])
     with pytest.raises(ValueError, match="particle 1"):
         sphericities(np.stack([desc[0], np.zeros_like(desc[0])]))
+
+
+def test_alongside_runs_the_callers_work_while_workers_measure_and_measures_what_it_returns():
+    """`shape_features_alongside`: the caller's work runs once, in this process, while the spawned
+    worker measures; both tables equal the one-process measurement, and an error in what it returned
+    names that particle."""
+    from mbgen.bench import bench_avatars
+    from mbgen.features import shape_features_alongside
+
+    opts = dict(resolution=12, directions=8, refine_evals=0, scanlines=16)
+    first, extra = bench_avatars(40, n=8, rng=2), bench_avatars(20, n=8, rng=3)
+    calls = []
+
+    def alongside():
+        calls.append(os.getpid())
+        return extra
+
+    a, b = shape_features_alongside(first, alongside, workers=2, **opts)
+    assert calls == [os.getpid()]
+    import pandas as pd
+
+    pd.testing.assert_frame_equal(a, shape_features_many(first, **opts))
+    serial = shape_features_many(extra, **opts)
+    assert list(b.index) == list(range(20))
+    np.testing.assert_array_equal(b.to_numpy(), serial.to_numpy())
+    empty = Metaball(k=np.zeros(4), centers=np.zeros((4, 3)))
+    with pytest.raises(ValueError, match="particle 42"):  # 40 first, then the extras' third
+        shape_features_alongside(first, lambda: [grain(), grain(), empty], workers=2, **opts)

@@ -70,6 +70,7 @@ __all__ = [
     "projected_outline",
     "shape_features",
     "shape_features_many",
+    "shape_features_alongside",
 ]
 
 
@@ -1210,6 +1211,31 @@ def shape_features_many(
         For an empty population, bad options, or (with errors="raise") a particle that cannot be
         measured; the message names the particle.
     """
+    return _tables(particles, None, resolution=resolution, directions=directions, candidates=candidates,
+                   refine_evals=refine_evals, scanlines=scanlines, details=details, workers=workers, errors=errors,
+                   names=names, progress=progress)[0]
+
+
+def shape_features_alongside(particles, alongside, **options):
+    """`shape_features_many` of `particles` and of the particles that `alongside()` returns, with
+    `alongside` run in this process while the spawned workers (``workers`` > 1) measure `particles`.
+
+    For a caller with single-core work to do before it knows all it will measure: the evaluate
+    stage draws its baselines while the clones' features are measured on the other cores. Options
+    as in `shape_features_many` (``names`` names `particles` only).
+
+    Returns
+    -------
+    (pandas.DataFrame, pandas.DataFrame)
+        The tables of `particles` and of what `alongside` returned (indexed by position; empty
+        when it returned nothing).
+    """
+    return _tables(particles, alongside, **options)
+
+
+def _tables(particles, alongside, *, resolution: int = 48, directions: int = 128, candidates: int = 2,
+            refine_evals: int = 40, scanlines: int = 512, details: bool = False, workers: int = 1,
+            errors: str = "raise", names: Sequence[str] | None = None, progress: bool = False):
     import pandas as pd
 
     from mbgen.metaball import AvatarSet
@@ -1225,7 +1251,16 @@ def shape_features_many(
         raise ValueError(f"shape_features_many: {len(names)} names for {len(items)} particles")
     opt = _Options(directions, candidates, refine_evals, scanlines)
     _check_options(opt)
-    rows = _run_chunks(items, resolution, opt, details, errors, workers, progress)
+    rows, extra = _run_chunks(items, resolution, opt, details, errors, workers, progress, alongside)
+    table = _table(rows, names if names is not None else range(len(items)), details, errors)
+    return table, _table(extra, range(len(extra)), details, errors) if extra else pd.DataFrame()
+
+
+def _table(rows, names, details: bool, errors: str):
+    """The feature table of `_run_chunks`' rows: columns `FEATURES` (the details, ``error`` with
+    errors="nan"), index `names`."""
+    import pandas as pd
+
     columns = list(FEATURES) + (list(DETAILS) if details else [])
     df = pd.DataFrame(rows)
     if errors == "nan":
@@ -1233,7 +1268,7 @@ def shape_features_many(
             df["error"] = None
         columns.append("error")
     df = df.reindex(columns=columns)
-    df.index = pd.Index(list(names) if names is not None else range(len(items)), name="name")
+    df.index = pd.Index(list(names), name="name")
     return df
 
 
@@ -1270,46 +1305,65 @@ def _init_worker() -> None:
     threadpool_limits(1)
 
 
-def _run_chunks(items, resolution, opt, details, errors, workers, progress) -> list[dict]:
+def _run_chunks(items, resolution, opt, details, errors, workers, progress, alongside=None):
+    """The rows of `items`, and of the items `alongside()` returns (measured after them; [] without
+    it): (rows, extra rows). With workers > 1, `alongside` runs in this process while the spawned
+    workers measure `items`."""
     from mbgen.progress import progress as bar
 
     size = 16  # particles per task: large enough to hide the pickling, small enough to balance
-    tasks = [(items[s : s + size], s, resolution, opt, details, errors) for s in range(0, len(items), size)]
-    if workers <= 1 or len(tasks) == 1:
+
+    def tasks_of(batch, offset):
+        return [(batch[s : s + size], offset + s, resolution, opt, details, errors) for s in range(0, len(batch), size)]
+
+    tasks = tasks_of(items, 0)
+    if workers <= 1 or (len(tasks) == 1 and alongside is None):
+        tasks += tasks_of(_items(alongside()) if alongside is not None else [], len(items))
         rows = []
         for t in bar(tasks, desc="shape features", enabled=progress):
             rows += _chunk(t)
-        return rows
-    from concurrent.futures import FIRST_COMPLETED, wait
-
+        return rows[: len(items)], rows[len(items) :]
     from threadpoolctl import threadpool_limits
 
     from mbgen.workers import process_pool
 
-    # The calling process is one of the `workers`: it measures tasks from the back of the list
-    # while workers - 1 spawned processes take them from the front (two queued each), so the two
-    # ends meet wherever the load puts them. The caller would otherwise only wait, and each spawned
-    # worker pays its start-up (the imports, VTK, loading numba's ~20 cached kernels: ~1.5-2.5 s of
-    # CPU, a tenth of 1,000 avatars' features on 2 cores; issue #17).
-    results: list = [None] * len(tasks)
-    front, back, running = 0, len(tasks), {}
+    # Every task is queued for the workers - 1 spawned processes, which take them from the front;
+    # the calling process takes from the back those that no worker has started (a queued future
+    # cancels until a worker picks it up), so the two ends meet wherever the load puts them. The
+    # caller would otherwise only wait, and each spawned worker pays its start-up (the imports, VTK,
+    # loading numba's ~20 cached kernels: ~1.5-2.5 s of CPU, a tenth of 1,000 avatars' features on 2
+    # cores; issue #17). `alongside` is the caller's own work meanwhile (the evaluate stage draws its
+    # baselines, one core, while the clones are measured on the other).
     with bar(None, desc="shape features", total=len(tasks), enabled=progress) as shown, \
             process_pool(workers - 1, initializer=_init_worker) as pool, threadpool_limits(1):
+        futures = []
 
-        def collect(done):
-            for fut in done:
-                results[running.pop(fut)] = fut.result()
-                shown.update(1)
+        def queue(more):
+            for t in more:
+                fut = pool.submit(_chunk, t)
+                fut.add_done_callback(lambda f: f.cancelled() or shown.update(1))
+                futures.append(fut)
 
-        while front < back or running:
-            while front < back and len(running) < 2 * (workers - 1):
-                running[pool.submit(_chunk, tasks[front])] = front
-                front += 1
-            collect([f for f in running if f.done()])
-            if front < back:
-                back -= 1
-                results[back] = _chunk(tasks[back])
+        try:
+            queue(tasks)
+            extra = []
+            if alongside is not None:
+                extra = _items(alongside())
+                more = tasks_of(extra, len(items))
+                tasks += more
+                shown.total = len(tasks)
+                queue(more)
+            results = [None] * len(tasks)
+            for j in range(len(tasks) - 1, -1, -1):
+                if not futures[j].cancel():
+                    break
+                results[j] = _chunk(tasks[j])
                 shown.update(1)
-            elif running:
-                collect(wait(running, return_when=FIRST_COMPLETED).done)
-    return [row for chunk in results for row in chunk]
+            for j, fut in enumerate(futures):
+                if results[j] is None:
+                    results[j] = fut.result()
+        finally:
+            for fut in futures:  # after an error, the pool's shutdown would otherwise run them all
+                fut.cancel()
+    rows = [row for chunk in results for row in chunk]
+    return rows[: len(items)], rows[len(items) :]

@@ -402,3 +402,9 @@ def feature_densities(
         return [_save(fig, Path(f"{stem}.{fmt}"), 150, tight=True, close=False) for fmt in formats]
     finally:
         plt.close(fig)
+
+
+def density_figures(jobs) -> list[Path]:
+    """`feature_densities(parents, generated, stem, **keywords)` for each (parents, generated, stem,
+    keywords) of `jobs`, in order: the files of all (one call, for a spawned process to draw several)."""
+    return [path for parents, generated, stem, kw in jobs for path in feature_densities(parents, generated, stem, **kw)]

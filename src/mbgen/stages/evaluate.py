@@ -15,6 +15,7 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+from contextlib import ExitStack
 from pathlib import Path
 
 import numpy as np
@@ -24,10 +25,11 @@ from mbgen import plots
 from mbgen.compare import (STATISTICS, compare_populations, comparison_markdown, gaussian_baseline, jitter_baseline,
                            novelty)
 from mbgen.config import AppConfig
-from mbgen.features import FEATURES, _items, shape_features_many
+from mbgen.features import FEATURES, _items, shape_features_alongside, shape_features_many
 from mbgen.generate import validity_options
 from mbgen.io.files import atomic_write
 from mbgen.metaball import AvatarSet
+from mbgen.workers import process_pool
 
 log = logging.getLogger(__name__)
 
@@ -75,11 +77,14 @@ def _save_part(path: Path, df: pd.DataFrame, fingerprint: str) -> None:
 
 
 def _clone_features(clones: AvatarSet, clones_sha: str, options: dict, parts: Path, *, chunk: int, shard: int,
-                    num_shards: int, extra_items: list) -> tuple[pd.DataFrame | None, pd.DataFrame]:
+                    num_shards: int, extras=None) -> tuple[pd.DataFrame | None, pd.DataFrame]:
     """The clones' feature table from evaluate/parts/ (measuring this shard's missing chunks), and the
-    table of `extra_items` measured in the same worker pool.
+    table of the items `extras()` returns, measured in the same worker pool.
 
-    Returns (clones' table, or None for a shard run; the extras' table, empty for a shard run).
+    `extras` (a plain run's: parents and baselines; a shard run has none) is called once, in this
+    process, while the spawned workers measure the first missing chunk (the baselines' validity
+    checks run on one core); with no chunk missing, it is called before measuring its items alone.
+    Returns (clones' table, or None for a shard run; the extras' table, empty without extras).
     """
     parts.mkdir(parents=True, exist_ok=True)
     spans = [(a, min(a + chunk, len(clones))) for a in range(0, len(clones), chunk)]
@@ -96,24 +101,50 @@ def _clone_features(clones: AvatarSet, clones_sha: str, options: dict, parts: Pa
              len(spans), chunk, shard, num_shards, len(mine), len(mine) - len(todo))
     items = _items(clones)
     names = list(clones.names)
-    extras = list(extra_items)  # a shard run passes none: parents and baselines are the merge's
-    # the extras (parents, baselines) share the pool of the first missing chunk: spawning workers
-    # costs seconds each; each chunk is written once measured, so an interruption loses one chunk
+    # the extras share the pool of the first missing chunk: spawning workers costs seconds each;
+    # each chunk is written once measured, so an interruption loses one chunk
     extra_table = pd.DataFrame()
     for j, (a, b, fp) in enumerate(todo):
-        batch = (extras if j == 0 else []) + items[a:b]
-        table = shape_features_many(batch, errors="nan", **options)
-        if j == 0 and extras:
-            extra_table, table = table.iloc[: len(extras)], table.iloc[len(extras):]
-        table = table.copy()
+        table, more = shape_features_alongside(items[a:b], extras if j == 0 else None, errors="nan", **options)
+        if j == 0 and extras is not None:
+            extra_table = more
         table.index = pd.Index(names[a:b], name="name")
         _save_part(_part(parts, a, b), table, fp)
         have[a] = table
-    if extras and not todo:
-        extra_table = shape_features_many(extras, errors="nan", **options)
+    if extras is not None and not todo:
+        extra_table = shape_features_many(extras(), errors="nan", **options)
     if num_shards > 1:
         return None, extra_table
     return pd.concat([have[a] for a, _ in spans]), extra_table
+
+
+def _compare_and_novelty(populations, tables_of, measured, pf, parents, ev, out, tables, novel, metrics) -> list[Path]:
+    """Each population's feature table, comparison with the parents and novelty, written and put into
+    `tables`, `novel` and `metrics`; the files written."""
+    files = []
+    for name, pop in populations.items():
+        df, ok = tables_of[name], measured[name]
+        files.append(_write_csv(df, out / f"features_{name}.csv"))
+        prefix = "" if name == "clones" else f"{name}/"
+        metrics[f"{prefix}n"] = float(len(pop))
+        metrics[f"{prefix}unmeasurable"] = float((~ok).sum())
+        kept = pop.take(ok)
+        tables[name] = compare_populations(pf, df[ok])
+        novel[name], per = novelty(
+            pf, df[ok], parents.physical(), kept.physical(),
+            canonical=bool(ev.novelty.canonical),
+            copy_factor=float(ev.novelty.copy_factor),
+            max_copy_rate=float(ev.novelty.max_copy_rate),
+            min_nn_ratio=float(ev.novelty.min_nn_ratio),
+        )
+        files.append(_write_csv(per, out / f"novelty_{name}.csv"))
+        # ks_p beside the four statistics, so that a report can say whether a KS test rejects
+        for key, row in tables[name].iterrows():
+            for stat in (*STATISTICS, "ks_p"):
+                metrics[f"{prefix}{key}/{stat}"] = float(row[stat])
+        for stat, val in novel[name].items():
+            metrics[f"{prefix}novelty/{stat}"] = float(val)
+    return files
 
 
 def run(cfg: AppConfig, ctx) -> dict[str, float]:
@@ -148,7 +179,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     clones_sha = file_sha256(clones_path)
     if num_shards > 1:
         _clone_features(clones, clones_sha, options, out / "parts", chunk=int(ev.chunk), shard=shard,
-                        num_shards=num_shards, extra_items=[])
+                        num_shards=num_shards)
         # a shard is part of the stage: a plain run merges the chunks and writes the comparison
         return {"clones": float(len(clones)), "complete": 0.0}
     rng = np.random.default_rng(int(ev.seed))
@@ -157,21 +188,27 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     populations = {"clones": clones}
     # the baselines pass the validity check the clones passed, and are drawn until as many are kept
     validate = validity_options(cfg.generate.validate)
-    if ev.baselines.gaussian.enabled:
-        populations["gaussian"] = gaussian_baseline(parents, count, rng, variance=float(ev.baselines.gaussian.variance),
+    others, spans = {"parents": parents}, {}
+
+    def draw_others() -> list:
+        """The baselines, drawn while the clones' first chunk is measured; the items of the parents
+        and the baselines, to measure in the same pool."""
+        if ev.baselines.gaussian.enabled:
+            populations["gaussian"] = gaussian_baseline(parents, count, rng, variance=float(ev.baselines.gaussian.variance),
+                                                        validate=validate)
+        if ev.baselines.jitter.enabled:
+            populations["jitter"] = jitter_baseline(parents, count, rng, jitter=float(ev.baselines.jitter.scale),
                                                     validate=validate)
-    if ev.baselines.jitter.enabled:
-        populations["jitter"] = jitter_baseline(parents, count, rng, jitter=float(ev.baselines.jitter.scale),
-                                                validate=validate)
+        others.update({a: b for a, b in populations.items() if a != "clones"})
+        items = []
+        for name, pop in others.items():
+            spans[name] = slice(len(items), len(items) + len(pop))
+            items += _items(pop)
+        return items
+
     files: list[Path] = []
-    # parents and baselines are measured here, in the pool of the clones' first missing chunk
-    others = {"parents": parents, **{a: b for a, b in populations.items() if a != "clones"}}
-    items, spans = [], {}
-    for name, pop in others.items():
-        spans[name] = slice(len(items), len(items) + len(pop))
-        items += _items(pop)
     clone_table, table = _clone_features(clones, clones_sha, options, out / "parts", chunk=int(ev.chunk), shard=0,
-                                         num_shards=1, extra_items=items)
+                                         num_shards=1, extras=draw_others)
     tables_of = {"clones": clone_table}
     for name, pop in others.items():
         df = table.iloc[spans[name]].copy()
@@ -187,34 +224,26 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
             f"({tables_of['parents']['error'].iloc[i]}); {int(bad.sum())} such parents"
         )
     files.append(_write_csv(pf, out / "features_parents.csv"))
-    tables, novel, feats, metrics = {}, {}, {}, {}
+    tables, novel, metrics = {}, {}, {}
     metrics["n_parents"] = float(len(parents))
-    for name, pop in populations.items():
-        df = tables_of[name]
-        files.append(_write_csv(df, out / f"features_{name}.csv"))
-        ok = df[list(FEATURES)].notna().all(axis=1).to_numpy()
-        prefix = "" if name == "clones" else f"{name}/"
-        metrics[f"{prefix}n"] = float(len(pop))
-        metrics[f"{prefix}unmeasurable"] = float((~ok).sum())
+    measured = {name: tables_of[name][list(FEATURES)].notna().all(axis=1).to_numpy() for name in populations}
+    for name, ok in measured.items():
         if ok.sum() < 2:
-            raise ValueError(f"{name}: only {int(ok.sum())} of {len(pop)} avatars could be meshed; nothing to compare")
-        kept = pop.take(ok)
-        tables[name] = compare_populations(pf, df[ok])
-        feats[name] = df[ok]
-        novel[name], per = novelty(
-            pf, df[ok], parents.physical(), kept.physical(),
-            canonical=bool(ev.novelty.canonical),
-            copy_factor=float(ev.novelty.copy_factor),
-            max_copy_rate=float(ev.novelty.max_copy_rate),
-            min_nn_ratio=float(ev.novelty.min_nn_ratio),
-        )
-        files.append(_write_csv(per, out / f"novelty_{name}.csv"))
-        # ks_p beside the four statistics, so that a report can say whether a KS test rejects
-        for key, row in tables[name].iterrows():
-            for stat in (*STATISTICS, "ks_p"):
-                metrics[f"{prefix}{key}/{stat}"] = float(row[stat])
-        for stat, val in novel[name].items():
-            metrics[f"{prefix}novelty/{stat}"] = float(val)
+            raise ValueError(f"{name}: only {int(ok.sum())} of {len(ok)} avatars could be meshed; nothing to compare")
+    feats = {name: tables_of[name][ok] for name, ok in measured.items()}
+    figures = [(pf, df, out / f"densities_{name}", dict(label=name, units=parents.units, formats=tuple(ev.plots.formats),
+                                                      bins=int(ev.plots.bins))) for name, df in feats.items()]
+    with ExitStack() as stack:
+        drawn = None
+        if int(ev.workers) > 1 and len(figures) > 1 and figures[0][3]["formats"]:
+            # the baselines' figures (seconds of matplotlib each) in a spawned process while this one
+            # computes novelty (a process: matplotlib's drawing holds the GIL), the clones' here after it
+            drawn = stack.enter_context(process_pool(1)).submit(plots.density_figures, figures[1:])
+            figures = figures[:1]
+        files += _compare_and_novelty(populations, tables_of, measured, pf, parents, ev, out, tables, novel, metrics)
+        files += plots.density_figures(figures)
+        if drawn is not None:
+            files += drawn.result()
     long = pd.concat({g: t for g, t in tables.items()}, names=["generator"])
     files.append(_write_csv(long, out / "comparison.csv"))
     md = comparison_markdown(tables, novel, units=parents.units)
@@ -222,11 +251,6 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     files.append(out / "comparison.md")
     atomic_write(out / "novelty.json", lambda t: Path(t).write_text(json.dumps(novel, indent=1)))
     files.append(out / "novelty.json")
-    for name, df in feats.items():
-        files += plots.feature_densities(
-            pf, df, out / f"densities_{name}", label=name, units=parents.units,
-            formats=tuple(ev.plots.formats), bins=int(ev.plots.bins),
-        )
     # the returned headline numbers go into the manifest and the pipeline logs them; the rest is
     # logged here (each key once) and kept in comparison.csv
     head = {k: v for k, v in metrics.items() if "/" not in k or k.startswith("novelty/")}
