@@ -399,7 +399,7 @@ def feature_densities(
     fig.suptitle(f"feature distributions: parents vs {label}")
     fig.tight_layout()
     try:
-        return [_save(fig, Path(f"{stem}.{fmt}"), 150, tight=True, close=False) for fmt in formats]
+        return [_save(fig, Path(f"{stem}.{fmt}"), 150, close=False) for fmt in formats]
     finally:
         plt.close(fig)
 
