@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -10,6 +11,12 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 CONF = REPO / "src" / "mbgen" / "conf"
+
+# JAX's compiled programs for this session go to a fresh folder of their own (read before JAX is
+# imported; the `mbgen` runs the tests start use it too, as `compile_cache` lets an environment's
+# folder win), not into the user's ~/.cache/mbgen/jax
+_COMPILE_CACHE = tempfile.TemporaryDirectory(prefix="mbgen-test-jax-cache-")
+os.environ["JAX_COMPILATION_CACHE_DIR"] = _COMPILE_CACHE.name
 
 
 def shared_data_dir() -> Path:

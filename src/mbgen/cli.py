@@ -57,9 +57,13 @@ def _main(cfg: DictConfig) -> None:
     from mbgen.config import validate
     from mbgen.pipeline import run_pipeline
 
+    from mbgen.workers import use_compile_cache
+
     run_dir = Path(cfg.run_dir) if cfg.run_dir else Path(HydraConfig.get().runtime.output_dir)
     try:
-        run_pipeline(validate(cfg), run_dir)
+        cfg = validate(cfg)
+        use_compile_cache(cfg.compile_cache)
+        run_pipeline(cfg, run_dir)
     except (ValueError, FileNotFoundError, ConnectionError, tracking.StoreError) as exc:
         if _verbose():
             raise

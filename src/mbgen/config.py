@@ -712,6 +712,8 @@ class AppConfig:
     run_dir: Optional[str] = None
     seed: int = 0
     progress: bool = True
+    # JAX's persistent compilation cache (mbgen.workers.use_compile_cache); None: off
+    compile_cache: Optional[str] = "~/.cache/mbgen/jax"
     # a finished stage whose inputs changed since: refuse to go on ("fail") or redo it ("rerun")
     on_stale: str = "fail"
     paths: PathsConfig = field(default_factory=PathsConfig)

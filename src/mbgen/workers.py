@@ -55,3 +55,68 @@ def process_pool(workers: int, *, initializer=None, pin_cores: bool = False) -> 
         return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_pin_to_cores,
                                    initargs=(ctx.Value("i", 0), cores, initializer, workers))
     return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=initializer)
+
+
+# JAX reads these when it is imported (spawned workers) and through jax.config (this process)
+_CACHE_SETTINGS = {
+    "jax_compilation_cache_dir": "",  # the folder
+    # every compiled program is kept: most of a run's ~100 compiles take well under JAX's default
+    # threshold of 1 s, and together they are tens of seconds (the prior check alone: ~16 s)
+    "jax_persistent_cache_min_compile_time_secs": 0.0,
+    "jax_persistent_cache_min_entry_size_bytes": -1,
+    "jax_compilation_cache_max_size": 2**30,  # least recently used entries go beyond 1 GiB
+}
+
+
+def machine_key() -> str:
+    """A name for this machine's kind: its architecture, the CPU's feature flags and the jaxlib
+    version (XLA's compiled CPU code is for the features of the machine that compiled it, so a
+    cluster's login and compute nodes sharing a home folder keep separate caches)."""
+    import hashlib
+    import platform
+
+    flags = ""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            flags = next((line for line in fh if line.startswith(("flags", "Features"))), "")
+    except OSError:
+        pass
+    try:
+        from importlib.metadata import version
+
+        jaxlib = version("jaxlib")
+    except Exception:  # noqa: BLE001 - a missing distribution's metadata only changes the key
+        jaxlib = "?"
+    digest = hashlib.sha256(f"{platform.machine()}|{flags}|{jaxlib}".encode()).hexdigest()[:12]
+    return f"{platform.machine()}-{digest}"
+
+
+def use_compile_cache(folder) -> "os.PathLike | None":
+    """Keep JAX's compiled programs in `folder`/`machine_key()` (JAX's persistent compilation cache),
+    for this process and the processes it spawns from now on; None or "" leaves it off. A
+    JAX_COMPILATION_CACHE_DIR already in the environment wins. Returns the folder in use, or None
+    (off, or `folder` cannot be made: a warning, and the run compiles as without it).
+
+    A later run on the same machine (a sweep's jobs, a rerun, each serialize worker) loads the
+    programs instead of compiling them; the programs, hence the results, are the same.
+    """
+    import logging
+    from pathlib import Path
+
+    if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        where = Path(os.environ["JAX_COMPILATION_CACHE_DIR"])
+    elif not folder:
+        return None
+    else:
+        where = Path(os.path.expanduser(str(folder))) / machine_key()
+    try:
+        where.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        logging.getLogger(__name__).warning("compile cache %s cannot be made (%s); compiling without it", where, exc)
+        return None
+    import jax
+
+    for key, value in {**_CACHE_SETTINGS, "jax_compilation_cache_dir": str(where)}.items():
+        os.environ.setdefault(key.upper(), str(value))  # what spawned workers' JAX reads at import
+        jax.config.update(key, type(value)(os.environ[key.upper()]))  # a value the user set wins
+    return where

@@ -25,6 +25,9 @@ stages: [segment, serialize, train, generate, evaluate, prior_check]
 run_dir: null
 seed: 0
 progress: true
+# JAX's compiled programs are kept here (a folder per machine kind) and loaded by later runs on this
+# machine instead of compiled again (null: off; JAX_COMPILATION_CACHE_DIR, if set, wins)
+compile_cache: ~/.cache/mbgen/jax
 # a finished stage whose inputs changed since it ran: stop with an error (fail) or redo it (rerun)
 on_stale: fail
 
