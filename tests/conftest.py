@@ -9,14 +9,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from mbgen.workers import compile_cache_environment
+
 REPO = Path(__file__).resolve().parents[1]
 CONF = REPO / "src" / "mbgen" / "conf"
 
 # JAX's compiled programs for this session go to a fresh folder of their own (read before JAX is
 # imported; the `mbgen` runs the tests start use it too, as `compile_cache` lets an environment's
-# folder win), not into the user's ~/.cache/mbgen/jax
+# folder win), with mbgen's settings, not into the user's ~/.cache/mbgen/jax
 _COMPILE_CACHE = tempfile.TemporaryDirectory(prefix="mbgen-test-jax-cache-")
-os.environ["JAX_COMPILATION_CACHE_DIR"] = _COMPILE_CACHE.name
+os.environ.update(compile_cache_environment(_COMPILE_CACHE.name))
 
 
 def shared_data_dir() -> Path:

@@ -199,3 +199,25 @@ def chunked_overrides():
     return ["progress=false", "evaluate.workers=1", "evaluate.resolution=24", "evaluate.directions=32",
             "evaluate.refine_evals=12", "evaluate.baselines.count=4", "evaluate.plots.formats=[]",
             "evaluate.chunk=5"]
+
+
+def test_evaluate_with_two_workers_gives_the_one_worker_tables_and_every_figure(cfg, tmp_path, monkeypatch):
+    """evaluate.workers=2: the baselines are drawn while a spawned worker measures the clones, and
+    the baselines' figures are drawn in a spawned process during novelty; the same tables and the
+    same three figures as one worker."""
+    me = sys.modules[__name__].__name__
+    monkeypatch.setitem(pipeline.STAGES, "serialize", (f"{me}:fake_serialize", ()))
+    monkeypatch.setitem(pipeline.STAGES, "generate", (f"{me}:fake_generate", ()))
+    two = compose(["progress=false", "evaluate.workers=2", "evaluate.resolution=24", "evaluate.directions=32",
+                   "evaluate.refine_evals=12", "evaluate.baselines.count=16", "evaluate.plots.formats=[png]"])
+    for run_dir, c in ((tmp_path / "one", cfg), (tmp_path / "two", two)):
+        for stage in ("serialize", "generate", "evaluate"):
+            pipeline.run_stage(c, run_dir, stage)
+    for name in ("features_parents.csv", "features_clones.csv", "features_gaussian.csv", "features_jitter.csv",
+                 "comparison.csv", "novelty_clones.csv", "novelty_gaussian.csv"):
+        pd.testing.assert_frame_equal(pd.read_csv(tmp_path / "one" / "evaluate" / name, index_col=0),
+                                      pd.read_csv(tmp_path / "two" / "evaluate" / name, index_col=0))
+    files = json.loads((tmp_path / "two" / "evaluate" / "DONE.json").read_text())["files"]
+    for name in ("clones", "gaussian", "jitter"):
+        png = tmp_path / "two" / "evaluate" / f"densities_{name}.png"
+        assert f"densities_{name}.png" in files and png.read_bytes() == (tmp_path / "one" / "evaluate" / png.name).read_bytes()

@@ -100,3 +100,19 @@ def test_bounded_grid_gives_the_same_mesh():
         # edge whose two values nearly equal 1, that rounding moves the vertex by up to ~1e-3 cell
         np.testing.assert_allclose(v1, v2, atol=5e-3)
         assert np.median(np.abs(v1 - v2)) < 1e-5
+
+
+def test_bounded_grid_keeps_the_inside_nodes_with_a_negative_weight():
+    # a negative k lowers f most where it is nearest: the bounds take it from the block's nearest
+    # point for the lower bound and its farthest for the upper one (the other way round for k > 0;
+    # taken like a positive one, 165 nodes of these 40 grids came out on the wrong side)
+    for seed in range(40):
+        rng = np.random.default_rng(seed)
+        c = rng.normal(0.0, 0.3, (10, 3))
+        k = rng.uniform(0.01, 0.05, 10)
+        k[0] = -rng.uniform(0.005, 0.05)
+        origin = c.min(axis=0) - 0.6
+        h = float((c.max(axis=0) - c.min(axis=0) + 1.2).max() / 27)
+        exact = grid.radius_field_on_grid(k, c, origin, h, (28, 28, 28))
+        bounded = grid.radius_field_on_grid(k, c, origin, h, (28, 28, 28), exact=False)
+        np.testing.assert_array_equal(exact <= 1, bounded <= 1)

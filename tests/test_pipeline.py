@@ -160,3 +160,6 @@ def test_stage_shorthand():
         "stages=[serialize]", "serializer.shard=1", "serializer.num_shards=4"
     ]
     assert stage_shorthand(["-m", "seed=1,2"], stages) == ["-m", "seed=1,2"]
+    # every top-level key of the config stays top-level
+    assert stage_shorthand(["evaluate", "compile_cache=null", "workers=1"], stages) == [
+        "stages=[evaluate]", "compile_cache=null", "evaluate.workers=1"]

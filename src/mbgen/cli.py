@@ -7,6 +7,7 @@ traceback. Ctrl-C and SIGTERM end the MLflow runs as KILLED and exit with 130 / 
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import secrets
@@ -17,6 +18,8 @@ from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig, OmegaConf
+
+from mbgen.config import AppConfig
 
 log = logging.getLogger("mbgen")
 
@@ -85,8 +88,9 @@ def _verbose() -> bool:
 
 # the config group that holds each stage's options
 STAGE_GROUP = {"serialize": "serializer"}
-TOP_LEVEL = {"stages", "run_dir", "seed", "progress", "on_stale", "experiment", "paths", "data", "segment",
-             "serializer", "model", "train", "generate", "evaluate", "prior_check", "tracking", "export", "hydra"}
+# the config's own top-level keys and groups (AppConfig's fields, so a new one is never missed),
+# then those Hydra composes beside them
+TOP_LEVEL = {f.name for f in dataclasses.fields(AppConfig)} | {"experiment", "hydra"}
 
 
 def stage_shorthand(argv: list[str], stages) -> list[str]:

@@ -1155,7 +1155,8 @@ def _chunk(args):
     return [_one(it, start + i, resolution, opt, details, errors) for i, it in enumerate(items)]
 
 
-def _items(particles) -> list:
+def _items(particles, start: int = 0) -> list:
+    """`particles` as a list of meshes and `_Avatar`s; `start`: the first one's index in messages."""
     from mbgen.metaball import AvatarSet, Metaball
 
     if isinstance(particles, AvatarSet):
@@ -1163,7 +1164,7 @@ def _items(particles) -> list:
         particles = particles.physical()
     elif isinstance(particles, Metaball) and np.ndim(particles.k) == 2:
         particles = [Metaball(k=particles.k[i], centers=particles.centers[i]) for i in range(len(particles.k))]
-    return [_avatar(p, f"particle {i}") or p for i, p in enumerate(particles)]
+    return [_avatar(p, f"particle {start + i}") or p for i, p in enumerate(particles)]
 
 
 def shape_features_many(
@@ -1318,7 +1319,7 @@ def _run_chunks(items, resolution, opt, details, errors, workers, progress, alon
 
     tasks = tasks_of(items, 0)
     if workers <= 1 or (len(tasks) == 1 and alongside is None):
-        tasks += tasks_of(_items(alongside()) if alongside is not None else [], len(items))
+        tasks += tasks_of(_items(alongside(), len(items)) if alongside is not None else [], len(items))
         rows = []
         for t in bar(tasks, desc="shape features", enabled=progress):
             rows += _chunk(t)
@@ -1335,7 +1336,7 @@ def _run_chunks(items, resolution, opt, details, errors, workers, progress, alon
     # cores; issue #17). `alongside` is the caller's own work meanwhile (the evaluate stage draws its
     # baselines, one core, while the clones are measured on the other).
     with bar(None, desc="shape features", total=len(tasks), enabled=progress) as shown, \
-            process_pool(workers - 1, initializer=_init_worker) as pool, threadpool_limits(1):
+            process_pool(workers - 1, initializer=_init_worker) as pool:
         futures = []
 
         def queue(more):
@@ -1347,18 +1348,19 @@ def _run_chunks(items, resolution, opt, details, errors, workers, progress, alon
         try:
             queue(tasks)
             extra = []
-            if alongside is not None:
-                extra = _items(alongside())
+            if alongside is not None:  # with this process's BLAS threads, as when called on its own
+                extra = _items(alongside(), len(items))
                 more = tasks_of(extra, len(items))
                 tasks += more
                 shown.total = len(tasks)
                 queue(more)
             results = [None] * len(tasks)
-            for j in range(len(tasks) - 1, -1, -1):
-                if not futures[j].cancel():
-                    break
-                results[j] = _chunk(tasks[j])
-                shown.update(1)
+            with threadpool_limits(1):
+                for j in range(len(tasks) - 1, -1, -1):
+                    if not futures[j].cancel():
+                        break
+                    results[j] = _chunk(tasks[j])
+                    shown.update(1)
             for j, fut in enumerate(futures):
                 if results[j] is None:
                     results[j] = fut.result()

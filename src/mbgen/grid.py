@@ -105,10 +105,15 @@ def _bounded_field(k, dx2, dy2, dz2, k64, centers, ax, ay, az, block, margin):
             f_hi[:] = 0
             for p in range(m):
                 n_xy, f_xy, kp = near[0][p, qi] + near[1][p, qj], far[0][p, qi] + far[1][p, qj], k64[p]
-                for ql in range(bz):
-                    f_lo[ql] += kp / (f_xy + far[2][p, ql])
-                    # a control point inside the block: no upper bound (inf, never "outside")
-                    f_hi[ql] += kp / (n_xy + near[2][p, ql])
+                if kp >= 0:
+                    for ql in range(bz):
+                        f_lo[ql] += kp / (f_xy + far[2][p, ql])
+                        # a control point inside the block: no upper bound (inf, never "outside")
+                        f_hi[ql] += kp / (n_xy + near[2][p, ql])
+                else:  # a negative weight lowers f most where it is nearest (-inf: never "inside")
+                    for ql in range(bz):
+                        f_lo[ql] += kp / (n_xy + near[2][p, ql])
+                        f_hi[ql] += kp / (f_xy + far[2][p, ql])
             for ql in range(bz):
                 if f_lo[ql] > 1.0 + margin:
                     fill[qi, qj, ql] = 1.0 / math.sqrt(f_lo[ql])
@@ -318,7 +323,7 @@ def cells_apart(reach, cells) -> bool:
     stops once it has met all the others. Written out because only the group of one cell is
     needed: `scipy.ndimage.label` labels the whole grid (~0.5 ms a 27³ grid, ten times this)."""
     cx, cy, cz = reach.shape
-    if not reach[cells[0, 0], cells[0, 1], cells[0, 2]]:
+    if cells.shape[0] == 0 or not reach[cells[0, 0], cells[0, 1], cells[0, 2]]:
         return False
     seen = np.zeros((cx, cy, cz), np.bool_)
     want = np.zeros((cx, cy, cz), np.bool_)

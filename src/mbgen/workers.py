@@ -91,16 +91,25 @@ def machine_key() -> str:
     return f"{platform.machine()}-{digest}"
 
 
+def compile_cache_environment(folder) -> dict[str, str]:
+    """The environment variables that give JAX the persistent compilation cache in `folder` with
+    this module's settings (JAX reads them when it is imported)."""
+    return {key.upper(): str(value) for key, value in {**_CACHE_SETTINGS, "jax_compilation_cache_dir": str(folder)}.items()}
+
+
 def use_compile_cache(folder) -> "os.PathLike | None":
     """Keep JAX's compiled programs in `folder`/`machine_key()` (JAX's persistent compilation cache),
     for this process and the processes it spawns from now on; None or "" leaves it off. A
-    JAX_COMPILATION_CACHE_DIR already in the environment wins. Returns the folder in use, or None
-    (off, or `folder` cannot be made: a warning, and the run compiles as without it).
+    non-empty JAX_COMPILATION_CACHE_DIR in the environment names the folder instead, and settings
+    of the cache already in the environment are kept. Returns the folder in use, or None (off, or
+    the folder cannot be made or written: a warning, and the run compiles as without it).
 
+    Call it before JAX compiles anything: JAX settles on its cache at the first compilation.
     A later run on the same machine (a sweep's jobs, a rerun, each serialize worker) loads the
     programs instead of compiling them; the programs, hence the results, are the same.
     """
     import logging
+    import sys
     from pathlib import Path
 
     if os.environ.get("JAX_COMPILATION_CACHE_DIR"):
@@ -111,12 +120,18 @@ def use_compile_cache(folder) -> "os.PathLike | None":
         where = Path(os.path.expanduser(str(folder))) / machine_key()
     try:
         where.mkdir(parents=True, exist_ok=True)
+        if not os.access(where, os.W_OK | os.X_OK):
+            raise PermissionError("not writable")
     except OSError as exc:
         logging.getLogger(__name__).warning("compile cache %s cannot be made (%s); compiling without it", where, exc)
         return None
-    import jax
+    env = compile_cache_environment(where)
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = env.pop("JAX_COMPILATION_CACHE_DIR")
+    for key, value in env.items():
+        os.environ.setdefault(key, value)  # a setting the user made wins
+    if "jax" in sys.modules:  # else JAX reads the environment when it is imported (and spares a run that never uses it the import)
+        import jax
 
-    for key, value in {**_CACHE_SETTINGS, "jax_compilation_cache_dir": str(where)}.items():
-        os.environ.setdefault(key.upper(), str(value))  # what spawned workers' JAX reads at import
-        jax.config.update(key, type(value)(os.environ[key.upper()]))  # a value the user set wins
+        for key, value in _CACHE_SETTINGS.items():
+            jax.config.update(key, type(value)(os.environ[key.upper()]))
     return where
