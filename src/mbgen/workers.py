@@ -105,8 +105,8 @@ def use_compile_cache(folder) -> "os.PathLike | None":
     the folder cannot be made or written: a warning, and the run compiles as without it).
 
     Call it before JAX compiles anything: JAX settles on its cache at the first compilation.
-    A later run on the same machine (a sweep's jobs, a rerun, each serialize worker) loads the
-    programs instead of compiling them; the programs, hence the results, are the same.
+    A later run on the same machine (a sweep's later jobs, a rerun) loads the programs instead of
+    compiling them; the programs, hence the results, are the same.
     """
     import logging
     import sys
