@@ -201,6 +201,7 @@ def chunked_overrides():
             "evaluate.chunk=5"]
 
 
+@pytest.mark.slow  # two spawned processes, twice the stage: ~40-80 s on 2 cores
 def test_evaluate_with_two_workers_gives_the_one_worker_tables_and_every_figure(cfg, tmp_path, monkeypatch):
     """evaluate.workers=2: the baselines are drawn while a spawned worker measures the clones, and
     the baselines' figures are drawn in a spawned process during novelty; the same tables and the
