@@ -37,3 +37,27 @@ def test_clone_spread_diagnostic_on_a_tiny_model(tmp_path, capsys):
     assert set(res[0]["conditional_r2"]) == {"0"} and len(res[0]["conditional_r2"]["0"]) == 3
     printed = capsys.readouterr().out
     assert "| feature | recon: mean % / std % / KS p" in printed and "| aggregate x2 |" in printed
+
+
+def test_mix_probe_keeps_the_parents_mean_and_covariance_and_leaves_every_parent():
+    """mix_probe.py's draw: with E[t^2] = E[t] the mixes' mean and covariance are the parents'
+    (population covariance) for anything linear in the descriptors, and |t| >= a keeps every mix off its
+    parent. Checked on the log reach and a control point's position, no weight clipped."""
+    spec = importlib.util.spec_from_file_location("mix_probe", SCRIPT.parent / "mix_probe.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    rng = np.random.default_rng(3)
+    N, n = 7, 5
+    x = np.concatenate([np.full((N, n, 1), 1.0 / n), rng.normal(size=(N, n, 3))], axis=-1)  # unit reach: sqrt(sum k) = 1
+    log_r = rng.normal(size=N)
+    a, b = 0.25, 0.5
+    d = mod.mixes(x, log_r, 200_000, a, b, seed=0)
+    lr = np.log(np.sqrt(d[..., 0].sum(-1)))  # all weights equal and positive: none clipped
+    assert abs(lr.mean() - log_r.mean()) < 0.01 and abs(lr.var() / log_r.var() - 1) < 0.02
+    pos = d[:, 0, 1:] / np.exp(lr)[:, None]  # slot 0's position at unit reach
+    ref = x[:, 0, 1:]
+    assert np.allclose(pos.mean(0), ref.mean(0), atol=0.02)
+    assert np.allclose(np.cov(pos.T), np.cov(ref.T, ddof=0), atol=0.03)
+    # every mix is at least a of the way from its parent i towards (or away from) j: none sits on a parent
+    dist = np.min(np.linalg.norm(pos[:, None] - ref[None], axis=-1), axis=1)
+    assert dist.min() > 0.05
