@@ -2,6 +2,8 @@
 
 import json
 
+import numpy as np
+
 import pytest
 
 from mbgen.bench import bench_device
@@ -20,3 +22,17 @@ def test_device_bench_on_cpu_writes_every_figure(tmp_path, monkeypatch):
     assert set(rows) == {"serialize", "train", "features"}
     assert all(r["platform"] == "cpu" and r["seconds"] > 0 for r in rows.values())
     assert rows["train"]["steps"] == 20 and 0.0 < rows["serialize"]["median_iou"] <= 1.0
+
+
+def test_division_bound_loop_does_the_sums_it_times():
+    """The serialize bench's division bound is a real loop of the kernel's shapes: its sums are
+    Σ_i Σ_j k_i / (h_j + s_i) for every individual, as NumPy gives them (no timing asserted)."""
+    from mbgen.bench import _division_loop
+
+    rng = np.random.default_rng(0)
+    G, P, m, n = 2, 16, 50, 12
+    k, s = rng.uniform(0, 0.1, (G, P, n)), rng.uniform(1, 2, (G, P, n))
+    h = rng.uniform(0, 1, (G, m))
+    got = np.asarray(_division_loop(chunk=8)(*(np.float32(a) for a in (k, s, h))))  # (P / chunk, G, chunk)
+    want = np.sum(k[..., None] / (h[:, None, None, :] + s[..., None]), axis=(-2, -1))  # (G, P)
+    assert np.allclose(np.moveaxis(got, 0, 1).reshape(G, P), want, rtol=1e-5)

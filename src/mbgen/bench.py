@@ -479,6 +479,64 @@ def bench_serialize_kernel(G: int = 8, P: int = 32, m: int = 2000, n: int = 40, 
     return {"numpy_pairs_per_s": base, "jax_pairs_per_s": ours, "speedup": ours / base, "max_rel_err": err}
 
 
+def _division_loop(chunk: int = 8):
+    """The GA kernel's loop with each pair's work cut to one division and one add.
+
+    `population_fitness` spends per (point, control point) pair 3 subtractions, 3 multiply-adds,
+    a max, one division and one add; a float32 division is the one operation whose throughput
+    the CPU caps well below its other arithmetic (one vector every several cycles), so a loop of
+    the same shapes, chunks and scan that does only f += k_i / (h_j + s_i) is what the kernel
+    could reach if it were bound by its divisions alone. Measured rather than taken from a
+    vendor table: the lanes, clock and divider of the machine the bench runs on are not known.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    @jax.jit
+    def run(k, s, h):  # k, s (G, P, n); h (G, m)
+        G, P, n = k.shape
+        kc = jnp.moveaxis(k.reshape(G, P // chunk, chunk, n), 1, 0)
+        sc = jnp.moveaxis(s.reshape(G, P // chunk, chunk, n), 1, 0)
+
+        def one(ks):
+            def body(f, kss):
+                ki, si = kss
+                return f + ki[..., None] / (h[:, None, :] + si[..., None]), None
+
+            f0 = jnp.zeros((G, chunk, h.shape[-1]), k.dtype)
+            f, _ = jax.lax.scan(body, f0, (jnp.moveaxis(ks[0], -1, 0), jnp.moveaxis(ks[1], -1, 0)), unroll=4)
+            return jnp.sum(f, axis=-1)
+
+        return jax.lax.map(one, (kc, sc))
+
+    return run
+
+
+def bench_division_bound(G: int = 8, P: int = 32, m: int = 2000, n: int = 40, seed: int = 0, rounds: int = 3) -> dict:
+    """The GA kernel's pairs/s beside the division-bound loop's (`_division_loop`), same shapes, the
+    two timed in turn `rounds` times (best of each) so that both see the same state of the machine."""
+    import jax.numpy as jnp
+
+    from mbgen.serialize.kernel import population_fitness
+
+    rng = np.random.default_rng(seed)
+    H = jnp.asarray(rng.normal(size=(G, m, 3)), jnp.float32)
+    k = jnp.asarray(rng.uniform(0, 0.1, (G, P, n)), jnp.float32)
+    c = jnp.asarray(rng.normal(size=(G, P, n, 3)) * 0.3, jnp.float32)
+    w = jnp.ones((G, m), jnp.float32)
+    s = jnp.asarray(rng.uniform(1, 2, (G, P, n)), jnp.float32)
+    h = jnp.asarray(rng.uniform(0, 1, (G, m)), jnp.float32)
+    loop = _division_loop()
+    population_fitness(k, c, H, w).block_until_ready()
+    loop(k, s, h).block_until_ready()
+    t_k = t_b = np.inf
+    for _ in range(rounds):
+        t_k = min(t_k, _best_of(lambda: population_fitness(k, c, H, w).block_until_ready()))
+        t_b = min(t_b, _best_of(lambda: loop(k, s, h).block_until_ready()))
+    pairs = G * P * m * n
+    return {"kernel_pairs_per_s": pairs / t_k, "division_bound_pairs_per_s": pairs / t_b, "of_bound": t_b / t_k}
+
+
 def bench_serialize_scaling() -> list[dict]:
     """How the kernel's time grows with m, n and the number of grains (one axis at a time)."""
     rows = []
@@ -578,6 +636,10 @@ def main_serialize() -> None:
     for row in bench_serialize_scaling():
         print(f"               {row['G']:3d} {row['m']:5d} {row['n']:4d}   {row['numpy_pairs_per_s']:.3g}"
               f"        {row['jax_pairs_per_s']:.3g}      {row['speedup']:.1f}x")
+    d = bench_division_bound()
+    print(f"division bound (the same loop, one division + one add per pair, timed in turn with the kernel): "
+          f"{d['division_bound_pairs_per_s']:.3g} pairs/s; the kernel {d['kernel_pairs_per_s']:.3g} pairs/s, "
+          f"{100 * d['of_bound']:.0f} % of it")
     g = bench_serialize_grain()
     print("serialize one grain (default config, real stones, batched):", g)
     a = bench_serialize_alone()
@@ -585,7 +647,8 @@ def main_serialize() -> None:
           f"default {a['default_s_median']:.2f} s/grain median (max {a['default_s_max']:.2f}); "
           f"baseline without the occupancy polish {a['no_polish_s_median']:.2f} s/grain (max {a['no_polish_s_max']:.2f}); "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
-    return {**r, **{f"grain_{a}": b for a, b in g.items()}, **{f"alone_{k}": v for k, v in a.items()}}
+    return {**r, **{f"bound_{a}": b for a, b in d.items()}, **{f"grain_{a}": b for a, b in g.items()},
+            **{f"alone_{k}": v for k, v in a.items()}}
 
 
 # ---------------------------------------------------------------- end serialize ----------------
