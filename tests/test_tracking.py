@@ -15,7 +15,7 @@ import toy_stages
 from conftest import compose
 from mbgen.config import validate
 from mbgen.pipeline import run_pipeline
-from mbgen.tracking import StoreError, check_reachable, flatten
+from mbgen.tracking import StoreError, check_reachable, code_commit, flatten
 
 
 def _tracked_cfg(tmp_path, *overrides):
@@ -37,7 +37,9 @@ def _check_runs(client, parents, children):
     (parent,) = parents
     assert parent.info.status == "FINISHED"
     assert parent.data.params["seed"] == "1" and parent.data.params["serializer.n"] == "40"
-    assert parent.data.tags["data"] == "default" and "git_commit" in parent.data.tags
+    assert parent.data.tags["data"] == "default"
+    # the code's commit, though the run's folder (tmp_path) is no repository
+    assert parent.data.tags["git_commit"] == code_commit() and parent.data.tags["work_dir_commit"] == "unknown"
     assert set(children) == {"producer", "consumer"}
     for child in children.values():
         assert child.data.tags["mlflow.parentRunId"] == parent.info.run_id
@@ -255,3 +257,15 @@ def test_default_run_parent_shows_the_feature_errors(monkeypatch, tmp_path):
     summary = (tmp_path / "run" / "summary.md").read_text()
     assert f"volume IoU of the avatars against the true solids median {m['serialize/median_iou']:.3f}" in summary
     assert "8 clones kept of 8 drawn" in summary
+
+
+def test_code_commit_names_the_checkout_mbgen_runs_from():
+    """A run's `git_commit` tag is the commit of mbgen's own code, not of the folder it starts in."""
+    import mbgen.tracking as T
+
+    here = Path(T.__file__).resolve().parent
+    head = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True)
+    if head.returncode != 0:
+        pytest.skip("mbgen is not run from a git checkout here")
+    got = code_commit()
+    assert got.split("-")[0] == head.stdout.strip() and got in (head.stdout.strip(), head.stdout.strip() + "-dirty")

@@ -64,14 +64,35 @@ def check_reachable(uri: str, timeout: float) -> None:
         ) from exc
 
 
-def _git_commit(folder: Path) -> str:
+def _git(folder: Path, *args: str) -> subprocess.CompletedProcess | None:
     try:
-        out = subprocess.run(
-            ["git", "-C", str(folder), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5
-        )
-        return out.stdout.strip() or "unknown"
+        return subprocess.run(["git", "-C", str(folder), *args], capture_output=True, text=True, timeout=5)
     except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def _git_commit(folder: Path) -> str:
+    out = _git(folder, "rev-parse", "HEAD")
+    return (out.stdout.strip() if out is not None else "") or "unknown"
+
+
+def code_commit() -> str:
+    """The commit of mbgen's own code, read from the folder this module lives in, when that is a
+    git checkout that tracks it (an editable install of a clone); "-dirty" appended when the
+    package's files differ from that commit. "unknown" for an installed wheel, or when mbgen's folder sits
+    inside a repository that does not track it (a virtual environment inside a user's project).
+
+    Not the folder `mbgen` was started from: users run it from their own project folder, and the
+    run's record must name the code that computed it (before, runs started outside the clone were
+    tagged "unknown", or with the user's own repository's commit).
+    """
+    here = Path(__file__).resolve().parent
+    tracked = _git(here, "ls-files", "--error-unmatch", Path(__file__).name)
+    if tracked is None or tracked.returncode != 0:
         return "unknown"
+    sha = _git_commit(here)
+    dirty = _git(here, "diff", "--quiet", "HEAD", "--", ".")
+    return sha + ("-dirty" if sha != "unknown" and dirty is not None and dirty.returncode == 1 else "")
 
 
 class NullTracker:
@@ -252,7 +273,9 @@ def pipeline_run(cfg: Mapping, run_dir: Path) -> Iterator[Tracker | NullTracker]
     name = run_name(tcfg)
     tags = {
         "data": str(cfg["data"]["name"]),
-        "git_commit": _git_commit(Path(cfg["paths"]["work_dir"])),
+        "git_commit": code_commit(),
+        # the commit of the folder the run was started from, when it is a repository (a user's project)
+        "work_dir_commit": _git_commit(Path(cfg["paths"]["work_dir"])),
         "run_dir": str(run_dir),
         "stages": ",".join(cfg["stages"]),
         "overrides": " ".join(_hydra_overrides()),
