@@ -120,3 +120,6 @@ def test_provenance_names_the_commits_in_the_order_the_runs_started():
     df = pd.DataFrame({"tag:git_commit": ["ebe504a1234", "ebe504a1234", "b5a824c9876"]})
     text = provenance("sqlite:///x.db", "paper_datasets", df)
     assert "code at commit ebe504a, b5a824c;" in text
+    # a dirty checkout stays told apart from its commit, and an unknown one is not cut to "unknow"
+    df = pd.DataFrame({"tag:git_commit": ["ebe504a1234", "ebe504a1234-dirty", "unknown"]})
+    assert "code at commit ebe504a, ebe504a-dirty, unknown;" in provenance("sqlite:///x.db", "s", df)

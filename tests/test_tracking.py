@@ -264,8 +264,9 @@ def test_code_commit_names_the_checkout_mbgen_runs_from():
     import mbgen.tracking as T
 
     here = Path(T.__file__).resolve().parent
+    tracked = subprocess.run(["git", "-C", str(here), "ls-files", "--error-unmatch", "tracking.py"], capture_output=True)
+    if tracked.returncode != 0:
+        pytest.skip("mbgen is not run from a git checkout that tracks it here (an installed wheel)")
     head = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True)
-    if head.returncode != 0:
-        pytest.skip("mbgen is not run from a git checkout here")
     got = code_commit()
     assert got.split("-")[0] == head.stdout.strip() and got in (head.stdout.strip(), head.stdout.strip() + "-dirty")

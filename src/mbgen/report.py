@@ -257,10 +257,18 @@ def varying(df: pd.DataFrame) -> list[str]:
     return kept
 
 
+def _short_commit(tag) -> str:
+    """A run's `git_commit` tag (`mbgen.tracking.code_commit`) shortened: the hash to 7 characters,
+    a "-dirty" suffix and "unknown" kept whole."""
+    tag = str(tag)
+    sha, dirty, _ = tag.partition("-dirty")
+    return tag if sha == "unknown" else sha[:7] + ("-dirty" if dirty else "")
+
+
 def provenance(uri: str, study: str | None, df: pd.DataFrame | None = None, command: str | None = None) -> str:
     """Where and when the table was made, and the command that remakes it."""
     # in the order the runs started (`collect` sorts them so), not alphabetical
-    commits = list(dict.fromkeys(df["tag:git_commit"].str[:7])) if df is not None and "tag:git_commit" in df else []
+    commits = list(dict.fromkeys(_short_commit(c) for c in df["tag:git_commit"])) if df is not None and "tag:git_commit" in df else []
     command = command or f"python -m mbgen.report --uri {uri} --study {study}"
     return (
         f"Measured {time.strftime('%Y-%m-%d')} on {platform.machine()} ({platform.processor() or 'cpu'}), "

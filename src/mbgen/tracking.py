@@ -65,21 +65,23 @@ def check_reachable(uri: str, timeout: float) -> None:
 
 
 def _git(folder: Path, *args: str) -> subprocess.CompletedProcess | None:
+    # GIT_DIR / GIT_WORK_TREE in the caller's environment would override -C
+    env = {k: v for k, v in os.environ.items() if k not in ("GIT_DIR", "GIT_WORK_TREE", "GIT_INDEX_FILE")}
     try:
-        return subprocess.run(["git", "-C", str(folder), *args], capture_output=True, text=True, timeout=5)
+        return subprocess.run(["git", "-C", str(folder), *args], capture_output=True, text=True, timeout=5, env=env)
     except (OSError, subprocess.SubprocessError):
         return None
 
 
 def _git_commit(folder: Path) -> str:
-    out = _git(folder, "rev-parse", "HEAD")
-    return (out.stdout.strip() if out is not None else "") or "unknown"
+    out = _git(folder, "rev-parse", "--verify", "--quiet", "HEAD")
+    return (out.stdout.strip() if out is not None and out.returncode == 0 else "") or "unknown"
 
 
 def code_commit() -> str:
     """The commit of mbgen's own code, read from the folder this module lives in, when that is a
     git checkout that tracks it (an editable install of a clone); "-dirty" appended when the
-    package's files differ from that commit. "unknown" for an installed wheel, or when mbgen's folder sits
+    package's files differ from that commit (changed, staged or new files). "unknown" for an installed wheel, or when mbgen's folder sits
     inside a repository that does not track it (a virtual environment inside a user's project).
 
     Not the folder `mbgen` was started from: users run it from their own project folder, and the
@@ -91,8 +93,9 @@ def code_commit() -> str:
     if tracked is None or tracked.returncode != 0:
         return "unknown"
     sha = _git_commit(here)
-    dirty = _git(here, "diff", "--quiet", "HEAD", "--", ".")
-    return sha + ("-dirty" if sha != "unknown" and dirty is not None and dirty.returncode == 1 else "")
+    # changed, staged or new (untracked, not ignored) files under the package folder
+    status = _git(here, "status", "--porcelain", "--", ".")
+    return sha + ("-dirty" if sha != "unknown" and status is not None and status.stdout.strip() else "")
 
 
 class NullTracker:
