@@ -30,9 +30,10 @@ def test_division_bound_loop_does_the_sums_it_times():
     from mbgen.bench import _division_loop
 
     rng = np.random.default_rng(0)
-    G, P, m, n = 2, 16, 50, 12
+    G, P, m, n = 2, 13, 50, 12  # P not a multiple of the chunk: padded as the kernel pads
     k, s = rng.uniform(0, 0.1, (G, P, n)), rng.uniform(1, 2, (G, P, n))
     h = rng.uniform(0, 1, (G, m))
-    got = np.asarray(_division_loop(chunk=8)(*(np.float32(a) for a in (k, s, h))))  # (P / chunk, G, chunk)
-    want = np.sum(k[..., None] / (h[:, None, None, :] + s[..., None]), axis=(-2, -1))  # (G, P)
-    assert np.allclose(np.moveaxis(got, 0, 1).reshape(G, P), want, rtol=1e-5)
+    for op, pair in [("divide", np.divide), ("multiply", np.multiply)]:
+        got = np.asarray(_division_loop(chunk=8, op=op)(*(np.float32(a) for a in (k, s, h))))  # (2, G, 8)
+        want = np.sum(pair(k[..., None], h[:, None, None, :] + s[..., None]), axis=(-2, -1))  # (G, P)
+        assert np.allclose(np.moveaxis(got, 0, 1).reshape(G, -1)[:, :P], want, rtol=1e-5)

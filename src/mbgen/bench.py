@@ -479,32 +479,47 @@ def bench_serialize_kernel(G: int = 8, P: int = 32, m: int = 2000, n: int = 40, 
     return {"numpy_pairs_per_s": base, "jax_pairs_per_s": ours, "speedup": ours / base, "max_rel_err": err}
 
 
-def _division_loop(chunk: int = 8):
+def _division_loop(chunk: int = 8, op: str = "divide"):
     """The GA kernel's loop with each pair's work cut to one division and one add.
 
     `population_fitness` spends per (point, control point) pair 3 subtractions, 3 multiply-adds,
     a max, one division and one add; a float32 division is the one operation whose throughput
     the CPU caps well below its other arithmetic (one vector every several cycles), so a loop of
-    the same shapes, chunks and scan that does only f += k_i / (h_j + s_i) is what the kernel
-    could reach if it were bound by its divisions alone. Measured rather than taken from a
-    vendor table: the lanes, clock and divider of the machine the bench runs on are not known.
+    the same shapes, padding, chunks and scan (its unroll chosen by `scan_unroll` as the kernel's)
+    that does only f += k_i / (h_j + s_i) is what the kernel could reach if it were bound by its
+    divisions alone. Measured rather than taken from a vendor table: the lanes, clock and divider
+    of the machine the bench runs on are not known. ``op="multiply"`` is the control: the same
+    loop with k_i * (h_j + s_i), which shows how much of the loop's time the divisions are.
     """
     import jax
     import jax.numpy as jnp
 
+    from mbgen.serialize.kernel import scan_unroll
+
+    if op not in ("divide", "multiply"):
+        raise ValueError(f"_division_loop: op must be 'divide' or 'multiply', got '{op}'")
+
     @jax.jit
-    def run(k, s, h):  # k, s (G, P, n); h (G, m)
+    def run(k, s, h):  # k, s (G, P, n); h (G, m) -> (ceil(P / chunk), G, chunk)
         G, P, n = k.shape
-        kc = jnp.moveaxis(k.reshape(G, P // chunk, chunk, n), 1, 0)
-        sc = jnp.moveaxis(s.reshape(G, P // chunk, chunk, n), 1, 0)
+        pad = (-P) % chunk
+        if pad:  # as population_fitness pads its population
+            k = jnp.concatenate([k, jnp.zeros((G, pad, n), k.dtype)], axis=1)
+            s = jnp.concatenate([s, jnp.ones((G, pad, n), s.dtype)], axis=1)
+        nc = (P + pad) // chunk
+        kc = jnp.moveaxis(k.reshape(G, nc, chunk, n), 1, 0)
+        sc = jnp.moveaxis(s.reshape(G, nc, chunk, n), 1, 0)
+        # the kernel's field_at sees k (G, chunk, n) and points (G, 1, m, 3)
+        unroll = scan_unroll(kc[0], jax.ShapeDtypeStruct((G, 1, h.shape[-1], 3), h.dtype))
 
         def one(ks):
             def body(f, kss):
                 ki, si = kss
-                return f + ki[..., None] / (h[:, None, :] + si[..., None]), None
+                d = h[:, None, :] + si[..., None]
+                return f + (ki[..., None] / d if op == "divide" else ki[..., None] * d), None
 
             f0 = jnp.zeros((G, chunk, h.shape[-1]), k.dtype)
-            f, _ = jax.lax.scan(body, f0, (jnp.moveaxis(ks[0], -1, 0), jnp.moveaxis(ks[1], -1, 0)), unroll=4)
+            f, _ = jax.lax.scan(body, f0, (jnp.moveaxis(ks[0], -1, 0), jnp.moveaxis(ks[1], -1, 0)), unroll=unroll)
             return jnp.sum(f, axis=-1)
 
         return jax.lax.map(one, (kc, sc))
@@ -513,8 +528,9 @@ def _division_loop(chunk: int = 8):
 
 
 def bench_division_bound(G: int = 8, P: int = 32, m: int = 2000, n: int = 40, seed: int = 0, rounds: int = 3) -> dict:
-    """The GA kernel's pairs/s beside the division-bound loop's (`_division_loop`), same shapes, the
-    two timed in turn `rounds` times (best of each) so that both see the same state of the machine."""
+    """The GA kernel's pairs/s beside the division-bound loop's (`_division_loop`) and its
+    multiply control, same shapes, the three timed in turn `rounds` times (best of each) so that
+    all see the same state of the machine."""
     import jax.numpy as jnp
 
     from mbgen.serialize.kernel import population_fitness
@@ -526,15 +542,19 @@ def bench_division_bound(G: int = 8, P: int = 32, m: int = 2000, n: int = 40, se
     w = jnp.ones((G, m), jnp.float32)
     s = jnp.asarray(rng.uniform(1, 2, (G, P, n)), jnp.float32)
     h = jnp.asarray(rng.uniform(0, 1, (G, m)), jnp.float32)
-    loop = _division_loop()
-    population_fitness(k, c, H, w).block_until_ready()
-    loop(k, s, h).block_until_ready()
-    t_k = t_b = np.inf
+    div, mul = _division_loop(), _division_loop(op="multiply")
+    calls = {"kernel": lambda: population_fitness(k, c, H, w).block_until_ready(),
+             "divide": lambda: div(k, s, h).block_until_ready(),
+             "multiply": lambda: mul(k, s, h).block_until_ready()}
+    for fn in calls.values():
+        fn()
+    best = dict.fromkeys(calls, np.inf)
     for _ in range(rounds):
-        t_k = min(t_k, _best_of(lambda: population_fitness(k, c, H, w).block_until_ready()))
-        t_b = min(t_b, _best_of(lambda: loop(k, s, h).block_until_ready()))
+        for name, fn in calls.items():
+            best[name] = min(best[name], _best_of(fn))
     pairs = G * P * m * n
-    return {"kernel_pairs_per_s": pairs / t_k, "division_bound_pairs_per_s": pairs / t_b, "of_bound": t_b / t_k}
+    return {"kernel_pairs_per_s": pairs / best["kernel"], "division_bound_pairs_per_s": pairs / best["divide"],
+            "multiply_control_pairs_per_s": pairs / best["multiply"], "of_bound": best["divide"] / best["kernel"]}
 
 
 def bench_serialize_scaling() -> list[dict]:
@@ -637,9 +657,10 @@ def main_serialize() -> None:
         print(f"               {row['G']:3d} {row['m']:5d} {row['n']:4d}   {row['numpy_pairs_per_s']:.3g}"
               f"        {row['jax_pairs_per_s']:.3g}      {row['speedup']:.1f}x")
     d = bench_division_bound()
-    print(f"division bound (the same loop, one division + one add per pair, timed in turn with the kernel): "
-          f"{d['division_bound_pairs_per_s']:.3g} pairs/s; the kernel {d['kernel_pairs_per_s']:.3g} pairs/s, "
-          f"{100 * d['of_bound']:.0f} % of it")
+    print(f"division bound (the kernel's loop, one division + one add per pair, timed in turn with it): "
+          f"{d['division_bound_pairs_per_s']:.3g} pairs/s (with a multiply instead: "
+          f"{d['multiply_control_pairs_per_s']:.3g}); the kernel {d['kernel_pairs_per_s']:.3g} pairs/s, "
+          f"{100 * d['of_bound']:.0f} % of the bound")
     g = bench_serialize_grain()
     print("serialize one grain (default config, real stones, batched):", g)
     a = bench_serialize_alone()
