@@ -81,8 +81,9 @@ def _git_commit(folder: Path) -> str:
 def code_commit() -> str:
     """The commit of mbgen's own code, read from the folder this module lives in, when that is a
     git checkout that tracks it (an editable install of a clone); "-dirty" appended when the
-    package's files differ from that commit (changed, staged or new files). "unknown" for an installed wheel, or when mbgen's folder sits
-    inside a repository that does not track it (a virtual environment inside a user's project).
+    package's files differ from that commit (changed, staged or new files). "unknown" for an
+    installed wheel, or when mbgen's folder sits inside a repository that does not track it (a
+    virtual environment inside a user's project).
 
     Not the folder `mbgen` was started from: users run it from their own project folder, and the
     run's record must name the code that computed it (before, runs started outside the clone were
