@@ -250,7 +250,8 @@ def occupancy_polish(k, c, Q, y, H, w, keys, p: OccParams, N=None, A=None, area=
         per = p.area_weight * (est / area - 1.0) ** 2
         return jnp.sum(per), per
 
-    def step(state, step_keys):
+    def step(state, xs):
+        step_keys, idx = xs
         params, ost = state
         if use_area:
             akeys = jax.vmap(lambda kk: jax.random.fold_in(kk, 11))(step_keys)
@@ -258,7 +259,6 @@ def occupancy_polish(k, c, Q, y, H, w, keys, p: OccParams, N=None, A=None, area=
         if use_misfit:
             jkeys = jax.vmap(lambda kk: jax.random.fold_in(kk, 7))(step_keys)
             j = jax.vmap(lambda kk: jax.random.randint(kk, (min(p.surface_batch, H.shape[1]),), 0, H.shape[1]))(jkeys)
-        idx = jax.vmap(lambda kk: jax.random.randint(kk, (p.batch,), 0, Q.shape[1]))(step_keys)
         q = jnp.take_along_axis(Q, idx[..., None], axis=1)
         yy = jnp.take_along_axis(y, idx, axis=1)
         per, g = occupancy_loss_and_grad(params[0], params[1], q, yy, T)
@@ -276,6 +276,11 @@ def occupancy_polish(k, c, Q, y, H, w, keys, p: OccParams, N=None, A=None, area=
         return (optax.apply_updates(params, upd), ost), per
 
     step_keys = jax.vmap(lambda kk: jax.random.split(kk, p.steps))(keys)  # (G, steps, 2)
+    # every step's batch of pool points drawn before the loop in one vectorised call: the same
+    # indices as drawing them step by step inside it, in a fifth of the time (one grain's 300
+    # batches of 4,000: 34 -> 7 ms, of a ~0.15-0.25 s polish; 2026-12-24, experiments/bench)
+    idx = jax.vmap(jax.vmap(lambda kk: jax.random.randint(kk, (p.batch,), 0, Q.shape[1])))(step_keys)  # (G, steps, batch)
     params = (k, c)
-    (params, _), hist = jax.lax.scan(step, (params, opt.init(params)), jnp.moveaxis(step_keys, 1, 0))
+    (params, _), hist = jax.lax.scan(step, (params, opt.init(params)),
+                                     (jnp.moveaxis(step_keys, 1, 0), jnp.moveaxis(idx, 1, 0)))
     return params[0], params[1], hist
