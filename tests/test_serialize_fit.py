@@ -100,6 +100,50 @@ def test_a_grain_fits_the_same_wherever_it_sits_in_the_batch():
     assert second["metrics"]["evals"] == 8 * (1 + 2 * 4)
 
 
+def test_overlapped_host_work_gives_the_same_fits_and_reports():
+    # fit_hulls labels the polish's points on a second thread and fit_batches makes a batch's fit
+    # report while the next batch is fitted: the same numbers as doing each in turn
+    from mbgen.io.grains import Grain
+    from mbgen.serialize.fit import fit_batches, fit_grains
+
+    cfg = serializer_config("default", {"n": 6, "m": 150, "ga": {"population": 8, "generations": 4},
+                                        "gs": {"steps": 20}, "occupancy": {"steps": 20, "samples": 2000, "batch": 500},
+                                        "metrics": {"resolution": 16, "iou_grid": 20, "reconstruct": False}})
+    meshes = [_ellipsoid(subdiv=2), _ellipsoid((1.5, 1.0, 0.7), subdiv=2), _ellipsoid((1.1, 1.0, 0.9), subdiv=2)]
+    grains = [Grain(f"g{i}", m.vertices, m.vertex_normals, m) for i, m in enumerate(meshes)]
+    hulls = [prepare_hull(m.vertices, m=150, normals=m.vertex_normals, rng=0) for m in meshes[:2]]
+    beside, in_turn = (fit_hulls(hulls, cfg, seed=1, overlap=o) for o in (True, False))
+    for x, y in zip(beside, in_turn):
+        np.testing.assert_array_equal(x["k"], y["k"])
+        np.testing.assert_array_equal(x["centers"], y["centers"])
+    batches = [grains[:2], grains[2:]]
+    piped = list(fit_batches(batches, cfg, seed=1, pad_to=2))
+    plain = [fit_grains(b, cfg, seed=1, pad_to=2) for b in batches]
+    assert [[r["name"] for r in b] for b in piped] == [["g0", "g1"], ["g2"]]
+    for x, y in zip(sum(piped, []), sum(plain, [])):
+        np.testing.assert_array_equal(x["k"], y["k"])
+        assert {m: v for m, v in x["metrics"].items() if m != "seconds"} == pytest.approx(
+            {m: v for m, v in y["metrics"].items() if m != "seconds"}, rel=0, abs=0, nan_ok=True)
+
+
+def test_a_failing_fit_report_fails_the_batch_run(monkeypatch):
+    # the report runs on another thread: its error must still reach the caller, not vanish
+    import mbgen.serialize.fit as fit
+    from mbgen.io.grains import Grain
+
+    cfg = serializer_config("default", {"n": 6, "m": 150, "ga": {"population": 8, "generations": 2},
+                                        "gs": {"steps": 5}, "occupancy": {"enabled": False},
+                                        "metrics": {"resolution": 16, "iou_grid": 20, "reconstruct": False}})
+    m = _ellipsoid(subdiv=2)
+
+    def broken(*a, **k):
+        raise RuntimeError("report failed")
+
+    monkeypatch.setattr(fit, "fit_metrics", broken)
+    with pytest.raises(RuntimeError, match="report failed"):
+        list(fit.fit_batches([[Grain("g", m.vertices, m.vertex_normals, m)]], cfg, seed=0))
+
+
 def test_occupancy_labels_are_correct_on_a_sphere():
     from mbgen.serialize.occupancy import occupancy_labels
 

@@ -33,13 +33,24 @@ def test_stage_writes_avatars_report_and_resumes(tmp_path, monkeypatch):
     assert len(parts) == 3
     import mbgen.stages.serialize as st
 
-    real_fit = st.fit_grains
-    monkeypatch.setattr(st, "fit_grains", lambda *a, **k: pytest.fail("finished grains were refitted"))
+    real_fit = st.fit_batches
+
+    def no_refit(batches, *a, **k):
+        for _ in batches:
+            pytest.fail("finished grains were refitted")
+        yield from ()
+
+    monkeypatch.setattr(st, "fit_batches", no_refit)
     run_stage(cfg, tmp_path, "serialize")
     np.testing.assert_array_equal(AvatarSet.load(tmp_path / "serialize" / "avatars.npz").k, av.k)
     # other settings: the old parts do not pass for results of the new ones
     refitted = []
-    monkeypatch.setattr(st, "fit_grains", lambda b, *a, **k: refitted.extend(x.name for x in b) or real_fit(b, *a, **k))
+
+    def record(batches, *a, **k):
+        refitted.extend(x.name for b in batches for x in b)
+        return real_fit(batches, *a, **k)
+
+    monkeypatch.setattr(st, "fit_batches", record)
     cfg.serializer.gs.steps = 30
     run_stage(cfg, tmp_path, "serialize")
     # the last batch (g2 alone) is padded inside fit_hulls, not with a second grain g2

@@ -599,7 +599,8 @@ def fit_seconds_alone(cfgs: dict, count: int = 10, seed: int = 0) -> dict[str, l
 
     Each grain is fitted by itself (hull preparation + `fit_hulls`, as the stage's `fit_grains`
     times it), compile excluded (one warm-up grain per facet bucket, under every config); the fit
-    only, not the metrics report.
+    only, not the metrics report. A value of `cfgs` may also be a pair (config, keyword arguments
+    of `fit_hulls`), e.g. ``(cfg, {"overlap": False})``.
     """
     from mbgen.io.grains import Grain
     from mbgen.serialize.fit import _bucket, fit_hulls, grain_id, hull_from_config
@@ -608,16 +609,19 @@ def fit_seconds_alone(cfgs: dict, count: int = 10, seed: int = 0) -> dict[str, l
     grains = [Grain(name=f"ottawa_{i:05d}", points=m.vertices.copy(), normals=m.vertex_normals.copy(), mesh=m, units="um")
               for i, m in enumerate(make_grains("ottawa", count, seed=0))]
 
-    def fit(g, cfg):
+    cfgs = {name: v if isinstance(v, tuple) else (v, {}) for name, v in cfgs.items()}
+
+    def fit(g, cfg_kw):
+        cfg, kw = cfg_kw
         t = time.perf_counter()
         h = hull_from_config(g.points, cfg, normals=g.normals, seed=seed, name=g.name)
-        fit_hulls([h], cfg, seed=seed, grain_ids=[grain_id(g.name)])
+        fit_hulls([h], cfg, seed=seed, grain_ids=[grain_id(g.name)], **kw)
         return time.perf_counter() - t
 
     # compile outside the timing, once per facet bucket (the kernels' shapes; a grain in a new
     # bucket would otherwise pay its compile, as a stage run does once per bucket)
     buckets = {}
-    first = next(iter(cfgs.values()))
+    first = next(iter(cfgs.values()))[0]
     for g in grains:
         h = hull_from_config(g.points, first, normals=g.normals, seed=seed, name=g.name)
         buckets.setdefault(_bucket(len(h.equations)), g)
@@ -633,13 +637,15 @@ def fit_seconds_alone(cfgs: dict, count: int = 10, seed: int = 0) -> dict[str, l
 
 def bench_serialize_alone(count: int = 10, seed: int = 0) -> dict:
     """Median seconds per grain fitted alone on Ottawa-like grains of `mbgen.synth`
-    (`fit_seconds_alone`). Baseline in the same run: the same fit without the occupancy polish
-    (``occupancy.enabled=false``, the earlier default), alternating grain by grain so that both see
-    the same load.
+    (`fit_seconds_alone`). Baselines in the same run, alternating grain by grain so that all see
+    the same load: the same fit with the polish's labels made after the gradient search instead
+    of beside it (``fit_hulls(overlap=False)``, the code before 2026-12-24), and without the
+    occupancy polish (``occupancy.enabled=false``, the earlier default).
     """
     from mbgen.serialize.fit import serializer_config
 
-    cfgs = {"default": serializer_config("default"),
+    cfg = serializer_config("default")
+    cfgs = {"default": cfg, "in_turn": (cfg, {"overlap": False}),
             "no_polish": serializer_config("default", {"occupancy": {"enabled": False}})}
     sec = fit_seconds_alone(cfgs, count, seed)
     return {"grains": count, **{f"{name}_s_median": float(np.median(v)) for name, v in sec.items()},
@@ -666,6 +672,7 @@ def main_serialize() -> None:
     a = bench_serialize_alone()
     print(f"serialize one grain alone ({a['grains']} Ottawa-like grains, fit only, compile excluded): "
           f"default {a['default_s_median']:.2f} s/grain median (max {a['default_s_max']:.2f}); "
+          f"baseline with the polish's labels made in turn {a['in_turn_s_median']:.2f} s/grain (max {a['in_turn_s_max']:.2f}); "
           f"baseline without the occupancy polish {a['no_polish_s_median']:.2f} s/grain (max {a['no_polish_s_max']:.2f}); "
           f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     return {**r, **{f"bound_{a}": b for a, b in d.items()}, **{f"grain_{a}": b for a, b in g.items()},

@@ -9,13 +9,14 @@ Every constant comes from conf/serializer/<name>.yaml; `fit_metaball` is the one
 from __future__ import annotations
 
 import abc
+import concurrent.futures as cf
 import copy
 import dataclasses
 import functools
 import time
 import zlib
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -31,7 +32,7 @@ from mbgen.serialize.metrics import fit_metrics
 from mbgen.serialize.occupancy import (box_iou, far_count, occupancy_labels, occupancy_params, occupancy_polish,
                                        pool_area_weights)
 
-__all__ = ["FitResult", "GLOBAL_OPTIMIZERS", "GlobalOptimizer", "serializer_config", "grain_id", "fit_hulls", "fit_grains",
+__all__ = ["FitResult", "GLOBAL_OPTIMIZERS", "GlobalOptimizer", "serializer_config", "grain_id", "fit_hulls", "fit_grains", "fit_batches",
            "fit_error", "pad_result", "fit_metaball", "hull_from_config"]
 
 CONF_DIR = Path(__file__).resolve().parents[1] / "conf" / "serializer"
@@ -277,7 +278,31 @@ class NLoptGlobal(GlobalOptimizer):
 # the fit
 
 
-def fit_hulls(hulls: Sequence[Hull], cfg: SerializerConfig, seed: int = 0, grain_ids: Sequence[int] | None = None) -> list[dict]:
+def _in_background(fn, *args):
+    """`fn(*args)` started on a thread of its own; returns its future.
+
+    For host work (NumPy, SciPy) that can run while JAX computes: XLA releases the GIL while it
+    runs, and on two cores its short fitting loops use the second core only in part. A pool per
+    call, shut down at once (the thread ends with its task), so that no thread outlives the call
+    or is left behind in a worker process.
+    """
+    pool = cf.ThreadPoolExecutor(1, thread_name_prefix="mbgen-host")
+    try:
+        return pool.submit(fn, *args)
+    finally:
+        pool.shutdown(wait=False)
+
+
+def _occupancy_pools(hulls: Sequence[Hull], occ, seed: int, ids: Sequence[int]) -> list[tuple]:
+    """The occupancy polish's labelled pools (q, y, signed distance) of each hull; grain i's from (seed, ids[i], 1)."""
+    return [occupancy_labels(h, samples=occ.samples, band=occ.band, far_fraction=occ.far_fraction,
+                             neighbours=occ.neighbours, rng=np.random.default_rng([seed, ids[i], 1]),
+                             return_distance=True)
+            for i, h in enumerate(hulls)]
+
+
+def fit_hulls(hulls: Sequence[Hull], cfg: SerializerConfig, seed: int = 0, grain_ids: Sequence[int] | None = None,
+              *, overlap: bool = True) -> list[dict]:
     """Fit G prepared hulls at once; returns per grain k (n,), centers (n, 3) in the fitting frame.
 
     Parameters
@@ -290,6 +315,10 @@ def fit_hulls(hulls: Sequence[Hull], cfg: SerializerConfig, seed: int = 0, grain
         Grain i draws its random numbers from (seed, grain_ids[i]) only, so its fit does not
         depend on which other grains share its batch (the stage passes `grain_id(name)`).
         Default 0, 1, ..., G − 1.
+    overlap : bool
+        Label the occupancy polish's points (`occupancy_labels`, host work) on a second thread
+        while the seeds, the global stage and the gradient search run, instead of after them.
+        The same labels either way; False is the benchmark's baseline (`mbgen.bench`).
 
     Returns
     -------
@@ -309,6 +338,10 @@ def fit_hulls(hulls: Sequence[Hull], cfg: SerializerConfig, seed: int = 0, grain
     pairs = [jax.random.split(jax.random.fold_in(root, i)) for i in ids]
     keys = [p[0] for p in pairs]
     k_ga = jnp.stack([p[1] for p in pairs])
+    occ = occupancy_params(cfg.occupancy)
+    # the labels need only the hulls: with `overlap` they are made while the fit runs
+    # (~0.03 s of a ~0.45 s grain fitted alone, experiments/bench)
+    pools = _in_background(_occupancy_pools, hulls, occ, seed, ids) if occ.steps > 0 and overlap else None
     pops = []
     for i, h in enumerate(hulls):
         sk = sc = None
@@ -340,13 +373,9 @@ def fit_hulls(hulls: Sequence[Hull], cfg: SerializerConfig, seed: int = 0, grain
         cg = jnp.where(bad[:, None, None], cb, cg)
     if bool(cfg.calibrate):
         kg = kg * _level_factor(field_at_jit(kg, cg, H), w)[:, None]
-    occ = occupancy_params(cfg.occupancy)
     if occ.steps > 0:
         # after the calibration: the occupancy loss sets the level itself
-        QY = [occupancy_labels(h, samples=occ.samples, band=occ.band, far_fraction=occ.far_fraction,
-                               neighbours=occ.neighbours, rng=np.random.default_rng([seed, ids[i], 1]),
-                               return_distance=True)
-              for i, h in enumerate(hulls)]
+        QY = pools.result() if pools is not None else _occupancy_pools(hulls, occ, seed, ids)
         A_pool = area_t = None
         if occ.area_weight > 0:
             AW = [pool_area_weights(h, q, sd, band=occ.band, far_fraction=occ.far_fraction, width=occ.area_width)
@@ -459,7 +488,33 @@ def pad_result(r: dict, n: int) -> dict:
             "centers": np.concatenate([c, np.zeros((extra, 3), c.dtype)])}
 
 
+def fit_batches(batches, scfg: SerializerConfig, *, seed: int = 0, pad_to: int | None = None) -> Iterator[list[dict]]:
+    """`fit_grains` of each batch in turn, yielded as each is done (the same results).
+
+    With a fixed n, a batch's fit report (meshing, volume IoU, features: host work, ~30 % of a
+    batch's time on the default data) is made on a second thread while the next batch is fitted.
+    With n=auto the report decides which grains are refitted, so the batches run one after another.
+    """
+    if scfg.n == "auto":
+        for b in batches:
+            yield fit_grains(b, scfg, seed=seed, pad_to=pad_to)
+        return
+    report = None
+    for b in batches:
+        fitted = _fit_batch(b, scfg, seed=seed, pad_to=pad_to)
+        if report is not None:
+            yield report.result()
+        report = _in_background(_fit_reports, fitted, scfg)
+    if report is not None:
+        yield report.result()
+
+
 def _fit_fixed(grains, scfg: SerializerConfig, *, seed: int = 0, pad_to: int | None = None) -> list[dict]:
+    return _fit_reports(_fit_batch(grains, scfg, seed=seed, pad_to=pad_to), scfg)
+
+
+def _fit_batch(grains, scfg: SerializerConfig, *, seed: int = 0, pad_to: int | None = None) -> tuple:
+    """Hulls and `fit_hulls` of one batch at a fixed n: (grains, hulls, fits, seconds per grain)."""
     t0 = time.perf_counter()
     hulls = [hull_from_config(g.points, scfg, normals=g.normals, seed=seed, name=g.name) for g in grains]
     ids = [grain_id(g.name) for g in grains]
@@ -468,6 +523,12 @@ def _fit_fixed(grains, scfg: SerializerConfig, *, seed: int = 0, pad_to: int | N
     res = fit_hulls(hulls + hulls[-1:] * extra, scfg, seed=seed, grain_ids=ids + ids[-1:] * extra)[: len(hulls)]
     # seconds: the batch's time over its real grains (the copies' share is what padding cost them)
     per = (time.perf_counter() - t0) / len(grains)
+    return grains, hulls, res, per
+
+
+def _fit_reports(fitted: tuple, scfg: SerializerConfig) -> list[dict]:
+    """Per grain of a `_fit_batch`: the avatar in the input frame and its fit report (`fit_metrics`)."""
+    grains, hulls, res, per = fitted
     out = []
     for g, h, r in zip(grains, hulls, res):
         mb = _to_input_frame(h, r["k"], r["centers"])

@@ -23,7 +23,7 @@ import numpy as np
 from mbgen.config import AppConfig
 from mbgen.io.files import atomic_write, atomic_write_text
 from mbgen.metaball import AvatarSet
-from mbgen.serialize.fit import fit_grains, pad_result
+from mbgen.serialize.fit import fit_batches, fit_grains, pad_result
 from mbgen.serialize.metrics import CLOUD_METRICS, FEATURE_ERRORS, RECON_METRICS, fit_summary_markdown, poor_fits
 
 log = logging.getLogger(__name__)
@@ -116,8 +116,9 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     # a lone batch is its own shape; in a run of several, the last is padded to B (`fit_grains`' pad_to)
     size = B if len(batches) > 1 else len(todo)
     if workers == 1 or len(batches) <= 1:
-        for b in batches:
-            for r in fit_grains(b, scfg, seed=seed, pad_to=size):
+        # a batch's fit report is made while the next batch is fitted (`fit_batches`)
+        for b, res in zip(batches, fit_batches(batches, scfg, seed=seed, pad_to=size)):
+            for r in res:
                 _save_part(parts, {**r, "fingerprint": prints[r["name"]]})
             bar.update(len(b))
     else:
