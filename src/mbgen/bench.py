@@ -494,21 +494,16 @@ def _division_loop(chunk: int = 8, op: str = "divide"):
     import jax
     import jax.numpy as jnp
 
-    from mbgen.serialize.kernel import scan_unroll
+    from mbgen.serialize.kernel import population_chunks, scan_unroll
 
     if op not in ("divide", "multiply"):
         raise ValueError(f"_division_loop: op must be 'divide' or 'multiply', got '{op}'")
 
     @jax.jit
     def run(k, s, h):  # k, s (G, P, n); h (G, m) -> (ceil(P / chunk), G, chunk)
-        G, P, n = k.shape
-        pad = (-P) % chunk
-        if pad:  # as population_fitness pads its population
-            k = jnp.concatenate([k, jnp.zeros((G, pad, n), k.dtype)], axis=1)
-            s = jnp.concatenate([s, jnp.ones((G, pad, n), s.dtype)], axis=1)
-        nc = (P + pad) // chunk
-        kc = jnp.moveaxis(k.reshape(G, nc, chunk, n), 1, 0)
-        sc = jnp.moveaxis(s.reshape(G, nc, chunk, n), 1, 0)
+        G = k.shape[0]
+        # chunked and padded as population_fitness does it (a padded s of 1: no division by zero)
+        kc, sc = population_chunks(k, chunk), population_chunks(s, chunk, fill=1.0)
         # the kernel's field_at sees k (G, chunk, n) and points (G, 1, m, 3)
         unroll = scan_unroll(kc[0], jax.ShapeDtypeStruct((G, 1, h.shape[-1], 3), h.dtype))
 

@@ -17,7 +17,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-__all__ = ["population_fitness", "field_at", "field_at_jit", "field_and_gradient_at", "point_loss", "point_losses", "loss", "loss_and_grad", "field_pullback", "point_loss_and_grad", "numpy_fitness", "scan_unroll", "LOSSES", "surface_misfit", "taubin_distance"]
+__all__ = ["population_fitness", "population_chunks", "field_at", "field_at_jit", "field_and_gradient_at", "point_loss", "point_losses", "loss", "loss_and_grad", "field_pullback", "point_loss_and_grad", "numpy_fitness", "scan_unroll", "LOSSES", "surface_misfit", "taubin_distance"]
 
 LOSSES = ("piecewise", "mse", "radial", "taubin")
 _EPS = 1e-6
@@ -130,21 +130,25 @@ def population_fitness(k, centers, H, w, *, chunk: int = 8):
     -------
     F : array of shape (G, P)
     """
-    G, P, n = k.shape
-    pad = (-P) % chunk
-    if pad:
-        k = jnp.concatenate([k, jnp.zeros((G, pad, n), k.dtype)], axis=1)
-        centers = jnp.concatenate([centers, jnp.zeros((G, pad, n, 3), centers.dtype)], axis=1)
-    nc = (P + pad) // chunk
-    kc = jnp.moveaxis(k.reshape(G, nc, chunk, n), 1, 0)
-    cc = jnp.moveaxis(centers.reshape(G, nc, chunk, n, 3), 1, 0)
+    G, P = k.shape[:2]
+    kc, cc = population_chunks(k, chunk), population_chunks(centers, chunk)
 
     def one(kc_cc):
         f = field_at(kc_cc[0], kc_cc[1], H[:, None])  # (G, chunk, m)
         return jnp.sum(w[:, None, :] * (f - 1.0) ** 2, axis=-1)
 
     F = jax.lax.map(one, (kc, cc))  # (nc, G, chunk)
-    return jnp.moveaxis(F, 0, 1).reshape(G, nc * chunk)[:, :P]
+    return jnp.moveaxis(F, 0, 1).reshape(G, -1)[:, :P]
+
+
+def population_chunks(x, chunk: int, fill: float = 0.0):
+    """x (G, P, ...) -> (ceil(P / chunk), G, chunk, ...): the population cut into chunks of `chunk`
+    individuals for `population_fitness`'s `lax.map`, the last chunk padded with `fill`."""
+    G, P = x.shape[:2]
+    pad = (-P) % chunk
+    if pad:
+        x = jnp.concatenate([x, jnp.full((G, pad) + x.shape[2:], fill, x.dtype)], axis=1)
+    return jnp.moveaxis(x.reshape((G, (P + pad) // chunk, chunk) + x.shape[2:]), 1, 0)
 
 
 def point_loss(f, kind: str = "piecewise"):
