@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 import urllib.request
+import numpy as np
 from pathlib import Path
 
 import pytest
@@ -270,3 +271,26 @@ def test_code_commit_names_the_checkout_mbgen_runs_from():
     head = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True)
     got = code_commit()
     assert got.split("-")[0] == head.stdout.strip() and got in (head.stdout.strip(), head.stdout.strip() + "-dirty")
+
+
+def test_a_long_curve_is_logged_thinned_with_its_first_and_last_step():
+    # 20,000 training steps x 4 curves cost ~11 s of SQLite inserts; the dashboard gets <= 1,000 points
+    from mbgen.tracking import Tracker, curve_points
+
+    assert list(curve_points(5, 10)) == [0, 1, 2, 3, 4] and len(curve_points(20_000, None)) == 20_000
+    for n in (1001, 2500, 20_000):
+        idx = curve_points(n, 1000)
+        assert len(idx) <= 1000 and idx[0] == 0 and idx[-1] == n - 1 and np.all(np.diff(idx) > 0)
+
+    class Client:
+        batches = []
+
+        def log_batch(self, run_id, metrics=()):
+            self.batches.append(list(metrics))
+
+    tr = Tracker(Client(), "run", "exp")
+    steps = np.arange(2500)
+    tr.log_curve("train/loss", steps * 0.5, steps)
+    logged = [m for b in Client.batches for m in b]
+    assert len(logged) == len(curve_points(2500)) > 500 and logged[0].step == 0 and logged[-1].step == 2499
+    assert all(m.value == 0.5 * m.step for m in logged)

@@ -22,6 +22,8 @@ import urllib.request
 from pathlib import Path
 from typing import Any, Iterator, Mapping
 
+import numpy as np
+
 log = logging.getLogger(__name__)
 
 __all__ = ["Tracker", "NullTracker", "StoreError", "pipeline_run", "flatten", "check_reachable", "run_name",
@@ -99,6 +101,21 @@ def code_commit() -> str:
     return sha + ("-dirty" if sha != "unknown" and status is not None and status.stdout.strip() else "")
 
 
+# most points of a curve sent to MLflow: a 20,000-step training curve took 2.8 s per curve to log
+# to a local SQLite store (four curves, ~11 s of the default run's train stage, 2026-12-24), and the
+# dashboard draws no more; every step's value stays in the stage's own file (train/history.csv)
+CURVE_POINTS = 1000
+
+
+def curve_points(n: int, max_points: int | None = CURVE_POINTS) -> np.ndarray:
+    """Indices of the points of an n-point curve to log: all when n <= max_points (or it is None),
+    else every ceil(n / max_points)-th from the first, and the last."""
+    if max_points is None or n <= max_points:
+        return np.arange(n)
+    every = -(-n // max(int(max_points) - 1, 1))
+    return np.unique(np.append(np.arange(0, n, every), n - 1))
+
+
 class NullTracker:
     """Tracking switched off: every call does nothing."""
 
@@ -108,7 +125,7 @@ class NullTracker:
     def log_metrics(self, metrics: Mapping[str, float], step: int | None = None) -> None:
         pass
 
-    def log_curve(self, key: str, values, steps) -> None:
+    def log_curve(self, key: str, values, steps, *, max_points: int | None = CURVE_POINTS) -> None:
         pass
 
     def log_params(self, params: Mapping[str, Any]) -> None:
@@ -147,12 +164,15 @@ class Tracker:
         for s in range(0, len(items), 1000):
             self.client.log_batch(self.run_id, metrics=items[s : s + 1000])
 
-    def log_curve(self, key: str, values, steps) -> None:
-        """A whole step-wise curve at once (e.g. a training loss)."""
+    def log_curve(self, key: str, values, steps, *, max_points: int | None = CURVE_POINTS) -> None:
+        """A whole step-wise curve at once (e.g. a training loss), at most `max_points` of it
+        (`curve_points`: every j-th step and the last; None: every step)."""
         from mlflow.entities import Metric
 
         now = int(time.time() * 1000)
-        items = [Metric(_metric_key(key), float(v), now, int(s)) for v, s in zip(values, steps)]
+        values, steps = np.asarray(values), np.asarray(steps)
+        keep = curve_points(len(values), max_points)
+        items = [Metric(_metric_key(key), float(v), now, int(s)) for v, s in zip(values[keep], steps[keep])]
         for s in range(0, len(items), 1000):
             self.client.log_batch(self.run_id, metrics=items[s : s + 1000])
 
