@@ -39,10 +39,19 @@ def population_params(kind: str, **overrides: Any) -> dict:
     ValueError
         For an unknown population or an override that names no knob.
     """
-    params = _defaults(kind)
-    unknown = sorted(set(overrides) - set(params))
+    if kind not in POPULATIONS:
+        raise ValueError(f"unknown grain population {kind!r}; known: {', '.join(POPULATIONS)}")
+    import dataclasses
+
+    from mbgen.config import SynthConfig
+
+    known = {f.name for f in dataclasses.fields(SynthConfig)}
+    unknown = sorted(set(overrides) - known)
     if unknown:
-        raise ValueError(f"population {kind!r}: unknown generator knob(s) {unknown}; known: {sorted(params)}")
+        raise ValueError(f"population {kind!r}: unknown generator knob(s) {unknown}; known: {sorted(known)}")
+    # the segment stage passes every knob (its data.synth): composing the population's file, a
+    # whole Hydra compose (~1 s), would give values that are all replaced
+    params = {} if known <= set(overrides) else _defaults(kind)
     params.update(overrides)
     return params
 
