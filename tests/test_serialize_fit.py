@@ -110,7 +110,8 @@ def test_overlapped_host_work_gives_the_same_fits_and_reports():
                                         "gs": {"steps": 20}, "occupancy": {"steps": 20, "samples": 2000, "batch": 500},
                                         "metrics": {"resolution": 16, "iou_grid": 20, "reconstruct": False}})
     meshes = [_ellipsoid(subdiv=2), _ellipsoid((1.5, 1.0, 0.7), subdiv=2), _ellipsoid((1.1, 1.0, 0.9), subdiv=2)]
-    grains = [Grain(f"g{i}", m.vertices, m.vertex_normals, m) for i, m in enumerate(meshes)]
+    # the last grain a bare cloud: its report takes the cloud-distance path on the report thread
+    grains = [Grain(f"g{i}", m.vertices, m.vertex_normals, m if i < 2 else None) for i, m in enumerate(meshes)]
     hulls = [prepare_hull(m.vertices, m=150, normals=m.vertex_normals, rng=0) for m in meshes[:2]]
     beside, in_turn = (fit_hulls(hulls, cfg, seed=1, overlap=o) for o in (True, False))
     for x, y in zip(beside, in_turn):
@@ -121,7 +122,8 @@ def test_overlapped_host_work_gives_the_same_fits_and_reports():
     plain = [fit_grains(b, cfg, seed=1, pad_to=2) for b in batches]
     assert [[r["name"] for r in b] for b in piped] == [["g0", "g1"], ["g2"]]
     for x, y in zip(sum(piped, []), sum(plain, [])):
-        np.testing.assert_array_equal(x["k"], y["k"])
+        for key in ("k", "centers", "translation", "scale"):
+            np.testing.assert_array_equal(x[key], y[key])
         assert {m: v for m, v in x["metrics"].items() if m != "seconds"} == pytest.approx(
             {m: v for m, v in y["metrics"].items() if m != "seconds"}, rel=0, abs=0, nan_ok=True)
 
@@ -135,13 +137,18 @@ def test_a_failing_fit_report_fails_the_batch_run(monkeypatch):
                                         "gs": {"steps": 5}, "occupancy": {"enabled": False},
                                         "metrics": {"resolution": 16, "iou_grid": 20, "reconstruct": False}})
     m = _ellipsoid(subdiv=2)
+    batches = [[Grain(name, m.vertices, m.vertex_normals, m)] for name in ("first", "second")]
+    real = fit.fit_metrics
 
-    def broken(*a, **k):
-        raise RuntimeError("report failed")
+    def broken(*a, name=None, **k):
+        if name == "first":
+            raise RuntimeError("report of 'first' failed")
+        return real(*a, name=name, **k)
 
     monkeypatch.setattr(fit, "fit_metrics", broken)
-    with pytest.raises(RuntimeError, match="report failed"):
-        list(fit.fit_batches([[Grain("g", m.vertices, m.vertex_normals, m)]], cfg, seed=0))
+    # the first batch's report fails on its thread while the second batch is fitted
+    with pytest.raises(RuntimeError, match="report of 'first' failed"):
+        list(fit.fit_batches(batches, cfg, seed=0))
 
 
 def test_occupancy_labels_are_correct_on_a_sphere():

@@ -41,16 +41,15 @@ def test_stage_writes_avatars_report_and_resumes(tmp_path, monkeypatch):
         yield from ()
 
     monkeypatch.setattr(st, "fit_batches", no_refit)
+    monkeypatch.setattr(st, "fit_grains", lambda *a, **k: pytest.fail("finished grains were refitted"))
     run_stage(cfg, tmp_path, "serialize")
     np.testing.assert_array_equal(AvatarSet.load(tmp_path / "serialize" / "avatars.npz").k, av.k)
     # other settings: the old parts do not pass for results of the new ones
-    refitted = []
+    monkeypatch.setattr(st, "fit_batches", real_fit)
+    import mbgen.serialize.fit as fit
 
-    def record(batches, *a, **k):
-        refitted.extend(x.name for b in batches for x in b)
-        return real_fit(batches, *a, **k)
-
-    monkeypatch.setattr(st, "fit_batches", record)
+    refitted, real_batch = [], fit._fit_batch
+    monkeypatch.setattr(fit, "_fit_batch", lambda b, *a, **k: refitted.extend(x.name for x in b) or real_batch(b, *a, **k))
     cfg.serializer.gs.steps = 30
     run_stage(cfg, tmp_path, "serialize")
     # the last batch (g2 alone) is padded inside fit_hulls, not with a second grain g2

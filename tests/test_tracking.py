@@ -7,9 +7,9 @@ import subprocess
 import sys
 import time
 import urllib.request
-import numpy as np
 from pathlib import Path
 
+import numpy as np
 import pytest
 import toy_stages
 
@@ -278,6 +278,8 @@ def test_a_long_curve_is_logged_thinned_with_its_first_and_last_step():
     from mbgen.tracking import Tracker, curve_points
 
     assert list(curve_points(5, 10)) == [0, 1, 2, 3, 4] and len(curve_points(20_000, None)) == 20_000
+    with pytest.raises(ValueError, match="max_points must be >= 2"):
+        curve_points(10, 1)
     for n in (1001, 2500, 20_000):
         idx = curve_points(n, 1000)
         assert len(idx) <= 1000 and idx[0] == 0 and idx[-1] == n - 1 and np.all(np.diff(idx) > 0)

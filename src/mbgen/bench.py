@@ -634,7 +634,8 @@ def bench_serialize_alone(count: int = 10, seed: int = 0) -> dict:
     """Median seconds per grain fitted alone on Ottawa-like grains of `mbgen.synth`
     (`fit_seconds_alone`). Baselines in the same run, alternating grain by grain so that all see
     the same load: the same fit with the polish's labels made after the gradient search instead
-    of beside it (``fit_hulls(overlap=False)``, the code before 2026-12-24), and without the
+    of beside it (``fit_hulls(overlap=False)``; the stage's report beside the next batch,
+    `fit_batches`, is not in this measure: experiments/bench/host_overheads.py), and without the
     occupancy polish (``occupancy.enabled=false``, the earlier default).
     """
     from mbgen.serialize.fit import serializer_config

@@ -109,10 +109,12 @@ CURVE_POINTS = 1000
 
 def curve_points(n: int, max_points: int | None = CURVE_POINTS) -> np.ndarray:
     """Indices of the points of an n-point curve to log: all when n <= max_points (or it is None),
-    else every ceil(n / max_points)-th from the first, and the last."""
+    else every ceil(n / (max_points - 1))-th from the first, and the last (at most max_points)."""
     if max_points is None or n <= max_points:
         return np.arange(n)
-    every = -(-n // max(int(max_points) - 1, 1))
+    if int(max_points) < 2:
+        raise ValueError(f"curve_points: max_points must be >= 2 (a curve keeps its first and last step), got {max_points}")
+    every = -(-n // (int(max_points) - 1))
     return np.unique(np.append(np.arange(0, n, every), n - 1))
 
 
@@ -171,7 +173,9 @@ class Tracker:
 
         now = int(time.time() * 1000)
         values, steps = np.asarray(values), np.asarray(steps)
-        keep = curve_points(len(values), max_points)
+        n = min(len(values), len(steps))  # as zip pairs them
+        values, steps = values[:n], steps[:n]
+        keep = curve_points(n, max_points)
         items = [Metric(_metric_key(key), float(v), now, int(s)) for v, s in zip(values[keep], steps[keep])]
         for s in range(0, len(items), 1000):
             self.client.log_batch(self.run_id, metrics=items[s : s + 1000])

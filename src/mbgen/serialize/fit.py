@@ -283,8 +283,8 @@ def _in_background(fn, *args):
 
     For host work (NumPy, SciPy) that can run while JAX computes: XLA releases the GIL while it
     runs, and on two cores its short fitting loops use the second core only in part. A pool per
-    call, shut down at once (the thread ends with its task), so that no thread outlives the call
-    or is left behind in a worker process.
+    call, shut down at once: its one thread ends with its task (which runs to its end even when
+    the caller stops waiting for it), and no pool is kept for a forked or spawned process to inherit.
     """
     pool = cf.ThreadPoolExecutor(1, thread_name_prefix="mbgen-host")
     try:
@@ -494,6 +494,10 @@ def fit_batches(batches, scfg: SerializerConfig, *, seed: int = 0, pad_to: int |
     With a fixed n, a batch's fit report (meshing, volume IoU, features: host work, ~30 % of a
     batch's time on the default data) is made on a second thread while the next batch is fitted.
     With n=auto the report decides which grains are refitted, so the batches run one after another.
+    A batch is yielded once the next one has been fitted, so a caller that saves each batch saves
+    it one batch late. Each grain's ``seconds`` is its batch's fit (hulls and `fit_hulls`) over its
+    grains, as in `fit_grains`; the report is not in it, and the report of the batch before, on the
+    other core, may slow it.
     """
     if scfg.n == "auto":
         for b in batches:

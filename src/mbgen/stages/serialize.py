@@ -2,10 +2,11 @@
 
 Grains are fitted `batch` at a time (vectorised over grains in one jitted GA/GS,
 `mbgen.serialize.fit.fit_grains`) and, with `workers` > 1, batches run in parallel processes.
-Each grain's result is written as soon as its batch finishes (serialize/parts/<name>.npz,
-atomically), so an interrupted run resumes and skips finished grains. `shard`/`num_shards` split a
-data set for a cluster launcher: shard i fits grains i, i + N, i + 2N, ... and writes its own
-avatars file when N > 1.
+Each grain's result is written once its batch's fit report is made (serialize/parts/<name>.npz,
+atomically; with one process, a report is made while the next batch is fitted, so the parts come
+one batch behind the fits), and an interrupted run resumes and skips the grains written.
+`shard`/`num_shards` split a data set for a cluster launcher: shard i fits grains i, i + N, i + 2N,
+... and writes its own avatars file when N > 1.
 """
 
 from __future__ import annotations
