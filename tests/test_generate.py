@@ -401,3 +401,59 @@ def test_sharded_generate_joins_the_shards_and_refuses_a_short_share(tmp_path):
                                          r"generate.max_draws=26 \(13\) reached"):
         generate_stage(small_cfg(*base, "generate.max_draws=26", "generate.copy_factor=100", "generate.shard=1",
                                  "generate.num_shards=2"), StageContext(run_dir=tmp_path, stage="generate"))
+
+
+def _elongated(rng, count, spread, n=8):
+    """`count` avatars (count, n, 4) of n equal spheres along axes scaled by exp(N(0, spread²)) each."""
+    d = np.zeros((count, n, 4), np.float32)
+    d[..., 0] = 0.04
+    stretch = np.exp(rng.normal(0.0, spread, (count, 1, 3)))
+    d[..., 1:] = 0.12 * rng.normal(size=(count, n, 3)) * stretch
+    return d
+
+
+def test_select_matched_spreads_a_narrow_pool_as_the_parents():
+    # the pool's shapes vary less than the parents' (as decoded clones do); the chosen ones come
+    # nearer the parents' spread of aspects and sphericity than the pool's first `count` do
+    rng = np.random.default_rng(0)
+    parents, pool = _elongated(rng, 30, 0.5), _elongated(rng, 200, 0.25)
+    idx = G.select_matched(pool, parents, 40, seed=0)
+    assert len(idx) == len(set(idx.tolist())) == 40 and np.all(np.diff(idx) > 0) and idx.max() < 200
+    sp, s = G.selection_descriptors(parents), G.selection_descriptors(pool)
+    first_err = np.abs(s[:40].std(0) / sp.std(0) - 1)
+    chosen_err = np.abs(s[idx].std(0) / sp.std(0) - 1)
+    assert np.all(chosen_err < first_err)
+    # the same seed gives the same choice; the blocks of a large count keep the choice one-to-one
+    np.testing.assert_array_equal(idx, G.select_matched(pool, parents, 40, seed=0))
+    G_block = G.SELECT_BLOCK
+    try:
+        G.SELECT_BLOCK = 15
+        blocked = G.select_matched(pool, parents, 40, seed=0)
+    finally:
+        G.SELECT_BLOCK = G_block
+    assert len(set(blocked.tolist())) == 40
+    with pytest.raises(ValueError, match="a pool of 30 avatars cannot give 40"):
+        G.select_matched(pool[:30], parents, 40, seed=0)
+    with pytest.raises(ValueError, match="at least 2 parents"):
+        G.select_matched(pool, parents[:1], 10, seed=0)
+
+
+def test_generate_stage_chooses_from_a_pool_when_asked(tmp_path):
+    base = ["train.steps=100", "generate.count=20", "generate.arithmetic.enabled=false",
+            "generate.targeted.enabled=false", "generate.validate.resolution=16", "generate.mesh_resolution=16"]
+    fake_stage(tmp_path, "serialize", {"avatars.npz": toy_avatars(N=8).save})
+    train_stage(small_cfg(*base), StageContext(run_dir=tmp_path, stage="train"))
+    write_manifest(tmp_path, "train")
+    plain = generate_stage(small_cfg(*base), StageContext(run_dir=tmp_path, stage="generate"))
+    first = AvatarSet.load(tmp_path / "generate" / "clones.npz")
+    assert plain["pooled"] == plain["clones"] == 20 and plain["select_seconds"] == 0
+    m = generate_stage(small_cfg(*base, "generate.select=matched", "generate.select_pool=3"),
+                       StageContext(run_dir=tmp_path, stage="generate"))
+    chosen = AvatarSet.load(tmp_path / "generate" / "clones.npz")
+    assert len(chosen) == m["clones"] == 20 and m["pooled"] == 60 and m["accepted"] >= 60
+    assert chosen.meta["select"] == "matched" and chosen.meta["pooled"] == 60
+    # each chosen clone once, and not merely the plain run's first 20
+    assert len({c.tobytes() for c in chosen.centers}) == 20
+    assert not np.array_equal(chosen.centers, first.centers)
+    with pytest.raises(ValueError, match="generate.select"):
+        small_cfg(*base, "generate.select=best")

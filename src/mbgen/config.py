@@ -458,6 +458,10 @@ class TargetedConfig:
     strip: int = 6
 
 
+# generate.select: none, the first `count` clones kept; matched, `mbgen.generate.select_matched`
+SELECTIONS = ("none", "matched")
+
+
 @dataclass
 class GenerateConfig:
     """conf/generate/default.yaml: generating clones (paper §2.3, §3.4)."""
@@ -474,6 +478,8 @@ class GenerateConfig:
     validate: ValidityConfig = field(default_factory=ValidityConfig)
     reject_copies: bool = True
     copy_factor: float = 0.25
+    select: str = "none"
+    select_pool: float = 5.0
     mesh_resolution: int = 48
     arithmetic: ArithmeticConfig = field(default_factory=ArithmeticConfig)
     targeted: TargetedConfig = field(default_factory=TargetedConfig)
@@ -487,6 +493,8 @@ class GenerateConfig:
         _check(self.max_draws >= self.count, "generate.max_draws",
                f"must be >= generate.count ({self.count}); got {self.max_draws}")
         _check(self.batch >= 1, "generate.batch", f"must be >= 1; got {self.batch}")
+        _check(self.select in SELECTIONS, "generate.select", f"must be one of {list(SELECTIONS)}; got {self.select!r}")
+        _check(self.select_pool >= 1, "generate.select_pool", f"must be >= 1; got {self.select_pool}")
         check_draw(self, "generate")
 
 

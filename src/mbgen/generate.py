@@ -5,6 +5,8 @@
   validity check (the solid is not empty at the check grid; optionally one connected piece);
 * latent arithmetic: noise around a parent, interpolation between two parents, and
   addition/subtraction z₃ + w (z₁ − z₂), each written by the stage as avatars, STL meshes and a picture strip;
+* selection (opt-in, `generate.select=matched`): from a pool of several times the clones asked, the
+  ones whose aspect ratios and sphericity follow the parents' (`select_matched`);
 * targeted generation: clones whose shape features fall in requested ranges, drawn along an
   attribute direction in latent space (mean latent of parents high in the feature minus those
   low in it) and kept by rejection, with the acceptance rate reported.
@@ -35,6 +37,8 @@ __all__ = [
     "draw_clone_inputs",
     "validity_options",
     "reject_copies",
+    "select_matched",
+    "selection_descriptors",
     "sample_latents",
     "decode_latents",
     "noise_latents",
@@ -198,6 +202,63 @@ def reject_copies(desc, parent_desc, copy_factor: float) -> np.ndarray:
 
     dist, median = nearest_shapes(AvatarSet.from_descriptors(desc), AvatarSet.from_descriptors(parent_desc))
     return dist < copy_factor * median
+
+
+# most targets of `select_matched` assigned in one cost matrix (2,000 x a pool share of 10,000: 160 MB)
+SELECT_BLOCK = 2000
+
+
+def selection_descriptors(desc) -> np.ndarray:
+    """What `select_matched` matches, per avatar (N, n, 4): the two aspect ratios of its control points
+    (`mbgen.vae.data.principal_aspects`) and its sphericity φ (`mbgen.features.sphericities`, the
+    evaluate stage's mesh at resolution 48), shape (N, 3). Size does not enter."""
+    from mbgen.features import sphericities
+    from mbgen.vae.data import principal_aspects
+
+    return np.concatenate([principal_aspects(desc), sphericities(desc)[:, None]], axis=1)
+
+
+def select_matched(desc, parent_desc, count: int, seed: int) -> np.ndarray:
+    """The sorted indices of `count` of the avatars `desc` (N, n, 4) whose aspect ratios and
+    sphericity (`selection_descriptors`) are spread as the parents' `parent_desc` (M, n, 4) are.
+
+    `count` targets are drawn from a normal fitted to the parents' descriptors (their mean and
+    covariance), and each is given its own avatar of the pool by the assignment of least total
+    squared distance (in units of the parents' std per descriptor; `scipy.optimize.linear_sum_assignment`).
+    Why: the decoder follows the aspects it is given with a gain below 1 off the parents' posteriors,
+    so the clones' aspects, and with them CSF and D_ns, spread 13-28 % less than the parents'
+    (experiments/clone_spread). No avatar is changed or taken twice; where the pool holds too few
+    avatars in a tail, its most extreme ones are taken, so a larger pool comes nearer the parents.
+    A density-ratio resampling of the same pool was tried first and failed: its weights put nearly all
+    the mass on a few extreme clones (effective sample size 1-3 % of the pool;
+    experiments/clone_spread, "Clones chosen from a pool").
+
+    Raises
+    ------
+    ValueError
+        Fewer avatars than `count`, or fewer than two parents.
+    """
+    from scipy.optimize import linear_sum_assignment
+    from scipy.spatial.distance import cdist
+
+    desc, parent_desc, count = np.asarray(desc), np.asarray(parent_desc), int(count)
+    if len(desc) < count:
+        raise ValueError(f"select_matched: a pool of {len(desc)} avatars cannot give {count}")
+    if len(parent_desc) < 2:
+        raise ValueError(f"select_matched: needs at least 2 parents to fit their spread, got {len(parent_desc)}")
+    s, sp = selection_descriptors(desc), selection_descriptors(parent_desc)
+    rng = np.random.default_rng(seed)
+    targets = rng.multivariate_normal(sp.mean(0), np.cov(sp, rowvar=False), size=count)
+    scale = sp.std(0)
+    scale = np.where(scale > 0, scale, 1.0)
+    # blocks of at most SELECT_BLOCK targets, each assigned within its own share of the pool, bound the
+    # cost matrix's memory for a large count (100,000 clones); every share is at least its block's size
+    blocks = max(1, -(-count // SELECT_BLOCK))
+    out = []
+    for tb, pb in zip(np.array_split(np.arange(count), blocks), np.array_split(np.arange(len(desc)), blocks)):
+        _, cols = linear_sum_assignment(cdist(targets[tb] / scale, s[pb] / scale, "sqeuclidean"))
+        out.append(pb[cols])
+    return np.sort(np.concatenate(out))
 
 
 def sized(standardizer, log_reach) -> np.ndarray | None:

@@ -12,6 +12,7 @@ distribution.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import logging
@@ -25,8 +26,8 @@ import numpy as np
 from mbgen import plots
 from mbgen.config import AppConfig
 from mbgen.generate import (add_latents, check_solids, decode_latents, interpolate_latents, noise_latents,
-                            reject_copies, round_key, draw_clone_inputs, sample_latents, sized, targeted_generation,
-                            Delivery, draw_until, validity_options)
+                            reject_copies, round_key, draw_clone_inputs, sample_latents, select_matched, sized,
+                            targeted_generation, Delivery, draw_until, validity_options)
 from mbgen.io.files import atomic_write
 from mbgen.metaball import AvatarSet, Metaball
 from mbgen.vae.train import load_model
@@ -73,9 +74,10 @@ def _shard_part(parts: Path, shard: int, num_shards: int) -> Path:
     return parts / f"clones_shard{shard:03d}of{num_shards:03d}.npz"
 
 
-def _merged_shards(parts: Path, fingerprint: str, count: int) -> Delivery | None:
-    """The shards' clones joined in shard order (the first `count`), when every shard of one split
-    finished with this model and these settings; None when no such complete split is there."""
+def _merged_shards(parts: Path, fingerprint: str, count: int) -> tuple[int, Delivery] | None:
+    """The shards' clones joined in shard order (the first `count`), with the number of kept clones
+    they were chosen from (generate.select), when every shard of one split finished with this model
+    and these settings; None when no such complete split is there."""
     if not parts.is_dir():
         return None
     splits = {}
@@ -105,7 +107,8 @@ def _merged_shards(parts: Path, fingerprint: str, count: int) -> Delivery | None
             for key_, val in a.meta.get("rejected", {}).items():
                 reasons[key_] = reasons.get(key_, 0) + int(val)
         log.info("generate: joined %d shards from %s", n, parts)
-        return Delivery(kept=(desc[:count].astype(np.float32), reach[:count].astype(np.float32)),
+        pooled = sum(int(a.meta.get("pooled", len(a.k))) for a in sets)
+        return pooled, Delivery(kept=(desc[:count].astype(np.float32), reach[:count].astype(np.float32)),
                         drawn=sum(int(a.meta["sampled"]) for a in sets),
                         accepted=sum(int(a.meta["accepted"]) for a in sets),
                         rounds=sum(int(a.meta["rounds"]) for a in sets), reasons=reasons)
@@ -155,7 +158,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     parent_desc = saved_parents if saved_parents is not None else decode_latents(
         model, st, parent_mu, sized(st, parent_log_reach), cond_or_none(parent_cond))
 
-    seconds = {"decode": 0.0, "check": 0.0, "copies": 0.0}
+    seconds = {"decode": 0.0, "check": 0.0, "copies": 0.0, "select": 0.0}
 
     def draw_with(k_stream, size, round_):
         key = round_key(k_stream, round_)
@@ -182,6 +185,22 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
         drawn_reach = np.ones(size) if reach is None else np.asarray(reach)
         return (desc[valid], drawn_reach[valid].astype(np.float32)), why
 
+    def deliver(k_stream, want: int, max_draws: int, seed) -> tuple[Delivery, int]:
+        """`want` clones and the number kept before any selection: the first `want` kept, or with
+        generate.select=matched the `want` of a pool of select_pool x want kept clones (fewer when
+        max_draws comes first) whose aspects and sphericity spread as the parents' (`select_matched`)."""
+        pool = want if g.select == "none" else max(want, math.ceil(float(g.select_pool) * want))
+        delivery = draw_until(lambda size, r: draw_with(k_stream, size, r), pool, max_draws=max_draws,
+                              batch=int(g.batch))
+        kept = len(delivery.kept[0])
+        if g.select == "none" or kept <= want:
+            return delivery, kept
+        t0 = time.time()
+        idx = select_matched(delivery.kept[0], parent_desc, want, seed=seed)
+        seconds["select"] += time.time() - t0
+        log.info("generate: %d chosen of a pool of %d kept (generate.select=%s)", want, kept, g.select)
+        return dataclasses.replace(delivery, kept=tuple(a[idx] for a in delivery.kept)), kept
+
     shard, num_shards = int(g.shard), int(g.num_shards)
     parts = out / "parts"
     fingerprint = _shard_fingerprint(model_dir, g)
@@ -189,8 +208,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
         # this shard's own stream of rounds: keys folded apart from the unsharded stream's
         k_shard = jax.random.fold_in(jax.random.fold_in(k_sample, 11), shard)
         want = math.ceil(count / num_shards)
-        delivery = draw_until(lambda size, r: draw_with(k_shard, size, r), want,
-                              max_draws=math.ceil(int(g.max_draws) / num_shards), batch=int(g.batch))
+        delivery, pooled = deliver(k_shard, want, math.ceil(int(g.max_draws) / num_shards), [int(g.seed), shard])
         _refuse_short(delivery, want, f"shard {shard} of {num_shards}: {want} of generate.count={count}",
                       f"its share of generate.max_draws={int(g.max_draws)} ({math.ceil(int(g.max_draws) / num_shards)})",
                       model_dir)
@@ -200,14 +218,15 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
                   units=units, metrics={"reach": clone_reach},
                   meta={"fingerprint": fingerprint, "shard": shard, "num_shards": num_shards,
                         "sampled": delivery.drawn, "accepted": delivery.accepted, "rounds": delivery.rounds,
-                        "rejected": delivery.reasons}).save(_shard_part(parts, shard, num_shards))
+                        "rejected": delivery.reasons, "pooled": pooled}).save(_shard_part(parts, shard, num_shards))
         log.info("generate shard %d of %d: %s", shard, num_shards, delivery.summary())
         return {"clones": float(want), "sampled": float(delivery.drawn), "accepted": float(delivery.accepted),
                 "acceptance_rate": float(delivery.acceptance_rate), "complete": 0.0}
-    delivery = _merged_shards(parts, fingerprint, count)
-    if delivery is None:
-        delivery = draw_until(lambda size, r: draw_with(k_sample, size, r), count, max_draws=int(g.max_draws),
-                              batch=int(g.batch))
+    merged = _merged_shards(parts, fingerprint, count)
+    if merged is None:
+        delivery, pooled = deliver(k_sample, count, int(g.max_draws), int(g.seed))
+    else:
+        pooled, delivery = merged
     clones, clone_reach = delivery.kept
     reasons = {key: delivery.reasons.get(key, 0) for key in ("empty", "pieces", "copies")}
     _refuse_short(delivery, count, f"generate.count={count}", f"generate.max_draws={int(g.max_draws)}", model_dir)
@@ -215,7 +234,8 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     meta = {"model": str(model_dir), "seed": int(g.seed), "prior": str(g.prior), "prior_scale": float(g.prior_scale),
             "factors": str(g.factors), "factor_jitter": float(g.factor_jitter),
             "sampled": delivery.drawn, "accepted": delivery.accepted,
-            "acceptance_rate": delivery.acceptance_rate, "rejected": reasons}
+            "acceptance_rate": delivery.acceptance_rate, "rejected": reasons, "select": str(g.select),
+            "pooled": pooled}
     AvatarSet(k=clones[..., 0], centers=clones[..., 1:], names=names, units=units,
               source=f"mbgen generate from {model_dir}", metrics={"reach": clone_reach}, meta=meta).save(out / "clones.npz")
     metrics = {
@@ -231,6 +251,9 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
         "decode_seconds": seconds["decode"],
         "check_seconds": seconds["check"],
         "copy_check_seconds": seconds["copies"],
+        # the kept clones the delivered ones were chosen from (= clones with generate.select=none)
+        "pooled": float(pooled),
+        "select_seconds": seconds["select"],
     }
     log.info("generate: %s", delivery.summary())
 

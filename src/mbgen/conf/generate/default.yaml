@@ -40,6 +40,13 @@ validate:
 # the model), counted as rejected_copies: the product is for non-repeating grains
 reject_copies: true
 copy_factor: ${evaluate.novelty.copy_factor}
+# which of the kept clones are delivered: none, the first `count`; matched (opt-in), rounds of draws
+# until select_pool x count are kept (or max_draws are drawn), then the `count` of them whose aspect
+# ratios and sphericity spread as the parents' do (mbgen.generate.select_matched): the decoder's
+# clones come out with their aspects, CSF and D_ns 13-28 % narrower than the parents'
+# (experiments/clone_spread, "Clones chosen from a pool")
+select: none
+select_pool: 5.0
 # marching-cubes resolution of the STL meshes and picture strips
 mesh_resolution: 48
 # latent arithmetic (paper Figs. 4-6); parents are indices into train/model/latents.npz
