@@ -403,57 +403,89 @@ def test_sharded_generate_joins_the_shards_and_refuses_a_short_share(tmp_path):
                                  "generate.num_shards=2"), StageContext(run_dir=tmp_path, stage="generate"))
 
 
-def _elongated(rng, count, spread, n=8):
-    """`count` avatars (count, n, 4) of n equal spheres along axes scaled by exp(N(0, spread²)) each."""
-    d = np.zeros((count, n, 4), np.float32)
-    d[..., 0] = 0.04
-    stretch = np.exp(rng.normal(0.0, spread, (count, 1, 3)))
-    d[..., 1:] = 0.12 * rng.normal(size=(count, n, 3)) * stretch
-    return d
+def _as_points(s):
+    """Stand-in avatars (N, 1, 4) whose one control point's centre is the descriptor row s (N, 3)."""
+    return np.concatenate([np.ones((len(s), 1, 1)), np.asarray(s)[:, None, :]], axis=-1)
 
 
-def test_select_matched_spreads_a_narrow_pool_as_the_parents():
-    # the pool's shapes vary less than the parents' (as decoded clones do); the chosen ones come
-    # nearer the parents' spread of aspects and sphericity than the pool's first `count` do
+def test_select_matched_spreads_a_narrow_pool_as_the_parents(monkeypatch):
+    # the descriptors are given (the centre of the one control point), so the choice itself is
+    # tested: the pool is 0.7x as wide as the parents (decoded clones are narrower), and the chosen
+    # clones come back near the parents' mean and spread (a pool of 5x holds too few clones in the
+    # tails to come all the way: 0.84-0.88 of the spread); neither the pool's first ones (too narrow)
+    # nor its most extreme ones would
+    monkeypatch.setattr(G, "selection_descriptors", lambda d: np.asarray(d)[:, 0, 1:4].astype(np.float64))
     rng = np.random.default_rng(0)
-    parents, pool = _elongated(rng, 30, 0.5), _elongated(rng, 200, 0.25)
-    idx = G.select_matched(pool, parents, 40, seed=0)
-    assert len(idx) == len(set(idx.tolist())) == 40 and np.all(np.diff(idx) > 0) and idx.max() < 200
-    sp, s = G.selection_descriptors(parents), G.selection_descriptors(pool)
-    first_err = np.abs(s[:40].std(0) / sp.std(0) - 1)
-    chosen_err = np.abs(s[idx].std(0) / sp.std(0) - 1)
-    assert np.all(chosen_err < first_err)
-    # the same seed gives the same choice; the blocks of a large count keep the choice one-to-one
-    np.testing.assert_array_equal(idx, G.select_matched(pool, parents, 40, seed=0))
-    G_block = G.SELECT_BLOCK
-    try:
-        G.SELECT_BLOCK = 15
-        blocked = G.select_matched(pool, parents, 40, seed=0)
-    finally:
-        G.SELECT_BLOCK = G_block
-    assert len(set(blocked.tolist())) == 40
+    sp = rng.normal([0.0, 1.0, -2.0], [1.0, 0.5, 2.0], (300, 3))
+    s = rng.normal([0.0, 1.0, -2.0], [0.7, 0.35, 1.4], (1500, 3))
+    parents, pool = _as_points(sp), _as_points(s)
+
+    def close_to_parents(idx):
+        ratio = s[idx].std(0) / sp.std(0)
+        shift = np.abs(s[idx].mean(0) - sp.mean(0)) / sp.std(0)
+        return np.all((ratio > 0.8) & (ratio < 1.2)) and np.all(shift < 0.15)
+
+    idx = G.select_matched(pool, parents, 300, seed=0)
+    assert len(idx) == len(set(idx.tolist())) == 300 and np.all(np.diff(idx) > 0) and idx.max() < 1500
+    assert close_to_parents(idx)
+    assert not close_to_parents(np.arange(300))
+    assert not close_to_parents(np.argsort(-np.abs(s - s.mean(0)).sum(1))[:300])
+    np.testing.assert_array_equal(idx, G.select_matched(pool, parents, 300, seed=0))
+    # in blocks (a large count), each against its own share of the pool: one-to-one, as close
+    monkeypatch.setattr(G, "SELECT_BLOCK", 70)
+    blocked = G.select_matched(pool, parents, 300, seed=0)
+    assert len(set(blocked.tolist())) == 300 and close_to_parents(blocked)
+    # an avatar with no sphericity (cannot be meshed) is never chosen
+    s[:1000, 2] = np.nan
+    few = G.select_matched(_as_points(s), parents, 300, seed=0)
+    assert few.min() >= 1000 and len(set(few.tolist())) == 300
+    with pytest.raises(ValueError, match="500 of a pool of 1400 avatars can be meshed, fewer than 550"):
+        G.select_matched(_as_points(s[100:]), parents, 550, seed=0)
     with pytest.raises(ValueError, match="a pool of 30 avatars cannot give 40"):
         G.select_matched(pool[:30], parents, 40, seed=0)
-    with pytest.raises(ValueError, match="at least 2 parents"):
+    with pytest.raises(ValueError, match="at least 2 measurable parents"):
         G.select_matched(pool, parents[:1], 10, seed=0)
 
 
-def test_generate_stage_chooses_from_a_pool_when_asked(tmp_path):
+def test_selection_descriptors_are_the_aspects_and_the_sphericity():
+    avatars = toy_avatars(N=4)
+    desc = np.concatenate([avatars.k[..., None], avatars.centers], axis=-1)
+    s = G.selection_descriptors(desc)
+    np.testing.assert_allclose(s[:, :2], D.principal_aspects(desc))
+    from mbgen.features import sphericities
+    np.testing.assert_allclose(s[:, 2], sphericities(desc))
+    # an empty solid has no sphericity
+    speck = _sphere(desc.shape[1], k0=0.0)[None]
+    assert np.isnan(G.selection_descriptors(speck)[0, 2])
+
+
+def test_generate_stage_chooses_from_a_pool_when_asked(tmp_path, monkeypatch):
+    import mbgen.stages.generate as stage
+
     base = ["train.steps=100", "generate.count=20", "generate.arithmetic.enabled=false",
             "generate.targeted.enabled=false", "generate.validate.resolution=16", "generate.mesh_resolution=16"]
     fake_stage(tmp_path, "serialize", {"avatars.npz": toy_avatars(N=8).save})
     train_stage(small_cfg(*base), StageContext(run_dir=tmp_path, stage="train"))
     write_manifest(tmp_path, "train")
     plain = generate_stage(small_cfg(*base), StageContext(run_dir=tmp_path, stage="generate"))
-    first = AvatarSet.load(tmp_path / "generate" / "clones.npz")
     assert plain["pooled"] == plain["clones"] == 20 and plain["select_seconds"] == 0
+    calls = []
+
+    def spy(desc, parent_desc, count, seed):
+        calls.append((np.array(desc), select(desc, parent_desc, count, seed)))
+        return calls[-1][1]
+
+    select = stage.select_matched
+    monkeypatch.setattr(stage, "select_matched", spy)
     m = generate_stage(small_cfg(*base, "generate.select=matched", "generate.select_pool=3"),
                        StageContext(run_dir=tmp_path, stage="generate"))
     chosen = AvatarSet.load(tmp_path / "generate" / "clones.npz")
     assert len(chosen) == m["clones"] == 20 and m["pooled"] == 60 and m["accepted"] >= 60
     assert chosen.meta["select"] == "matched" and chosen.meta["pooled"] == 60
-    # each chosen clone once, and not merely the plain run's first 20
-    assert len({c.tobytes() for c in chosen.centers}) == 20
-    assert not np.array_equal(chosen.centers, first.centers)
+    # what is delivered is the pool's rows the selection named, in the pool's order
+    (pool, idx), = calls
+    assert len(pool) == 60
+    np.testing.assert_array_equal(chosen.centers, pool[idx, :, 1:])
+    np.testing.assert_array_equal(chosen.k, pool[idx, :, 0])
     with pytest.raises(ValueError, match="generate.select"):
         small_cfg(*base, "generate.select=best")

@@ -493,6 +493,7 @@ class GenerateConfig:
         _check(self.max_draws >= self.count, "generate.max_draws",
                f"must be >= generate.count ({self.count}); got {self.max_draws}")
         _check(self.batch >= 1, "generate.batch", f"must be >= 1; got {self.batch}")
+        _check(self.seed >= 0, "generate.seed", f"must be >= 0; got {self.seed}")
         _check(self.select in SELECTIONS, "generate.select", f"must be one of {list(SELECTIONS)}; got {self.select!r}")
         _check(self.select_pool >= 1, "generate.select_pool", f"must be >= 1; got {self.select_pool}")
         check_draw(self, "generate")

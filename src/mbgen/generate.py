@@ -211,11 +211,20 @@ SELECT_BLOCK = 2000
 def selection_descriptors(desc) -> np.ndarray:
     """What `select_matched` matches, per avatar (N, n, 4): the two aspect ratios of its control points
     (`mbgen.vae.data.principal_aspects`) and its sphericity φ (`mbgen.features.sphericities`, the
-    evaluate stage's mesh at resolution 48), shape (N, 3). Size does not enter."""
+    evaluate stage's mesh at resolution 48), shape (N, 3); φ is NaN for an avatar that cannot be
+    meshed. Size does not enter. One process, ~5 ms per avatar on the development VM (5,000 in
+    18-28 s in the generate stage)."""
     from mbgen.features import sphericities
     from mbgen.vae.data import principal_aspects
 
-    return np.concatenate([principal_aspects(desc), sphericities(desc)[:, None]], axis=1)
+    desc = np.asarray(desc)
+    phi = np.full(len(desc), np.nan)
+    for i, d in enumerate(desc):
+        try:
+            phi[i] = sphericities(d[None])[0]
+        except ValueError:  # thinner than the mesh grid: no φ, so it is not chosen
+            pass
+    return np.concatenate([principal_aspects(desc), phi[:, None]], axis=1)
 
 
 def select_matched(desc, parent_desc, count: int, seed: int) -> np.ndarray:
@@ -233,10 +242,12 @@ def select_matched(desc, parent_desc, count: int, seed: int) -> np.ndarray:
     the mass on a few extreme clones (effective sample size 1-3 % of the pool;
     experiments/clone_spread, "Clones chosen from a pool").
 
+    An avatar of the pool that cannot be meshed (no φ) is never chosen.
+
     Raises
     ------
     ValueError
-        Fewer avatars than `count`, or fewer than two parents.
+        Fewer measurable avatars than `count`, or fewer than two measurable parents.
     """
     from scipy.optimize import linear_sum_assignment
     from scipy.spatial.distance import cdist
@@ -244,9 +255,16 @@ def select_matched(desc, parent_desc, count: int, seed: int) -> np.ndarray:
     desc, parent_desc, count = np.asarray(desc), np.asarray(parent_desc), int(count)
     if len(desc) < count:
         raise ValueError(f"select_matched: a pool of {len(desc)} avatars cannot give {count}")
-    if len(parent_desc) < 2:
-        raise ValueError(f"select_matched: needs at least 2 parents to fit their spread, got {len(parent_desc)}")
-    s, sp = selection_descriptors(desc), selection_descriptors(parent_desc)
+    sp = selection_descriptors(parent_desc)
+    sp = sp[np.isfinite(sp).all(1)]
+    if len(sp) < 2:
+        raise ValueError(f"select_matched: needs at least 2 measurable parents to fit their spread, got {len(sp)}")
+    s = selection_descriptors(desc)
+    measurable = np.flatnonzero(np.isfinite(s).all(1))
+    if len(measurable) < count:
+        raise ValueError(f"select_matched: {len(measurable)} of a pool of {len(desc)} avatars can be meshed, "
+                         f"fewer than {count}")
+    s = s[measurable]
     rng = np.random.default_rng(seed)
     targets = rng.multivariate_normal(sp.mean(0), np.cov(sp, rowvar=False), size=count)
     scale = sp.std(0)
@@ -255,9 +273,9 @@ def select_matched(desc, parent_desc, count: int, seed: int) -> np.ndarray:
     # cost matrix's memory for a large count (100,000 clones); every share is at least its block's size
     blocks = max(1, -(-count // SELECT_BLOCK))
     out = []
-    for tb, pb in zip(np.array_split(np.arange(count), blocks), np.array_split(np.arange(len(desc)), blocks)):
+    for tb, pb in zip(np.array_split(np.arange(count), blocks), np.array_split(np.arange(len(s)), blocks)):
         _, cols = linear_sum_assignment(cdist(targets[tb] / scale, s[pb] / scale, "sqeuclidean"))
-        out.append(pb[cols])
+        out.append(measurable[pb[cols]])
     return np.sort(np.concatenate(out))
 
 

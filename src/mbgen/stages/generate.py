@@ -58,13 +58,12 @@ def _write_set(folder: Path, desc, names, *, units, source, meta, mesh_resolutio
 def _shard_fingerprint(model_dir: Path, g) -> str:
     """What a shard's clones depend on: every file of the model, the generate settings that change the
     draw (not the shard split, the arithmetic, targeted generation or meshing) and the installed mbgen."""
-    import dataclasses
-
     from mbgen import __version__
     from mbgen.pipeline import file_sha256
 
     settings = {k: v for k, v in dataclasses.asdict(g).items()
-                if k not in ("shard", "num_shards", "arithmetic", "targeted", "mesh_resolution")}
+                if k not in ("shard", "num_shards", "arithmetic", "targeted", "mesh_resolution")
+                and not (k == "select_pool" and g.select == "none")}
     files = {p.relative_to(model_dir).as_posix(): file_sha256(p) for p in sorted(Path(model_dir).rglob("*")) if p.is_file()}
     key = {"settings": settings, "model": files, "mbgen_version": __version__}
     return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()
@@ -251,7 +250,8 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
         "decode_seconds": seconds["decode"],
         "check_seconds": seconds["check"],
         "copy_check_seconds": seconds["copies"],
-        # the kept clones the delivered ones were chosen from (= clones with generate.select=none)
+        # the kept clones the delivered ones were chosen from (with generate.select=none the clones kept,
+        # which joined shards may hold a few more of than count)
         "pooled": float(pooled),
         "select_seconds": seconds["select"],
     }
