@@ -409,12 +409,12 @@ def _as_points(s):
 
 
 def test_select_matched_spreads_a_narrow_pool_as_the_parents(monkeypatch):
-    # the descriptors are given (the centre of the one control point), so the choice itself is
+    # the descriptors are given (`describe`: the centre of the one control point), so the choice itself is
     # tested: the pool is 0.7x as wide as the parents (decoded clones are narrower), and the chosen
     # clones come back near the parents' mean and spread (a pool of 5x holds too few clones in the
     # tails to come all the way: 0.84-0.88 of the spread); neither the pool's first ones (too narrow)
     # nor its most extreme ones would
-    monkeypatch.setattr(G, "selection_descriptors", lambda d: np.asarray(d)[:, 0, 1:4].astype(np.float64))
+    centre = (lambda d: np.asarray(d)[:, 0, 1:4].astype(np.float64))
     rng = np.random.default_rng(0)
     sp = rng.normal([0.0, 1.0, -2.0], [1.0, 0.5, 2.0], (300, 3))
     s = rng.normal([0.0, 1.0, -2.0], [0.7, 0.35, 1.4], (1500, 3))
@@ -425,26 +425,26 @@ def test_select_matched_spreads_a_narrow_pool_as_the_parents(monkeypatch):
         shift = np.abs(s[idx].mean(0) - sp.mean(0)) / sp.std(0)
         return np.all((ratio > 0.8) & (ratio < 1.2)) and np.all(shift < 0.15)
 
-    idx = G.select_matched(pool, parents, 300, seed=0)
+    idx = G.select_matched(pool, parents, 300, seed=0, describe=centre)
     assert len(idx) == len(set(idx.tolist())) == 300 and np.all(np.diff(idx) > 0) and idx.max() < 1500
     assert close_to_parents(idx)
     assert not close_to_parents(np.arange(300))
     assert not close_to_parents(np.argsort(-np.abs(s - s.mean(0)).sum(1))[:300])
-    np.testing.assert_array_equal(idx, G.select_matched(pool, parents, 300, seed=0))
+    np.testing.assert_array_equal(idx, G.select_matched(pool, parents, 300, seed=0, describe=centre))
     # in blocks (a large count), each against its own share of the pool: one-to-one, as close
     monkeypatch.setattr(G, "SELECT_BLOCK", 70)
-    blocked = G.select_matched(pool, parents, 300, seed=0)
+    blocked = G.select_matched(pool, parents, 300, seed=0, describe=centre)
     assert len(set(blocked.tolist())) == 300 and close_to_parents(blocked)
     # an avatar with no sphericity (cannot be meshed) is never chosen
     s[:1000, 2] = np.nan
-    few = G.select_matched(_as_points(s), parents, 300, seed=0)
+    few = G.select_matched(_as_points(s), parents, 300, seed=0, describe=centre)
     assert few.min() >= 1000 and len(set(few.tolist())) == 300
     with pytest.raises(ValueError, match="500 of a pool of 1400 avatars can be meshed, fewer than 550"):
-        G.select_matched(_as_points(s[100:]), parents, 550, seed=0)
+        G.select_matched(_as_points(s[100:]), parents, 550, seed=0, describe=centre)
     with pytest.raises(ValueError, match="a pool of 30 avatars cannot give 40"):
-        G.select_matched(pool[:30], parents, 40, seed=0)
+        G.select_matched(pool[:30], parents, 40, seed=0, describe=centre)
     with pytest.raises(ValueError, match="at least 2 measurable parents"):
-        G.select_matched(pool, parents[:1], 10, seed=0)
+        G.select_matched(pool, parents[:1], 10, seed=0, describe=centre)
 
 
 def test_selection_descriptors_are_the_aspects_and_the_sphericity():

@@ -227,9 +227,10 @@ def selection_descriptors(desc) -> np.ndarray:
     return np.concatenate([principal_aspects(desc), phi[:, None]], axis=1)
 
 
-def select_matched(desc, parent_desc, count: int, seed: int) -> np.ndarray:
+def select_matched(desc, parent_desc, count: int, seed, describe=None) -> np.ndarray:
     """The sorted indices of `count` of the avatars `desc` (N, n, 4) whose aspect ratios and
-    sphericity (`selection_descriptors`) are spread as the parents' `parent_desc` (M, n, 4) are.
+    sphericity (`selection_descriptors`, or `describe(desc)` -> (N, D)) are spread as the parents'
+    `parent_desc` (M, n, 4) are.
 
     `count` targets are drawn from a normal fitted to the parents' descriptors (their mean and
     covariance), and each is given its own avatar of the pool by the assignment of least total
@@ -238,9 +239,10 @@ def select_matched(desc, parent_desc, count: int, seed: int) -> np.ndarray:
     so the clones' aspects, and with them CSF and D_ns, spread 13-28 % less than the parents'
     (experiments/clone_spread). No avatar is changed or taken twice; where the pool holds too few
     avatars in a tail, its most extreme ones are taken, so a larger pool comes nearer the parents.
-    A density-ratio resampling of the same pool was tried first and failed: its weights put nearly all
-    the mass on a few extreme clones (effective sample size 1-3 % of the pool;
-    experiments/clone_spread, "Clones chosen from a pool").
+    A density-ratio resampling of the same pool (weights N(s; parents) / N(s; pool)) was tried
+    beside it: on the default data set its weights put nearly all the mass on a few extreme clones
+    (effective sample size 1 % of the pool), which a one-to-one assignment cannot do
+    (experiments/clone_spread, "Clones chosen from a pool").
 
     An avatar of the pool that cannot be meshed (no φ) is never chosen.
 
@@ -255,11 +257,12 @@ def select_matched(desc, parent_desc, count: int, seed: int) -> np.ndarray:
     desc, parent_desc, count = np.asarray(desc), np.asarray(parent_desc), int(count)
     if len(desc) < count:
         raise ValueError(f"select_matched: a pool of {len(desc)} avatars cannot give {count}")
-    sp = selection_descriptors(parent_desc)
+    describe = describe or selection_descriptors
+    sp = describe(parent_desc)
     sp = sp[np.isfinite(sp).all(1)]
     if len(sp) < 2:
         raise ValueError(f"select_matched: needs at least 2 measurable parents to fit their spread, got {len(sp)}")
-    s = selection_descriptors(desc)
+    s = describe(desc)
     measurable = np.flatnonzero(np.isfinite(s).all(1))
     if len(measurable) < count:
         raise ValueError(f"select_matched: {len(measurable)} of a pool of {len(desc)} avatars can be meshed, "

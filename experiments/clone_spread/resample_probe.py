@@ -1,0 +1,107 @@
+"""Clones chosen from a pool towards the parents' aspects (and sphericity): does the CSF / D_ns spread come back?
+
+    python experiments/clone_spread/resample_probe.py RUN [RUN ...] [--draws 600] [--pool 3]
+
+RUN: a finished run folder of a conditional model (serialize/avatars.npz, train/model,
+evaluate/features_parents.csv). Clones are drawn as the generate stage draws them by default
+(`generate.prior=aggregate prior_scale=2 factors=smoothed factor_jitter=0.5`, `draw_clones`) and
+put through generation's validity check and copy filter. The decoder follows the aspects it is
+given with a gain below 1 off the parents' posteriors (aspects_follow.py: the decoded aspects
+spread 13-15 % less than the drawn ones), so the kept clones' descriptors s (the decoded
+control points' aspect ratios, `principal_aspects`, and with `+ phi` their sphericity) are
+narrower than the parents'. Stretching each clone onto its drawn aspects (stretch_probe.py) made
+shapes the decoder does not make and widened φ and C by 17-38 %; here no clone is changed.
+A pool of `--pool` × `--draws` draws is made and `n` of its kept clones are chosen, none twice,
+n being the number the first `--draws` draws keep (the `as drawn` row), in two ways:
+
+* resampled: with probabilities ∝ the density ratio w(s) = N(s; μ_parents, Σ_parents) /
+  N(s; μ_pool, Σ_pool) of two normals fitted to the parents' and the pool's s (Gumbel top-n); the
+  effective sample size (Σw)² / Σw² of the weights over the pool is printed;
+* matched: n targets drawn from the parents' normal, each given its own pool clone by the
+  least-cost assignment (`mbgen.generate.select_matched` does this with `+ phi`).
+
+Prints per feature the signed error of the clones' mean and std against the parents' (%) and the
+KS p-values under 0.05.
+"""
+import argparse
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from scipy import stats
+
+from mbgen.features import FEATURES, shape_features_many, sphericities
+from mbgen.generate import select_matched
+from mbgen.metaball import AvatarSet
+from mbgen.vae.data import principal_aspects
+from roundness import Run, draw_clones
+
+
+def descriptors(desc, with_phi: bool) -> np.ndarray:
+    """s of avatars (N, n, 4): their 2 aspect ratios, and φ with `with_phi`, (N, 2 or 3)."""
+    s = principal_aspects(desc)
+    if with_phi:
+        s = np.concatenate([s, sphericities(desc)[:, None]], axis=1)
+    return s
+
+
+def log_ratio(s, target, pool) -> np.ndarray:
+    """log N(s; target's mean and covariance) − log N(s; pool's), (N,)."""
+    def logpdf(x, ref):
+        return stats.multivariate_normal(ref.mean(0), np.cov(ref, rowvar=False), allow_singular=True).logpdf(x)
+    return logpdf(s, target) - logpdf(s, pool)
+
+
+def choose(log_w, n: int, seed: int) -> np.ndarray:
+    """n indices drawn without replacement with probabilities ∝ exp(log_w) (Gumbel top-n)."""
+    g = np.random.default_rng(seed).gumbel(size=len(log_w))
+    return np.argsort(-(log_w + g))[:n]
+
+
+def signed(f: pd.DataFrame, pf: pd.DataFrame) -> dict:
+    out = {}
+    for k in FEATURES:
+        p, g = pf[k].dropna().to_numpy(), f[k].dropna().to_numpy()
+        out[k] = (100 * (g.mean() / p.mean() - 1), 100 * (g.std(ddof=1) / p.std(ddof=1) - 1),
+                  stats.ks_2samp(p, g).pvalue)
+    return out
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", type=Path, nargs="+")
+    ap.add_argument("--draws", type=int, default=600)
+    ap.add_argument("--pool", type=float, default=3.0, help="pool of draws, in units of --draws")
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args()
+    print("| run | set | clones | ESS / pool | " + " | ".join(FEATURES) + " | KS p < 0.05 |")
+    print("|---|---|---|---|" + "---|" * (len(FEATURES) + 1))
+    for run in args.runs:
+        r = Run.load(run)
+        pf = pd.read_csv(run / "evaluate" / "features_parents.csv", index_col=0)
+        pool = int(round(args.pool * args.draws))
+        d, _, ok, copy = draw_clones(r, pool, "aggregate", 2.0, "smoothed", 0.5)
+        drawn_at = np.flatnonzero(ok)[~copy]  # the pool's kept clones, by draw index
+        kept = d[drawn_at]
+        n = int((drawn_at < args.draws).sum())
+        sets = [("as drawn", np.arange(n), np.nan)]
+        for with_phi in (False, True):
+            s, sp = descriptors(kept, with_phi), descriptors(r.desc, with_phi)
+            lw = log_ratio(s, sp, s)
+            w = np.exp(lw - lw.max())
+            ess = w.sum() ** 2 / (w ** 2).sum() / len(w)
+            tag = "aspects" + (" + phi" if with_phi else "")
+            sets.append((f"resampled, {tag}", choose(lw, n, seed=0), ess))
+            sets.append((f"matched, {tag}", select_matched(kept, r.desc, n, seed=0,
+                                                           describe=lambda d, p=with_phi: descriptors(d, p)), np.nan))
+        for name, idx, ess in sets:
+            f = shape_features_many(AvatarSet.from_descriptors(kept[idx]), workers=args.workers, errors="nan")
+            e = signed(f, pf)
+            rejects = ", ".join(f"{k} {p:.2g}" for k, (_, _, p) in e.items() if p < 0.05) or "none"
+            print(f"| {run.name} | {name} | {len(idx)} of {len(kept)} kept ({pool} drawn) | "
+                  + ("" if np.isnan(ess) else f"{ess:.2f}") + " | "
+                  + " | ".join(f"{m:+.1f} / {sd:+.1f}" for m, sd, _ in e.values()) + f" | {rejects} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
