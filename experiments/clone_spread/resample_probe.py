@@ -31,8 +31,8 @@ import pandas as pd
 from scipy import stats
 
 from mbgen.features import FEATURES, shape_features_many, sphericities
-from mbgen.generate import select_matched
-from mbgen.metaball import AvatarSet
+from mbgen.generate import select_matched, selection_descriptors
+from mbgen.metaball import AvatarSet, reach
 from mbgen.vae.data import principal_aspects
 from roundness import Run, draw_clones
 
@@ -94,6 +94,10 @@ def main():
             sets.append((f"resampled, {tag}", choose(lw, n, seed=0), ess))
             sets.append((f"matched, {tag}", select_matched(kept, r.desc, n, seed=0,
                                                            describe=lambda d, p=with_phi: descriptors(d, p)), np.nan))
+        # the same with each avatar's log reach beside (sizes come with the parent a clone was drawn
+        # around, so a choice by shape alone also chooses sizes)
+        with_size = (lambda d: np.concatenate([selection_descriptors(d), np.log(reach(np.asarray(d)[..., 0]))[:, None]], 1))
+        sets.append(("matched, aspects + phi + size", select_matched(kept, r.desc, n, seed=0, describe=with_size), np.nan))
         for name, idx, ess in sets:
             f = shape_features_many(AvatarSet.from_descriptors(kept[idx]), workers=args.workers, errors="nan")
             e = signed(f, pf)
