@@ -222,7 +222,7 @@ def selection_descriptors(desc) -> np.ndarray:
     for i, d in enumerate(desc):
         try:
             phi[i] = sphericities(d[None])[0]
-        except ValueError:  # thinner than the mesh grid: no φ, so it is not chosen
+        except ValueError:  # cannot be meshed (an empty solid): no φ, so it is not chosen
             pass
     return np.concatenate([principal_aspects(desc), phi[:, None]], axis=1)
 
