@@ -44,7 +44,7 @@ copy_factor: ${evaluate.novelty.copy_factor}
 # until select_pool x count are kept (or max_draws are drawn), then the `count` of them whose aspect
 # ratios and sphericity spread as the parents' do (mbgen.generate.select_matched). Measured, 3 seeds:
 # ottawa_100 CSF / D_ns std error -17 / -14 % -> -6 / -5 %, no KS rejection; cobble_20 CSF -24 ->
-# -10 %; but ottawa_10 std errors -11 to -15 % on every feature, and 45-80 s more per 1,000 clones,
+# -10 %; but ottawa_10 std errors -11 to -15 % on every feature, and 45-90 s more per 1,000 clones,
 # so not the default (experiments/clone_spread, "Clones chosen from a pool")
 select: none
 select_pool: 5.0
