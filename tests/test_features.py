@@ -294,6 +294,9 @@ def test_sphericities_are_shape_features_phi_without_the_shadow_search():
         sphericities(desc[0])
     with pytest.raises(ValueError, match="particle 1"):
         sphericities(np.stack([desc[0], np.zeros_like(desc[0])]))
+    # errors="nan": the avatar that cannot be meshed gets NaN, the others their phi
+    both = sphericities(np.stack([desc[0], np.zeros_like(desc[0])]), resolution=32, errors="nan")
+    assert both[0] == phi[0] and np.isnan(both[1])
 
 
 def test_alongside_runs_the_callers_work_while_workers_measure_and_measures_what_it_returns():

@@ -403,48 +403,41 @@ def test_sharded_generate_joins_the_shards_and_refuses_a_short_share(tmp_path):
                                  "generate.num_shards=2"), StageContext(run_dir=tmp_path, stage="generate"))
 
 
-def _as_points(s):
-    """Stand-in avatars (N, 1, 4) whose one control point's centre is the descriptor row s (N, 3)."""
-    return np.concatenate([np.ones((len(s), 1, 1)), np.asarray(s)[:, None, :]], axis=-1)
-
-
 def test_select_matched_spreads_a_narrow_pool_as_the_parents(monkeypatch):
-    # the descriptors are given (`describe`: the centre of the one control point), so the choice itself is
-    # tested: the pool is 0.7x as wide as the parents (decoded clones are narrower), and the chosen
+    # the descriptors are given (`match_descriptors`, the choice under `select_matched`), so the choice
+    # itself is tested: the pool is 0.7x as wide as the parents (decoded clones are narrower), and the chosen
     # clones come back near the parents' mean and spread (a pool of 5x holds too few clones in the
     # tails to come all the way: 0.84-0.88 of the spread); neither the pool's first ones (too narrow)
     # nor its most extreme ones would
-    centre = (lambda d: np.asarray(d)[:, 0, 1:4].astype(np.float64))
     rng = np.random.default_rng(0)
     sp = rng.normal([0.0, 1.0, -2.0], [1.0, 0.5, 2.0], (300, 3))
     s = rng.normal([0.0, 1.0, -2.0], [0.7, 0.35, 1.4], (1500, 3))
-    parents, pool = _as_points(sp), _as_points(s)
 
     def close_to_parents(idx):
         ratio = s[idx].std(0) / sp.std(0)
         shift = np.abs(s[idx].mean(0) - sp.mean(0)) / sp.std(0)
         return np.all((ratio > 0.8) & (ratio < 1.2)) and np.all(shift < 0.15)
 
-    idx = G.select_matched(pool, parents, 300, seed=0, describe=centre)
+    idx = G.match_descriptors(s, sp, 300, seed=0)
     assert len(idx) == len(set(idx.tolist())) == 300 and np.all(np.diff(idx) > 0) and idx.max() < 1500
     assert close_to_parents(idx)
     assert not close_to_parents(np.arange(300))
     assert not close_to_parents(np.argsort(-np.abs(s - s.mean(0)).sum(1))[:300])
-    np.testing.assert_array_equal(idx, G.select_matched(pool, parents, 300, seed=0, describe=centre))
+    np.testing.assert_array_equal(idx, G.match_descriptors(s, sp, 300, seed=0))
     # in blocks (a large count), each against its own share of the pool: one-to-one, as close
     monkeypatch.setattr(G, "SELECT_BLOCK", 70)
-    blocked = G.select_matched(pool, parents, 300, seed=0, describe=centre)
+    blocked = G.match_descriptors(s, sp, 300, seed=0)
     assert len(set(blocked.tolist())) == 300 and close_to_parents(blocked)
     # an avatar with no sphericity (cannot be meshed) is never chosen
     s[:1000, 2] = np.nan
-    few = G.select_matched(_as_points(s), parents, 300, seed=0, describe=centre)
+    few = G.match_descriptors(s, sp, 300, seed=0)
     assert few.min() >= 1000 and len(set(few.tolist())) == 300
     with pytest.raises(ValueError, match="500 of a pool of 1400 avatars can be meshed, fewer than 550"):
-        G.select_matched(_as_points(s[100:]), parents, 550, seed=0, describe=centre)
+        G.match_descriptors(s[100:], sp, 550, seed=0)
     with pytest.raises(ValueError, match="a pool of 30 avatars cannot give 40"):
-        G.select_matched(pool[:30], parents, 40, seed=0, describe=centre)
+        G.match_descriptors(s[:30], sp, 40, seed=0)
     with pytest.raises(ValueError, match="at least 2 measurable parents"):
-        G.select_matched(pool, parents[:1], 10, seed=0, describe=centre)
+        G.match_descriptors(s, sp[:1], 10, seed=0)
 
 
 def test_selection_descriptors_are_the_aspects_and_the_sphericity():

@@ -18,7 +18,7 @@ n being the number the first `--draws` draws keep (the `as drawn` row), in two w
   N(s; μ_pool, Σ_pool) of two normals fitted to the parents' and the pool's s (Gumbel top-n); the
   effective sample size (Σw)² / Σw² of the weights over the pool is printed;
 * matched: n targets drawn from the parents' normal, each given its own pool clone by the
-  least-cost assignment (`mbgen.generate.select_matched` does this with `+ phi`).
+  least-cost assignment (`mbgen.generate.match_descriptors`; generation's `select_matched` does this with `+ phi`).
 
 Prints per feature the signed error of the clones' mean and std against the parents' (%) and the
 KS p-values under 0.05.
@@ -30,19 +30,11 @@ import numpy as np
 import pandas as pd
 from scipy import stats
 
-from mbgen.features import FEATURES, shape_features_many, sphericities
-from mbgen.generate import select_matched, selection_descriptors
+from mbgen.features import FEATURES, shape_features_many
+from mbgen.generate import match_descriptors, selection_descriptors
 from mbgen.metaball import AvatarSet, reach
-from mbgen.vae.data import principal_aspects
 from roundness import Run, draw_clones
-
-
-def descriptors(desc, with_phi: bool) -> np.ndarray:
-    """s of avatars (N, n, 4): their 2 aspect ratios, and φ with `with_phi`, (N, 2 or 3)."""
-    s = principal_aspects(desc)
-    if with_phi:
-        s = np.concatenate([s, sphericities(desc)[:, None]], axis=1)
-    return s
+from run import signed_table
 
 
 def log_ratio(s, target, pool) -> np.ndarray:
@@ -56,15 +48,6 @@ def choose(log_w, n: int, seed: int) -> np.ndarray:
     """n indices drawn without replacement with probabilities ∝ exp(log_w) (Gumbel top-n)."""
     g = np.random.default_rng(seed).gumbel(size=len(log_w))
     return np.argsort(-(log_w + g))[:n]
-
-
-def signed(f: pd.DataFrame, pf: pd.DataFrame) -> dict:
-    out = {}
-    for k in FEATURES:
-        p, g = pf[k].dropna().to_numpy(), f[k].dropna().to_numpy()
-        out[k] = (100 * (g.mean() / p.mean() - 1), 100 * (g.std(ddof=1) / p.std(ddof=1) - 1),
-                  stats.ks_2samp(p, g).pvalue)
-    return out
 
 
 def main():
@@ -85,26 +68,25 @@ def main():
         kept = d[drawn_at]
         n = int((drawn_at < args.draws).sum())
         sets = [("as drawn", np.arange(n), np.nan)]
-        for with_phi in (False, True):
-            s, sp = descriptors(kept, with_phi), descriptors(r.desc, with_phi)
+        # aspects, φ and log reach of the pool and the parents, measured once; the variants take columns
+        # (sizes come with the parent a clone was drawn around, so a choice by shape alone also chooses sizes)
+        s_all, sp_all = ([selection_descriptors(d), np.log(reach(np.asarray(d)[..., 0]))[:, None]] for d in (kept, r.desc))
+        s_all, sp_all = np.concatenate(s_all, 1), np.concatenate(sp_all, 1)
+        for tag, cols in (("aspects", [0, 1]), ("aspects + phi", [0, 1, 2])):
+            s, sp = s_all[:, cols], sp_all[:, cols]
             lw = log_ratio(s, sp, s)
             w = np.exp(lw - lw.max())
             ess = w.sum() ** 2 / (w ** 2).sum() / len(w)
-            tag = "aspects" + (" + phi" if with_phi else "")
             sets.append((f"resampled, {tag}", choose(lw, n, seed=0), ess))
-            sets.append((f"matched, {tag}", select_matched(kept, r.desc, n, seed=0,
-                                                           describe=lambda d, p=with_phi: descriptors(d, p)), np.nan))
-        # the same with each avatar's log reach beside (sizes come with the parent a clone was drawn
-        # around, so a choice by shape alone also chooses sizes)
-        with_size = (lambda d: np.concatenate([selection_descriptors(d), np.log(reach(np.asarray(d)[..., 0]))[:, None]], 1))
-        sets.append(("matched, aspects + phi + size", select_matched(kept, r.desc, n, seed=0, describe=with_size), np.nan))
+            sets.append((f"matched, {tag}", match_descriptors(s, sp, n, seed=0), np.nan))
+        sets.append(("matched, aspects + phi + size", match_descriptors(s_all, sp_all, n, seed=0), np.nan))
         for name, idx, ess in sets:
             f = shape_features_many(AvatarSet.from_descriptors(kept[idx]), workers=args.workers, errors="nan")
-            e = signed(f, pf)
-            rejects = ", ".join(f"{k} {p:.2g}" for k, (_, _, p) in e.items() if p < 0.05) or "none"
+            e = signed_table(pf, f)
+            rejects = ", ".join(f"{k} {v['ks_p']:.2g}" for k, v in e.items() if v["ks_p"] < 0.05) or "none"
             print(f"| {run.name} | {name} | {len(idx)} of {len(kept)} kept ({pool} drawn) | "
                   + ("" if np.isnan(ess) else f"{ess:.2f}") + " | "
-                  + " | ".join(f"{m:+.1f} / {sd:+.1f}" for m, sd, _ in e.values()) + f" | {rejects} |", flush=True)
+                  + " | ".join(f"{v['mean']:+.1f} / {v['std']:+.1f}" for v in e.values()) + f" | {rejects} |", flush=True)
 
 
 if __name__ == "__main__":

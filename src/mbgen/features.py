@@ -1273,26 +1273,33 @@ def _table(rows, names, details: bool, errors: str):
     return df
 
 
-def sphericities(desc, *, resolution: int = 48) -> np.ndarray:
+def sphericities(desc, *, resolution: int = 48, errors: str = "raise") -> np.ndarray:
     """Sphericity φ (Eq. 5) of metaball descriptors (N, n, 4) = (k, x, y, z) per control point, shape (N,).
 
     The same mesh and the same φ as `shape_features` at `resolution`, from the surface's area and
     volume alone: without the search for the largest shadow (most of `shape_features`' cost; 100
-    Ottawa-like avatars in 8 s on one core, the first call's compilation included).
+    Ottawa-like avatars in 8 s on one core, the first call's compilation included). An avatar that
+    cannot be meshed raises (errors="raise") or gets NaN (errors="nan"), as in `shape_features_many`.
 
     Raises
     ------
     ValueError
-        For descriptors of the wrong shape, or an avatar that cannot be meshed (the message names it).
+        For descriptors of the wrong shape, or (errors="raise") an avatar that cannot be meshed (the
+        message names it).
     """
     desc = np.asarray(desc, dtype=np.float64)
     if desc.ndim != 3 or desc.shape[-1] != 4:
         raise ValueError(f"sphericities: descriptors must have shape (N, n, 4), got {desc.shape}")
+    if errors not in ("raise", "nan"):
+        raise ValueError(f"sphericities: errors must be 'raise' or 'nan', got {errors!r}")
     out = np.empty(len(desc))
     for i, d in enumerate(desc):
         try:
             s = _as_surface(_Avatar(d[:, 0], d[:, 1:]), "mesh", resolution)
         except ValueError as exc:
+            if errors == "nan":
+                out[i] = np.nan
+                continue
             raise ValueError(f"particle {i}: {exc}") from exc
         out[i] = _sphericity(s.volume, s.area)
     return out

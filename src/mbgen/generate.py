@@ -37,6 +37,7 @@ __all__ = [
     "draw_clone_inputs",
     "validity_options",
     "reject_copies",
+    "match_descriptors",
     "select_matched",
     "selection_descriptors",
     "sample_latents",
@@ -204,7 +205,7 @@ def reject_copies(desc, parent_desc, copy_factor: float) -> np.ndarray:
     return dist < copy_factor * median
 
 
-# most targets of `select_matched` assigned in one cost matrix (2,000 x a pool share of 10,000: 160 MB)
+# most targets of `match_descriptors` assigned in one cost matrix (2,000 x a pool share of 10,000: 160 MB)
 SELECT_BLOCK = 2000
 
 
@@ -217,24 +218,14 @@ def selection_descriptors(desc) -> np.ndarray:
     from mbgen.features import sphericities
     from mbgen.vae.data import principal_aspects
 
-    desc = np.asarray(desc)
-    phi = np.full(len(desc), np.nan)
-    for i, d in enumerate(desc):
-        try:
-            phi[i] = sphericities(d[None])[0]
-        except ValueError:  # cannot be meshed (an empty solid): no φ, so it is not chosen
-            pass
-    return np.concatenate([principal_aspects(desc), phi[:, None]], axis=1)
+    return np.concatenate([principal_aspects(desc), sphericities(desc, errors="nan")[:, None]], axis=1)
 
 
-def select_matched(desc, parent_desc, count: int, seed, describe=None) -> np.ndarray:
+def select_matched(desc, parent_desc, count: int, seed) -> np.ndarray:
     """The sorted indices of `count` of the avatars `desc` (N, n, 4) whose aspect ratios and
-    sphericity (`selection_descriptors`, or `describe(desc)` -> (N, D)) are spread as the parents'
-    `parent_desc` (M, n, 4) are.
+    sphericity (`selection_descriptors`) are spread as the parents' `parent_desc` (M, n, 4) are:
+    `match_descriptors` of their descriptors.
 
-    `count` targets are drawn from a normal fitted to the parents' descriptors (their mean and
-    covariance), and each is given its own avatar of the pool by the assignment of least total
-    squared distance (in units of the parents' std per descriptor; `scipy.optimize.linear_sum_assignment`).
     Why: the decoder follows the aspects it is given with a gain below 1 off the parents' posteriors,
     so the clones' aspects, and with them CSF and D_ns, spread 13-28 % less than the parents'
     (experiments/clone_spread). No avatar is changed or taken twice; where the pool holds too few
@@ -242,30 +233,40 @@ def select_matched(desc, parent_desc, count: int, seed, describe=None) -> np.nda
     A density-ratio resampling of the same pool (weights N(s; parents) / N(s; pool)) was tried
     beside it: on the default data set its weights put nearly all the mass on a few extreme clones
     (effective sample size 1 % of the pool), which a one-to-one assignment cannot do
-    (experiments/clone_spread, "Clones chosen from a pool").
+    (experiments/clone_spread, "Clones chosen from a pool"). An avatar of the pool that cannot be
+    meshed (no φ) is never chosen.
+    """
+    if len(desc) < int(count):  # before the pool is meshed
+        raise ValueError(f"select_matched: a pool of {len(desc)} avatars cannot give {int(count)}")
+    return match_descriptors(selection_descriptors(desc), selection_descriptors(parent_desc), count, seed)
 
-    An avatar of the pool that cannot be meshed (no φ) is never chosen.
+
+def match_descriptors(s, parent_s, count: int, seed) -> np.ndarray:
+    """The sorted indices of `count` rows of the pool's descriptors s (N, D) spread as the parents'
+    descriptors `parent_s` (M, D) are.
+
+    `count` targets are drawn from a normal fitted to the parents' rows (their mean and covariance),
+    and each is given its own row of the pool by the assignment of least total squared distance (in
+    units of the parents' std per descriptor; `scipy.optimize.linear_sum_assignment`). Rows with a
+    NaN (an avatar that could not be measured) are never chosen, and parents' such rows not fitted.
 
     Raises
     ------
     ValueError
-        Fewer measurable avatars than `count`, or fewer than two measurable parents.
+        Fewer measurable rows than `count`, or fewer than two measurable parents.
     """
     from scipy.optimize import linear_sum_assignment
     from scipy.spatial.distance import cdist
 
-    desc, parent_desc, count = np.asarray(desc), np.asarray(parent_desc), int(count)
-    if len(desc) < count:
-        raise ValueError(f"select_matched: a pool of {len(desc)} avatars cannot give {count}")
-    describe = describe or selection_descriptors
-    sp = describe(parent_desc)
+    s, sp, count = np.asarray(s, np.float64), np.asarray(parent_s, np.float64), int(count)
+    if len(s) < count:
+        raise ValueError(f"select_matched: a pool of {len(s)} avatars cannot give {count}")
     sp = sp[np.isfinite(sp).all(1)]
     if len(sp) < 2:
         raise ValueError(f"select_matched: needs at least 2 measurable parents to fit their spread, got {len(sp)}")
-    s = describe(desc)
     measurable = np.flatnonzero(np.isfinite(s).all(1))
     if len(measurable) < count:
-        raise ValueError(f"select_matched: {len(measurable)} of a pool of {len(desc)} avatars can be meshed, "
+        raise ValueError(f"select_matched: {len(measurable)} of a pool of {len(s)} avatars can be meshed, "
                          f"fewer than {count}")
     s = s[measurable]
     rng = np.random.default_rng(seed)
