@@ -440,16 +440,42 @@ def test_select_matched_spreads_a_narrow_pool_as_the_parents(monkeypatch):
         G.match_descriptors(s, sp[:1], 10, seed=0)
 
 
-def test_selection_descriptors_are_the_aspects_and_the_sphericity():
+def test_descriptor_targets_keep_the_parents_mean_and_covariance_and_their_clusters():
+    # two clusters of parents, correlated within: a smoothed bootstrap keeps their mean and sample
+    # covariance (ddof 1) and leaves the gap between the clusters nearly empty; a fitted normal fills it
+    rng = np.random.default_rng(3)
+    sp = np.concatenate([rng.normal([-2.0, 0.0], 0.3, (6, 2)), rng.normal([2.0, 1.0], 0.3, (6, 2))])
+    drawn = {j: G.descriptor_targets(sp, 200_000, np.random.default_rng(0), jitter=j) for j in (0.25, 0.5, None)}
+    for t in drawn.values():
+        np.testing.assert_allclose(t.mean(0), sp.mean(0), atol=0.01)
+        np.testing.assert_allclose(np.cov(t, rowvar=False), np.cov(sp, rowvar=False), rtol=0.02, atol=0.005)
+    gap = {j: np.mean(np.abs(t[:, 0]) < 0.5) for j, t in drawn.items()}
+    assert gap[0.25] < 0.25 * gap[None] and gap[0.5] < 0.7 * gap[None]
+    # jitter 0: the parents themselves; a negative jitter is refused
+    assert {tuple(r) for r in G.descriptor_targets(sp, 50, rng, jitter=0.0)} <= {tuple(r) for r in sp}
+    with pytest.raises(ValueError, match="jitter must be >= 0"):
+        G.descriptor_targets(sp, 5, rng, jitter=-1.0)
+
+
+def test_selection_descriptors_are_the_aspects_the_sphericity_and_the_log_volume():
     avatars = toy_avatars(N=4)
     desc = np.concatenate([avatars.k[..., None], avatars.centers], axis=-1)
     s = G.selection_descriptors(desc)
+    assert s.shape == (4, 4)
     np.testing.assert_allclose(s[:, :2], D.principal_aspects(desc))
-    from mbgen.features import sphericities
+    from mbgen.features import areas_volumes, sphericities
     np.testing.assert_allclose(s[:, 2], sphericities(desc))
-    # an empty solid has no sphericity
+    np.testing.assert_allclose(s[:, 3], np.log(areas_volumes(desc)[:, 1]))
+    # the volume is the avatar's own: twice the size is log 8 more, the same shape
+    big = desc.copy()
+    big[..., 0] *= 4.0  # k is a squared radius
+    big[..., 1:] *= 2.0
+    s2 = G.selection_descriptors(big)
+    np.testing.assert_allclose(s2[:, 3] - s[:, 3], np.log(8.0), atol=2e-3)
+    np.testing.assert_allclose(s2[:, :3], s[:, :3], atol=2e-3)
+    # an empty solid has no sphericity and no volume
     speck = _sphere(desc.shape[1], k0=0.0)[None]
-    assert np.isnan(G.selection_descriptors(speck)[0, 2])
+    assert np.isnan(G.selection_descriptors(speck)[0, 2:]).all()
 
 
 def test_generate_stage_chooses_from_a_pool_when_asked(tmp_path, monkeypatch):
@@ -464,21 +490,23 @@ def test_generate_stage_chooses_from_a_pool_when_asked(tmp_path, monkeypatch):
     assert plain["pooled"] == plain["clones"] == 20 and plain["select_seconds"] == 0
     calls = []
 
-    def spy(desc, parent_desc, count, seed):
-        calls.append((np.array(desc), select(desc, parent_desc, count, seed)))
-        return calls[-1][1]
+    def spy(desc, parent_desc, count, seed, jitter):
+        calls.append((np.array(desc), jitter, select(desc, parent_desc, count, seed, jitter=jitter)))
+        return calls[-1][2]
 
     select = stage.select_matched
     monkeypatch.setattr(stage, "select_matched", spy)
-    m = generate_stage(small_cfg(*base, "generate.select=matched", "generate.select_pool=3"),
+    m = generate_stage(small_cfg(*base, "generate.select=matched", "generate.select_pool=3", "generate.select_jitter=0.25"),
                        StageContext(run_dir=tmp_path, stage="generate"))
     chosen = AvatarSet.load(tmp_path / "generate" / "clones.npz")
     assert len(chosen) == m["clones"] == 20 and m["pooled"] == 60 and m["accepted"] >= 60
     assert chosen.meta["select"] == "matched" and chosen.meta["pooled"] == 60
     # what is delivered is the pool's rows the selection named, in the pool's order
-    (pool, idx), = calls
-    assert len(pool) == 60
+    (pool, jitter, idx), = calls
+    assert len(pool) == 60 and jitter == 0.25
     np.testing.assert_array_equal(chosen.centers, pool[idx, :, 1:])
     np.testing.assert_array_equal(chosen.k, pool[idx, :, 0])
     with pytest.raises(ValueError, match="generate.select"):
         small_cfg(*base, "generate.select=best")
+    with pytest.raises(ValueError, match="generate.select_jitter"):
+        small_cfg(*base, "generate.select_jitter=-0.5")

@@ -480,6 +480,7 @@ class GenerateConfig:
     copy_factor: float = 0.25
     select: str = "none"
     select_pool: float = 5.0
+    select_jitter: Optional[float] = 0.5
     mesh_resolution: int = 48
     arithmetic: ArithmeticConfig = field(default_factory=ArithmeticConfig)
     targeted: TargetedConfig = field(default_factory=TargetedConfig)
@@ -496,6 +497,8 @@ class GenerateConfig:
         _check(self.seed >= 0, "generate.seed", f"must be >= 0; got {self.seed}")
         _check(self.select in SELECTIONS, "generate.select", f"must be one of {list(SELECTIONS)}; got {self.select!r}")
         _check(self.select_pool >= 1, "generate.select_pool", f"must be >= 1; got {self.select_pool}")
+        _check(self.select_jitter is None or self.select_jitter >= 0, "generate.select_jitter",
+               f"must be >= 0 or null; got {self.select_jitter}")
         check_draw(self, "generate")
 
 

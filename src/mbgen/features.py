@@ -63,6 +63,7 @@ __all__ = [
     "PLOTTED",
     "REGISTRY",
     "Feature",
+    "areas_volumes",
     "feature_key",
     "feature_label",
     "feature_unit",
@@ -71,6 +72,8 @@ __all__ = [
     "shape_features",
     "shape_features_many",
     "shape_features_alongside",
+    "sphericities",
+    "sphericity",
 ]
 
 
@@ -1111,7 +1114,7 @@ def _check_options(opt: _Options) -> None:
         )
 
 
-def _sphericity(volume: float, area: float) -> float:
+def sphericity(volume: float, area: float) -> float:
     """Wadell's sphericity (Eq. 5): the area of the sphere of the same volume over the area."""
     return math.pi ** (1.0 / 3.0) * (6.0 * volume) ** (2.0 / 3.0) / area
 
@@ -1131,7 +1134,7 @@ def _features(surface: _Surface, opt: _Options, details: bool) -> dict[str, floa
         "Dn": dn,
         "Ds": ds,
         "Dns": dn / ds,
-        "phi": _sphericity(volume, area),
+        "phi": sphericity(volume, area),
         "C": math.pi * ds / p_p,
     }
     if details:
@@ -1273,13 +1276,13 @@ def _table(rows, names, details: bool, errors: str):
     return df
 
 
-def sphericities(desc, *, resolution: int = 48, errors: str = "raise") -> np.ndarray:
-    """Sphericity φ (Eq. 5) of metaball descriptors (N, n, 4) = (k, x, y, z) per control point, shape (N,).
+def areas_volumes(desc, *, resolution: int = 48, errors: str = "raise") -> np.ndarray:
+    """Surface area and volume of metaball descriptors (N, n, 4) = (k, x, y, z) per control point,
+    shape (N, 2), from the same mesh as `shape_features` at `resolution` (in the descriptors' units).
 
-    The same mesh and the same φ as `shape_features` at `resolution`, from the surface's area and
-    volume alone: without the search for the largest shadow (most of `shape_features`' cost; 100
-    Ottawa-like avatars in 8 s on one core, the first call's compilation included). An avatar that
-    cannot be meshed raises (errors="raise") or gets NaN (errors="nan"), as in `shape_features_many`.
+    Without the search for the largest shadow (most of `shape_features`' cost; 100 Ottawa-like
+    avatars in 8 s on one core, the first call's compilation included). An avatar that cannot be
+    meshed raises (errors="raise") or gets NaN (errors="nan"), as in `shape_features_many`.
 
     Raises
     ------
@@ -1289,10 +1292,10 @@ def sphericities(desc, *, resolution: int = 48, errors: str = "raise") -> np.nda
     """
     desc = np.asarray(desc, dtype=np.float64)
     if desc.ndim != 3 or desc.shape[-1] != 4:
-        raise ValueError(f"sphericities: descriptors must have shape (N, n, 4), got {desc.shape}")
+        raise ValueError(f"areas_volumes: descriptors must have shape (N, n, 4), got {desc.shape}")
     if errors not in ("raise", "nan"):
-        raise ValueError(f"sphericities: errors must be 'raise' or 'nan', got {errors!r}")
-    out = np.empty(len(desc))
+        raise ValueError(f"areas_volumes: errors must be 'raise' or 'nan', got {errors!r}")
+    out = np.empty((len(desc), 2))
     for i, d in enumerate(desc):
         try:
             s = _as_surface(_Avatar(d[:, 0], d[:, 1:]), "mesh", resolution)
@@ -1301,8 +1304,16 @@ def sphericities(desc, *, resolution: int = 48, errors: str = "raise") -> np.nda
                 out[i] = np.nan
                 continue
             raise ValueError(f"particle {i}: {exc}") from exc
-        out[i] = _sphericity(s.volume, s.area)
+        out[i] = s.area, s.volume
     return out
+
+
+def sphericities(desc, *, resolution: int = 48, errors: str = "raise") -> np.ndarray:
+    """Sphericity φ (Eq. 5) of metaball descriptors (N, n, 4), shape (N,): the same mesh and the same φ
+    as `shape_features` at `resolution`, from the surface's area and volume alone (`areas_volumes`,
+    whose errors= it takes; NaN where that is NaN)."""
+    av = areas_volumes(desc, resolution=resolution, errors=errors)
+    return np.array([sphericity(v, a) if np.isfinite(a) else np.nan for a, v in av])
 
 
 def _init_worker() -> None:

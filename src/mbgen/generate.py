@@ -6,7 +6,7 @@
 * latent arithmetic: noise around a parent, interpolation between two parents, and
   addition/subtraction z₃ + w (z₁ − z₂), each written by the stage as avatars, STL meshes and a picture strip;
 * selection (opt-in, `generate.select=matched`): from a pool of several times the clones asked, the
-  ones whose aspect ratios and sphericity follow the parents' (`select_matched`);
+  ones whose aspect ratios, sphericity and volume follow the parents' (`select_matched`);
 * targeted generation: clones whose shape features fall in requested ranges, drawn along an
   attribute direction in latent space (mean latent of parents high in the feature minus those
   low in it) and kept by rejection, with the acceptance rate reported.
@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import math
 from typing import Mapping, Sequence
 
 import jax
@@ -207,24 +208,38 @@ def reject_copies(desc, parent_desc, copy_factor: float) -> np.ndarray:
 
 # most targets of `match_descriptors` assigned in one cost matrix (2,000 x a pool share of 10,000: 160 MB)
 SELECT_BLOCK = 2000
+# the kernel width of the selection's targets, in parents' (co)variance (`descriptor_targets`)
+SELECT_JITTER = 0.5
 
 
 def selection_descriptors(desc) -> np.ndarray:
-    """What `select_matched` matches, per avatar (N, n, 4): the two aspect ratios of its control points
-    (`mbgen.vae.data.principal_aspects`) and its sphericity φ (`mbgen.features.sphericities`, the
-    evaluate stage's mesh at resolution 48), shape (N, 3); φ is NaN for an avatar that cannot be
-    meshed. Size does not enter. One process, ~5 ms per avatar on the development VM (5,000 in
-    18-28 s in the generate stage)."""
-    from mbgen.features import sphericities
+    """What `select_matched` matches, per avatar (N, n, 4) in its own units: the two aspect ratios of
+    its control points (`mbgen.vae.data.principal_aspects`), its sphericity φ and the log of its volume
+    (`mbgen.features.areas_volumes`, the evaluate stage's mesh at resolution 48), shape (N, 4); φ and
+    log V are NaN for an avatar that cannot be meshed.
+
+    Why the volume: choosing by shape alone chose sizes as well (ottawa_290: the clones' V mean +3.2 %,
+    KS rejecting V, D_n, D_s and D_ns; experiments/clone_spread, "Clones chosen from a pool"). The
+    evaluate stage's other features (CSF, D_ns, C and the sizes A, D_n, D_s) are not matched, so its
+    errors on them are a check of the choice, not a restatement of it. One process, ~5 ms per avatar
+    on the development VM (5,000 in 18-28 s in the generate stage).
+    """
+    from mbgen.features import areas_volumes, sphericity
     from mbgen.vae.data import principal_aspects
 
-    return np.concatenate([principal_aspects(desc), sphericities(desc, errors="nan")[:, None]], axis=1)
+    av = areas_volumes(desc, errors="nan")
+    phi_logv = np.full((len(av), 2), np.nan)
+    for i in np.flatnonzero(np.isfinite(av).all(axis=1) & (av[:, 1] > 0)):
+        a, v = av[i]
+        phi_logv[i] = sphericity(v, a), math.log(v)
+    return np.concatenate([principal_aspects(desc), phi_logv], axis=1)
 
 
-def select_matched(desc, parent_desc, count: int, seed) -> np.ndarray:
-    """The sorted indices of `count` of the avatars `desc` (N, n, 4) whose aspect ratios and
-    sphericity (`selection_descriptors`) are spread as the parents' `parent_desc` (M, n, 4) are:
-    `match_descriptors` of their descriptors.
+def select_matched(desc, parent_desc, count: int, seed, *, jitter: float | None = SELECT_JITTER) -> np.ndarray:
+    """The sorted indices of `count` of the avatars `desc` (N, n, 4) whose aspect ratios, sphericity and
+    volume (`selection_descriptors`) are spread as the parents' `parent_desc` (M, n, 4) are:
+    `match_descriptors` of their descriptors, towards targets drawn around the parents'
+    (`descriptor_targets` with `jitter`).
 
     Why: the decoder follows the aspects it is given with a gain below 1 off the parents' posteriors,
     so the clones' aspects, and with them CSF and D_ns, spread 13-28 % less than the parents'
@@ -234,19 +249,48 @@ def select_matched(desc, parent_desc, count: int, seed) -> np.ndarray:
     beside it: on the default data set its weights put nearly all the mass on a few extreme clones
     (effective sample size 1 % of the pool), which a one-to-one assignment cannot do
     (experiments/clone_spread, "Clones chosen from a pool"). An avatar of the pool that cannot be
-    meshed (no φ) is never chosen.
+    meshed is never chosen.
     """
     if len(desc) < int(count):  # before the pool is meshed
         raise ValueError(f"select_matched: a pool of {len(desc)} avatars cannot give {int(count)}")
-    return match_descriptors(selection_descriptors(desc), selection_descriptors(parent_desc), count, seed)
+    return match_descriptors(selection_descriptors(desc), selection_descriptors(parent_desc), count, seed,
+                             jitter=jitter)
 
 
-def match_descriptors(s, parent_s, count: int, seed) -> np.ndarray:
+def descriptor_targets(parent_s, count: int, rng, *, jitter: float | None = SELECT_JITTER) -> np.ndarray:
+    """`count` targets (count, D) for the parents' descriptors `parent_s` (M, D) to be matched to.
+
+    jitter None: drawn from a normal fitted to the parents (their mean and sample covariance Σ). A
+    number j > 0: Silverman's shrunk smoothed bootstrap with a kernel shaped like Σ: a parent s_i drawn
+    uniformly, t = m + (s_i − m + j c L ε) / sqrt(1 + j²) with L L' = Σ, ε ~ N(0, I) and
+    c² = 1 + 1 / (M j²), so the targets keep the parents' mean and sample covariance (ddof 1, as the
+    evaluate stage's std) exactly and follow their distribution's shape (skew, clusters) where a
+    normal does not (Silverman 1986, §6.4.1). j = 0: the parents themselves, drawn with replacement.
+    """
+    sp = np.asarray(parent_s, np.float64)
+    m, dim = sp.shape
+    mean, cov = sp.mean(0), np.cov(sp, rowvar=False).reshape(dim, dim)
+    if jitter is None:
+        return rng.multivariate_normal(mean, cov, size=count)
+    if not jitter >= 0:
+        raise ValueError(f"descriptor_targets: jitter must be >= 0 or None, got {jitter}")
+    pick = rng.integers(0, m, size=count)
+    if jitter == 0:
+        return sp[pick].copy()
+    # the bootstrap alone has the parents' covariance with ddof 0, (M - 1) / M Σ; the kernel adds the rest
+    j = float(jitter)
+    w, v = np.linalg.eigh(cov)  # Σ is positive semi-definite and may be singular: its root by eigh
+    root = v * np.sqrt(np.maximum(w, 0.0)) * math.sqrt(1.0 + 1.0 / (m * j * j))
+    eps = rng.standard_normal((count, dim))
+    return mean + (sp[pick] - mean + j * eps @ root.T) / math.sqrt(1.0 + j * j)
+
+
+def match_descriptors(s, parent_s, count: int, seed, *, jitter: float | None = SELECT_JITTER) -> np.ndarray:
     """The sorted indices of `count` rows of the pool's descriptors s (N, D) spread as the parents'
     descriptors `parent_s` (M, D) are.
 
-    `count` targets are drawn from a normal fitted to the parents' rows (their mean and covariance),
-    and each is given its own row of the pool by the assignment of least total squared distance (in
+    `count` targets are drawn around the parents' rows (`descriptor_targets` with `jitter`: a smoothed
+    bootstrap that keeps their mean and covariance; None, a normal fitted to them), and each is given its own row of the pool by the assignment of least total squared distance (in
     units of the parents' std per descriptor; `scipy.optimize.linear_sum_assignment`). Rows with a
     NaN (an avatar that could not be measured) are never chosen, and parents' such rows not fitted.
 
@@ -270,7 +314,7 @@ def match_descriptors(s, parent_s, count: int, seed) -> np.ndarray:
                          f"fewer than {count}")
     s = s[measurable]
     rng = np.random.default_rng(seed)
-    targets = rng.multivariate_normal(sp.mean(0), np.cov(sp, rowvar=False), size=count)
+    targets = descriptor_targets(sp, count, rng, jitter=jitter)
     scale = sp.std(0)
     scale = np.where(scale > 0, scale, 1.0)
     # blocks of at most SELECT_BLOCK targets, each assigned within its own share of the pool, bound the

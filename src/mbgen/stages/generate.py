@@ -63,7 +63,7 @@ def _shard_fingerprint(model_dir: Path, g) -> str:
 
     settings = {k: v for k, v in dataclasses.asdict(g).items()
                 if k not in ("shard", "num_shards", "arithmetic", "targeted", "mesh_resolution")
-                and not (k == "select_pool" and g.select == "none")}
+                and not (k in ("select_pool", "select_jitter") and g.select == "none")}
     files = {p.relative_to(model_dir).as_posix(): file_sha256(p) for p in sorted(Path(model_dir).rglob("*")) if p.is_file()}
     key = {"settings": settings, "model": files, "mbgen_version": __version__}
     return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()
@@ -195,7 +195,8 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
         if g.select == "none" or kept <= want:
             return delivery, kept
         t0 = time.time()
-        idx = select_matched(delivery.kept[0], parent_desc, want, seed=seed)
+        idx = select_matched(delivery.kept[0], parent_desc, want, seed=seed,
+                             jitter=None if g.select_jitter is None else float(g.select_jitter))
         seconds["select"] += time.time() - t0
         log.info("generate: %d chosen of a pool of %d kept (generate.select=%s)", want, kept, g.select)
         return dataclasses.replace(delivery, kept=tuple(a[idx] for a in delivery.kept)), kept

@@ -48,6 +48,9 @@ copy_factor: ${evaluate.novelty.copy_factor}
 # so not the default (experiments/clone_spread, "Clones chosen from a pool")
 select: none
 select_pool: 5.0
+# the targets' kernel width (mbgen.generate.descriptor_targets): a smoothed bootstrap of the parents' descriptors,
+# j x their covariance, that keeps their mean and covariance; null: a normal fitted to them
+select_jitter: 0.5
 # marching-cubes resolution of the STL meshes and picture strips
 mesh_resolution: 48
 # latent arithmetic (paper Figs. 4-6); parents are indices into train/model/latents.npz
