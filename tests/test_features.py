@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 from skimage import draw, measure
 
 from mbgen import AvatarSet, Metaball
-from mbgen.features import FEATURES, projected_area, projected_outline, shape_features, shape_features_many, sphericities, areas_volumes
+from mbgen.features import FEATURES, projected_area, projected_outline, shape_features, shape_features_many, sphericities, mesh_measures
 
 RES = 48  # conf/evaluate/default.yaml resolution
 
@@ -297,11 +297,12 @@ def test_sphericities_are_shape_features_phi_without_the_shadow_search():
     # errors="nan": the avatar that cannot be meshed gets NaN, the others their phi
     both = sphericities(np.stack([desc[0], np.zeros_like(desc[0])]), resolution=32, errors="nan")
     assert both[0] == phi[0] and np.isnan(both[1])
-    # the area and volume it is made of are shape_features' own A and V (the descriptors' units)
-    av = areas_volumes(desc, resolution=32)
+    # the area, volume and principal extents it is made of are shape_features' own A, V and L_s, L_i, L_l
+    m = mesh_measures(desc, resolution=32)
     for i in range(3):
-        f = shape_features(Metaball(k=k[i], centers=c[i]), resolution=32)
-        np.testing.assert_allclose(av[i], [f["A"], f["V"]], rtol=1e-12)
+        f = shape_features(Metaball(k=k[i], centers=c[i]), resolution=32, details=True)
+        np.testing.assert_allclose(m[i], [f["A"], f["V"], f["L_s"], f["L_i"], f["L_l"]], rtol=1e-12)
+    assert np.isnan(mesh_measures(np.stack([desc[0], np.zeros_like(desc[0])]), resolution=32, errors="nan")[1]).all()
 
 
 def test_alongside_runs_the_callers_work_while_workers_measure_and_measures_what_it_returns():

@@ -457,15 +457,18 @@ def test_descriptor_targets_keep_the_parents_mean_and_covariance_and_their_clust
         G.descriptor_targets(sp, 5, rng, jitter=-1.0)
 
 
-def test_selection_descriptors_are_the_aspects_the_sphericity_and_the_log_volume():
+def test_selection_descriptors_are_the_mesh_aspects_the_sphericity_and_the_log_volume():
     avatars = toy_avatars(N=4)
     desc = np.concatenate([avatars.k[..., None], avatars.centers], axis=-1)
     s = G.selection_descriptors(desc)
     assert s.shape == (4, 4)
-    np.testing.assert_allclose(s[:, :2], D.principal_aspects(desc))
-    from mbgen.features import areas_volumes, sphericities
-    np.testing.assert_allclose(s[:, 2], sphericities(desc))
-    np.testing.assert_allclose(s[:, 3], np.log(areas_volumes(desc)[:, 1]))
+    # the evaluate stage's CSF, phi and V at the same mesh resolution
+    from mbgen.features import shape_features_many
+    f = shape_features_many(avatars, resolution=48)
+    np.testing.assert_allclose(s[:, 0] * np.sqrt(s[:, 1]), f["CSF"], rtol=1e-9)
+    np.testing.assert_allclose(s[:, 2], f["phi"], rtol=1e-12)
+    np.testing.assert_allclose(s[:, 3], np.log(f["V"]), rtol=1e-12)
+    assert np.all((s[:, :2] > 0) & (s[:, :2] <= 1))
     # the volume is the avatar's own: twice the size is log 8 more, the same shape
     big = desc.copy()
     big[..., 0] *= 4.0  # k is a squared radius
@@ -473,9 +476,9 @@ def test_selection_descriptors_are_the_aspects_the_sphericity_and_the_log_volume
     s2 = G.selection_descriptors(big)
     np.testing.assert_allclose(s2[:, 3] - s[:, 3], np.log(8.0), atol=2e-3)
     np.testing.assert_allclose(s2[:, :3], s[:, :3], atol=2e-3)
-    # an empty solid has no sphericity and no volume
+    # an empty solid cannot be meshed: a row of NaN
     speck = _sphere(desc.shape[1], k0=0.0)[None]
-    assert np.isnan(G.selection_descriptors(speck)[0, 2:]).all()
+    assert np.isnan(G.selection_descriptors(speck)).all()
 
 
 def test_generate_stage_chooses_from_a_pool_when_asked(tmp_path, monkeypatch):
@@ -486,7 +489,7 @@ def test_generate_stage_chooses_from_a_pool_when_asked(tmp_path, monkeypatch):
     fake_stage(tmp_path, "serialize", {"avatars.npz": toy_avatars(N=8).save})
     train_stage(small_cfg(*base), StageContext(run_dir=tmp_path, stage="train"))
     write_manifest(tmp_path, "train")
-    plain = generate_stage(small_cfg(*base), StageContext(run_dir=tmp_path, stage="generate"))
+    plain = generate_stage(small_cfg(*base, "generate.select=none"), StageContext(run_dir=tmp_path, stage="generate"))
     assert plain["pooled"] == plain["clones"] == 20 and plain["select_seconds"] == 0
     calls = []
 

@@ -63,10 +63,10 @@ __all__ = [
     "PLOTTED",
     "REGISTRY",
     "Feature",
-    "areas_volumes",
     "feature_key",
     "feature_label",
     "feature_unit",
+    "mesh_measures",
     "projected_area",
     "projected_outline",
     "shape_features",
@@ -1276,9 +1276,11 @@ def _table(rows, names, details: bool, errors: str):
     return df
 
 
-def areas_volumes(desc, *, resolution: int = 48, errors: str = "raise") -> np.ndarray:
-    """Surface area and volume of metaball descriptors (N, n, 4) = (k, x, y, z) per control point,
-    shape (N, 2), from the same mesh as `shape_features` at `resolution` (in the descriptors' units).
+def mesh_measures(desc, *, resolution: int = 48, errors: str = "raise") -> np.ndarray:
+    """Surface area, volume and principal extents of metaball descriptors (N, n, 4) = (k, x, y, z) per
+    control point, shape (N, 5) = (A, V, L_s, L_i, L_l), from the same mesh as `shape_features` at
+    `resolution` (in the descriptors' units; L_s ≤ L_i ≤ L_l along the solid's principal axes, from
+    which CSF = L_s / sqrt(L_i L_l)).
 
     Without the search for the largest shadow (most of `shape_features`' cost; 100 Ottawa-like
     avatars in 8 s on one core, the first call's compilation included). An avatar that cannot be
@@ -1292,10 +1294,10 @@ def areas_volumes(desc, *, resolution: int = 48, errors: str = "raise") -> np.nd
     """
     desc = np.asarray(desc, dtype=np.float64)
     if desc.ndim != 3 or desc.shape[-1] != 4:
-        raise ValueError(f"areas_volumes: descriptors must have shape (N, n, 4), got {desc.shape}")
+        raise ValueError(f"mesh_measures: descriptors must have shape (N, n, 4), got {desc.shape}")
     if errors not in ("raise", "nan"):
-        raise ValueError(f"areas_volumes: errors must be 'raise' or 'nan', got {errors!r}")
-    out = np.empty((len(desc), 2))
+        raise ValueError(f"mesh_measures: errors must be 'raise' or 'nan', got {errors!r}")
+    out = np.empty((len(desc), 5))
     for i, d in enumerate(desc):
         try:
             s = _as_surface(_Avatar(d[:, 0], d[:, 1:]), "mesh", resolution)
@@ -1304,16 +1306,16 @@ def areas_volumes(desc, *, resolution: int = 48, errors: str = "raise") -> np.nd
                 out[i] = np.nan
                 continue
             raise ValueError(f"particle {i}: {exc}") from exc
-        out[i] = s.area, s.volume
+        out[i] = s.area, s.volume, *np.sort(_extents(s.vertices, s.axes))
     return out
 
 
 def sphericities(desc, *, resolution: int = 48, errors: str = "raise") -> np.ndarray:
     """Sphericity φ (Eq. 5) of metaball descriptors (N, n, 4), shape (N,): the same mesh and the same φ
-    as `shape_features` at `resolution`, from the surface's area and volume alone (`areas_volumes`,
+    as `shape_features` at `resolution`, from the surface's area and volume alone (`mesh_measures`,
     whose errors= it takes; NaN where that is NaN)."""
-    av = areas_volumes(desc, resolution=resolution, errors=errors)
-    return np.array([sphericity(v, a) if np.isfinite(a) else np.nan for a, v in av])
+    m = mesh_measures(desc, resolution=resolution, errors=errors)
+    return np.array([sphericity(v, a) if np.isfinite(a) else np.nan for a, v in m[:, :2]])
 
 
 def _init_worker() -> None:

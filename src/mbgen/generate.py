@@ -5,7 +5,7 @@
   validity check (the solid is not empty at the check grid; optionally one connected piece);
 * latent arithmetic: noise around a parent, interpolation between two parents, and
   addition/subtraction z₃ + w (z₁ − z₂), each written by the stage as avatars, STL meshes and a picture strip;
-* selection (opt-in, `generate.select=matched`): from a pool of several times the clones asked, the
+* selection (`generate.select=matched`, the default): from a pool of several times the clones asked, the
   ones whose aspect ratios, sphericity and volume follow the parents' (`select_matched`);
 * targeted generation: clones whose shape features fall in requested ranges, drawn along an
   attribute direction in latent space (mean latent of parents high in the feature minus those
@@ -214,30 +214,31 @@ SELECT_JITTER = 0.5
 
 def selection_descriptors(desc) -> np.ndarray:
     """What `select_matched` matches, per avatar (N, n, 4) in its own units: the two aspect ratios of
-    its control points (`mbgen.vae.data.principal_aspects`), its sphericity φ and the log of its volume
-    (`mbgen.features.areas_volumes`, the evaluate stage's mesh at resolution 48), shape (N, 4); φ and
-    log V are NaN for an avatar that cannot be meshed.
+    its mesh, L_s / L_i and L_i / L_l (the extents along its principal axes, of which the evaluate stage's
+    CSF is made), its sphericity φ and the log of its volume (`mbgen.features.mesh_measures`, the
+    evaluate stage's mesh at resolution 48), shape (N, 4); a row is NaN for an avatar that cannot be
+    meshed.
 
-    Why the volume: choosing by shape alone chose sizes as well (ottawa_290: the clones' V mean +3.2 %,
-    KS rejecting V, D_n, D_s and D_ns; experiments/clone_spread, "Clones chosen from a pool"). The
-    evaluate stage's other features (CSF, D_ns, C and the sizes A, D_n, D_s) are not matched, so its
-    errors on them are a check of the choice, not a restatement of it. One process, ~5 ms per avatar
-    on the development VM (5,000 in 18-28 s in the generate stage).
+    Why these: the control points' aspect ratios, matched before, left CSF's mean 1.6-3.1 % low on every
+    set (the mesh of a clone is not as flat as its control points say), and without the volume the
+    choice chose sizes as well (ottawa_290: V mean +3.2 %, KS rejecting V, D_n, D_s and D_ns;
+    experiments/clone_spread, "Targets around the parents"). D_ns, C and the sizes A, D_n, D_s are
+    not matched, so the evaluate stage's errors on them are a check of the choice, not a restatement
+    of it. One process, ~5 ms per avatar on the development VM (5,000 in 18-28 s in the generate stage).
     """
-    from mbgen.features import areas_volumes, sphericity
-    from mbgen.vae.data import principal_aspects
+    from mbgen.features import mesh_measures, sphericity
 
-    av = areas_volumes(desc, errors="nan")
-    phi_logv = np.full((len(av), 2), np.nan)
-    for i in np.flatnonzero(np.isfinite(av).all(axis=1) & (av[:, 1] > 0)):
-        a, v = av[i]
-        phi_logv[i] = sphericity(v, a), math.log(v)
-    return np.concatenate([principal_aspects(desc), phi_logv], axis=1)
+    m = mesh_measures(desc, errors="nan")
+    out = np.full((len(m), 4), np.nan)
+    for i in np.flatnonzero(np.isfinite(m).all(axis=1) & (m[:, 1] > 0) & (m[:, 3] > 0)):
+        a, v, ls, li, ll = m[i]
+        out[i] = ls / li, li / ll, sphericity(v, a), math.log(v)
+    return out
 
 
 def select_matched(desc, parent_desc, count: int, seed, *, jitter: float | None = SELECT_JITTER) -> np.ndarray:
-    """The sorted indices of `count` of the avatars `desc` (N, n, 4) whose aspect ratios, sphericity and
-    volume (`selection_descriptors`) are spread as the parents' `parent_desc` (M, n, 4) are:
+    """The sorted indices of `count` of the avatars `desc` (N, n, 4) whose mesh aspect ratios, sphericity
+    and volume (`selection_descriptors`) are spread as the parents' `parent_desc` (M, n, 4) are:
     `match_descriptors` of their descriptors, towards targets drawn around the parents'
     (`descriptor_targets` with `jitter`).
 
