@@ -453,8 +453,9 @@ def test_descriptor_targets_keep_the_parents_mean_and_covariance_and_their_clust
     assert gap[0.25] < 0.25 * gap[None] and gap[0.5] < 0.7 * gap[None]
     # jitter 0: the parents themselves; a negative jitter is refused
     assert {tuple(r) for r in G.descriptor_targets(sp, 50, rng, jitter=0.0)} <= {tuple(r) for r in sp}
-    with pytest.raises(ValueError, match="jitter must be >= 0"):
-        G.descriptor_targets(sp, 5, rng, jitter=-1.0)
+    for bad in (-1.0, np.inf, np.nan):
+        with pytest.raises(ValueError, match="jitter must be finite and >= 0"):
+            G.descriptor_targets(sp, 5, rng, jitter=bad)
 
 
 def test_selection_descriptors_are_the_mesh_aspects_the_sphericity_and_the_log_volume():
@@ -465,6 +466,9 @@ def test_selection_descriptors_are_the_mesh_aspects_the_sphericity_and_the_log_v
     # the evaluate stage's CSF, phi and V at the same mesh resolution
     from mbgen.features import shape_features_many
     f = shape_features_many(avatars, resolution=48)
+    d = shape_features_many(avatars, resolution=48, details=True)
+    np.testing.assert_allclose(s[:, 0], d["L_s"] / d["L_i"], rtol=1e-12)
+    np.testing.assert_allclose(s[:, 1], d["L_i"] / d["L_l"], rtol=1e-12)
     np.testing.assert_allclose(s[:, 0] * np.sqrt(s[:, 1]), f["CSF"], rtol=1e-9)
     np.testing.assert_allclose(s[:, 2], f["phi"], rtol=1e-12)
     np.testing.assert_allclose(s[:, 3], np.log(f["V"]), rtol=1e-12)
@@ -481,7 +485,7 @@ def test_selection_descriptors_are_the_mesh_aspects_the_sphericity_and_the_log_v
     assert np.isnan(G.selection_descriptors(speck)).all()
 
 
-def test_generate_stage_chooses_from_a_pool_when_asked(tmp_path, monkeypatch):
+def test_generate_stage_chooses_from_a_pool_by_default(tmp_path, monkeypatch):
     import mbgen.stages.generate as stage
 
     base = ["train.steps=100", "generate.count=20", "generate.arithmetic.enabled=false",
@@ -511,5 +515,11 @@ def test_generate_stage_chooses_from_a_pool_when_asked(tmp_path, monkeypatch):
     np.testing.assert_array_equal(chosen.k, pool[idx, :, 0])
     with pytest.raises(ValueError, match="generate.select"):
         small_cfg(*base, "generate.select=best")
-    with pytest.raises(ValueError, match="generate.select_jitter"):
-        small_cfg(*base, "generate.select_jitter=-0.5")
+    assert chosen.meta["select_pool"] == 3.0 and chosen.meta["select_jitter"] == 0.25
+    # the default is the choice, from 5x the count, towards the smoothed targets; null is the fitted normal
+    g = small_cfg(*base).generate
+    assert (g.select, g.select_pool, g.select_jitter) == ("matched", 5.0, 0.5)
+    assert small_cfg(*base, "generate.select_jitter=null").generate.select_jitter is None
+    for bad in ("-0.5", "inf"):
+        with pytest.raises(ValueError, match="generate.select_jitter"):
+            small_cfg(*base, f"generate.select_jitter={bad}")

@@ -22,6 +22,12 @@ n being the number the first `--draws` draws keep (the `as drawn` row), in two w
 
 Prints per feature the signed error of the clones' mean and std against the parents' (%) and the
 KS p-values under 0.05.
+
+Since 2026-12-24 night `selection_descriptors` gives the mesh's aspect ratios, φ and log V, and
+`match_descriptors` draws its targets around the parents (jitter 0.5) by default, so this script's
+"aspects" columns are the mesh's and its "+ size" variant matches log V beside log reach; the figures
+in clone_spread's "Clones chosen from a pool" came from it at commit 560a4a2 (control points' aspects,
+a normal target).
 """
 import argparse
 from pathlib import Path

@@ -208,7 +208,7 @@ def reject_copies(desc, parent_desc, copy_factor: float) -> np.ndarray:
 
 # most targets of `match_descriptors` assigned in one cost matrix (2,000 x a pool share of 10,000: 160 MB)
 SELECT_BLOCK = 2000
-# the kernel width of the selection's targets, in parents' (co)variance (`descriptor_targets`)
+# the kernel width of the selection's targets, as a multiple of the parents' std (`descriptor_targets`)
 SELECT_JITTER = 0.5
 
 
@@ -216,8 +216,8 @@ def selection_descriptors(desc) -> np.ndarray:
     """What `select_matched` matches, per avatar (N, n, 4) in its own units: the two aspect ratios of
     its mesh, L_s / L_i and L_i / L_l (the extents along its principal axes, of which the evaluate stage's
     CSF is made), its sphericity φ and the log of its volume (`mbgen.features.mesh_measures`, the
-    evaluate stage's mesh at resolution 48), shape (N, 4); a row is NaN for an avatar that cannot be
-    meshed.
+    evaluate stage's mesh at its default resolution, 48), shape (N, 4); a row is NaN for an avatar that
+    cannot be meshed or whose mesh is flat (as `shape_features` refuses it).
 
     Why these: the control points' aspect ratios, matched before, left CSF's mean 1.6-3.1 % low on every
     set (the mesh of a clone is not as flat as its control points say), and without the volume the
@@ -230,7 +230,9 @@ def selection_descriptors(desc) -> np.ndarray:
 
     m = mesh_measures(desc, errors="nan")
     out = np.full((len(m), 4), np.nan)
-    for i in np.flatnonzero(np.isfinite(m).all(axis=1) & (m[:, 1] > 0) & (m[:, 3] > 0)):
+    # a flat mesh, which the evaluate stage cannot measure (`shape_features`), is not chosen either
+    ok = np.isfinite(m).all(axis=1) & (m[:, 1] > 0) & (m[:, 2] > 1e-6 * m[:, 4])
+    for i in np.flatnonzero(ok):
         a, v, ls, li, ll = m[i]
         out[i] = ls / li, li / ll, sphericity(v, a), math.log(v)
     return out
@@ -262,19 +264,21 @@ def descriptor_targets(parent_s, count: int, rng, *, jitter: float | None = SELE
     """`count` targets (count, D) for the parents' descriptors `parent_s` (M, D) to be matched to.
 
     jitter None: drawn from a normal fitted to the parents (their mean and sample covariance Σ). A
-    number j > 0: Silverman's shrunk smoothed bootstrap with a kernel shaped like Σ: a parent s_i drawn
-    uniformly, t = m + (s_i − m + j c L ε) / sqrt(1 + j²) with L L' = Σ, ε ~ N(0, I) and
-    c² = 1 + 1 / (M j²), so the targets keep the parents' mean and sample covariance (ddof 1, as the
-    evaluate stage's std) exactly and follow their distribution's shape (skew, clusters) where a
-    normal does not (Silverman 1986, §6.4.1). j = 0: the parents themselves, drawn with replacement.
+    number j > 0: a shrunk smoothed bootstrap with a kernel shaped like Σ (after Silverman 1986,
+    §6.4.1): a parent s_i drawn uniformly, t = m + (s_i − m + j c L ε) / sqrt(1 + j²) with L L' = Σ,
+    ε ~ N(0, I) and c² = 1 + 1 / (M j²). Silverman's form keeps the parents' covariance with ddof 0;
+    the factor c (ours) makes the targets' distribution keep their mean and sample covariance with
+    ddof 1, the evaluate stage's std, and they follow the parents' shape (skew, clusters) where a
+    normal does not. j scales the kernel's std (j c σ, 0.59 σ at j = 0.5 and M = 10). j = 0: the
+    parents themselves, drawn with replacement (their covariance with ddof 0, not the limit j → 0).
     """
     sp = np.asarray(parent_s, np.float64)
     m, dim = sp.shape
     mean, cov = sp.mean(0), np.cov(sp, rowvar=False).reshape(dim, dim)
     if jitter is None:
         return rng.multivariate_normal(mean, cov, size=count)
-    if not jitter >= 0:
-        raise ValueError(f"descriptor_targets: jitter must be >= 0 or None, got {jitter}")
+    if not (jitter >= 0 and math.isfinite(jitter)):
+        raise ValueError(f"descriptor_targets: jitter must be finite and >= 0, or None; got {jitter}")
     pick = rng.integers(0, m, size=count)
     if jitter == 0:
         return sp[pick].copy()

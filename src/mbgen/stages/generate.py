@@ -187,11 +187,16 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     def deliver(k_stream, want: int, max_draws: int, seed) -> tuple[Delivery, int]:
         """`want` clones and the number kept before any selection: the first `want` kept, or with
         generate.select=matched the `want` of a pool of select_pool x want kept clones (fewer when
-        max_draws comes first) whose aspects and sphericity spread as the parents' (`select_matched`)."""
+        max_draws comes first, with a warning) whose mesh aspects, sphericity and volume spread as the
+        parents' (`select_matched`)."""
         pool = want if g.select == "none" else max(want, math.ceil(float(g.select_pool) * want))
         delivery = draw_until(lambda size, r: draw_with(k_stream, size, r), pool, max_draws=max_draws,
                               batch=int(g.batch))
         kept = len(delivery.kept[0])
+        if g.select != "none" and kept < pool:
+            log.warning("generate: a pool of %d kept clones, not %d (select_pool=%s): generate.max_draws=%d came "
+                        "first at acceptance rate %.3f; the %d delivered are chosen from fewer",
+                        kept, pool, g.select_pool, max_draws, delivery.acceptance_rate, want)
         if g.select == "none" or kept <= want:
             return delivery, kept
         t0 = time.time()
@@ -235,7 +240,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
             "factors": str(g.factors), "factor_jitter": float(g.factor_jitter),
             "sampled": delivery.drawn, "accepted": delivery.accepted,
             "acceptance_rate": delivery.acceptance_rate, "rejected": reasons, "select": str(g.select),
-            "pooled": pooled}
+            "select_pool": float(g.select_pool), "select_jitter": g.select_jitter, "pooled": pooled}
     AvatarSet(k=clones[..., 0], centers=clones[..., 1:], names=names, units=units,
               source=f"mbgen generate from {model_dir}", metrics={"reach": clone_reach}, meta=meta).save(out / "clones.npz")
     metrics = {
