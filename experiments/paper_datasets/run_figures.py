@@ -27,7 +27,8 @@ def run_figures(run: Path) -> str:
     par = pd.read_csv(run / "evaluate" / "features_parents.csv")
     clo = pd.read_csv(run / "evaluate" / "features_clones.csv")
     fit = pd.read_csv(run / "serialize" / "fit_report.csv")
-    verdict = (run / "prior_check" / "verdict.md").read_text().splitlines()[0]
+    verdict_md = run / "prior_check" / "verdict.md"
+    verdict = verdict_md.read_text().splitlines()[0] if verdict_md.exists() else "prior check: not run in this folder"
     out = [f"== {run}",
            f"kept {gen['clones']:.0f} of {gen['sampled']:.0f} drawn (acceptance {gen['acceptance_rate']:.3f}); "
            f"rejected pieces {gen['rejected_pieces']:.0f}, copies {gen['rejected_copies']:.0f}, "

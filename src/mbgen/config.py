@@ -16,6 +16,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import functools
+import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -458,7 +459,7 @@ class TargetedConfig:
     strip: int = 6
 
 
-# generate.select: none, the first `count` clones kept; matched, `mbgen.generate.select_matched`
+# generate.select: matched (default), `mbgen.generate.select_matched`; none, the first `count` clones kept
 SELECTIONS = ("none", "matched")
 
 
@@ -478,7 +479,7 @@ class GenerateConfig:
     validate: ValidityConfig = field(default_factory=ValidityConfig)
     reject_copies: bool = True
     copy_factor: float = 0.25
-    select: str = "none"
+    select: str = "matched"
     select_pool: float = 5.0
     select_jitter: Optional[float] = 0.5
     mesh_resolution: int = 48
@@ -497,8 +498,8 @@ class GenerateConfig:
         _check(self.seed >= 0, "generate.seed", f"must be >= 0; got {self.seed}")
         _check(self.select in SELECTIONS, "generate.select", f"must be one of {list(SELECTIONS)}; got {self.select!r}")
         _check(self.select_pool >= 1, "generate.select_pool", f"must be >= 1; got {self.select_pool}")
-        _check(self.select_jitter is None or self.select_jitter >= 0, "generate.select_jitter",
-               f"must be >= 0 or null; got {self.select_jitter}")
+        _check(self.select_jitter is None or (self.select_jitter >= 0 and math.isfinite(self.select_jitter)),
+               "generate.select_jitter", f"must be finite and >= 0, or null; got {self.select_jitter}")
         check_draw(self, "generate")
 
 

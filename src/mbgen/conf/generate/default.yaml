@@ -40,16 +40,21 @@ validate:
 # the model), counted as rejected_copies: the product is for non-repeating grains
 reject_copies: true
 copy_factor: ${evaluate.novelty.copy_factor}
-# which of the kept clones are delivered: none, the first `count`; matched (opt-in), rounds of draws
-# until select_pool x count are kept (or max_draws are drawn), then the `count` of them whose aspect
-# ratios and sphericity spread as the parents' do (mbgen.generate.select_matched). Measured, 3 seeds:
-# ottawa_100 CSF / D_ns std error -17 / -14 % -> -6 / -5 %, no KS rejection; cobble_20 CSF -24 ->
-# -10 %; but ottawa_10 std errors -11 to -15 % on every feature, and 45-90 s more per 1,000 clones,
-# so not the default (experiments/clone_spread, "Clones chosen from a pool")
-select: none
+# which of the kept clones are delivered: matched, rounds of draws until select_pool x count are kept
+# (or max_draws are drawn), then the `count` of them whose mesh aspect ratios, sphericity and log volume
+# spread as the parents' do (mbgen.generate.select_matched: one-to-one, towards targets drawn around the
+# parents' own, a smoothed bootstrap with a kernel of about select_jitter x their std that keeps their
+# mean and covariance; null: a normal fitted to them); none, the first `count` kept. A pool that
+# max_draws cuts short is chosen from as it is, with a warning (`pooled` in the metrics). Why: the decoder follows
+# its aspects with a gain below 1, so the first clones kept spread less than the parents. Measured,
+# 3 seeds each (std errors of CSF / D_ns, none -> matched): ottawa_290 -11 / -10 % -> -2 / -3 %,
+# ottawa_100 -17 / -14 % -> -6 / -6 %, cobble_20 -24 / -13 % -> -10 / -7 %, ottawa_10 -19 / -18 % ->
+# -13 / -9 %, KS rejecting no feature on any seed (before: phi and C on ottawa_100 and ottawa_290, CSF,
+# phi and C once each on cobble_20, C once on the default data); it
+# draws about 5x as many clones and meshes them, and on ottawa_10 the novelty check flags 2 of 3 seeds
+# (experiments/clone_spread, "Targets around the parents")
+select: matched
 select_pool: 5.0
-# the targets' kernel width (mbgen.generate.descriptor_targets): a smoothed bootstrap of the parents' descriptors,
-# j x their covariance, that keeps their mean and covariance; null: a normal fitted to them
 select_jitter: 0.5
 # marching-cubes resolution of the STL meshes and picture strips
 mesh_resolution: 48
