@@ -407,7 +407,7 @@ def test_select_matched_spreads_a_narrow_pool_as_the_parents(monkeypatch):
     # the descriptors are given (`match_descriptors`, the choice under `select_matched`), so the choice
     # itself is tested: the pool is 0.7x as wide as the parents (decoded clones are narrower), and the chosen
     # clones come back near the parents' mean and spread (a pool of 5x holds too few clones in the
-    # tails to come all the way: 0.84-0.88 of the spread); neither the pool's first ones (too narrow)
+    # tails to come all the way: 0.86-0.92 of the spread with the default targets, 0.84-0.88 with a fitted normal); neither the pool's first ones (too narrow)
     # nor its most extreme ones would
     rng = np.random.default_rng(0)
     sp = rng.normal([0.0, 1.0, -2.0], [1.0, 0.5, 2.0], (300, 3))
@@ -465,10 +465,9 @@ def test_selection_descriptors_are_the_mesh_aspects_the_sphericity_and_the_log_v
     assert s.shape == (4, 4)
     # the evaluate stage's CSF, phi and V at the same mesh resolution
     from mbgen.features import shape_features_many
-    f = shape_features_many(avatars, resolution=48)
-    d = shape_features_many(avatars, resolution=48, details=True)
-    np.testing.assert_allclose(s[:, 0], d["L_s"] / d["L_i"], rtol=1e-12)
-    np.testing.assert_allclose(s[:, 1], d["L_i"] / d["L_l"], rtol=1e-12)
+    f = shape_features_many(avatars, resolution=48, details=True)
+    np.testing.assert_allclose(s[:, 0], f["L_s"] / f["L_i"], rtol=1e-12)
+    np.testing.assert_allclose(s[:, 1], f["L_i"] / f["L_l"], rtol=1e-12)
     np.testing.assert_allclose(s[:, 0] * np.sqrt(s[:, 1]), f["CSF"], rtol=1e-9)
     np.testing.assert_allclose(s[:, 2], f["phi"], rtol=1e-12)
     np.testing.assert_allclose(s[:, 3], np.log(f["V"]), rtol=1e-12)

@@ -6,7 +6,7 @@
 * latent arithmetic: noise around a parent, interpolation between two parents, and
   addition/subtraction z₃ + w (z₁ − z₂), each written by the stage as avatars, STL meshes and a picture strip;
 * selection (`generate.select=matched`, the default): from a pool of several times the clones asked, the
-  ones whose aspect ratios, sphericity and volume follow the parents' (`select_matched`);
+  ones whose mesh aspect ratios, sphericity and volume follow the parents' (`select_matched`);
 * targeted generation: clones whose shape features fall in requested ranges, drawn along an
   attribute direction in latent space (mean latent of parents high in the feature minus those
   low in it) and kept by rejection, with the acceptance rate reported.
