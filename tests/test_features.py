@@ -305,6 +305,21 @@ def test_sphericities_are_shape_features_phi_without_the_shadow_search():
     assert np.isnan(mesh_measures(np.stack([desc[0], np.zeros_like(desc[0])]), resolution=32, errors="nan")[1]).all()
 
 
+def test_mesh_measures_in_worker_processes_equal_one_process():
+    # workers=2 shares the avatars with a spawned worker (more than one task of 16): the same rows in
+    # the same order, the avatar that cannot be meshed NaN, or with errors="raise" named
+    rng = np.random.default_rng(7)
+    desc = np.concatenate([rng.uniform(0.05, 0.3, (40, 6, 1)), rng.normal(0, 0.4, (40, 6, 3))], axis=-1)
+    desc[23] = 0.0
+    serial = mesh_measures(desc, resolution=24, errors="nan")
+    assert np.isnan(serial[23]).all() and np.isfinite(np.delete(serial, 23, axis=0)).all()
+    np.testing.assert_array_equal(mesh_measures(desc, resolution=24, errors="nan", workers=2), serial)
+    with pytest.raises(ValueError, match="particle 23"):
+        mesh_measures(desc, resolution=24, workers=2)
+    with pytest.raises(ValueError, match="workers must be >= 1"):
+        mesh_measures(desc, workers=0)
+
+
 def test_alongside_runs_the_callers_work_while_workers_measure_and_measures_what_it_returns():
     """`shape_features_alongside`: the caller's work runs once, in this process, while the spawned
     worker measures; both tables equal the one-process measurement, and an error in what it returned

@@ -368,7 +368,7 @@ def test_generate_stage_draws_factors_jointly_when_asked(tmp_path):
     assert np.all(clones.metrics["reach"] > 0)
 
 
-def test_sharded_generate_joins_the_shards_and_refuses_a_short_share(tmp_path):
+def test_sharded_generate_joins_the_shards_and_refuses_a_short_share(tmp_path, monkeypatch):
     # generate.num_shards=2: each shard draws and checks its own ceil(count / 2) clones into
     # generate/parts/ and leaves no clones.npz; a plain run joins them in shard order without
     # drawing; parts of other settings (another seed) are not taken
@@ -396,6 +396,12 @@ def test_sharded_generate_joins_the_shards_and_refuses_a_short_share(tmp_path):
     m2 = generate_stage(small_cfg(*base, "generate.seed=5"), StageContext(run_dir=tmp_path, stage="generate"))
     other = AvatarSet.load(tmp_path / "generate" / "clones.npz")
     assert m2["clones"] == 25 and not np.array_equal(other.centers, joined)
+    # parts written by other code (an edited checkout of the same version number) are not joined either
+    import mbgen.pipeline
+
+    monkeypatch.setattr(mbgen.pipeline, "_CODE_VERSION", mbgen.pipeline.code_version() + "-edited")
+    m3 = generate_stage(small_cfg(*base), StageContext(run_dir=tmp_path, stage="generate"))
+    assert m3["clones"] == 25 and not np.array_equal(AvatarSet.load(tmp_path / "generate" / "clones.npz").centers, joined)
     # a shard whose share of max_draws cannot deliver its share is a clear error naming the shard
     with pytest.raises(ValueError, match=r"shard 1 of 2: 13 of generate.count=25 clones asked, but its share of "
                                          r"generate.max_draws=26 \(13\) reached"):
@@ -496,9 +502,9 @@ def test_generate_stage_chooses_from_a_pool_by_default(tmp_path, monkeypatch):
     assert plain["pooled"] == plain["clones"] == 20 and plain["select_seconds"] == 0
     calls = []
 
-    def spy(desc, parent_desc, count, seed, jitter):
-        calls.append((np.array(desc), jitter, select(desc, parent_desc, count, seed, jitter=jitter)))
-        return calls[-1][2]
+    def spy(desc, parent_desc, count, seed, jitter, workers):
+        calls.append((np.array(desc), jitter, workers, select(desc, parent_desc, count, seed, jitter=jitter, workers=workers)))
+        return calls[-1][-1]
 
     select = stage.select_matched
     monkeypatch.setattr(stage, "select_matched", spy)
@@ -508,8 +514,9 @@ def test_generate_stage_chooses_from_a_pool_by_default(tmp_path, monkeypatch):
     assert len(chosen) == m["clones"] == 20 and m["pooled"] == 60 and m["accepted"] >= 60
     assert chosen.meta["select"] == "matched" and chosen.meta["pooled"] == 60
     # what is delivered is the pool's rows the selection named, in the pool's order
-    (pool, jitter, idx), = calls
-    assert len(pool) == 60 and jitter == 0.25
+    (pool, jitter, workers, idx), = calls
+    # the pool is meshed by as many processes as the evaluate stage's features (generate.workers)
+    assert len(pool) == 60 and jitter == 0.25 and workers == small_cfg(*base).evaluate.workers
     np.testing.assert_array_equal(chosen.centers, pool[idx, :, 1:])
     np.testing.assert_array_equal(chosen.k, pool[idx, :, 0])
     with pytest.raises(ValueError, match="generate.select"):
@@ -519,6 +526,9 @@ def test_generate_stage_chooses_from_a_pool_by_default(tmp_path, monkeypatch):
     g = small_cfg(*base).generate
     assert (g.select, g.select_pool, g.select_jitter) == ("matched", 5.0, 0.5)
     assert small_cfg(*base, "generate.select_jitter=null").generate.select_jitter is None
+    assert small_cfg(*base, "generate.workers=3").generate.workers == 3
+    with pytest.raises(ValueError, match="generate.workers"):
+        small_cfg(*base, "generate.workers=0")
     for bad in ("-0.5", "inf"):
         with pytest.raises(ValueError, match="generate.select_jitter"):
             small_cfg(*base, f"generate.select_jitter={bad}")

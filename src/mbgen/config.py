@@ -482,6 +482,7 @@ class GenerateConfig:
     select: str = "matched"
     select_pool: float = 5.0
     select_jitter: Optional[float] = 0.5
+    workers: int = 2
     mesh_resolution: int = 48
     arithmetic: ArithmeticConfig = field(default_factory=ArithmeticConfig)
     targeted: TargetedConfig = field(default_factory=TargetedConfig)
@@ -500,6 +501,7 @@ class GenerateConfig:
         _check(self.select_pool >= 1, "generate.select_pool", f"must be >= 1; got {self.select_pool}")
         _check(self.select_jitter is None or (self.select_jitter >= 0 and math.isfinite(self.select_jitter)),
                "generate.select_jitter", f"must be finite and >= 0, or null; got {self.select_jitter}")
+        _check(self.workers >= 1, "generate.workers", f"must be >= 1; got {self.workers}")
         check_draw(self, "generate")
 
 

@@ -1143,13 +1143,23 @@ def _features(surface: _Surface, opt: _Options, details: bool) -> dict[str, floa
     return out
 
 
-def _one(item, index: int, resolution: int, opt: _Options, details: bool, errors: str) -> dict[str, float]:
+# what `mesh_measures` gives per avatar: the rows of `_one` without options (no shadow search)
+MEASURES = ("A", "V", "L_s", "L_i", "L_l")
+
+
+def _measures(surface: _Surface) -> dict[str, float]:
+    return dict(zip(MEASURES, [surface.area, surface.volume, *np.sort(_extents(surface.vertices, surface.axes))]))
+
+
+def _one(item, index: int, resolution: int, opt: _Options | None, details: bool, errors: str) -> dict[str, float]:
+    """One particle's row: its features, or with `opt` None its `MEASURES` alone."""
     try:
-        return _features(_as_surface(item, f"particle {index}", resolution), opt, details)
+        surface = _as_surface(item, f"particle {index}", resolution)
+        return _measures(surface) if opt is None else _features(surface, opt, details)
     except ValueError as exc:
         if errors == "raise":
             raise ValueError(f"particle {index}: {exc}") from exc
-        keys = FEATURES + (DETAILS if details else ())
+        keys = MEASURES if opt is None else FEATURES + (DETAILS if details else ())
         return {**{key: math.nan for key in keys}, "error": str(exc)}
 
 
@@ -1276,15 +1286,16 @@ def _table(rows, names, details: bool, errors: str):
     return df
 
 
-def mesh_measures(desc, *, resolution: int = 48, errors: str = "raise") -> np.ndarray:
+def mesh_measures(desc, *, resolution: int = 48, errors: str = "raise", workers: int = 1) -> np.ndarray:
     """Surface area, volume and principal extents of metaball descriptors (N, n, 4) = (k, x, y, z) per
-    control point, shape (N, 5) = (A, V, L_s, L_i, L_l), from the same mesh as `shape_features` at
-    `resolution` (in the descriptors' units; L_s ≤ L_i ≤ L_l along the solid's principal axes, from
-    which CSF = L_s / sqrt(L_i L_l)).
+    control point, shape (N, 5) = `MEASURES` = (A, V, L_s, L_i, L_l), from the same mesh as
+    `shape_features` at `resolution` (in the descriptors' units; L_s ≤ L_i ≤ L_l along the solid's
+    principal axes, from which CSF = L_s / sqrt(L_i L_l)).
 
     Without the search for the largest shadow (most of `shape_features`' cost; 100 Ottawa-like
     avatars in 8 s on one core, the first call's compilation included). An avatar that cannot be
-    meshed raises (errors="raise") or gets NaN (errors="nan"), as in `shape_features_many`.
+    meshed raises (errors="raise") or gets NaN (errors="nan"), as in `shape_features_many`, whose
+    process pool `workers` > 1 shares the avatars with (this process and workers - 1 spawned ones).
 
     Raises
     ------
@@ -1297,24 +1308,20 @@ def mesh_measures(desc, *, resolution: int = 48, errors: str = "raise") -> np.nd
         raise ValueError(f"mesh_measures: descriptors must have shape (N, n, 4), got {desc.shape}")
     if errors not in ("raise", "nan"):
         raise ValueError(f"mesh_measures: errors must be 'raise' or 'nan', got {errors!r}")
-    out = np.empty((len(desc), 5))
-    for i, d in enumerate(desc):
-        try:
-            s = _as_surface(_Avatar(d[:, 0], d[:, 1:]), "mesh", resolution)
-        except ValueError as exc:
-            if errors == "nan":
-                out[i] = np.nan
-                continue
-            raise ValueError(f"particle {i}: {exc}") from exc
-        out[i] = s.area, s.volume, *np.sort(_extents(s.vertices, s.axes))
-    return out
+    if int(workers) < 1:
+        raise ValueError(f"mesh_measures: workers must be >= 1, got {workers}")
+    if not len(desc):
+        return np.empty((0, len(MEASURES)))
+    items = [_Avatar(d[:, 0], d[:, 1:]) for d in desc]
+    rows, _ = _run_chunks(items, resolution, None, False, errors, int(workers), False)
+    return np.array([[row[key] for key in MEASURES] for row in rows], dtype=np.float64)
 
 
-def sphericities(desc, *, resolution: int = 48, errors: str = "raise") -> np.ndarray:
+def sphericities(desc, *, resolution: int = 48, errors: str = "raise", workers: int = 1) -> np.ndarray:
     """Sphericity φ (Eq. 5) of metaball descriptors (N, n, 4), shape (N,): the same mesh and the same φ
     as `shape_features` at `resolution`, from the surface's area and volume alone (`mesh_measures`,
-    whose errors= it takes; NaN where that is NaN)."""
-    m = mesh_measures(desc, resolution=resolution, errors=errors)
+    whose errors= and workers= it takes; NaN where that is NaN)."""
+    m = mesh_measures(desc, resolution=resolution, errors=errors, workers=workers)
     return np.array([sphericity(v, a) if np.isfinite(a) else np.nan for a, v in m[:, :2]])
 
 

@@ -212,7 +212,12 @@ SELECT_BLOCK = 2000
 SELECT_JITTER = 0.5
 
 
-def selection_descriptors(desc) -> np.ndarray:
+# fewest avatars whose meshing `selection_descriptors` shares with spawned workers: fewer take under a
+# second on one core, less than a spawned worker's start-up (~1.5-2.5 s of CPU, `mbgen.features`)
+SELECT_SPAWN_MIN = 256
+
+
+def selection_descriptors(desc, *, workers: int = 1) -> np.ndarray:
     """What `select_matched` matches, per avatar (N, n, 4) in its own units: the two aspect ratios of
     its mesh, L_s / L_i and L_i / L_l (the extents along its principal axes, of which the evaluate stage's
     CSF is made), its sphericity φ and the log of its volume (`mbgen.features.mesh_measures`, the
@@ -224,11 +229,12 @@ def selection_descriptors(desc) -> np.ndarray:
     choice chose sizes as well (ottawa_290: V mean +3.2 %, KS rejecting V, D_n, D_s and D_ns;
     experiments/clone_spread, "Targets around the parents"). D_ns, C and the sizes A, D_n, D_s are
     not matched, so the evaluate stage's errors on them are a check of the choice, not a restatement
-    of it. One process, ~5 ms per avatar on the development VM (5,000 in 18-28 s in the generate stage).
+    of it. ~5 ms per avatar and core on the development VM (5,000 in 18-28 s on one core); `workers`
+    processes share them (`mbgen.features.mesh_measures`) when there are at least SELECT_SPAWN_MIN.
     """
     from mbgen.features import mesh_measures, sphericity
 
-    m = mesh_measures(desc, errors="nan")
+    m = mesh_measures(desc, errors="nan", workers=int(workers) if len(desc) >= SELECT_SPAWN_MIN else 1)
     out = np.full((len(m), 4), np.nan)
     # a flat mesh, which the evaluate stage cannot measure (`shape_features`), is not chosen either
     ok = np.isfinite(m).all(axis=1) & (m[:, 1] > 0) & (m[:, 2] > 1e-6 * m[:, 4])
@@ -238,7 +244,8 @@ def selection_descriptors(desc) -> np.ndarray:
     return out
 
 
-def select_matched(desc, parent_desc, count: int, seed, *, jitter: float | None = SELECT_JITTER) -> np.ndarray:
+def select_matched(desc, parent_desc, count: int, seed, *, jitter: float | None = SELECT_JITTER,
+                   workers: int = 1) -> np.ndarray:
     """The sorted indices of `count` of the avatars `desc` (N, n, 4) whose mesh aspect ratios, sphericity
     and volume (`selection_descriptors`) are spread as the parents' `parent_desc` (M, n, 4) are:
     `match_descriptors` of their descriptors, towards targets drawn around the parents'
@@ -252,12 +259,12 @@ def select_matched(desc, parent_desc, count: int, seed, *, jitter: float | None 
     beside it: on the default data set its weights put nearly all the mass on a few extreme clones
     (effective sample size 1 % of the pool), which a one-to-one assignment cannot do
     (experiments/clone_spread, "Clones chosen from a pool"). An avatar of the pool that cannot be
-    meshed is never chosen.
+    meshed is never chosen. `workers`: the processes that mesh the pool (`selection_descriptors`).
     """
     if len(desc) < int(count):  # before the pool is meshed
         raise ValueError(f"select_matched: a pool of {len(desc)} avatars cannot give {int(count)}")
-    return match_descriptors(selection_descriptors(desc), selection_descriptors(parent_desc), count, seed,
-                             jitter=jitter)
+    return match_descriptors(selection_descriptors(desc, workers=workers), selection_descriptors(parent_desc),
+                             count, seed, jitter=jitter)
 
 
 def descriptor_targets(parent_s, count: int, rng, *, jitter: float | None = SELECT_JITTER) -> np.ndarray:

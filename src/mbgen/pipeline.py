@@ -146,6 +146,26 @@ def file_sha256(path: Path) -> str:
     return _HASHES[key]
 
 
+def code_version() -> str:
+    """The installed mbgen as the resumable parts' fingerprints name it: its version and a digest of
+    its Python sources and configs, so that a part written by other code (an edited checkout, whose
+    version number has not moved) is made again on resume instead of being joined to this code's."""
+    global _CODE_VERSION
+    if _CODE_VERSION is None:
+        from mbgen import __version__
+
+        root = Path(__file__).resolve().parent
+        h = hashlib.sha256()
+        for p in sorted(root.rglob("*")):
+            if p.suffix in (".py", ".yaml") and p.is_file():
+                h.update(p.relative_to(root).as_posix().encode() + b"\0" + p.read_bytes() + b"\0")
+        _CODE_VERSION = f"{__version__}+{h.hexdigest()[:16]}"
+    return _CODE_VERSION
+
+
+_CODE_VERSION: str | None = None
+
+
 def load_manifest(run_dir: Path, stage: str) -> dict:
     """The stage's manifest once it is checked: it parses, has the schema, and every file it lists
     still has the recorded sha256. Anything else raises `NotFinished` naming the file and why."""

@@ -43,10 +43,11 @@ def _write_csv(df: pd.DataFrame, path: Path) -> Path:
 
 def _chunk_fingerprint(clones_sha: str, options: dict, start: int, stop: int) -> str:
     """What a chunk of clone features depends on: the clones file, the feature options, the chunk's
-    range and the installed mbgen (a part written by another version is measured again)."""
-    from mbgen import __version__
+    range and the installed mbgen's code (`mbgen.pipeline.code_version`: a part written by other code
+    is measured again)."""
+    from mbgen.pipeline import code_version
 
-    key = {"clones": clones_sha, "start": start, "stop": stop, "mbgen_version": __version__,
+    key = {"clones": clones_sha, "start": start, "stop": stop, "mbgen_version": code_version(),
            **{k: options[k] for k in _FEATURE_OPTIONS}}
     return hashlib.sha256(json.dumps(key, sort_keys=True).encode()).hexdigest()
 

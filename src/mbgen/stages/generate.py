@@ -57,15 +57,16 @@ def _write_set(folder: Path, desc, names, *, units, source, meta, mesh_resolutio
 
 def _shard_fingerprint(model_dir: Path, g) -> str:
     """What a shard's clones depend on: every file of the model, the generate settings that change the
-    draw (not the shard split, the arithmetic, targeted generation or meshing) and the installed mbgen."""
-    from mbgen import __version__
-    from mbgen.pipeline import file_sha256
+    draw (not the shard split, the arithmetic, targeted generation, meshing or the processes) and the
+    installed mbgen's code (`mbgen.pipeline.code_version`: a shard drawn or chosen by other code is
+    drawn again)."""
+    from mbgen.pipeline import code_version, file_sha256
 
     settings = {k: v for k, v in dataclasses.asdict(g).items()
-                if k not in ("shard", "num_shards", "arithmetic", "targeted", "mesh_resolution")
+                if k not in ("shard", "num_shards", "arithmetic", "targeted", "mesh_resolution", "workers")
                 and not (k in ("select_pool", "select_jitter") and g.select == "none")}
     files = {p.relative_to(model_dir).as_posix(): file_sha256(p) for p in sorted(Path(model_dir).rglob("*")) if p.is_file()}
-    key = {"settings": settings, "model": files, "mbgen_version": __version__}
+    key = {"settings": settings, "model": files, "mbgen_version": code_version()}
     return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()
 
 
@@ -201,7 +202,8 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
             return delivery, kept
         t0 = time.time()
         idx = select_matched(delivery.kept[0], parent_desc, want, seed=seed,
-                             jitter=None if g.select_jitter is None else float(g.select_jitter))
+                             jitter=None if g.select_jitter is None else float(g.select_jitter),
+                             workers=int(g.workers))
         seconds["select"] += time.time() - t0
         log.info("generate: %d chosen of a pool of %d kept (generate.select=%s)", want, kept, g.select)
         return dataclasses.replace(delivery, kept=tuple(a[idx] for a in delivery.kept)), kept

@@ -39,17 +39,17 @@ def _part_path(parts: Path, name: str) -> Path:
 
 def _fingerprint(grain, plain: dict) -> str:
     """What a fitted part depends on: the serializer settings that change results, the grain's points
-    and the mbgen version that fitted it.
+    and the mbgen code that fitted it (`mbgen.pipeline.code_version`).
 
     A part with another fingerprint (settings, grains or the installed mbgen changed since it was
     written) is refitted on resume instead of being passed off as a result of the current settings.
     """
     import hashlib
 
-    from mbgen import __version__
+    from mbgen.pipeline import code_version
 
     settings = {a: b for a, b in plain.items() if a not in ("shard", "num_shards", "workers")}
-    settings["mbgen_version"] = __version__
+    settings["mbgen_version"] = code_version()
     h = hashlib.sha256(json.dumps(settings, sort_keys=True, default=str).encode())
     h.update(np.ascontiguousarray(grain.points, dtype=np.float64).tobytes())
     return h.hexdigest()

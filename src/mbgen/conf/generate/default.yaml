@@ -56,6 +56,9 @@ copy_factor: ${evaluate.novelty.copy_factor}
 select: matched
 select_pool: 5.0
 select_jitter: 0.5
+# processes that mesh the pool for select=matched (spawned; 1: in the stage's own process): the
+# evaluate stage's feature workers
+workers: ${evaluate.workers}
 # marching-cubes resolution of the STL meshes and picture strips
 mesh_resolution: 48
 # latent arithmetic (paper Figs. 4-6); parents are indices into train/model/latents.npz
