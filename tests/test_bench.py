@@ -37,3 +37,15 @@ def test_division_bound_loop_does_the_sums_it_times():
         got = np.asarray(_division_loop(chunk=8, op=op)(*(np.float32(a) for a in (k, s, h))))  # (2, G, 8)
         want = np.sum(pair(k[..., None], h[:, None, None, :] + s[..., None]), axis=(-2, -1))  # (G, P)
         assert np.allclose(np.moveaxis(got, 0, 1).reshape(G, -1)[:, :P], want, rtol=1e-5)
+
+
+def test_select_bench_meshes_the_pool_alike_in_both_ways(capsys):
+    """The selection pool's bench prints both figures, and the worker processes gave the baseline's
+    descriptors (the pool is large enough to be shared with a spawned worker; no timing asserted)."""
+    from mbgen.bench import bench_select
+    from mbgen.generate import SELECT_SPAWN_MIN
+
+    result = bench_select(count=SELECT_SPAWN_MIN + 16, workers=2, baseline_count=40)
+    assert result["same"] is True and result["seconds"] > 0 and result["baseline_seconds"] > 0
+    out = capsys.readouterr().out
+    assert "ours: 2 processes" in out and "baseline: 1 process" in out

@@ -312,6 +312,35 @@ def bench_features(count: int = 1000, resolution: int = 48, workers: int = 2, ba
     return {"seconds": ours, "cpu_seconds": ours_cpu, "baseline_seconds": base, "baseline_cpu_seconds": base_cpu}
 
 
+def bench_select(count: int = 5000, workers: int = 2, baseline_count: int = 1000) -> dict:
+    """The meshing of generate.select=matched's pool (`mbgen.generate.selection_descriptors`, the
+    default pool of 5 x 1,000 clones): `workers` processes vs this process alone, on the same avatars.
+
+    The baseline (workers=1, the stage before 2026-12-25) is timed on the first `baseline_count` and
+    scaled to `count`; the line says so. The workers' start-up is in our figure.
+    """
+    from mbgen.generate import selection_descriptors
+
+    avatars = bench_avatars(count)
+    desc = np.concatenate([avatars.k[..., None], avatars.centers], axis=-1)
+    selection_descriptors(desc[:2])  # numba's kernels loaded (or compiled) before either is timed
+    c0, t0 = _cpu(), time.perf_counter()
+    ours_s = selection_descriptors(desc, workers=workers)
+    ours, ours_cpu = time.perf_counter() - t0, _cpu() - c0
+    nb = min(baseline_count, count)
+    c0, t0 = _cpu(), time.perf_counter()
+    base_s = selection_descriptors(desc[:nb], workers=1)
+    base, base_cpu = (time.perf_counter() - t0) / nb * count, (_cpu() - c0) / nb * count
+    same = bool(np.array_equal(ours_s[:nb], base_s, equal_nan=True))
+    print(f"selection descriptors of a pool of {count} avatars (n={avatars.n}, mesh resolution 48)")
+    print(f"  load average at the end: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (shared machines make wall time noisy)")
+    print(f"  ours: {workers} processes              wall {ours:7.1f} s   CPU {ours_cpu:7.1f} s (workers included)")
+    print(f"  baseline: 1 process                wall {base:7.1f} s   CPU {base_cpu:7.1f} s (timed on {nb}, x{count / nb:g})")
+    print(f"  the same descriptors on the {nb} both measured: {same}")
+    return {"seconds": ours, "cpu_seconds": ours_cpu, "baseline_seconds": base, "baseline_cpu_seconds": base_cpu,
+            "same": same}
+
+
 def _separable_numpy(k, centers, origin, spacing, shape) -> np.ndarray:
     """The NumPy loop `radius_field_on_grid` replaced (four passes over the grid per control
     point), kept as the bench's baseline."""
@@ -779,6 +808,7 @@ BENCHMARKS = {
     "segment": bench_segment,
     "vae": bench_vae,
     "features": bench_features,
+    "select": bench_select,
     "mesh_grid": bench_mesh_grid,
     "novelty": bench_novelty,
     "evaluate": bench_evaluate,
