@@ -39,6 +39,35 @@ def test_rotation_leaves_solid_unchanged():
     assert np.abs(moved[..., 1:] - desc[..., 1:]).max() > 0.1
 
 
+def test_stretched_copies_keep_the_weights_and_the_volume_and_move_the_aspects():
+    desc = D.orient_descriptors(D.as_descriptors(_toy(N=5)))
+    aug = D.augment_stretches(desc, jax.random.key(1), 4, 0.1)
+    assert aug.shape == (5 * len(desc), desc.shape[1], 4) and aug.dtype == np.float32
+    np.testing.assert_allclose(aug[: len(desc)], desc, rtol=1e-6)
+    copies = aug[len(desc):].reshape(4, len(desc), *desc.shape[1:]).astype(np.float64)
+    # the weights are the parent's (as a set: the copy is ordered along its own long axis again), so
+    # its reach is too; the three spreads multiply to the parent's (volume kept)
+    for c in copies:
+        np.testing.assert_allclose(np.sort(c[..., 0], axis=1), np.sort(desc[..., 0], axis=1), rtol=1e-6)
+    from mbgen.metaball import control_point_spread
+
+    def spreads(d):
+        return np.sqrt(np.linalg.eigvalsh(control_point_spread(d[..., 0], d[..., 1:])[1]))
+
+    np.testing.assert_allclose(spreads(copies.reshape(-1, *desc.shape[1:])).prod(axis=1),
+                               np.tile(spreads(desc).prod(axis=1), 4), rtol=1e-4)
+    # the aspects move by about sigma sqrt(2) in log (20 draws of 2 aspects: a loose band)
+    shift = D.principal_aspects(copies.reshape(-1, *desc.shape[1:])).reshape(4, len(desc), 2) - D.principal_aspects(desc)
+    assert 0.05 < shift.std() < 0.3
+    # each copy is in its own principal frame, as the originals are
+    np.testing.assert_allclose(D.orient_descriptors(copies[0]), copies[0], atol=1e-5)
+    # off: the originals alone
+    np.testing.assert_allclose(D.augment_stretches(desc, jax.random.key(1), 0, 0.1), desc, rtol=1e-6)
+    for copies_, sigma, what in ((-1, 0.1, "stretches"), (2, float("nan"), "stretch"), (2, -0.1, "stretch")):
+        with pytest.raises(ValueError, match=f"train.augment.{what} must"):
+            D.augment_stretches(desc, jax.random.key(1), copies_, sigma)
+
+
 def test_shuffle_leaves_solid_unchanged():
     desc = D.as_descriptors(_toy())
     sh = np.asarray(D.shuffle_control_points(jax.random.key(4), jnp.asarray(desc)))

@@ -32,6 +32,7 @@ __all__ = [
     "random_rotations",
     "rotate_descriptors",
     "augment_rotations",
+    "augment_stretches",
     "shuffle_control_points",
     "Standardizer",
     "match_slots",
@@ -205,6 +206,35 @@ def augment_rotations(desc, key: jax.Array, rotations: int) -> np.ndarray:
     rot = random_rotations(key, N * rotations).reshape(rotations, N, 3, 3)
     copies = rotate_descriptors(jnp.broadcast_to(desc, (rotations, *desc.shape)), rot)
     return np.concatenate([desc, np.asarray(copies).reshape(-1, *desc.shape[1:])])
+
+
+def augment_stretches(desc, key: jax.Array, copies: int, sigma: float) -> np.ndarray:
+    """Each avatar (in its principal frame, `orient_descriptors`) plus `copies` copies stretched along
+    its principal axes: (N, n, 4) → (N (S + 1), n, 4), the originals first, then copy s of every avatar
+    for s = 1 … S, each put back in its principal frame.
+
+    Copy s of avatar i has its centres scaled by exp(σ (e − mean e)) per axis, e ~ N(0, I₃): a
+    volume-keeping stretch (the three factors multiply to 1) with the weights k unchanged, so its reach
+    (`reach`) is the parent's and its aspect ratios move by about σ √2 in log. Unlike the rotations this
+    changes the solid: the spheres keep their radii while their centres move apart along a lengthened
+    axis and together along a shortened one, so it is not exactly the parent stretched. Why: a decoder
+    read with aspect ratios (``train.condition=aspect``) sees each parent at one aspect only and learns
+    to follow the aspects it is given with a gain below 1 (experiments/clone_spread); stretched copies
+    show it the same grain at several.
+    """
+    desc = np.asarray(desc, dtype=np.float64)
+    if copies < 0:
+        raise ValueError(f"train.augment.stretches must be >= 0, got {copies}")
+    if not (sigma >= 0 and np.isfinite(sigma)):
+        raise ValueError(f"train.augment.stretch must be finite and >= 0, got {sigma}")
+    if copies == 0 or sigma == 0:
+        return desc.astype(np.float32)
+    e = np.asarray(jax.random.normal(key, (copies, len(desc), 1, 3)), dtype=np.float64)
+    scale = np.exp(sigma * (e - e.mean(axis=-1, keepdims=True)))
+    stretched = np.broadcast_to(desc, (copies, *desc.shape)).copy()
+    stretched[..., 1:] *= scale
+    stretched = orient_descriptors(stretched.reshape(-1, *desc.shape[1:]))
+    return np.concatenate([desc, stretched]).astype(np.float32)
 
 
 def shuffle_control_points(key: jax.Array, desc):

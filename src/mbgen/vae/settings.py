@@ -9,6 +9,7 @@ second instead of after ~3 s of imports.
 from __future__ import annotations
 
 import dataclasses
+import math
 
 __all__ = ["INACTIVE", "PRIORS", "CONDITION_NAMES", "FACTOR_DRAWS", "check_draw", "AnnealerConfig", "AugmentConfig", "NoveltyStopConfig", "TrainConfig", "VAEConfig"]
 
@@ -99,15 +100,23 @@ class AugmentConfig:
 
     rotations: random rotations per grain of the control-point coordinates (9: the paper's x10
     data; 0: off). shuffle: a fresh random permutation of the control points each time a sample
-    is drawn (paper §3.2).
+    is drawn (paper §3.2). stretches: copies per grain stretched along its principal axes by
+    volume-keeping factors exp(stretch · (e − mean e)), e ~ N(0, I₃) (`mbgen.vae.data.augment_stretches`;
+    0: off). Not the paper's: unlike the rotations it changes the solid.
     """
 
     rotations: int = 0
     shuffle: bool = False
+    stretches: int = 0
+    stretch: float = 0.15
 
     def __post_init__(self):
         if self.rotations < 0:
             raise ValueError(f"train.augment.rotations must be >= 0, got {self.rotations}")
+        if self.stretches < 0:
+            raise ValueError(f"train.augment.stretches must be >= 0, got {self.stretches}")
+        if not (self.stretch >= 0 and math.isfinite(self.stretch)):
+            raise ValueError(f"train.augment.stretch must be finite and >= 0, got {self.stretch}")
 
 
 PRIORS = ("standard", "aggregate")

@@ -24,7 +24,7 @@ import optax
 from flax import nnx
 
 from mbgen.io.files import atomic_write, read_npz, write_npz
-from mbgen.vae.data import (CONDITIONS, Standardizer, as_descriptors, augment_rotations, orient_descriptors,
+from mbgen.vae.data import (CONDITIONS, Standardizer, as_descriptors, augment_rotations, augment_stretches, orient_descriptors,
                             sample_batch_rows, scale_avatars)
 from mbgen.vae.models import VAE
 from mbgen.vae.settings import AnnealerConfig, AugmentConfig, NoveltyStopConfig, TrainConfig, VAEConfig
@@ -341,7 +341,9 @@ def build_trainer(desc, vcfg: VAEConfig, tcfg: TrainConfig, *, encode_once: bool
     standardiser (size, slots, conditions) fitted on them, and the model's condition size set from it."""
     desc = orient_descriptors(as_descriptors(desc, n_control=vcfg.n_control))
     aug_key = jax.random.fold_in(jax.random.key(tcfg.seed), 1)
-    data = augment_rotations(desc, aug_key, tcfg.augment.rotations)
+    aug = tcfg.augment
+    data = augment_stretches(desc, jax.random.fold_in(aug_key, 2), aug.stretches, aug.stretch)
+    data = augment_rotations(data, aug_key, aug.rotations)
     # the training set's conditions, computed once for the fit and the trainer (aspect_sphericity
     # meshes every avatar)
     raw = CONDITIONS[tcfg.condition](data) if tcfg.condition != "none" else None

@@ -61,6 +61,11 @@ augment:
   # by default: slots are ordered along the grain's long axis, and shuffling leaves the decoder no
   # order to reconstruct (reconstruction stays at the mean predictor's, experiments/vae_annealer_ablation)
   shuffle: false
+  # copies per grain stretched along its principal axes, volume kept, by exp(stretch x (e - mean e)),
+  # e ~ N(0, I) per axis (mbgen.vae.data.augment_stretches; 0: off). Not the paper's: it changes the
+  # solid (the spheres keep their radii), to show an aspect-conditioned decoder each grain at several aspects
+  stretches: 0
+  stretch: 0.15
 # early stopping on novelty (mbgen.vae.train.NoveltyStopConfig): every `every` steps a fixed set of
 # `draws` prior draws is decoded; training stops at the first check where more than max_copy_rate
 # of them copy a parent (generation's copy filter) and keeps the model of the last check under it.
