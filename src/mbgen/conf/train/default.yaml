@@ -63,7 +63,10 @@ augment:
   shuffle: false
   # copies per grain stretched along its principal axes, volume kept, by exp(stretch x (e - mean e)),
   # e ~ N(0, I) per axis (mbgen.vae.data.augment_stretches; 0: off). Not the paper's: it changes the
-  # solid (the spheres keep their radii), to show an aspect-conditioned decoder each grain at several aspects
+  # solid (the spheres keep their radii), to show an aspect-conditioned decoder each grain at several aspects.
+  # Off: with 9 copies at 0.1 ottawa_10's CSF std error went from -13 to -6 %, but the novelty check flagged
+  # every seed of ottawa_10 and cobble_20 and C spread 10 % too wide on cobble_20 (experiments/clone_spread,
+  # "Stretched copies in training")
   stretches: 0
   stretch: 0.15
 # early stopping on novelty (mbgen.vae.train.NoveltyStopConfig): every `every` steps a fixed set of
