@@ -39,13 +39,14 @@ def test_division_bound_loop_does_the_sums_it_times():
         assert np.allclose(np.moveaxis(got, 0, 1).reshape(G, -1)[:, :P], want, rtol=1e-5)
 
 
-def test_select_bench_meshes_the_pool_alike_in_both_ways(capsys):
+def test_select_bench_meshes_the_pool_alike_in_both_ways(capsys, monkeypatch):
     """The selection pool's bench prints both figures, and the worker processes gave the baseline's
-    descriptors (the pool is large enough to be shared with a spawned worker; no timing asserted)."""
+    descriptors (the pool is shared with a spawned worker from 32 avatars here; no timing asserted)."""
+    import mbgen.generate
     from mbgen.bench import bench_select
-    from mbgen.generate import SELECT_SPAWN_MIN
 
-    result = bench_select(count=SELECT_SPAWN_MIN + 16, workers=2, baseline_count=40)
+    monkeypatch.setattr(mbgen.generate, "SELECT_SPAWN_MIN", 32)
+    result = bench_select(count=48, workers=2, baseline_count=40)
     assert result["same"] is True and result["seconds"] > 0 and result["baseline_seconds"] > 0
     out = capsys.readouterr().out
     assert "ours: 2 processes" in out and "baseline: 1 process" in out

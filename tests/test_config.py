@@ -108,7 +108,7 @@ def test_polymorphic_keys_take_their_shapes(tmp_path):
 
 def test_to_dict_is_plain(default_cfg):
     d = C.to_dict(C.validate(default_cfg))
-    assert d["train"]["augment"] == {"rotations": 0, "shuffle": False, "stretches": 0, "stretch": 0.15}
+    assert d["train"]["augment"] == {"rotations": 0, "shuffle": False, "stretches": 0, "stretch": 0.1}
     assert d["serializer"]["ga"]["population"] == 16
     assert OmegaConf.create(d)  # plain containers only
 

@@ -1,4 +1,5 @@
 import jax
+import logging
 import numpy as np
 import pytest
 from vae_helpers import fake_stage, small_cfg, toy_avatars
@@ -368,7 +369,7 @@ def test_generate_stage_draws_factors_jointly_when_asked(tmp_path):
     assert np.all(clones.metrics["reach"] > 0)
 
 
-def test_sharded_generate_joins_the_shards_and_refuses_a_short_share(tmp_path, monkeypatch):
+def test_sharded_generate_joins_the_shards_and_refuses_a_short_share(tmp_path, monkeypatch, caplog):
     # generate.num_shards=2: each shard draws and checks its own ceil(count / 2) clones into
     # generate/parts/ and leaves no clones.npz; a plain run joins them in shard order without
     # drawing; parts of other settings (another seed) are not taken
@@ -400,8 +401,11 @@ def test_sharded_generate_joins_the_shards_and_refuses_a_short_share(tmp_path, m
     import mbgen.pipeline
 
     monkeypatch.setattr(mbgen.pipeline, "_CODE_VERSION", mbgen.pipeline.code_version() + "-edited")
-    m3 = generate_stage(small_cfg(*base), StageContext(run_dir=tmp_path, stage="generate"))
+    with caplog.at_level(logging.WARNING, logger="mbgen"):
+        m3 = generate_stage(small_cfg(*base), StageContext(run_dir=tmp_path, stage="generate"))
     assert m3["clones"] == 25 and not np.array_equal(AvatarSet.load(tmp_path / "generate" / "clones.npz").centers, joined)
+    # and it says so
+    assert "2 shard parts" in caplog.text and "other mbgen code; ignored" in caplog.text
     # a shard whose share of max_draws cannot deliver its share is a clear error naming the shard
     with pytest.raises(ValueError, match=r"shard 1 of 2: 13 of generate.count=25 clones asked, but its share of "
                                          r"generate.max_draws=26 \(13\) reached"):
@@ -527,6 +531,7 @@ def test_generate_stage_chooses_from_a_pool_by_default(tmp_path, monkeypatch):
     assert (g.select, g.select_pool, g.select_jitter) == ("matched", 5.0, 0.5)
     assert small_cfg(*base, "generate.select_jitter=null").generate.select_jitter is None
     assert small_cfg(*base, "generate.workers=3").generate.workers == 3
+    assert small_cfg(*base, "evaluate.workers=3").generate.workers == 3
     with pytest.raises(ValueError, match="generate.workers"):
         small_cfg(*base, "generate.workers=0")
     for bad in ("-0.5", "inf"):

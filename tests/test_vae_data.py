@@ -56,6 +56,12 @@ def test_stretched_copies_keep_the_weights_and_the_volume_and_move_the_aspects()
 
     np.testing.assert_allclose(spreads(copies.reshape(-1, *desc.shape[1:])).prod(axis=1),
                                np.tile(spreads(desc).prod(axis=1), 4), rtol=1e-4)
+    # along the parent's principal axes: each copy's spreads are the parent's times that copy's factors
+    e = np.asarray(jax.random.normal(jax.random.key(1), (4, len(desc), 1, 3)), dtype=np.float64)
+    factors = np.exp(0.1 * (e - e.mean(axis=-1, keepdims=True)))[:, :, 0, :]
+    frame = np.sqrt(np.stack([np.diag(c) for c in control_point_spread(desc[..., 0], desc[..., 1:])[1]]))
+    for s in range(4):
+        np.testing.assert_allclose(np.sort(spreads(copies[s]), axis=1), np.sort(frame * factors[s], axis=1), rtol=1e-4)
     # the aspects move by about sigma sqrt(2) in log (20 draws of 2 aspects: a loose band)
     shift = D.principal_aspects(copies.reshape(-1, *desc.shape[1:])).reshape(4, len(desc), 2) - D.principal_aspects(desc)
     assert 0.05 < shift.std() < 0.3

@@ -100,6 +100,27 @@ def test_encoding_each_training_row_once_gives_the_same_step():
     assert T.build_trainer(desc, SMALL_V, _tcfg(rotations=0, shuffle=True)).encode_rows is None
 
 
+def test_stretched_copies_join_the_training_set_and_off_leaves_it_as_it_was(tmp_path):
+    desc = toy_avatars(N=6).vectors().reshape(6, -1, 4)
+    plain = T.build_trainer(desc, SMALL_V, _tcfg(rotations=0, shuffle=False))
+    # off (the default), whatever augment.stretch says: the same training set, so the same checkpoint
+    off = T.build_trainer(desc, SMALL_V, _tcfg(rotations=0, shuffle=False, augment=T.AugmentConfig(stretch=0.3)))
+    assert off.data_hash == plain.data_hash and off.data.shape == plain.data.shape == (6, *plain.data.shape[1:])
+    on = T.build_trainer(desc, SMALL_V, _tcfg(rotations=0, shuffle=False, augment=T.AugmentConfig(stretches=2)))
+    assert on.data.shape[0] == 3 * 6 and on.data_hash != plain.data_hash
+    # the stretched rows are read with their own aspects: the conditions differ from their parents'
+    if on.cond.size:
+        assert not np.allclose(np.asarray(on.cond)[6:12], np.asarray(on.cond)[:6])
+    # a checkpoint resumes under another augment.stretch while stretches is 0, and not under stretches=2
+    ckpt = tmp_path / "ck.npz"
+    T.fit(desc, SMALL_V, _tcfg(rotations=0, shuffle=False, steps=200), checkpoint=ckpt, stop_at=100)
+    T.fit(desc, SMALL_V, _tcfg(rotations=0, shuffle=False, steps=200, augment=T.AugmentConfig(stretch=0.3)),
+          checkpoint=ckpt, stop_at=100)
+    with pytest.raises(ValueError, match="different training set|different settings"):
+        T.fit(desc, SMALL_V, _tcfg(rotations=0, shuffle=False, steps=200, augment=T.AugmentConfig(stretches=2)),
+              checkpoint=ckpt, stop_at=100)
+
+
 def test_resume_gives_the_same_result(tmp_path):
     desc = toy_avatars(N=12).vectors().reshape(12, -1, 4)
     tcfg = _tcfg()

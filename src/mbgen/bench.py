@@ -175,7 +175,7 @@ def bench_vae(*, settings: str = "default", n_parents: int = 24, chunk: int = 20
     trainer = build_trainer(desc, vcfg, tcfg)
     vcfg, st = trainer.vcfg, trainer.standardizer
     out = {"settings": settings, "size": tcfg.size, "slots": tcfg.slots, "condition_dim": vcfg.condition,
-           "rotations": tcfg.augment.rotations, "shuffle": int(tcfg.augment.shuffle)}
+           "rotations": tcfg.augment.rotations, "shuffle": int(tcfg.augment.shuffle), "stretches": tcfg.augment.stretches}
 
     # baseline: nnx.jit + nnx.Optimizer, a batch drawn on the host each step
     model = VAE(vcfg, rngs=nnx.Rngs(0))

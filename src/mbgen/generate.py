@@ -212,9 +212,10 @@ SELECT_BLOCK = 2000
 SELECT_JITTER = 0.5
 
 
-# fewest avatars whose meshing `selection_descriptors` shares with spawned workers: fewer take under a
-# second on one core, less than a spawned worker's start-up (~1.5-2.5 s of CPU, `mbgen.features`)
-SELECT_SPAWN_MIN = 256
+# fewest avatars whose meshing `selection_descriptors` shares with spawned workers: a worker's start-up
+# (~1.5-2.5 s of CPU, `mbgen.features`) is what 300-500 avatars take to mesh at ~5 ms each, and the first
+# two tasks queued for it wait for it, so below ~1,000 one process is as quick (the default pool is 5,000)
+SELECT_SPAWN_MIN = 1000
 
 
 def selection_descriptors(desc, *, workers: int = 1) -> np.ndarray:
@@ -229,7 +230,8 @@ def selection_descriptors(desc, *, workers: int = 1) -> np.ndarray:
     choice chose sizes as well (ottawa_290: V mean +3.2 %, KS rejecting V, D_n, D_s and D_ns;
     experiments/clone_spread, "Targets around the parents"). D_ns, C and the sizes A, D_n, D_s are
     not matched, so the evaluate stage's errors on them are a check of the choice, not a restatement
-    of it. ~5 ms per avatar and core on the development VM (5,000 in 18-28 s on one core); `workers`
+    of it. ~5 ms per avatar and core on the development VM (a pool of 5,000 meshed and chosen in 16-18 s
+    in one process, 10-14 s in two, in the default run of 2026-12-25, README); `workers`
     processes share them (`mbgen.features.mesh_measures`) when there are at least SELECT_SPAWN_MIN.
     """
     from mbgen.features import mesh_measures, sphericity

@@ -157,7 +157,9 @@ def code_version() -> str:
         root = Path(__file__).resolve().parent
         h = hashlib.sha256()
         for p in sorted(root.rglob("*")):
-            if p.suffix in (".py", ".yaml") and p.is_file():
+            # not a run's .hydra/ record or any other hidden folder a run may leave in the package
+            hidden = any(part.startswith(".") for part in p.relative_to(root).parts)
+            if p.suffix in (".py", ".yaml") and p.is_file() and not hidden:
                 h.update(p.relative_to(root).as_posix().encode() + b"\0" + p.read_bytes() + b"\0")
         _CODE_VERSION = f"{__version__}+{h.hexdigest()[:16]}"
     return _CODE_VERSION

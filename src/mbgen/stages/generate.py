@@ -80,7 +80,7 @@ def _merged_shards(parts: Path, fingerprint: str, count: int) -> tuple[int, Deli
     and these settings; None when no such complete split is there."""
     if not parts.is_dir():
         return None
-    splits = {}
+    splits, other = {}, 0
     for path in sorted(parts.glob("clones_shard*of*.npz")):
         try:
             part = AvatarSet.load(path)
@@ -88,8 +88,12 @@ def _merged_shards(parts: Path, fingerprint: str, count: int) -> tuple[int, Deli
             log.warning("%s: unreadable shard part (%s); ignored", path, exc)
             continue
         if part.meta.get("fingerprint") != fingerprint:
+            other += 1
             continue
         splits.setdefault(int(part.meta["num_shards"]), {})[int(part.meta["shard"])] = part
+    if other:
+        log.warning("generate: %d shard parts in %s were drawn with another model, other settings or other mbgen "
+                    "code; ignored", other, parts)
     for n, got in sorted(splits.items()):
         if len(got) < n:
             log.warning("generate: %d of %d shards of a split are in %s; missing shards %s; drawing here instead",

@@ -209,9 +209,10 @@ def augment_rotations(desc, key: jax.Array, rotations: int) -> np.ndarray:
 
 
 def augment_stretches(desc, key: jax.Array, copies: int, sigma: float) -> np.ndarray:
-    """Each avatar (in its principal frame, `orient_descriptors`) plus `copies` copies stretched along
-    its principal axes: (N, n, 4) → (N (S + 1), n, 4), the originals first, then copy s of every avatar
-    for s = 1 … S, each put back in its principal frame.
+    """Each avatar (given in its principal frame, `orient_descriptors`, as `build_trainer` gives them: the
+    axes stretched are the frame's) plus `copies` copies stretched along its principal axes: (N, n, 4) →
+    (N (S + 1), n, 4), the originals first, then copy s of every avatar for s = 1 … S, each put back in
+    its principal frame; the originals alone when S or σ is 0.
 
     Copy s of avatar i has its centres scaled by exp(σ (e − mean e)) per axis, e ~ N(0, I₃): a
     volume-keeping stretch (the three factors multiply to 1) with the weights k unchanged, so its reach

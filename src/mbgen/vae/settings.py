@@ -108,7 +108,7 @@ class AugmentConfig:
     rotations: int = 0
     shuffle: bool = False
     stretches: int = 0
-    stretch: float = 0.15
+    stretch: float = 0.1
 
     def __post_init__(self):
         if self.rotations < 0:

@@ -286,7 +286,14 @@ def load_checkpoint(path: Path, trainer: Trainer) -> tuple[TrainState, dict[str,
     # novelty_stop off in both changes nothing, whatever its draw (which follows generate.*: a
     # resume with another generate.prior_scale trains the same)
     same = {"steps"} | ({"novelty_stop"} if not (ours["novelty_stop"]["enabled"] or saved("novelty_stop")["enabled"]) else set())
-    diff = sorted(key for key in ours if key not in same and ours[key] != saved(key))
+
+    def plain(key, val):
+        # augment.stretch without stretched copies changes nothing either
+        if key == "augment" and isinstance(val, dict) and not val.get("stretches"):
+            return {a: b for a, b in val.items() if a != "stretch"}
+        return val
+
+    diff = sorted(key for key in ours if key not in same and plain(key, ours[key]) != plain(key, saved(key)))
     if diff:
         raise ValueError(f"{path}: checkpoint was trained with different settings {diff}; delete it or restore them")
     template = trainer.init_state()

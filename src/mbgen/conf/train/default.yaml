@@ -68,7 +68,7 @@ augment:
   # every seed of ottawa_10 and cobble_20 and C spread 10 % too wide on cobble_20 (experiments/clone_spread,
   # "Stretched copies in training")
   stretches: 0
-  stretch: 0.15
+  stretch: 0.1
 # early stopping on novelty (mbgen.vae.train.NoveltyStopConfig): every `every` steps a fixed set of
 # `draws` prior draws is decoded; training stops at the first check where more than max_copy_rate
 # of them copy a parent (generation's copy filter) and keeps the model of the last check under it.
