@@ -35,6 +35,12 @@ def test_report_finds_what_varies_and_says_how_to_remake_it(monkeypatch, tmp_pat
     df = collect(uri, "toy")
     # the seed and every key it sets split the runs alike: the seed stands for them
     assert varying(df) == ["seed"]
+    # a data set's key that follows from its name (a path only the scanned data set has) is not another
+    # way of splitting the runs; another group's param that follows from the name still is
+    four = pd.DataFrame({"param:data.name": ["a", "a", "b", "c"], "param:seed": ["0", "1", "0", "0"],
+                         "param:data.path": ["None", "None", "None", "/scans"], "param:train.steps": ["1", "2", "1", "1"]})
+    assert varying(four) == ["data.name", "seed"]
+    assert varying(four.assign(**{"param:generate.count": ["5", "5", "5", "9"]})) == ["data.name", "seed", "generate.count"]
     # two runs of one data set: no Appendix B (one column per data set), the table of what varies
     main(["--uri", uri, "--study", "toy", "--metrics", "consumer/sum"])
     text = capsys.readouterr().out

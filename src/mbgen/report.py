@@ -244,14 +244,21 @@ def ablation_table(df: pd.DataFrame, vary: list[str], metrics: list[str]) -> str
 def varying(df: pd.DataFrame) -> list[str]:
     """The params (without "param:") whose values differ between the rows, one per way of
     splitting the rows: `seed` and the `data.seed` it sets, or `data.name` and the data set's
-    other keys, split them alike and the shortest name (a group's `name` first) stands for all."""
+    other keys, split them alike and the shortest name (a group's `name` first) stands for all. A
+    data set's key whose value follows from `data.name` is left out too: one that only some data sets
+    set (`data.path` of the scanned stones, None for the synthetic ones) splits the runs more coarsely
+    than the name and says nothing it does not. (Only there: any param follows from the seed among a
+    data set's seeds, and a param that differs between them is a real difference.)"""
     cols = [c for c in df.columns if c.startswith("param:") and not c.startswith(UNCOMPARED)
             and df[c].astype(str).nunique() > 1]
     cols.sort(key=lambda c: (not c.endswith(".name"), c.count("."), c))
     kept, splits = [], []
+    name = pd.factorize(df["param:data.name"].astype(str))[0] if "param:data.name" in df else None
     for c in cols:
         split = tuple(pd.factorize(df[c].astype(str))[0])
-        if split not in splits:
+        of_the_name = (name is not None and c.startswith("param:data.") and "data.name" in kept
+                       and pd.Series(split).groupby(name).nunique().max() == 1)
+        if split not in splits and not of_the_name:
             kept.append(c[len("param:"):])
             splits.append(split)
     return kept
