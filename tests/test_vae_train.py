@@ -108,9 +108,10 @@ def test_stretched_copies_join_the_training_set_and_off_leaves_it_as_it_was(tmp_
     assert off.data_hash == plain.data_hash and off.data.shape == plain.data.shape == (6, *plain.data.shape[1:])
     on = T.build_trainer(desc, SMALL_V, _tcfg(rotations=0, shuffle=False, augment=T.AugmentConfig(stretches=2)))
     assert on.data.shape[0] == 3 * 6 and on.data_hash != plain.data_hash
-    # the stretched rows are read with their own aspects: the conditions differ from their parents'
-    if on.cond.size:
-        assert not np.allclose(np.asarray(on.cond)[6:12], np.asarray(on.cond)[:6])
+    # an aspect-conditioned trainer reads the stretched rows with their own aspects, not their parents'
+    cond = np.asarray(T.build_trainer(desc, SMALL_V, _tcfg(rotations=0, shuffle=False, condition="aspect",
+                                                           augment=T.AugmentConfig(stretches=2))).cond)
+    assert cond.shape == (18, 2) and not np.allclose(cond[6:12], cond[:6])
     # a checkpoint resumes under another augment.stretch while stretches is 0, and not under stretches=2
     ckpt = tmp_path / "ck.npz"
     T.fit(desc, SMALL_V, _tcfg(rotations=0, shuffle=False, steps=200), checkpoint=ckpt, stop_at=100)
