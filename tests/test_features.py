@@ -316,6 +316,13 @@ def test_mesh_measures_in_worker_processes_equal_one_process():
     np.testing.assert_array_equal(mesh_measures(desc, resolution=24, errors="nan", workers=2), serial)
     with pytest.raises(ValueError, match="particle 23"):
         mesh_measures(desc, resolution=24, workers=2)
+    # with two that cannot be meshed, the first is named, once, though this process measures the
+    # last task (particles 32-39) while the worker measures the first
+    desc[39] = 0.0
+    for workers in (1, 2):
+        with pytest.raises(ValueError) as raised:
+            mesh_measures(desc, resolution=24, workers=workers)
+        assert str(raised.value).startswith("particle 23: ") and "particle 23: particle" not in str(raised.value)
     with pytest.raises(ValueError, match="workers must be >= 1"):
         mesh_measures(desc, workers=0)
 

@@ -1153,12 +1153,15 @@ def _measures(surface: _Surface) -> dict[str, float]:
 
 def _one(item, index: int, resolution: int, opt: _Options | None, details: bool, errors: str) -> dict[str, float]:
     """One particle's row: its features, or with `opt` None its `MEASURES` alone."""
+    where = f"particle {index}"
     try:
-        surface = _as_surface(item, f"particle {index}", resolution)
+        surface = _as_surface(item, where, resolution)
         return _measures(surface) if opt is None else _features(surface, opt, details)
     except ValueError as exc:
         if errors == "raise":
-            raise ValueError(f"particle {index}: {exc}") from exc
+            if str(exc).startswith(f"{where}:"):  # the mesh checks name it already
+                raise
+            raise ValueError(f"{where}: {exc}") from exc
         keys = MEASURES if opt is None else FEATURES + (DETAILS if details else ())
         return {**{key: math.nan for key in keys}, "error": str(exc)}
 
@@ -1381,16 +1384,24 @@ def _run_chunks(items, resolution, opt, details, errors, workers, progress, alon
                 tasks += more
                 shown.total = len(tasks)
                 queue(more)
+            # an error is raised for the first failing task in order, wherever it was measured, so
+            # that the particle an error names does not depend on which process got there first
             results = [None] * len(tasks)
             with threadpool_limits(1):
                 for j in range(len(tasks) - 1, -1, -1):
                     if not futures[j].cancel():
                         break
-                    results[j] = _chunk(tasks[j])
+                    try:
+                        results[j] = _chunk(tasks[j])
+                    except ValueError as exc:
+                        results[j] = exc
+                        break
                     shown.update(1)
             for j, fut in enumerate(futures):
                 if results[j] is None:
                     results[j] = fut.result()
+                elif isinstance(results[j], ValueError):
+                    raise results[j]
         finally:
             for fut in futures:  # after an error, the pool's shutdown would otherwise run them all
                 fut.cancel()
