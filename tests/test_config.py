@@ -80,12 +80,46 @@ def test_validate_gives_typed_values(default_cfg):
     ("data.repair=fill", ["data.repair must be one of none, largest_component"]),
     ("data.scale=0", ["data.scale must be > 0"]),
     ("data.scale=1000", ["data.scale applies to lengths read from files", "data.synth.units"]),
+    ("small_set.max_parents=-1", ["small_set.max_parents must be >= 0"]),
+    ("small_set.prior=flat", ["small_set.prior must be one of standard, aggregate"]),
+    ("small_set.factors=some", ["small_set.factors must be one of"]),
+    ("small_set.inactive=drop", ["small_set.inactive must be one of keep, park"]),
+    ("small_set.select_spread=0", ["small_set.select_spread must be finite and > 0"]),
+    ("generate.select_spread=inf", ["generate.select_spread must be finite and > 0"]),
 ])
 def test_bad_configs_fail_with_the_key_named(tmp_path, override, words):
     with pytest.raises(C.ConfigError) as err:
         C.validate(C.compose([override], work_dir=tmp_path))
     for w in words:
         assert w in str(err.value)
+
+
+def test_a_small_set_is_trained_and_drawn_with_the_small_set_settings(default_cfg):
+    app = C.validate(default_cfg)
+    assert dataclasses.asdict(app.small_set) == dataclasses.asdict(C.SmallSetConfig())
+    assert app.small_set.max_parents == 20 and (app.generate.prior, app.train.inactive) == ("aggregate", "keep")
+    # one parent more than max_parents: the config as composed, the same object
+    same, changed = C.for_parents(app, 21)
+    assert same is app and changed == {}
+    small, changed = C.for_parents(app, 20)
+    s = app.small_set
+    assert (small.train.inactive, small.train.novelty_stop.enabled) == (s.inactive, s.novelty_stop) == ("park", True)
+    # the novelty checks draw as the small set's generation draws
+    for g in (small.train.novelty_stop, small.generate):
+        assert (g.prior, g.factors) == ("standard", "conditional")
+    assert small.generate.select_spread == 1.25 and app.generate.select_spread == 1.0
+    assert changed == {"train.inactive": "park", "train.novelty_stop.enabled": True,
+                       "train.novelty_stop.prior": "standard", "train.novelty_stop.factors": "conditional",
+                       "generate.prior": "standard", "generate.factors": "conditional", "generate.select_spread": 1.25}
+    # everything else is the composed config's
+    assert dataclasses.replace(small, train=app.train, generate=app.generate) == app
+    assert small.train.steps == app.train.steps and small.generate.count == app.generate.count
+    # 0: no set is small
+    off = dataclasses.replace(app, small_set=dataclasses.replace(app.small_set, max_parents=0))
+    assert C.for_parents(off, 1) == (off, {})
+    # a small-set draw that needs the aggregate prior is refused, naming the key
+    with pytest.raises(ValueError, match="small_set.factors .smoothed. draws each clone.s parent"):
+        dataclasses.replace(app.small_set, factors="smoothed")
 
 
 def test_validate_checks_plain_configs_too(default_cfg):

@@ -537,3 +537,70 @@ def test_generate_stage_chooses_from_a_pool_by_default(tmp_path, monkeypatch):
     for bad in ("-0.5", "inf"):
         with pytest.raises(ValueError, match="generate.select_jitter"):
             small_cfg(*base, f"generate.select_jitter={bad}")
+    for bad in ("0", "-1", "inf"):
+        with pytest.raises(ValueError, match="generate.select_spread"):
+            small_cfg(*base, f"generate.select_spread={bad}")
+
+
+def test_widen_factors_scales_each_factors_deviation_from_the_parents_mean():
+    rng = np.random.default_rng(3)
+    parent_log_reach, parent_cond = rng.normal(0.5, 0.2, 12), rng.normal([0.0, 1.0], [1.0, 0.5], (12, 2))
+    reach, cond = np.exp(rng.normal(0.5, 0.2, 400)), rng.normal(0.0, 1.0, (400, 2)).astype(np.float32)
+    assert G.widen_factors(reach, cond, parent_log_reach, parent_cond, 1.0) == (reach, cond)
+    wide_reach, wide_cond = G.widen_factors(reach, cond, parent_log_reach, parent_cond, 1.5)
+    np.testing.assert_allclose(np.log(wide_reach) - parent_log_reach.mean(),
+                               1.5 * (np.log(reach) - parent_log_reach.mean()), rtol=1e-12)
+    np.testing.assert_allclose(wide_cond - parent_cond.mean(0), 1.5 * (cond - parent_cond.mean(0)), rtol=1e-5, atol=1e-6)
+    assert wide_cond.dtype == np.float32 and wide_cond.shape == cond.shape
+    # a joint (no reach) or unconditional (no conditions) model: nothing to widen there
+    assert G.widen_factors(None, None, np.zeros(12), np.zeros((12, 0)), 1.5) == (None, None)
+
+
+def test_generate_stage_widens_only_the_pools_factors(tmp_path, monkeypatch):
+    import mbgen.stages.generate as stage
+
+    base = ["train.steps=100", "generate.count=10", "generate.arithmetic.enabled=false",
+            "generate.targeted.enabled=false", "generate.validate.resolution=16", "generate.mesh_resolution=16"]
+    fake_stage(tmp_path, "serialize", {"avatars.npz": toy_avatars(N=8).save})
+    train_stage(small_cfg(*base), StageContext(run_dir=tmp_path, stage="train"))
+    write_manifest(tmp_path, "train")
+    spreads = []
+
+    def spy(reach, cond, parent_log_reach, parent_cond, spread):
+        spreads.append(spread)
+        return widen(reach, cond, parent_log_reach, parent_cond, spread)
+
+    widen = stage.widen_factors
+    monkeypatch.setattr(stage, "widen_factors", spy)
+    generate_stage(small_cfg(*base, "generate.select=none", "generate.select_spread=1.5"),
+                   StageContext(run_dir=tmp_path, stage="generate"))
+    assert spreads == []  # without a pool the clones are the draw's own
+    m = generate_stage(small_cfg(*base, "generate.select_pool=2", "generate.select_spread=1.5"),
+                       StageContext(run_dir=tmp_path, stage="generate"))
+    assert spreads and set(spreads) == {1.5} and m["pooled"] == 20
+    chosen = AvatarSet.load(tmp_path / "generate" / "clones.npz")
+    assert chosen.meta["select_spread"] == 1.5
+
+
+def test_a_small_set_is_trained_and_drawn_as_small_set_says(tmp_path):
+    """At most small_set.max_parents parents: the train stage stops on novelty and parks inactive
+    points, and records it with the model; the generate stage draws that model's clones from N(0, I),
+    factors read through z, from a wider pool. One parent more: the settings as composed."""
+    import json
+
+    base = ["train.steps=100", "generate.count=10", "generate.select_pool=2", "generate.arithmetic.enabled=false",
+            "generate.targeted.enabled=false", "generate.validate.resolution=16", "generate.mesh_resolution=16"]
+    fake_stage(tmp_path, "serialize", {"avatars.npz": toy_avatars(N=8).save})
+    small = small_cfg(*base, "small_set.max_parents=8")
+    assert train_stage(small, StageContext(run_dir=tmp_path, stage="train"))["small_set"] == 1.0
+    write_manifest(tmp_path, "train")
+    meta = json.loads((tmp_path / "train" / "model" / "config.json").read_text())
+    assert meta["parents"] == 8 and meta["small_set"]["train.novelty_stop.enabled"] is True
+    assert meta["train"]["inactive"] == "park" and meta["train"]["novelty_stop"]["enabled"] is True
+    assert (meta["train"]["novelty_stop"]["prior"], meta["train"]["novelty_stop"]["factors"]) == ("standard", "conditional")
+    assert generate_stage(small, StageContext(run_dir=tmp_path, stage="generate"))["small_set"] == 1.0
+    clones = AvatarSet.load(tmp_path / "generate" / "clones.npz").meta
+    assert (clones["prior"], clones["factors"], clones["select_spread"]) == ("standard", "conditional", 1.25)
+    m = generate_stage(small_cfg(*base, "small_set.max_parents=7"), StageContext(run_dir=tmp_path, stage="generate"))
+    clones = AvatarSet.load(tmp_path / "generate" / "clones.npz").meta
+    assert m["small_set"] == 0.0 and (clones["prior"], clones["factors"], clones["select_spread"]) == ("aggregate", "smoothed", 1.0)

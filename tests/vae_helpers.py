@@ -34,6 +34,8 @@ SMALL = [
     "train.annealer.steps=200",
     "train.augment.rotations=1",
     "progress=false",
+    # the tests' toy sets are small; each test sets what it tests (test_config, test_train_stage: small_set)
+    "small_set.max_parents=0",
 ]
 
 

@@ -22,10 +22,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
-from mbgen.vae.settings import TrainConfig, VAEConfig, check_draw
+from mbgen.vae.settings import FACTOR_DRAWS, INACTIVE, PRIORS, TrainConfig, VAEConfig, check_draw
 
 __all__ = [
     "AppConfig",
+    "SmallSetConfig",
+    "for_parents",
     "ConfigError",
     "CONF_DIR",
     "compose",
@@ -482,6 +484,7 @@ class GenerateConfig:
     select: str = "matched"
     select_pool: float = 5.0
     select_jitter: Optional[float] = 0.5
+    select_spread: float = 1.0
     workers: int = 2
     mesh_resolution: int = 48
     arithmetic: ArithmeticConfig = field(default_factory=ArithmeticConfig)
@@ -501,6 +504,8 @@ class GenerateConfig:
         _check(self.select_pool >= 1, "generate.select_pool", f"must be >= 1; got {self.select_pool}")
         _check(self.select_jitter is None or (self.select_jitter >= 0 and math.isfinite(self.select_jitter)),
                "generate.select_jitter", f"must be finite and >= 0, or null; got {self.select_jitter}")
+        _check(self.select_spread > 0 and math.isfinite(self.select_spread), "generate.select_spread",
+               f"must be finite and > 0; got {self.select_spread}")
         _check(self.workers >= 1, "generate.workers", f"must be >= 1; got {self.workers}")
         check_draw(self, "generate")
 
@@ -719,6 +724,34 @@ DEFAULT_STAGES = ["segment", "serialize", "train", "generate", "evaluate", "prio
 
 
 @dataclass
+class SmallSetConfig:
+    """How a set of at most `max_parents` scans is trained and drawn instead (conf/config.yaml,
+    `small_set`; `for_parents`). On a dozen grains the VAE learns its parents as a lookup and the
+    default draw around their posteriors gives 38-48 % copies; stopped on novelty, drawn from N(0, I)
+    with the factors read through z, and chosen from a wider pool, the same sets lose 3-7 % of draws
+    at the parents' spread (experiments/small_data, "Small sets: stopped on novelty, a wider pool")."""
+
+    # sets of at most this many parents (0: none); the larger sets keep the settings as composed
+    max_parents: int = 20
+    # train.novelty_stop.enabled, with its checks drawing as `prior` / `factors` below
+    novelty_stop: bool = True
+    inactive: str = "park"
+    prior: str = "standard"
+    factors: str = "conditional"
+    select_spread: float = 1.25
+
+    def __post_init__(self):
+        _check(self.max_parents >= 0, "small_set.max_parents", f"must be >= 0; got {self.max_parents}")
+        _one_of(self.inactive, "small_set.inactive", INACTIVE)
+        _one_of(self.prior, "small_set.prior", PRIORS)
+        _one_of(self.factors, "small_set.factors", FACTOR_DRAWS)
+        _check(self.select_spread > 0 and math.isfinite(self.select_spread), "small_set.select_spread",
+               f"must be finite and > 0; got {self.select_spread}")
+        _check(self.prior == "aggregate" or self.factors not in ("parent", "smoothed"), "small_set.factors",
+               f"'{self.factors}' draws each clone's parent: it needs small_set.prior=aggregate; got {self.prior!r}")
+
+
+@dataclass
 class AppConfig:
     """The whole config of one run (conf/config.yaml and one choice per group)."""
 
@@ -742,9 +775,29 @@ class AppConfig:
     prior_check: PriorCheckConfig = field(default_factory=PriorCheckConfig)
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     export: ExportConfig = field(default_factory=ExportConfig)
+    small_set: SmallSetConfig = field(default_factory=SmallSetConfig)
 
     def __post_init__(self):
         _one_of(self.on_stale, "on_stale", ("fail", "rerun"))
+
+
+def for_parents(cfg: AppConfig, parents: int) -> tuple[AppConfig, dict[str, Any]]:
+    """`cfg` as a set of `parents` scans is trained and drawn: with `small_set`'s settings in
+    train and generate when parents <= small_set.max_parents (`SmallSetConfig`), else `cfg`
+    itself. Returns (config, the settings changed as {dotted key: value}; empty when none). The
+    train and generate stages both call it with the model's parent count, so a model and its
+    clones follow one choice; each stage logs what it changed."""
+    small = cfg.small_set
+    if parents > small.max_parents:
+        return cfg, {}
+    draw = {"prior": small.prior, "factors": small.factors}
+    stop = dataclasses.replace(cfg.train.novelty_stop, enabled=bool(small.novelty_stop), **draw)
+    train = dataclasses.replace(cfg.train, inactive=small.inactive, novelty_stop=stop)
+    generate = dataclasses.replace(cfg.generate, select_spread=float(small.select_spread), **draw)
+    changed = {"train.inactive": small.inactive, "train.novelty_stop.enabled": bool(small.novelty_stop),
+               **{f"train.novelty_stop.{k}": v for k, v in draw.items()},
+               **{f"generate.{k}": v for k, v in draw.items()}, "generate.select_spread": float(small.select_spread)}
+    return dataclasses.replace(cfg, train=train, generate=generate), changed
 
 
 # --------------------------------------------------------------------------------------------

@@ -36,6 +36,7 @@ __all__ = [
     "draw_until",
     "draw_clone_factors",
     "draw_clone_inputs",
+    "widen_factors",
     "validity_options",
     "reject_copies",
     "match_descriptors",
@@ -106,6 +107,24 @@ def draw_clone_factors(standardizer, key: jax.Array, z, *, kind: str = "independ
                      pick=pick, ridge=ridge, jitter=jitter, prior=prior)
     reach = np.exp(f[:, 0].astype(np.float64)) if factored else None
     return reach, (f[:, int(factored):] if nc else None)
+
+
+def widen_factors(reach, cond, parent_log_reach, parent_cond, spread: float):
+    """The clones' factors with each one's deviation from the parents' mean times `spread`: log reach
+    (size) and conditions (aspects), z left alone. The pool of generate.select=matched is a proposal
+    that `select_matched` brings back to the parents' distribution, so it may reach wider than they
+    do; the decoder follows its aspects with a gain below 1, so a pool drawn at the parents' own spread
+    lacks the elongated and flat tails (experiments/clone_spread, "A wider pool"). Widening z instead
+    breaks clones into pieces (ottawa_10: 31 % of draws at 1.25 x). `spread` 1 returns the inputs."""
+    if spread == 1.0:
+        return reach, cond
+    if reach is not None:
+        mean = float(np.mean(parent_log_reach))
+        reach = np.exp(mean + spread * (np.log(np.asarray(reach, np.float64)) - mean))
+    if cond is not None and np.size(cond):
+        mean = np.asarray(parent_cond, np.float64).mean(axis=0)
+        cond = (mean + spread * (np.asarray(cond, np.float64) - mean)).astype(np.float32)
+    return reach, cond
 
 
 def draw_clone_inputs(standardizer, key: jax.Array, count: int, latent: int, *, prior: str, prior_scale: float,

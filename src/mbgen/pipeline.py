@@ -47,8 +47,8 @@ STAGES: dict[str, tuple[str, tuple[str, ...]]] = {
 STAGE_GROUPS: dict[str, tuple[str, ...]] = {
     "segment": ("data", "segment"),
     "serialize": ("serializer",),
-    "train": ("model", "train"),
-    "generate": ("generate",),
+    "train": ("model", "train", "small_set"),
+    "generate": ("generate", "small_set"),
     "evaluate": ("evaluate",),
     "prior_check": ("prior_check",),
     "export": ("export",),

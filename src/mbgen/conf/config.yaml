@@ -30,6 +30,21 @@ progress: true
 compile_cache: ~/.cache/mbgen/jax
 # a finished stage whose inputs changed since it ran: stop with an error (fail) or redo it (rerun)
 on_stale: fail
+# a set of at most max_parents scans is trained and drawn with these instead of the train / generate
+# settings as composed (mbgen.config.for_parents; the stages log what they changed). On a dozen grains the
+# VAE learns its parents as a lookup: the default draw gives 38-48 % copies and clones that sit near their
+# parents. Stopped on novelty, drawn from N(0, I) with the factors read through z, and chosen from a pool
+# with 1.25 x wider factors, ottawa_10 and cobble_20 reject 3-7 % of draws, their clones sit farther from
+# the parents, and cobble_20 keeps every std error within 10 % (experiments/small_data, "Small sets:
+# stopped on novelty, a wider pool"). 0: every set as composed
+small_set:
+  max_parents: 20
+  # train.novelty_stop.enabled, its checks drawing as prior / factors below
+  novelty_stop: true
+  inactive: park
+  prior: standard
+  factors: conditional
+  select_spread: 1.25
 
 # run folders go under outputs/ in the folder mbgen starts in (relative: the sweep's parent process
 # resolves these before any job's runtime paths exist). The `mbgen` command replaces both with a

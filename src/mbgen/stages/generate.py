@@ -24,10 +24,10 @@ import jax
 import numpy as np
 
 from mbgen import plots
-from mbgen.config import AppConfig
+from mbgen.config import AppConfig, for_parents
 from mbgen.generate import (add_latents, check_solids, decode_latents, interpolate_latents, noise_latents,
                             reject_copies, round_key, draw_clone_inputs, sample_latents, select_matched, sized,
-                            targeted_generation, Delivery, draw_until, validity_options)
+                            targeted_generation, Delivery, draw_until, validity_options, widen_factors)
 from mbgen.io.files import atomic_write
 from mbgen.metaball import AvatarSet, Metaball
 from mbgen.vae.train import load_model
@@ -64,7 +64,7 @@ def _shard_fingerprint(model_dir: Path, g) -> str:
 
     settings = {k: v for k, v in dataclasses.asdict(g).items()
                 if k not in ("shard", "num_shards", "arithmetic", "targeted", "mesh_resolution", "workers")
-                and not (k in ("select_pool", "select_jitter") and g.select == "none")}
+                and not (k in ("select_pool", "select_jitter", "select_spread") and g.select == "none")}
     files = {p.relative_to(model_dir).as_posix(): file_sha256(p) for p in sorted(Path(model_dir).rglob("*")) if p.is_file()}
     key = {"settings": settings, "model": files, "mbgen_version": code_version()}
     return hashlib.sha256(json.dumps(key, sort_keys=True, default=str).encode()).hexdigest()
@@ -132,9 +132,19 @@ def _refuse_short(delivery: Delivery, count: int, asked: str, cap: str, model_di
 
 def run(cfg: AppConfig, ctx) -> dict[str, float]:
     """train/model/ → generate/clones.npz (+ arithmetic/, targeted/)."""
-    g = cfg.generate
     model_dir = ctx.artefact("train", "model")
     model, st, mconf = load_model(model_dir, expect=cfg.model)
+    # a small set's clones are drawn as its model was trained (config.for_parents); models saved
+    # before the record of their parent count are counted from their latents
+    parents = mconf.get("parents")
+    if parents is None:
+        with np.load(Path(model_dir) / "latents.npz", allow_pickle=False) as zf:
+            parents = len(zf["mu"])
+    cfg, small = for_parents(cfg, int(parents))
+    if small:
+        log.info("generate: %d parents <= small_set.max_parents=%d: %s", int(parents), cfg.small_set.max_parents,
+                 ", ".join(f"{k}={v}" for k, v in small.items() if k.startswith("generate.")))
+    g = cfg.generate
     units = str(mconf.get("units", "m"))
     out = ctx.stage_dir
     key = jax.random.key(int(g.seed))
@@ -171,6 +181,8 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
                                            prior_scale=float(g.prior_scale), factors=str(g.factors),
                                            jitter=float(g.factor_jitter), ridge=float(g.factor_ridge), mu=parent_mu,
                                            logvar=parent_logvar, log_reach=parent_log_reach, cond=parent_cond)
+        if g.select != "none":  # the pool's proposal; the choice brings it back to the parents' spread
+            reach, cond = widen_factors(reach, cond, parent_log_reach, parent_cond, float(g.select_spread))
         desc = decode_latents(model, st, z, reach, cond)
         t1 = time.time()
         valid, why, _ = check_solids(desc, **vcheck)
@@ -246,7 +258,8 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
             "factors": str(g.factors), "factor_jitter": float(g.factor_jitter),
             "sampled": delivery.drawn, "accepted": delivery.accepted,
             "acceptance_rate": delivery.acceptance_rate, "rejected": reasons, "select": str(g.select),
-            "select_pool": float(g.select_pool), "select_jitter": g.select_jitter, "pooled": pooled}
+            "select_pool": float(g.select_pool), "select_jitter": g.select_jitter,
+            "select_spread": float(g.select_spread), "pooled": pooled}
     AvatarSet(k=clones[..., 0], centers=clones[..., 1:], names=names, units=units,
               source=f"mbgen generate from {model_dir}", metrics={"reach": clone_reach}, meta=meta).save(out / "clones.npz")
     metrics = {
@@ -266,6 +279,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
         # which joined shards may hold a few more of than count)
         "pooled": float(pooled),
         "select_seconds": seconds["select"],
+        "small_set": float(bool(small)),
     }
     log.info("generate: %s", delivery.summary())
 

@@ -5,15 +5,18 @@ An interrupted stage resumes from ``train/checkpoint.npz`` (`mbgen.vae.train.fit
 
 from __future__ import annotations
 
+import logging
 import shutil
 import time
 
 import numpy as np
 
-from mbgen.config import AppConfig
+from mbgen.config import AppConfig, for_parents
 from mbgen.metaball import AvatarSet
 from mbgen.vae.data import as_descriptors, orient_descriptors, scale_avatars
 from mbgen.vae.train import active_units, decode, encode, fit, save_model, write_history_csv
+
+log = logging.getLogger(__name__)
 
 
 def run(cfg: AppConfig, ctx) -> dict[str, float]:
@@ -25,6 +28,10 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
 
     src = ctx.artefact("serialize", "avatars.npz")
     avatars = AvatarSet.load(src)
+    cfg, small = for_parents(cfg, len(avatars))
+    if small:
+        log.info("train: %d parents <= small_set.max_parents=%d: %s (small_set.max_parents=0: as composed)",
+                 len(avatars), cfg.small_set.max_parents, ", ".join(f"{k}={v}" for k, v in small.items()))
     vcfg, tcfg = cfg.model, cfg.train
     desc = as_descriptors(avatars, n_control=vcfg.n_control, where=str(src))
     out = ctx.stage_dir
@@ -48,6 +55,8 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
         "source": str(src),
         "parents": len(avatars),
         "train": tcfg.to_dict(),
+        # the small-set settings this model was trained with ({} for a larger set; config.for_parents)
+        "small_set": small,
         "steps_done": int(state.step),
         "final": {key: float(history[key][-1]) for key in ("loss", "recon", "kl", "beta")},
         "active_units": au,
@@ -85,6 +94,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
         "recon_parents_physical": recon_phys,
         "active_units": float(au),
         "steps": float(state.step),
+        "small_set": float(bool(small)),
         **({"novelty_copy_rate": float(history["novelty_copy_rate"][-1])} if "novelty_copy_rate" in history else {}),
         "seconds": seconds,
         # steps run in this call (fewer than `steps` after a resume), compile time included

@@ -56,6 +56,11 @@ copy_factor: ${evaluate.novelty.copy_factor}
 select: matched
 select_pool: 5.0
 select_jitter: 0.5
+# the pool's sizes and aspects (the decoder's factors) drawn with their deviations from the parents' mean
+# times select_spread (z as drawn; mbgen.generate.widen_factors): a wider proposal reaches the flat and
+# elongated tails that the decoder's gain below 1 leaves short, and the choice brings the delivered
+# clones back to the parents' spread (experiments/clone_spread, "A wider pool"); 1: the draw's own
+select_spread: 1.0
 # processes that mesh the pool for select=matched (spawned; 1: in the stage's own process): the
 # evaluate stage's feature workers
 workers: ${evaluate.workers}
