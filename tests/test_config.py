@@ -97,11 +97,11 @@ def test_bad_configs_fail_with_the_key_named(tmp_path, override, words):
 def test_a_small_set_is_trained_and_drawn_with_the_small_set_settings(default_cfg):
     app = C.validate(default_cfg)
     assert dataclasses.asdict(app.small_set) == dataclasses.asdict(C.SmallSetConfig())
-    assert app.small_set.max_parents == 20 and (app.generate.prior, app.train.inactive) == ("aggregate", "keep")
+    assert app.small_set.max_parents == 30 and (app.generate.prior, app.train.inactive) == ("aggregate", "keep")
     # one parent more than max_parents: the config as composed, the same object
-    same, changed = C.for_parents(app, 21)
+    same, changed = C.for_parents(app, 31)
     assert same is app and changed == {}
-    small, changed = C.for_parents(app, 20)
+    small, changed = C.for_parents(app, 30)
     s = app.small_set
     assert (small.train.inactive, small.train.novelty_stop.enabled) == (s.inactive, s.novelty_stop) == ("park", True)
     # the novelty checks draw as the small set's generation draws

@@ -727,12 +727,13 @@ DEFAULT_STAGES = ["segment", "serialize", "train", "generate", "evaluate", "prio
 class SmallSetConfig:
     """How a set of at most `max_parents` scans is trained and drawn instead (conf/config.yaml,
     `small_set`; `for_parents`). On a dozen grains the VAE learns its parents as a lookup and the
-    default draw around their posteriors gives 38-48 % copies; stopped on novelty, drawn from N(0, I)
-    with the factors read through z, and chosen from a wider pool, the same sets lose 3-7 % of draws
-    at the parents' spread (experiments/small_data, "Small sets: stopped on novelty, a wider pool")."""
+    default draw around their posteriors rejects 38-48 % of draws, most as copies; stopped on novelty, drawn from N(0, I)
+    with the factors read through z, and chosen from a wider pool, the same sets lose 3-7 % of draws,
+    and the clones sit farther from their parents at much the same spread (experiments/small_data,
+    "Small sets: stopped on novelty, a wider pool")."""
 
     # sets of at most this many parents (0: none); the larger sets keep the settings as composed
-    max_parents: int = 20
+    max_parents: int = 30
     # train.novelty_stop.enabled, with its checks drawing as `prior` / `factors` below
     novelty_stop: bool = True
     inactive: str = "park"

@@ -114,8 +114,9 @@ def widen_factors(reach, cond, parent_log_reach, parent_cond, spread: float):
     (size) and conditions (aspects), z left alone. The pool of generate.select=matched is a proposal
     that `select_matched` brings back to the parents' distribution, so it may reach wider than they
     do; the decoder follows its aspects with a gain below 1, so a pool drawn at the parents' own spread
-    lacks the elongated and flat tails (experiments/clone_spread, "A wider pool"). Widening z instead
-    breaks clones into pieces (ottawa_10: 31 % of draws at 1.25 x). `spread` 1 returns the inputs."""
+    lacks the elongated and flat tails (experiments/small_data, "Small sets: stopped on novelty, a
+    wider pool"). Widening z instead breaks clones into pieces (ottawa_10: 31 % of draws at 1.25 x).
+    `spread` 1 returns the inputs."""
     if spread == 1.0:
         return reach, cond
     if reach is not None:

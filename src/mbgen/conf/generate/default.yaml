@@ -59,7 +59,8 @@ select_jitter: 0.5
 # the pool's sizes and aspects (the decoder's factors) drawn with their deviations from the parents' mean
 # times select_spread (z as drawn; mbgen.generate.widen_factors): a wider proposal reaches the flat and
 # elongated tails that the decoder's gain below 1 leaves short, and the choice brings the delivered
-# clones back to the parents' spread (experiments/clone_spread, "A wider pool"); 1: the draw's own
+# clones back to the parents' spread; 1: the draw's own. Sets of at most small_set.max_parents scans are
+# drawn at 1.25 (conf/config.yaml; experiments/small_data, "Small sets: stopped on novelty, a wider pool")
 select_spread: 1.0
 # processes that mesh the pool for select=matched (spawned; 1: in the stage's own process): the
 # evaluate stage's feature workers
