@@ -494,14 +494,24 @@ def test_selection_descriptors_are_the_mesh_aspects_the_sphericity_and_the_log_v
     assert np.isnan(G.selection_descriptors(speck)).all()
 
 
-def test_generate_stage_chooses_from_a_pool_by_default(tmp_path, monkeypatch):
-    import mbgen.stages.generate as stage
+# a generate stage's settings small enough for a test, on a model `_trained` made
+STAGE_BASE = ["train.steps=100", "generate.arithmetic.enabled=false", "generate.targeted.enabled=false",
+              "generate.validate.resolution=16", "generate.mesh_resolution=16"]
 
-    base = ["train.steps=100", "generate.count=20", "generate.arithmetic.enabled=false",
-            "generate.targeted.enabled=false", "generate.validate.resolution=16", "generate.mesh_resolution=16"]
+
+def _trained(tmp_path, *extra) -> list[str]:
+    """A model trained on 8 toy avatars in tmp_path (train/ finished); returns the overrides used."""
+    base = [*STAGE_BASE, *extra]
     fake_stage(tmp_path, "serialize", {"avatars.npz": toy_avatars(N=8).save})
     train_stage(small_cfg(*base), StageContext(run_dir=tmp_path, stage="train"))
     write_manifest(tmp_path, "train")
+    return base
+
+
+def test_generate_stage_chooses_from_a_pool_by_default(tmp_path, monkeypatch):
+    import mbgen.stages.generate as stage
+
+    base = _trained(tmp_path, "generate.count=20")
     plain = generate_stage(small_cfg(*base, "generate.select=none"), StageContext(run_dir=tmp_path, stage="generate"))
     assert plain["pooled"] == plain["clones"] == 20 and plain["select_seconds"] == 0
     calls = []
@@ -559,11 +569,7 @@ def test_widen_factors_scales_each_factors_deviation_from_the_parents_mean():
 def test_generate_stage_widens_only_the_pools_factors(tmp_path, monkeypatch):
     import mbgen.stages.generate as stage
 
-    base = ["train.steps=100", "generate.count=10", "generate.arithmetic.enabled=false",
-            "generate.targeted.enabled=false", "generate.validate.resolution=16", "generate.mesh_resolution=16"]
-    fake_stage(tmp_path, "serialize", {"avatars.npz": toy_avatars(N=8).save})
-    train_stage(small_cfg(*base), StageContext(run_dir=tmp_path, stage="train"))
-    write_manifest(tmp_path, "train")
+    base = _trained(tmp_path, "generate.count=10")
     spreads = []
 
     def spy(reach, cond, parent_log_reach, parent_cond, spread):
@@ -588,8 +594,7 @@ def test_a_small_set_is_trained_and_drawn_as_small_set_says(tmp_path):
     factors read through z, from a wider pool. One parent more: the settings as composed."""
     import json
 
-    base = ["train.steps=100", "generate.count=10", "generate.select_pool=2", "generate.arithmetic.enabled=false",
-            "generate.targeted.enabled=false", "generate.validate.resolution=16", "generate.mesh_resolution=16"]
+    base = [*STAGE_BASE, "generate.count=10", "generate.select_pool=2"]
     fake_stage(tmp_path, "serialize", {"avatars.npz": toy_avatars(N=8).save})
     small = small_cfg(*base, "small_set.max_parents=8")
     assert train_stage(small, StageContext(run_dir=tmp_path, stage="train"))["small_set"] == 1.0
