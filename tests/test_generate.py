@@ -609,3 +609,12 @@ def test_a_small_set_is_trained_and_drawn_as_small_set_says(tmp_path):
     m = generate_stage(small_cfg(*base, "small_set.max_parents=7"), StageContext(run_dir=tmp_path, stage="generate"))
     clones = AvatarSet.load(tmp_path / "generate" / "clones.npz").meta
     assert m["small_set"] == 0.0 and (clones["prior"], clones["factors"], clones["select_spread"]) == ("aggregate", "smoothed", 1.0)
+    # a model trained as composed is drawn as composed, whatever small_set says now
+    import shutil
+
+    shutil.rmtree(tmp_path / "train")
+    train_stage(small_cfg(*base), StageContext(run_dir=tmp_path, stage="train"))
+    write_manifest(tmp_path, "train")
+    assert json.loads((tmp_path / "train" / "model" / "config.json").read_text())["small_set"] == {}
+    m = generate_stage(small, StageContext(run_dir=tmp_path, stage="generate"))
+    assert m["small_set"] == 0.0 and AvatarSet.load(tmp_path / "generate" / "clones.npz").meta["prior"] == "aggregate"

@@ -134,13 +134,14 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     """train/model/ → generate/clones.npz (+ arithmetic/, targeted/)."""
     model_dir = ctx.artefact("train", "model")
     model, st, mconf = load_model(model_dir, expect=cfg.model)
-    # a small set's clones are drawn as its model was trained (config.for_parents); models saved
-    # before the record of their parent count are counted from their latents
+    # a small set's clones are drawn as its model was trained (config.for_parents): a model trained
+    # as composed ({} recorded) is drawn as composed, one trained as a small set as a small set unless
+    # small_set.max_parents now leaves it out; models saved before the record are judged by their count
     parents = mconf.get("parents")
     if parents is None:
         with np.load(Path(model_dir) / "latents.npz", allow_pickle=False) as zf:
             parents = len(zf["mu"])
-    cfg, small = for_parents(cfg, int(parents))
+    cfg, small = (cfg, {}) if mconf.get("small_set") == {} else for_parents(cfg, int(parents))
     if small:
         log.info("generate: %d parents <= small_set.max_parents=%d: %s", int(parents), cfg.small_set.max_parents,
                  ", ".join(f"{k}={v}" for k, v in small.items() if k.startswith("generate.")))
