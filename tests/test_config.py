@@ -15,6 +15,7 @@ GROUPS = {
     "paths": C.PathsConfig, "data": C.DataConfig, "segment": C.SegmentConfig, "serializer": C.SerializerConfig,
     "model": VAEConfig, "train": TrainConfig, "generate": C.GenerateConfig, "evaluate": C.EvaluateConfig,
     "prior_check": C.PriorCheckConfig, "tracking": C.TrackingConfig, "export": C.ExportConfig,
+    "small_set": C.SmallSetConfig,
 }
 
 
@@ -86,6 +87,8 @@ def test_validate_gives_typed_values(default_cfg):
     ("small_set.inactive=drop", ["small_set.inactive must be one of keep, park"]),
     ("small_set.select_spread=0", ["small_set.select_spread must be finite and > 0"]),
     ("generate.select_spread=inf", ["generate.select_spread must be finite and > 0"]),
+    # a small set's novelty checks are checked up front, though the composed novelty_stop is off
+    ("train.novelty_stop.every=0", ["train.novelty_stop", "the settings a small set runs with"]),
 ])
 def test_bad_configs_fail_with_the_key_named(tmp_path, override, words):
     with pytest.raises(C.ConfigError) as err:
@@ -94,7 +97,7 @@ def test_bad_configs_fail_with_the_key_named(tmp_path, override, words):
         assert w in str(err.value)
 
 
-def test_a_small_set_is_trained_and_drawn_with_the_small_set_settings(default_cfg):
+def test_a_small_set_is_trained_and_drawn_with_the_small_set_settings(default_cfg, tmp_path):
     app = C.validate(default_cfg)
     assert dataclasses.asdict(app.small_set) == dataclasses.asdict(C.SmallSetConfig())
     assert app.small_set.max_parents == 30 and (app.generate.prior, app.train.inactive) == ("aggregate", "keep")
@@ -117,6 +120,11 @@ def test_a_small_set_is_trained_and_drawn_with_the_small_set_settings(default_cf
     # 0: no set is small
     off = dataclasses.replace(app, small_set=dataclasses.replace(app.small_set, max_parents=0))
     assert C.for_parents(off, 1) == (off, {})
+    # what a user gave that the small set replaces (the shipped defaults are not named)
+    assert C.small_set_overrides(app, changed) == {}
+    given = C.validate(C.compose(["generate.factors=parent", "train.inactive=park"], work_dir=tmp_path))
+    assert C.small_set_overrides(given, C.for_parents(given, 5)[1]) == {
+        "train.novelty_stop.factors": "parent", "generate.factors": "parent"}
     # a small-set draw that needs the aggregate prior is refused, naming the key
     with pytest.raises(ValueError, match="small_set.factors .smoothed. draws each clone.s parent"):
         dataclasses.replace(app.small_set, factors="smoothed")

@@ -573,19 +573,25 @@ def test_generate_stage_widens_only_the_pools_factors(tmp_path, monkeypatch):
     spreads = []
 
     def spy(reach, cond, parent_log_reach, parent_cond, spread):
+        # what it returns is what is decoded: a reach 100x the widened one marks it in clones.npz
         spreads.append(spread)
-        return widen(reach, cond, parent_log_reach, parent_cond, spread)
+        wide_reach, wide_cond = widen(reach, cond, parent_log_reach, parent_cond, spread)
+        return 100.0 * wide_reach, wide_cond
 
     widen = stage.widen_factors
     monkeypatch.setattr(stage, "widen_factors", spy)
-    generate_stage(small_cfg(*base, "generate.select=none", "generate.select_spread=1.5"),
-                   StageContext(run_dir=tmp_path, stage="generate"))
-    assert spreads == []  # without a pool the clones are the draw's own
+    with np.load(tmp_path / "train" / "model" / "latents.npz") as zf:
+        biggest = float(np.max(zf["reach"]))
+    # without a pool (select=none), or a pool no larger than count, the clones are the draw's own
+    for plain in (["generate.select=none"], ["generate.select_pool=1"]):
+        generate_stage(small_cfg(*base, *plain, "generate.select_spread=1.5"), StageContext(run_dir=tmp_path, stage="generate"))
+        clones = AvatarSet.load(tmp_path / "generate" / "clones.npz")
+        assert spreads == [] and clones.meta["select_spread"] == 1.0 and clones.metrics["reach"].max() < 10 * biggest
     m = generate_stage(small_cfg(*base, "generate.select_pool=2", "generate.select_spread=1.5"),
                        StageContext(run_dir=tmp_path, stage="generate"))
     assert spreads and set(spreads) == {1.5} and m["pooled"] == 20
     chosen = AvatarSet.load(tmp_path / "generate" / "clones.npz")
-    assert chosen.meta["select_spread"] == 1.5
+    assert chosen.meta["select_spread"] == 1.5 and chosen.metrics["reach"].min() > 10 * biggest
 
 
 def test_a_small_set_is_trained_and_drawn_as_small_set_says(tmp_path):
@@ -601,6 +607,7 @@ def test_a_small_set_is_trained_and_drawn_as_small_set_says(tmp_path):
     write_manifest(tmp_path, "train")
     meta = json.loads((tmp_path / "train" / "model" / "config.json").read_text())
     assert meta["parents"] == 8 and meta["small_set"]["train.novelty_stop.enabled"] is True
+    assert meta["novelty_checks"]  # the checks ran (one at the last step)
     assert meta["train"]["inactive"] == "park" and meta["train"]["novelty_stop"]["enabled"] is True
     assert (meta["train"]["novelty_stop"]["prior"], meta["train"]["novelty_stop"]["factors"]) == ("standard", "conditional")
     assert generate_stage(small, StageContext(run_dir=tmp_path, stage="generate"))["small_set"] == 1.0
@@ -618,3 +625,8 @@ def test_a_small_set_is_trained_and_drawn_as_small_set_says(tmp_path):
     assert json.loads((tmp_path / "train" / "model" / "config.json").read_text())["small_set"] == {}
     m = generate_stage(small, StageContext(run_dir=tmp_path, stage="generate"))
     assert m["small_set"] == 0.0 and AvatarSet.load(tmp_path / "generate" / "clones.npz").meta["prior"] == "aggregate"
+    # so is a model saved before the record (every such model was trained as composed)
+    path = tmp_path / "train" / "model" / "config.json"
+    path.write_text(json.dumps({k: v for k, v in json.loads(path.read_text()).items() if k != "small_set"}))
+    write_manifest(tmp_path, "train")
+    assert generate_stage(small, StageContext(run_dir=tmp_path, stage="generate"))["small_set"] == 0.0

@@ -34,7 +34,7 @@ SMALL = [
     "train.annealer.steps=200",
     "train.augment.rotations=1",
     "progress=false",
-    # the tests' toy sets are small; each test sets what it tests (test_config, test_train_stage: small_set)
+    # the tests' toy sets are small; the tests of small_set set it themselves (test_config, test_generate)
     "small_set.max_parents=0",
 ]
 

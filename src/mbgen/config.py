@@ -28,6 +28,7 @@ __all__ = [
     "AppConfig",
     "SmallSetConfig",
     "for_parents",
+    "small_set_overrides",
     "ConfigError",
     "CONF_DIR",
     "compose",
@@ -725,8 +726,8 @@ DEFAULT_STAGES = ["segment", "serialize", "train", "generate", "evaluate", "prio
 
 @dataclass
 class SmallSetConfig:
-    """How a set of at most `max_parents` scans is trained and drawn instead (conf/config.yaml,
-    `small_set`; `for_parents`). On a dozen grains the VAE learns its parents as a lookup and the
+    """How a set of at most `max_parents` scans is trained and drawn instead
+    (conf/small_set/default.yaml; `for_parents`). On a dozen grains the VAE learns its parents as a lookup and the
     default draw around their posteriors rejects 38-48 % of draws, most as copies; stopped on novelty, drawn from N(0, I)
     with the factors read through z, and chosen from a wider pool, the same sets lose 3-7 % of draws,
     and the clones sit farther from their parents at much the same spread (experiments/small_data,
@@ -799,6 +800,21 @@ def for_parents(cfg: AppConfig, parents: int) -> tuple[AppConfig, dict[str, Any]
                **{f"train.novelty_stop.{k}": v for k, v in draw.items()},
                **{f"generate.{k}": v for k, v in draw.items()}, "generate.select_spread": float(small.select_spread)}
     return dataclasses.replace(cfg, train=train, generate=generate), changed
+
+
+def small_set_overrides(cfg: AppConfig, changed: dict[str, Any]) -> dict[str, Any]:
+    """Of `changed` (`for_parents`), the keys whose composed value in `cfg` is not the shipped
+    default either: settings a user gave that the small set replaced ({dotted key: composed value})."""
+    defaults = {"train": TrainConfig(), "generate": GenerateConfig()}
+    out = {}
+    for key in changed:
+        group, *path = key.split(".")
+        ours, shipped = getattr(cfg, group), defaults[group]
+        for name in path:
+            ours, shipped = getattr(ours, name), getattr(shipped, name)
+        if ours != shipped and ours != changed[key]:
+            out[key] = ours
+    return out
 
 
 # --------------------------------------------------------------------------------------------
@@ -944,6 +960,13 @@ def validate(cfg) -> AppConfig:
         raise ConfigError(f"config key '{key}': {_reason(exc)}") from exc
     except ValueError as exc:
         raise ConfigError(f"{exc}; fix it in the config or on the command line") from exc
+    if app.small_set.max_parents > 0:
+        # what the train and generate stages will run on a small set, checked now, not when they start
+        try:
+            for_parents(app, 0)
+        except ValueError as exc:
+            raise ConfigError(f"{exc} (the settings a small set runs with, small_set.max_parents="
+                              f"{app.small_set.max_parents}); fix it in the config or on the command line") from exc
     return app
 
 

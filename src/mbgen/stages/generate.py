@@ -24,7 +24,7 @@ import jax
 import numpy as np
 
 from mbgen import plots
-from mbgen.config import AppConfig, for_parents
+from mbgen.config import AppConfig, for_parents, small_set_overrides
 from mbgen.generate import (add_latents, check_solids, decode_latents, interpolate_latents, noise_latents,
                             reject_copies, round_key, draw_clone_inputs, sample_latents, select_matched, sized,
                             targeted_generation, Delivery, draw_until, validity_options, widen_factors)
@@ -134,16 +134,17 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     """train/model/ → generate/clones.npz (+ arithmetic/, targeted/)."""
     model_dir = ctx.artefact("train", "model")
     model, st, mconf = load_model(model_dir, expect=cfg.model)
-    # a small set's clones are drawn as its model was trained (config.for_parents): a model trained
-    # as composed ({} recorded) is drawn as composed, one trained as a small set as a small set unless
-    # small_set.max_parents now leaves it out; models saved before the record are judged by their count
-    parents = mconf.get("parents")
-    if parents is None:
-        with np.load(Path(model_dir) / "latents.npz", allow_pickle=False) as zf:
-            parents = len(zf["mu"])
-    cfg, small = (cfg, {}) if mconf.get("small_set") == {} else for_parents(cfg, int(parents))
+    # a small set's clones are drawn as its model was trained (config.for_parents): one trained as a
+    # small set as a small set, unless small_set.max_parents now leaves it out; one trained as composed
+    # ({} recorded), or saved before the record (all trained as composed), as composed
+    composed = cfg
+    cfg, small = for_parents(cfg, int(mconf["parents"])) if mconf.get("small_set") else (cfg, {})
+    for key, value in small_set_overrides(composed, small).items():
+        if key.startswith("generate."):
+            log.warning("generate: %s=%s is replaced by the small set's %s (small_set.max_parents=0 keeps it)",
+                        key, value, small[key])
     if small:
-        log.info("generate: %d parents <= small_set.max_parents=%d: %s", int(parents), cfg.small_set.max_parents,
+        log.info("generate: %d parents <= small_set.max_parents=%d: %s", int(mconf["parents"]), cfg.small_set.max_parents,
                  ", ".join(f"{k}={v}" for k, v in small.items() if k.startswith("generate.")))
     g = cfg.generate
     units = str(mconf.get("units", "m"))
@@ -174,16 +175,18 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
         model, st, parent_mu, sized(st, parent_log_reach), cond_or_none(parent_cond))
 
     seconds = {"decode": 0.0, "check": 0.0, "copies": 0.0, "select": 0.0}
+    # the pool's factors are widened only for a choice to bring them back (a pool larger than count)
+    spread = float(g.select_spread) if g.select != "none" and float(g.select_pool) > 1 else 1.0
 
-    def draw_with(k_stream, size, round_):
+    def draw_with(k_stream, size, round_, spread):
         key = round_key(k_stream, round_)
         t0 = time.time()
         z, reach, cond = draw_clone_inputs(st, key, size, model.cfg.latent, prior=str(g.prior),
                                            prior_scale=float(g.prior_scale), factors=str(g.factors),
                                            jitter=float(g.factor_jitter), ridge=float(g.factor_ridge), mu=parent_mu,
                                            logvar=parent_logvar, log_reach=parent_log_reach, cond=parent_cond)
-        if g.select != "none":  # the pool's proposal; the choice brings it back to the parents' spread
-            reach, cond = widen_factors(reach, cond, parent_log_reach, parent_cond, float(g.select_spread))
+        if spread != 1.0:  # the pool's proposal; the choice brings it back to the parents' spread
+            reach, cond = widen_factors(reach, cond, parent_log_reach, parent_cond, spread)
         desc = decode_latents(model, st, z, reach, cond)
         t1 = time.time()
         valid, why, _ = check_solids(desc, **vcheck)
@@ -208,9 +211,13 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
         max_draws comes first, with a warning) whose mesh aspects, sphericity and volume spread as the
         parents' (`select_matched`)."""
         pool = want if g.select == "none" else max(want, math.ceil(float(g.select_pool) * want))
-        delivery = draw_until(lambda size, r: draw_with(k_stream, size, r), pool, max_draws=max_draws,
+        delivery = draw_until(lambda size, r: draw_with(k_stream, size, r, spread), pool, max_draws=max_draws,
                               batch=int(g.batch))
         kept = len(delivery.kept[0])
+        if spread != 1.0 and kept <= want:
+            log.warning("generate: generate.max_draws=%d left no pool to choose from (%d kept for %d); the %d "
+                        "delivered are drawn with sizes and aspects %.3g x as wide as the parents' "
+                        "(generate.select_spread)", max_draws, kept, want, kept, spread)
         if g.select != "none" and kept < pool:
             log.warning("generate: a pool of %d kept clones, not %d (select_pool=%s): generate.max_draws=%d came "
                         "first at acceptance rate %.3f; the %d delivered are chosen from fewer",
@@ -260,7 +267,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
             "sampled": delivery.drawn, "accepted": delivery.accepted,
             "acceptance_rate": delivery.acceptance_rate, "rejected": reasons, "select": str(g.select),
             "select_pool": float(g.select_pool), "select_jitter": g.select_jitter,
-            "select_spread": float(g.select_spread), "pooled": pooled}
+            "select_spread": spread, "pooled": pooled, "small_set": small}
     AvatarSet(k=clones[..., 0], centers=clones[..., 1:], names=names, units=units,
               source=f"mbgen generate from {model_dir}", metrics={"reach": clone_reach}, meta=meta).save(out / "clones.npz")
     metrics = {

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from mbgen.config import AppConfig, for_parents
+from mbgen.config import AppConfig, for_parents, small_set_overrides
 from mbgen.metaball import AvatarSet
 from mbgen.vae.data import as_descriptors, orient_descriptors, scale_avatars
 from mbgen.vae.train import active_units, decode, encode, fit, save_model, write_history_csv
@@ -28,7 +28,10 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
 
     src = ctx.artefact("serialize", "avatars.npz")
     avatars = AvatarSet.load(src)
+    composed = cfg
     cfg, small = for_parents(cfg, len(avatars))
+    for key, value in small_set_overrides(composed, small).items():
+        log.warning("train: %s=%s is replaced by the small set's %s (small_set.max_parents=0 keeps it)", key, value, small[key])
     if small:
         log.info("train: %d parents <= small_set.max_parents=%d: %s (small_set.max_parents=0: as composed)",
                  len(avatars), cfg.small_set.max_parents, ", ".join(f"{k}={v}" for k, v in small.items()))

@@ -295,7 +295,9 @@ def load_checkpoint(path: Path, trainer: Trainer) -> tuple[TrainState, dict[str,
 
     diff = sorted(key for key in ours if key not in same and plain(key, ours[key]) != plain(key, saved(key)))
     if diff:
-        raise ValueError(f"{path}: checkpoint was trained with different settings {diff}; delete it or restore them")
+        hint = ("; a set of at most small_set.max_parents scans is trained with small_set's inactive and novelty_stop"
+                if {"inactive", "novelty_stop"} & set(diff) else "")
+        raise ValueError(f"{path}: checkpoint was trained with different settings {diff}; delete it or restore them{hint}")
     template = trainer.init_state()
     params = _unflat(template.params, arrays, str(path), "params")
     opt_state = _unflat(template.opt_state, arrays, str(path), "opt")

@@ -6,6 +6,10 @@ defaults:
 # 300 clones (and 300 per baseline) per run keep the whole study within ~15 minutes on 2 cores
 generate:
   count: 300
+# the ablation measures the 20,000-step training it was built for: the stones are a small set, whose
+# early stop would end the runs at 3,000-8,000 steps (conf/small_set/default.yaml)
+small_set:
+  max_parents: 0
 tracking:
   tags:
     study: ablation_annealer

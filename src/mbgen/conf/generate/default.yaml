@@ -13,6 +13,8 @@ batch: 1000
 # KS rejecting phi and C in 13 of 72 seed-features over ottawa_10/100 and cobble_20, 3 seeds each;
 # with this draw +0.6 / +1.0 % and 2 of 72), at a narrower CSF spread (std error -9 -> -15 / -22 %)
 # and clones nearer their parents (experiments/clone_spread, "Why the clones are rounder")
+# (a set of at most small_set.max_parents scans: prior, factors and select_spread are small_set's,
+# conf/small_set/default.yaml)
 prior: aggregate
 prior_scale: 2.0
 # how a size-factored / aspect-conditioned model's factors f = (log reach, aspects) are drawn beside z
@@ -60,7 +62,7 @@ select_jitter: 0.5
 # times select_spread (z as drawn; mbgen.generate.widen_factors): a wider proposal reaches the flat and
 # elongated tails that the decoder's gain below 1 leaves short, and the choice brings the delivered
 # clones back to the parents' spread; 1: the draw's own. Sets of at most small_set.max_parents scans are
-# drawn at 1.25 (conf/config.yaml; experiments/small_data, "Small sets: stopped on novelty, a wider pool")
+# drawn at 1.25 (conf/small_set/default.yaml; experiments/small_data, "Small sets: stopped on novelty, a wider pool")
 select_spread: 1.0
 # processes that mesh the pool for select=matched (spawned; 1: in the stage's own process): the
 # evaluate stage's feature workers
