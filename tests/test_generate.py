@@ -603,7 +603,10 @@ def test_a_small_set_is_trained_and_drawn_as_small_set_says(tmp_path):
     base = [*STAGE_BASE, "generate.count=10", "generate.select_pool=2"]
     fake_stage(tmp_path, "serialize", {"avatars.npz": toy_avatars(N=8).save})
     small = small_cfg(*base, "small_set.max_parents=8")
-    assert train_stage(small, StageContext(run_dir=tmp_path, stage="train"))["small_set"] == 1.0
+    ctx = StageContext(run_dir=tmp_path, stage="train")
+    assert train_stage(small, ctx)["small_set"] == 1.0
+    # the run's params are the composed config; what the stage ran with is tagged beside them
+    assert ctx.tags["train/effective.train.inactive"] == "park" and ctx.tags["train/effective.generate.prior"] == "standard"
     write_manifest(tmp_path, "train")
     meta = json.loads((tmp_path / "train" / "model" / "config.json").read_text())
     assert meta["parents"] == 8 and meta["small_set"]["train.novelty_stop.enabled"] is True

@@ -143,7 +143,9 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
         if key.startswith("generate."):
             log.warning("generate: %s=%s is replaced by the small set's %s (small_set.max_parents=0 keeps it)",
                         key, value, small[key])
+    # the run's params are the config as composed; the settings the stage ran with go beside them as tags
     if small:
+        ctx.set_tags({f"effective.{k}": v for k, v in small.items()})
         log.info("generate: %d parents <= small_set.max_parents=%d: %s", int(mconf["parents"]), cfg.small_set.max_parents,
                  ", ".join(f"{k}={v}" for k, v in small.items() if k.startswith("generate.")))
     g = cfg.generate

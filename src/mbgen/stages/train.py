@@ -32,7 +32,9 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     cfg, small = for_parents(cfg, len(avatars))
     for key, value in small_set_overrides(composed, small).items():
         log.warning("train: %s=%s is replaced by the small set's %s (small_set.max_parents=0 keeps it)", key, value, small[key])
+    # the run's params are the config as composed; the settings the stage ran with go beside them as tags
     if small:
+        ctx.set_tags({f"effective.{k}": v for k, v in small.items()})
         log.info("train: %d parents <= small_set.max_parents=%d: %s (small_set.max_parents=0: as composed)",
                  len(avatars), cfg.small_set.max_parents, ", ".join(f"{k}={v}" for k, v in small.items()))
     vcfg, tcfg = cfg.model, cfg.train
