@@ -29,6 +29,7 @@ __all__ = [
     "SmallSetConfig",
     "for_parents",
     "small_set_overrides",
+    "small_set_for_stage",
     "ConfigError",
     "CONF_DIR",
     "compose",
@@ -800,6 +801,25 @@ def for_parents(cfg: AppConfig, parents: int) -> tuple[AppConfig, dict[str, Any]
                **{f"train.novelty_stop.{k}": v for k, v in draw.items()},
                **{f"generate.{k}": v for k, v in draw.items()}, "generate.select_spread": float(small.select_spread)}
     return dataclasses.replace(cfg, train=train, generate=generate), changed
+
+
+def small_set_for_stage(cfg: AppConfig, parents: int, ctx, stage: str) -> tuple[AppConfig, dict[str, Any]]:
+    """`for_parents` as the train and generate stages apply it: each setting of `stage`'s that a user
+    gave and the small set replaces is warned about, the settings the stage runs with are tagged on
+    its run (``effective.<key>``, beside the params, which are the config as composed) and logged."""
+    import logging
+
+    log = logging.getLogger(f"mbgen.stages.{stage}")
+    small_cfg, changed = for_parents(cfg, parents)
+    ours = {k: v for k, v in changed.items() if k.startswith(f"{stage}.")}
+    for key, value in small_set_overrides(cfg, ours).items():
+        log.warning("%s: %s=%s is replaced by the small set's %s (small_set.max_parents=0 keeps it)",
+                    stage, key, value, changed[key])
+    if changed:
+        ctx.set_tags({f"effective.{k}": v for k, v in changed.items()})
+        log.info("%s: %d parents <= small_set.max_parents=%d: %s (small_set.max_parents=0: as composed)", stage,
+                 parents, cfg.small_set.max_parents, ", ".join(f"{k}={v}" for k, v in ours.items()))
+    return small_cfg, changed
 
 
 def small_set_overrides(cfg: AppConfig, changed: dict[str, Any]) -> dict[str, Any]:

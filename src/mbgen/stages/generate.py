@@ -24,7 +24,7 @@ import jax
 import numpy as np
 
 from mbgen import plots
-from mbgen.config import AppConfig, for_parents, small_set_overrides
+from mbgen.config import AppConfig, small_set_for_stage
 from mbgen.generate import (add_latents, check_solids, decode_latents, interpolate_latents, noise_latents,
                             reject_copies, round_key, draw_clone_inputs, sample_latents, select_matched, sized,
                             targeted_generation, Delivery, draw_until, validity_options, widen_factors)
@@ -137,17 +137,10 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     # a small set's clones are drawn as its model was trained (config.for_parents): one trained as a
     # small set as a small set, unless small_set.max_parents now leaves it out; one trained as composed
     # ({} recorded), or saved before the record (all trained as composed), as composed
-    composed = cfg
-    cfg, small = for_parents(cfg, int(mconf["parents"])) if mconf.get("small_set") else (cfg, {})
-    for key, value in small_set_overrides(composed, small).items():
-        if key.startswith("generate."):
-            log.warning("generate: %s=%s is replaced by the small set's %s (small_set.max_parents=0 keeps it)",
-                        key, value, small[key])
-    # the run's params are the config as composed; the settings the stage ran with go beside them as tags
-    if small:
-        ctx.set_tags({f"effective.{k}": v for k, v in small.items()})
-        log.info("generate: %d parents <= small_set.max_parents=%d: %s", int(mconf["parents"]), cfg.small_set.max_parents,
-                 ", ".join(f"{k}={v}" for k, v in small.items() if k.startswith("generate.")))
+    if mconf.get("small_set"):
+        cfg, small = small_set_for_stage(cfg, int(mconf["parents"]), ctx, "generate")
+    else:
+        small = {}
     g = cfg.generate
     units = str(mconf.get("units", "m"))
     out = ctx.stage_dir
@@ -180,7 +173,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     # the pool's factors are widened only for a choice to bring them back (a pool larger than count)
     spread = float(g.select_spread) if g.select != "none" and float(g.select_pool) > 1 else 1.0
 
-    def draw_with(k_stream, size, round_, spread):
+    def draw_with(k_stream, size, round_):
         key = round_key(k_stream, round_)
         t0 = time.time()
         z, reach, cond = draw_clone_inputs(st, key, size, model.cfg.latent, prior=str(g.prior),
@@ -213,7 +206,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
         max_draws comes first, with a warning) whose mesh aspects, sphericity and volume spread as the
         parents' (`select_matched`)."""
         pool = want if g.select == "none" else max(want, math.ceil(float(g.select_pool) * want))
-        delivery = draw_until(lambda size, r: draw_with(k_stream, size, r, spread), pool, max_draws=max_draws,
+        delivery = draw_until(lambda size, r: draw_with(k_stream, size, r), pool, max_draws=max_draws,
                               batch=int(g.batch))
         kept = len(delivery.kept[0])
         if spread != 1.0 and kept <= want:

@@ -5,18 +5,15 @@ An interrupted stage resumes from ``train/checkpoint.npz`` (`mbgen.vae.train.fit
 
 from __future__ import annotations
 
-import logging
 import shutil
 import time
 
 import numpy as np
 
-from mbgen.config import AppConfig, for_parents, small_set_overrides
+from mbgen.config import AppConfig, small_set_for_stage
 from mbgen.metaball import AvatarSet
 from mbgen.vae.data import as_descriptors, orient_descriptors, scale_avatars
 from mbgen.vae.train import active_units, decode, encode, fit, save_model, write_history_csv
-
-log = logging.getLogger(__name__)
 
 
 def run(cfg: AppConfig, ctx) -> dict[str, float]:
@@ -28,15 +25,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
 
     src = ctx.artefact("serialize", "avatars.npz")
     avatars = AvatarSet.load(src)
-    composed = cfg
-    cfg, small = for_parents(cfg, len(avatars))
-    for key, value in small_set_overrides(composed, small).items():
-        log.warning("train: %s=%s is replaced by the small set's %s (small_set.max_parents=0 keeps it)", key, value, small[key])
-    # the run's params are the config as composed; the settings the stage ran with go beside them as tags
-    if small:
-        ctx.set_tags({f"effective.{k}": v for k, v in small.items()})
-        log.info("train: %d parents <= small_set.max_parents=%d: %s (small_set.max_parents=0: as composed)",
-                 len(avatars), cfg.small_set.max_parents, ", ".join(f"{k}={v}" for k, v in small.items()))
+    cfg, small = small_set_for_stage(cfg, len(avatars), ctx, "train")
     vcfg, tcfg = cfg.model, cfg.train
     desc = as_descriptors(avatars, n_control=vcfg.n_control, where=str(src))
     out = ctx.stage_dir
