@@ -86,6 +86,8 @@ def test_validate_gives_typed_values(default_cfg):
     ("small_set.factors=some", ["small_set.factors must be one of"]),
     ("small_set.inactive=drop", ["small_set.inactive must be one of keep, park"]),
     ("small_set.select_spread=0", ["small_set.select_spread must be finite and > 0"]),
+    ("small_set.stretches=-1", ["small_set.stretches must be >= 0"]),
+    ("small_set.stretch_max_parents=-2", ["small_set.stretch_max_parents must be >= 0"]),
     ("generate.select_spread=inf", ["generate.select_spread must be finite and > 0"]),
     # a small set's novelty checks are checked up front, though the composed novelty_stop is off
     ("train.novelty_stop.every=0", ["train.novelty_stop", "the settings a small set runs with"]),
@@ -104,16 +106,23 @@ def test_a_small_set_is_trained_and_drawn_with_the_small_set_settings(default_cf
     # one parent more than max_parents: the config as composed, the same object
     same, changed = C.for_parents(app, 31)
     assert same is app and changed == {}
+    # 21-30 parents: a small set, without stretched copies
     small, changed = C.for_parents(app, 30)
+    assert small.train.augment == app.train.augment and "train.augment.stretches" not in changed
+    assert small.train.inactive == "park" and small.generate.select_spread == 1.25
+    small, changed = C.for_parents(app, 20)
     s = app.small_set
     assert (small.train.inactive, small.train.novelty_stop.enabled) == (s.inactive, s.novelty_stop) == ("park", True)
     # the novelty checks draw as the small set's generation draws
     for g in (small.train.novelty_stop, small.generate):
         assert (g.prior, g.factors) == ("standard", "conditional")
     assert small.generate.select_spread == 1.25 and app.generate.select_spread == 1.0
+    # stretched copies of each grain in training, at the composed stretch
+    assert (small.train.augment.stretches, app.train.augment.stretches) == (9, 0)
+    assert small.train.augment.stretch == app.train.augment.stretch
     assert changed == {"train.inactive": "park", "train.novelty_stop.enabled": True,
                        "train.novelty_stop.prior": "standard", "train.novelty_stop.factors": "conditional",
-                       "generate.prior": "standard", "generate.factors": "conditional", "generate.select_spread": 1.25}
+                       "train.augment.stretches": 9, "generate.prior": "standard", "generate.factors": "conditional", "generate.select_spread": 1.25}
     # everything else is the composed config's
     assert dataclasses.replace(small, train=app.train, generate=app.generate) == app
     assert small.train.steps == app.train.steps and small.generate.count == app.generate.count

@@ -612,6 +612,7 @@ def test_a_small_set_is_trained_and_drawn_as_small_set_says(tmp_path):
     assert meta["parents"] == 8 and meta["small_set"]["train.novelty_stop.enabled"] is True
     assert meta["novelty_checks"]  # the checks ran (one at the last step)
     assert meta["train"]["inactive"] == "park" and meta["train"]["novelty_stop"]["enabled"] is True
+    assert meta["train"]["augment"]["stretches"] == 9 and meta["small_set"]["train.augment.stretches"] == 9
     assert (meta["train"]["novelty_stop"]["prior"], meta["train"]["novelty_stop"]["factors"]) == ("standard", "conditional")
     assert generate_stage(small, StageContext(run_dir=tmp_path, stage="generate"))["small_set"] == 1.0
     clones = AvatarSet.load(tmp_path / "generate" / "clones.npz").meta

@@ -742,9 +742,17 @@ class SmallSetConfig:
     prior: str = "standard"
     factors: str = "conditional"
     select_spread: float = 1.25
+    # train.augment.stretches for a set of at most stretch_max_parents scans: copies of each grain
+    # stretched along its principal axes (at train.augment.stretch), so that the decoder sees each grain
+    # at several aspects; the other small sets keep train.augment as composed
+    stretches: int = 9
+    stretch_max_parents: int = 20
 
     def __post_init__(self):
         _check(self.max_parents >= 0, "small_set.max_parents", f"must be >= 0; got {self.max_parents}")
+        _check(self.stretches >= 0, "small_set.stretches", f"must be >= 0; got {self.stretches}")
+        _check(self.stretch_max_parents >= 0, "small_set.stretch_max_parents",
+               f"must be >= 0; got {self.stretch_max_parents}")
         _one_of(self.inactive, "small_set.inactive", INACTIVE)
         _one_of(self.prior, "small_set.prior", PRIORS)
         _one_of(self.factors, "small_set.factors", FACTOR_DRAWS)
@@ -795,10 +803,13 @@ def for_parents(cfg: AppConfig, parents: int) -> tuple[AppConfig, dict[str, Any]
         return cfg, {}
     draw = {"prior": small.prior, "factors": small.factors}
     stop = dataclasses.replace(cfg.train.novelty_stop, enabled=bool(small.novelty_stop), **draw)
-    train = dataclasses.replace(cfg.train, inactive=small.inactive, novelty_stop=stop)
+    stretch = {"stretches": int(small.stretches)} if parents <= small.stretch_max_parents else {}
+    augment = dataclasses.replace(cfg.train.augment, **stretch)
+    train = dataclasses.replace(cfg.train, inactive=small.inactive, novelty_stop=stop, augment=augment)
     generate = dataclasses.replace(cfg.generate, select_spread=float(small.select_spread), **draw)
     changed = {"train.inactive": small.inactive, "train.novelty_stop.enabled": bool(small.novelty_stop),
                **{f"train.novelty_stop.{k}": v for k, v in draw.items()},
+               **{f"train.augment.{k}": v for k, v in stretch.items()},
                **{f"generate.{k}": v for k, v in draw.items()}, "generate.select_spread": float(small.select_spread)}
     return dataclasses.replace(cfg, train=train, generate=generate), changed
 
