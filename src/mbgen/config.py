@@ -609,8 +609,8 @@ class PriorCheckConfig:
 
 HEADLINE = (
     "serialize/grains", "serialize/median_*", "serialize/p10_iou", "serialize/truth_solids",
-    "train/recon", "train/kl", "train/active_units", "train/steps",
-    "generate/sampled", "generate/clones", "generate/rejected",
+    "train/recon", "train/kl", "train/active_units", "train/steps", "train/small_set",
+    "generate/sampled", "generate/clones", "generate/rejected", "generate/acceptance_rate", "generate/small_set",
     "evaluate/n", "evaluate/unmeasurable", "evaluate/*/mean_err", "evaluate/*/std_err", "evaluate/*/ks",
     "evaluate/*/ks_p", "evaluate/*/w1", "evaluate/mean_*", "evaluate/novelty/*",
     "prior_check/collapse", "prior_check/location_mismatch", "prior_check/scale_mismatch",
@@ -732,7 +732,9 @@ class SmallSetConfig:
     default draw around their posteriors rejects 38-48 % of draws, most as copies; stopped on novelty, drawn from N(0, I)
     with the factors read through z, and chosen from a wider pool, the same sets lose 3-7 % of draws,
     and the clones sit farther from their parents at much the same spread (experiments/small_data,
-    "Small sets: stopped on novelty, a wider pool")."""
+    "Small sets: stopped on novelty, a wider pool"). Sets of at most `stretch_max_parents` scans are
+    also trained with stretched copies of each grain, which brings the flat and elongated tails back
+    (experiments/small_data, "Stretched copies for the smallest sets")."""
 
     # sets of at most this many parents (0: none); the larger sets keep the settings as composed
     max_parents: int = 30

@@ -14,7 +14,8 @@ study: null
 # the parent run's name; null: the command's overrides (data=ottawa_10,train.beta=0.5), or "default"
 run_name: null
 # metrics (<stage>/<name>; `*` stays within one part) that the parent run carries beside its
-# children: the fit against the true solids, the clones' feature errors, the prior check, times
+# children: the fit against the true solids, the clones' feature errors, the prior check, times, and
+# whether the train / generate stages ran the small set's settings (1) or the composed ones (0)
 headline:
   - serialize/grains
   - serialize/median_*
@@ -24,9 +25,12 @@ headline:
   - train/kl
   - train/active_units
   - train/steps
+  - train/small_set
   - generate/sampled
   - generate/clones
   - generate/rejected
+  - generate/acceptance_rate
+  - generate/small_set
   - evaluate/n
   - evaluate/unmeasurable
   - evaluate/*/mean_err
