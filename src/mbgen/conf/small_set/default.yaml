@@ -18,9 +18,10 @@ factors: conditional
 select_spread: 1.25
 # a set of at most stretch_max_parents scans is also trained with `stretches` copies of each grain stretched
 # along its principal axes (train.augment.stretches, at train.augment.stretch), so that the decoder learns to
-# follow the aspects it is given: on 10 and 20 scans (3 seeds each) CSF's std error -15.8 -> -5.9 % and
-# -9.5 -> -1.5 %, circularity's +9.9 -> +1.3 % on cobble_20, at 3-5 % of draws rejected; on the 24-grain
-# default data it widened C's spread (+5 -> +18 %) and trained to 17,000-18,000 steps, so 20
-# (experiments/small_data, "Stretched copies for the smallest sets")
+# make the flat and elongated grains: over 3 seeds CSF's std error -15.8 -> -5.9 % on ottawa_10 and
+# -9.5 -> -1.5 % on cobble_20, C's +9.9 -> +1.3 % on cobble_20 (10 of the paper's 12 cells, 8 before), at
+# 3-6 % of draws rejected and 2-4 x the training steps. On the 24-grain default data the C spread went too
+# wide (+19 / +17 / -8 % by seed) and training to 15,000-18,000 steps, so 20 (experiments/small_data,
+# "Stretched copies for the smallest sets"); 0 stretches: none for any set
 stretches: 9
 stretch_max_parents: 20

@@ -67,7 +67,8 @@ augment:
   # solid (the spheres keep their radii), to show an aspect-conditioned decoder each grain at several aspects.
   # Off: with 9 copies at 0.1 ottawa_10's CSF std error went from -13 to -6 %, but the novelty check flagged
   # every seed of ottawa_10 and cobble_20 and C spread 10 % too wide on cobble_20 (experiments/clone_spread,
-  # "Stretched copies in training")
+  # "Stretched copies in training"). A set of at most small_set.stretch_max_parents (20) scans gets 9 with
+  # the novelty stop, which keeps the copies out (conf/small_set/default.yaml)
   stretches: 0
   stretch: 0.1
 # early stopping on novelty (mbgen.vae.train.NoveltyStopConfig): every `every` steps a fixed set of
