@@ -131,9 +131,17 @@ def test_a_small_set_is_trained_and_drawn_with_the_small_set_settings(default_cf
     assert C.for_parents(off, 1) == (off, {})
     # what a user gave that the small set replaces (the shipped defaults are not named)
     assert C.small_set_overrides(app, changed) == {}
-    given = C.validate(C.compose(["generate.factors=parent", "train.inactive=park"], work_dir=tmp_path))
+    given = C.validate(C.compose(["generate.factors=parent", "train.inactive=park", "train.augment.stretches=3"],
+                                 work_dir=tmp_path))
     assert C.small_set_overrides(given, C.for_parents(given, 5)[1]) == {
+        "train.novelty_stop.factors": "parent", "generate.factors": "parent", "train.augment.stretches": 3}
+    # 21 scans: the user's stretches are kept, so not named
+    assert C.small_set_overrides(given, C.for_parents(given, 21)[1]) == {
         "train.novelty_stop.factors": "parent", "generate.factors": "parent"}
+    assert C.for_parents(given, 21)[0].train.augment.stretches == 3
+    # stretch_max_parents above max_parents: only the small sets get stretches
+    wide = dataclasses.replace(app, small_set=dataclasses.replace(app.small_set, stretch_max_parents=50))
+    assert C.for_parents(wide, 31) == (wide, {}) and C.for_parents(wide, 30)[0].train.augment.stretches == 9
     # a small-set draw that needs the aggregate prior is refused, naming the key
     with pytest.raises(ValueError, match="small_set.factors .smoothed. draws each clone.s parent"):
         dataclasses.replace(app.small_set, factors="smoothed")

@@ -614,9 +614,22 @@ def test_a_small_set_is_trained_and_drawn_as_small_set_says(tmp_path):
     assert meta["train"]["inactive"] == "park" and meta["train"]["novelty_stop"]["enabled"] is True
     assert meta["train"]["augment"]["stretches"] == 9 and meta["small_set"]["train.augment.stretches"] == 9
     assert (meta["train"]["novelty_stop"]["prior"], meta["train"]["novelty_stop"]["factors"]) == ("standard", "conditional")
-    assert generate_stage(small, StageContext(run_dir=tmp_path, stage="generate"))["small_set"] == 1.0
+    gctx = StageContext(run_dir=tmp_path, stage="generate")
+    assert generate_stage(small, gctx)["small_set"] == 1.0
     clones = AvatarSet.load(tmp_path / "generate" / "clones.npz").meta
     assert (clones["prior"], clones["factors"], clones["select_spread"]) == ("standard", "conditional", 1.25)
+    # the generate run is tagged with what the model was trained with, its record, not what the config says now
+    assert gctx.tags["generate/effective.train.augment.stretches"] == "9"
+    assert gctx.tags["generate/effective.generate.select_spread"] == "1.25"
+    path = tmp_path / "train" / "model" / "config.json"
+    record = json.loads(path.read_text())
+    path.write_text(json.dumps({**record, "small_set": {k: v for k, v in record["small_set"].items()
+                                                        if k != "train.augment.stretches"}}))
+    write_manifest(tmp_path, "train")
+    gctx = StageContext(run_dir=tmp_path, stage="generate")
+    generate_stage(small, gctx)
+    assert "generate/effective.train.augment.stretches" not in gctx.tags
+    assert gctx.tags["generate/effective.train.inactive"] == "park"
     m = generate_stage(small_cfg(*base, "small_set.max_parents=7"), StageContext(run_dir=tmp_path, stage="generate"))
     clones = AvatarSet.load(tmp_path / "generate" / "clones.npz").meta
     assert m["small_set"] == 0.0 and (clones["prior"], clones["factors"], clones["select_spread"]) == ("aggregate", "smoothed", 1.0)

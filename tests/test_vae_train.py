@@ -117,7 +117,9 @@ def test_stretched_copies_join_the_training_set_and_off_leaves_it_as_it_was(tmp_
     T.fit(desc, SMALL_V, _tcfg(rotations=0, shuffle=False, steps=200), checkpoint=ckpt, stop_at=100)
     T.fit(desc, SMALL_V, _tcfg(rotations=0, shuffle=False, steps=200, augment=T.AugmentConfig(stretch=0.3)),
           checkpoint=ckpt, stop_at=100)
-    with pytest.raises(ValueError, match="different training set|different settings"):
+    # the refusal says that stretched copies, which a small set trains with, are part of the training set
+    with pytest.raises(ValueError, match="different training set.*stretched copies are part of the training set.*"
+                                         "small_set.stretches"):
         T.fit(desc, SMALL_V, _tcfg(rotations=0, shuffle=False, steps=200, augment=T.AugmentConfig(stretches=2)),
               checkpoint=ckpt, stop_at=100)
 

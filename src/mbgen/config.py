@@ -744,9 +744,9 @@ class SmallSetConfig:
     prior: str = "standard"
     factors: str = "conditional"
     select_spread: float = 1.25
-    # train.augment.stretches for a set of at most stretch_max_parents scans: copies of each grain
-    # stretched along its principal axes (at train.augment.stretch), so that the decoder sees each grain
-    # at several aspects; the other small sets keep train.augment as composed
+    # train.augment.stretches for a set of at most stretch_max_parents scans (and at most max_parents):
+    # copies of each grain stretched along its principal axes (at train.augment.stretch), so that the
+    # decoder sees each grain at several aspects; the other small sets keep train.augment as composed
     stretches: int = 9
     stretch_max_parents: int = 20
 
@@ -816,20 +816,25 @@ def for_parents(cfg: AppConfig, parents: int) -> tuple[AppConfig, dict[str, Any]
     return dataclasses.replace(cfg, train=train, generate=generate), changed
 
 
-def small_set_for_stage(cfg: AppConfig, parents: int, ctx, stage: str) -> tuple[AppConfig, dict[str, Any]]:
+def small_set_for_stage(cfg: AppConfig, parents: int, ctx, stage: str,
+                        recorded: dict[str, Any] | None = None) -> tuple[AppConfig, dict[str, Any]]:
     """`for_parents` as the train and generate stages apply it: each setting of `stage`'s that a user
-    gave and the small set replaces is warned about, the settings the stage runs with are tagged on
-    its run (``effective.<key>``, beside the params, which are the config as composed) and logged."""
+    gave and the small set replaces is warned about, the settings the run went with are tagged on
+    its run (``effective.<key>``, beside the params, which are the config as composed) and logged.
+    `recorded`: the small-set settings the model was trained with (its config.json), tagged for the
+    other stages' keys instead of what the config would change now (the generate stage)."""
     import logging
 
     log = logging.getLogger(f"mbgen.stages.{stage}")
     small_cfg, changed = for_parents(cfg, parents)
     ours = {k: v for k, v in changed.items() if k.startswith(f"{stage}.")}
     for key, value in small_set_overrides(cfg, ours).items():
-        log.warning("%s: %s=%s is replaced by the small set's %s (small_set.max_parents=0 keeps it)",
-                    stage, key, value, changed[key])
+        keep = "small_set.stretch_max_parents=0" if key.startswith("train.augment.") else "small_set.max_parents=0"
+        log.warning("%s: %s=%s is replaced by the small set's %s (%s keeps it)", stage, key, value, changed[key], keep)
     if changed:
-        ctx.set_tags({f"effective.{k}": v for k, v in changed.items()})
+        others = changed if recorded is None else recorded
+        ctx.set_tags({f"effective.{k}": v for k, v in {**{k: v for k, v in others.items()
+                                                           if not k.startswith(f"{stage}.")}, **ours}.items()})
         log.info("%s: %d parents <= small_set.max_parents=%d: %s (small_set.max_parents=0: as composed)", stage,
                  parents, cfg.small_set.max_parents, ", ".join(f"{k}={v}" for k, v in ours.items()))
     return small_cfg, changed

@@ -138,7 +138,7 @@ def run(cfg: AppConfig, ctx) -> dict[str, float]:
     # small set as a small set, unless small_set.max_parents now leaves it out; one trained as composed
     # ({} recorded), or saved before the record (all trained as composed), as composed
     if mconf.get("small_set"):
-        cfg, small = small_set_for_stage(cfg, int(mconf["parents"]), ctx, "generate")
+        cfg, small = small_set_for_stage(cfg, int(mconf["parents"]), ctx, "generate", recorded=mconf["small_set"])
     else:
         small = {}
     g = cfg.generate

@@ -272,7 +272,9 @@ def load_checkpoint(path: Path, trainer: Trainer) -> tuple[TrainState, dict[str,
     if header.get("model") != trainer.vcfg.to_dict():
         raise ValueError(f"{path}: checkpoint is for model {header.get('model')}, not the configured {trainer.vcfg.to_dict()}")
     if header.get("data") != trainer.data_hash:
-        raise ValueError(f"{path}: checkpoint was trained on a different training set; delete it to start afresh")
+        raise ValueError(f"{path}: checkpoint was trained on a different training set; delete it to start afresh "
+                         "(stretched copies are part of the training set: a set of at most small_set.stretch_max_parents "
+                         "scans is trained with small_set.stretches of them)")
     ours, theirs = trainer.tcfg.to_dict(), dict(header.get("train", {}))
     # the step count may grow on resume; anything else that changes the result must match
     # a key the checkpoint predates (novelty_stop; inside a block too, as novelty_stop.prior) counts

@@ -7,7 +7,7 @@ defaults:
 generate:
   count: 300
 # the ablation measures the 20,000-step training it was built for: the stones are a small set, whose
-# early stop would end the runs at 3,000-8,000 steps (conf/small_set/default.yaml)
+# early stop would end the runs at 3,000-13,000 steps (conf/small_set/default.yaml)
 small_set:
   max_parents: 0
 tracking:

@@ -34,7 +34,8 @@ condition_noise: 0.0
 # moved onto its grain's nearest active point (vae.data.park_inactive; the same solids), so that the
 # small weight the decoder gives such a slot lies inside the grain, not out as a detached speck
 # (experiments/small_data, "cobble_20: why clones come in pieces")
-# (a set of at most small_set.max_parents scans: park, and novelty_stop on; conf/small_set/default.yaml)
+# (a set of at most small_set.max_parents scans: park, novelty_stop on, and at most small_set.stretch_max_parents
+# scans 9 stretched copies; conf/small_set/default.yaml)
 inactive: keep
 # weight of the reconstruction term; 1 is exactly the paper's Eq. 2 (see mbgen.vae.train.vae_loss).
 # On standardised descriptors Eq. 2 prices one unit of mean squared error like one nat of KL and
