@@ -643,7 +643,6 @@ def test_a_small_set_is_trained_and_drawn_as_small_set_says(tmp_path):
     m = generate_stage(small, StageContext(run_dir=tmp_path, stage="generate"))
     assert m["small_set"] == 0.0 and AvatarSet.load(tmp_path / "generate" / "clones.npz").meta["prior"] == "aggregate"
     # so is a model saved before the record (every such model was trained as composed)
-    path = tmp_path / "train" / "model" / "config.json"
     path.write_text(json.dumps({k: v for k, v in json.loads(path.read_text()).items() if k != "small_set"}))
     write_manifest(tmp_path, "train")
     assert generate_stage(small, StageContext(run_dir=tmp_path, stage="generate"))["small_set"] == 0.0

@@ -832,9 +832,8 @@ def small_set_for_stage(cfg: AppConfig, parents: int, ctx, stage: str,
         keep = "small_set.stretch_max_parents=0" if key.startswith("train.augment.") else "small_set.max_parents=0"
         log.warning("%s: %s=%s is replaced by the small set's %s (%s keeps it)", stage, key, value, changed[key], keep)
     if changed:
-        others = changed if recorded is None else recorded
-        ctx.set_tags({f"effective.{k}": v for k, v in {**{k: v for k, v in others.items()
-                                                           if not k.startswith(f"{stage}.")}, **ours}.items()})
+        others = {k: v for k, v in (changed if recorded is None else recorded).items() if not k.startswith(f"{stage}.")}
+        ctx.set_tags({f"effective.{k}": v for k, v in {**others, **ours}.items()})
         log.info("%s: %d parents <= small_set.max_parents=%d: %s (small_set.max_parents=0: as composed)", stage,
                  parents, cfg.small_set.max_parents, ", ".join(f"{k}={v}" for k, v in ours.items()))
     return small_cfg, changed
