@@ -143,7 +143,7 @@ def test_a_small_set_is_trained_and_drawn_with_the_small_set_settings(default_cf
     wide = dataclasses.replace(app, small_set=dataclasses.replace(app.small_set, stretch_max_parents=50))
     assert C.for_parents(wide, 31) == (wide, {}) and C.for_parents(wide, 30)[0].train.augment.stretches == 9
     # a small-set draw that needs the aggregate prior is refused, naming the key
-    with pytest.raises(ValueError, match="small_set.factors .smoothed. draws each clone.s parent"):
+    with pytest.raises(ValueError, match="small_set.factors .smoothed. needs small_set.prior=aggregate"):
         dataclasses.replace(app.small_set, factors="smoothed")
 
 

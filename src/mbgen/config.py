@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Optional
 
-from mbgen.vae.settings import FACTOR_DRAWS, INACTIVE, PRIORS, TrainConfig, VAEConfig, check_draw
+from mbgen.vae.settings import INACTIVE, TrainConfig, VAEConfig, check_draw, check_prior_factors
 
 __all__ = [
     "AppConfig",
@@ -54,6 +54,11 @@ def _check(ok: bool, key: str, message: str) -> None:
 
 def _one_of(value, key: str, allowed) -> None:
     _check(value in allowed, key, f"must be one of {', '.join(map(str, allowed))}; got {value!r}")
+
+
+def _check_spread(value: float, key: str) -> None:
+    """generate.select_spread, and small_set's value for it."""
+    _check(value > 0 and math.isfinite(value), key, f"must be finite and > 0; got {value}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -506,8 +511,7 @@ class GenerateConfig:
         _check(self.select_pool >= 1, "generate.select_pool", f"must be >= 1; got {self.select_pool}")
         _check(self.select_jitter is None or (self.select_jitter >= 0 and math.isfinite(self.select_jitter)),
                "generate.select_jitter", f"must be finite and >= 0, or null; got {self.select_jitter}")
-        _check(self.select_spread > 0 and math.isfinite(self.select_spread), "generate.select_spread",
-               f"must be finite and > 0; got {self.select_spread}")
+        _check_spread(self.select_spread, "generate.select_spread")
         _check(self.workers >= 1, "generate.workers", f"must be >= 1; got {self.workers}")
         check_draw(self, "generate")
 
@@ -756,12 +760,8 @@ class SmallSetConfig:
         _check(self.stretch_max_parents >= 0, "small_set.stretch_max_parents",
                f"must be >= 0; got {self.stretch_max_parents}")
         _one_of(self.inactive, "small_set.inactive", INACTIVE)
-        _one_of(self.prior, "small_set.prior", PRIORS)
-        _one_of(self.factors, "small_set.factors", FACTOR_DRAWS)
-        _check(self.select_spread > 0 and math.isfinite(self.select_spread), "small_set.select_spread",
-               f"must be finite and > 0; got {self.select_spread}")
-        _check(self.prior == "aggregate" or self.factors not in ("parent", "smoothed"), "small_set.factors",
-               f"'{self.factors}' draws each clone's parent: it needs small_set.prior=aggregate; got {self.prior!r}")
+        check_prior_factors(self.prior, self.factors, "small_set")
+        _check_spread(self.select_spread, "small_set.select_spread")
 
 
 @dataclass

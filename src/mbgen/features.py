@@ -1385,7 +1385,8 @@ def _run_chunks(items, resolution, opt, details, errors, workers, progress, alon
                 shown.total = len(tasks)
                 queue(more)
             # an error is raised for the first failing task in order, wherever it was measured, so
-            # that the particle an error names does not depend on which process got there first
+            # that the particle an error names does not depend on which process got there first; after
+            # its own error this process goes on with the earlier tasks, which may hold an earlier one
             results = [None] * len(tasks)
             with threadpool_limits(1):
                 for j in range(len(tasks) - 1, -1, -1):
@@ -1395,7 +1396,6 @@ def _run_chunks(items, resolution, opt, details, errors, workers, progress, alon
                         results[j] = _chunk(tasks[j])
                     except ValueError as exc:
                         results[j] = exc
-                        break
                     shown.update(1)
             for j, fut in enumerate(futures):
                 if results[j] is None:

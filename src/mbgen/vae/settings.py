@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
-__all__ = ["INACTIVE", "PRIORS", "CONDITION_NAMES", "FACTOR_DRAWS", "check_draw", "AnnealerConfig", "AugmentConfig", "NoveltyStopConfig", "TrainConfig", "VAEConfig"]
+__all__ = ["INACTIVE", "PRIORS", "CONDITION_NAMES", "FACTOR_DRAWS", "check_draw", "check_prior_factors", "AnnealerConfig", "AugmentConfig", "NoveltyStopConfig", "TrainConfig", "VAEConfig"]
 
 # what the model sees of control points with k <= 0 (`mbgen.vae.data.park_inactive`)
 INACTIVE = ("keep", "park")
@@ -125,6 +125,18 @@ CONDITION_NAMES = ("none", "aspect", "aspect_sphericity")
 FACTOR_DRAWS = ("independent", "conditional", "parent", "smoothed")
 
 
+def check_prior_factors(prior: str, factors: str, where: str) -> None:
+    """A clone draw's `prior` and `factors` (generate, train.novelty_stop and small_set take them);
+    a ValueError names `where`.<key>."""
+    if prior not in PRIORS:
+        raise ValueError(f"{where}.prior must be one of {', '.join(PRIORS)}; got {prior!r}")
+    if factors not in FACTOR_DRAWS:
+        raise ValueError(f"{where}.factors must be one of {', '.join(FACTOR_DRAWS)}; got {factors!r}")
+    if factors in ("parent", "smoothed") and prior != "aggregate":
+        raise ValueError(f"{where}.factors '{factors}' needs {where}.prior=aggregate (it draws each clone's "
+                         f"parent); got prior={prior!r}")
+
+
 def check_draw(cfg, where: str) -> None:
     """The clone draw's settings (`prior`, `prior_scale`, `factors`, `factor_ridge`, `factor_jitter`
     of `cfg`), as generate and train.novelty_stop take them; a ValueError names `where`.<key>."""
@@ -132,11 +144,8 @@ def check_draw(cfg, where: str) -> None:
         if not ok:
             raise ValueError(f"{where}.{key} {message}")
 
-    need(cfg.prior in PRIORS, "prior", f"must be one of {', '.join(PRIORS)}; got {cfg.prior!r}")
+    check_prior_factors(cfg.prior, cfg.factors, where)
     need(cfg.prior_scale > 0, "prior_scale", f"must be > 0; got {cfg.prior_scale}")
-    need(cfg.factors in FACTOR_DRAWS, "factors", f"must be one of {', '.join(FACTOR_DRAWS)}; got {cfg.factors!r}")
-    need(cfg.factors not in ("parent", "smoothed") or cfg.prior == "aggregate", "factors",
-         f"'{cfg.factors}' needs {where}.prior=aggregate; got prior={cfg.prior}")
     need(cfg.factor_ridge >= 0, "factor_ridge", f"must be >= 0; got {cfg.factor_ridge}")
     need(cfg.factor_jitter >= 0, "factor_jitter", f"must be >= 0; got {cfg.factor_jitter}")
 
