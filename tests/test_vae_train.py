@@ -118,8 +118,8 @@ def test_stretched_copies_join_the_training_set_and_off_leaves_it_as_it_was(tmp_
     T.fit(desc, SMALL_V, _tcfg(rotations=0, shuffle=False, steps=200, augment=T.AugmentConfig(stretch=0.3)),
           checkpoint=ckpt, stop_at=100)
     # the refusal says that stretched copies, which a small set trains with, are part of the training set
-    with pytest.raises(ValueError, match="different training set.*stretched copies are part of the training set.*"
-                                         "small_set.stretches"):
+    with pytest.raises(ValueError, match="different training set.*stretched copies are part of the training set: "
+                                         "2 of each grain here, 0 in the checkpoint.*small_set.stretches"):
         T.fit(desc, SMALL_V, _tcfg(rotations=0, shuffle=False, steps=200, augment=T.AugmentConfig(stretches=2)),
               checkpoint=ckpt, stop_at=100)
 
@@ -140,8 +140,9 @@ def test_resume_gives_the_same_result(tmp_path):
     other = VAEConfig(n_control=8, encoder=(48, 32), latent=8, decoder=(32, 48))
     with pytest.raises(ValueError, match="model"):
         T.fit(desc, other, tcfg, checkpoint=tmp_path / "b.npz")
-    with pytest.raises(ValueError, match="different training set"):
+    with pytest.raises(ValueError, match="different training set") as refused:
         T.fit(desc[::-1].copy(), SMALL_V, tcfg, checkpoint=tmp_path / "b.npz")
+    assert "stretched" not in str(refused.value)  # neither side has stretched copies: other avatars
     with pytest.raises(ValueError, match="different settings"):
         T.fit(desc, SMALL_V, _tcfg(learning_rate=3e-4), checkpoint=tmp_path / "b.npz")
     # a checkpoint that predates a key inside a block (novelty_stop.prior, d6096c6) resumes: it

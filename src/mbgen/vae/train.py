@@ -272,9 +272,13 @@ def load_checkpoint(path: Path, trainer: Trainer) -> tuple[TrainState, dict[str,
     if header.get("model") != trainer.vcfg.to_dict():
         raise ValueError(f"{path}: checkpoint is for model {header.get('model')}, not the configured {trainer.vcfg.to_dict()}")
     if header.get("data") != trainer.data_hash:
-        raise ValueError(f"{path}: checkpoint was trained on a different training set; delete it to start afresh "
-                         "(stretched copies are part of the training set: a set of at most small_set.stretch_max_parents "
-                         "scans is trained with small_set.stretches of them)")
+        # stretched copies are part of the training set: where either side has them, say how many
+        copies = (int(trainer.tcfg.augment.stretches),
+                  int((dict(header.get("train", {})).get("augment") or {}).get("stretches", 0)))
+        why = (f" (stretched copies are part of the training set: {copies[0]} of each grain here, {copies[1]} in the "
+               "checkpoint; a set of at most small_set.stretch_max_parents scans is trained with small_set.stretches "
+               "of them)") if any(copies) else ""
+        raise ValueError(f"{path}: checkpoint was trained on a different training set; delete it to start afresh{why}")
     ours, theirs = trainer.tcfg.to_dict(), dict(header.get("train", {}))
     # the step count may grow on resume; anything else that changes the result must match
     # a key the checkpoint predates (novelty_stop; inside a block too, as novelty_stop.prior) counts
