@@ -58,3 +58,27 @@ def test_piece_anatomy_finds_the_detached_points():
     np.testing.assert_allclose(st["share"], [0.004 / 0.604], rtol=1e-5)
     np.testing.assert_allclose(st["dist"], [1.7 / np.sqrt(0.604)], rtol=1e-5)
     assert list(st["slot"]) == [3]
+
+
+def test_pool_choice_measures_solidity_and_redoes_the_choice_with_every_cost(tmp_path, capsys):
+    """pool_choice.py: the hull measures (a convex blob near 1, two apart blobs well under it) and
+    `compare` on a small pool, every cost choosing `count` distinct measurable clones."""
+    from mbgen.bench import bench_avatars
+
+    pc = _load("pool_choice")
+    one = np.array([[[1.0, 0.0, 0.0, 0.0]]])
+    two = np.array([[[1.0, -1.2, 0.0, 0.0], [1.0, 1.2, 0.0, 0.0]]])
+    (solid_one, area_one), (solid_two, _) = pc.hull_measures(one)[0], pc.hull_measures(two)[0]
+    assert 0.98 < solid_one <= 1.0 and 0.98 < area_one <= 1.0 and solid_two < 0.9
+    assert np.isnan(pc.hull_measures(np.zeros((1, 3, 4)))).all()  # nothing to mesh: NaN
+    pool, parents = bench_avatars(60, n=8, rng=1), bench_avatars(10, n=8, rng=2)
+    desc = lambda a: np.concatenate([a.k[..., None], a.centers], axis=-1)  # noqa: E731
+    np.savez(tmp_path / "pool.npz", desc=desc(pool), parent_desc=desc(parents))
+    pc.compare([str(tmp_path)], count=20)
+    out = capsys.readouterr().out
+    assert "the pool's C std" in out and all(f"| {name} |" in out for name in pc.COSTS)
+    s, sp, feats, _ = pc.measured(str(tmp_path))
+    h, hp = pc.hulls(str(tmp_path))
+    assert h.shape == (60, 2) and hp.shape == (10, 2) and (tmp_path / "pool_hull.npz").exists()
+    chosen = pc.choose(np.hstack([s, h[:, :1]]), np.hstack([sp, hp[:, :1]]), 20, 0)
+    assert len(set(chosen)) == 20 and np.isfinite(s[chosen]).all()

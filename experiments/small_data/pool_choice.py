@@ -9,9 +9,11 @@ Two steps (experiments/small_data/README.md, "Stretched copies for the smallest 
     # 2. the pool's and the parents' mesh descriptors and features, and the choice redone with other costs
     python experiments/small_data/pool_choice.py compare R0 R1 R2
 
-`compare` prints, per run, the CSF std of the parents, the pool, the targets and the chosen clones, then the
+`compare` prints, per run, the CSF std of the pool, the targets and the chosen clones and the C std of the pool against
+the parents', then the
 signed mean / std errors (%) of the features of the clones chosen with each cost, averaged over the runs and
-over choice seeds 0 and 1 (the unsigned std error in brackets). The measurements are cached beside pool.npz.
+over choice seeds 0 and 1 (the unsigned std error in brackets), and C's std error per run. The measurements are
+cached beside pool.npz.
 """
 import os
 import sys
@@ -21,7 +23,8 @@ import pandas as pd
 
 FEATURES = ["A", "V", "CSF", "Dn", "Ds", "Dns", "phi", "C"]
 # the costs tried: weights on the descriptors (L_s/L_i, L_i/L_l, phi, log V), a Mahalanobis distance, phi left out,
-# another kernel jitter
+# another kernel jitter; a 3-D roughness descriptor matched beside them (`hull`: the mesh's solidity
+# V / V_hull, and A_hull / A), weighted as the others (1), twice or half; and a feature itself (`feature`)
 COSTS = {
     "as committed": {},
     "aspects x2": dict(w=[2, 2, 1, 1]),
@@ -30,6 +33,12 @@ COSTS = {
     "mahalanobis": dict(maha=True),
     "no phi": dict(cols=[0, 1, 3]),
     "jitter 0.3": dict(jitter=0.3),
+    "+ solidity": dict(hull=[0]),
+    "+ solidity x2": dict(hull=[0], w=[1, 1, 1, 1, 2]),
+    "+ solidity x0.5": dict(hull=[0], w=[1, 1, 1, 1, 0.5]),
+    "+ solidity, hull area": dict(hull=[0, 1]),
+    # C itself matched: a bound on what the pool holds, not a choice (the evaluate stage's C would restate it)
+    "+ C itself (bound)": dict(feature=["C"]),
 }
 
 
@@ -46,6 +55,34 @@ def capture(run_dir: str, overrides: list[str]) -> None:
     stage.select_matched = saving
     sys.argv[1:] = overrides
     main()
+
+
+def hull_measures(desc) -> np.ndarray:
+    """(V / V_hull, A_hull / A) of each avatar's mesh (the evaluate stage's, resolution 48), shape (N, 2);
+    NaN where it cannot be meshed. The convex hull by scipy's Qhull."""
+    from scipy.spatial import ConvexHull
+
+    from mbgen.features import _Avatar, _as_surface
+
+    out = np.full((len(desc), 2), np.nan)
+    for i, d in enumerate(np.asarray(desc, np.float64)):
+        try:
+            surface = _as_surface(_Avatar(d[:, 0], d[:, 1:]), f"particle {i}")
+        except ValueError:
+            continue
+        hull = ConvexHull(surface.vertices)
+        out[i] = surface.volume / hull.volume, hull.area / surface.area
+    return out
+
+
+def hulls(run_dir: str):
+    """`hull_measures` of the pool and of the parents, cached beside pool.npz."""
+    cache = os.path.join(run_dir, "pool_hull.npz")
+    if not os.path.exists(cache):
+        f = np.load(os.path.join(run_dir, "pool.npz"))
+        np.savez(cache, h=hull_measures(f["desc"]), hp=hull_measures(f["parent_desc"]))
+    c = np.load(cache)
+    return c["h"], c["hp"]
 
 
 def measured(run_dir: str):
@@ -101,11 +138,17 @@ def compare(run_dirs: list[str], count: int = 1000) -> None:
         sets = {"pool": s[ok], "targets": descriptor_targets(sp, count, np.random.default_rng(0), jitter=0.5),
                 "chosen": s[choose(s, sp, count, 0)]}
         print(r, "CSF std against the parents':",
-              ", ".join(f"{k} {100 * (csf(v).std(ddof=1) / ref - 1):+.1f} %" for k, v in sets.items()))
+              ", ".join(f"{k} {100 * (csf(v).std(ddof=1) / ref - 1):+.1f} %" for k, v in sets.items())
+              + f"; the pool's C std {100 * (pool.C[ok].std() / parents.C.std() - 1):+.1f} %")
+        h, hp = hulls(r)
         for name, kw in COSTS.items():
+            kw = dict(kw)
+            cols, named = kw.pop("hull", []), kw.pop("feature", [])
+            s_ = np.hstack([s, h[:, cols], pool[named].to_numpy()])
+            sp_ = np.hstack([sp, hp[:, cols], parents[named].to_numpy()])
             e = []
             for seed in (0, 1):
-                c = pool.iloc[choose(s, sp, count, seed, **kw)]
+                c = pool.iloc[choose(s_, sp_, count, seed, **kw)]
                 e.append({f: (100 * (c[f].mean() / parents[f].mean() - 1), 100 * (c[f].std() / parents[f].std() - 1))
                           for f in FEATURES})
             rows[name].append({f: np.mean([x[f] for x in e], axis=0) for f in FEATURES})
@@ -115,6 +158,9 @@ def compare(run_dirs: list[str], count: int = 1000) -> None:
         cells = [f"{np.mean([r[f][0] for r in rr]):+.1f} / {np.mean([r[f][1] for r in rr]):+.1f} "
                  f"({np.mean([abs(r[f][1]) for r in rr]):.1f})" for f in FEATURES]
         print(f"| {name} | " + " | ".join(cells) + " |")
+    print("C's signed std error (%) per run:")
+    for name, rr in rows.items():
+        print(f"  {name}: " + " ".join(f"{r['C'][1]:+.1f}" for r in rr))
 
 
 if __name__ == "__main__":
