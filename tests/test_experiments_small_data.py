@@ -82,3 +82,10 @@ def test_pool_choice_measures_solidity_and_redoes_the_choice_with_every_cost(tmp
     assert h.shape == (60, 2) and hp.shape == (10, 2) and (tmp_path / "pool_hull.npz").exists()
     chosen = pc.choose(np.hstack([s, h[:, :1]]), np.hstack([sp, hp[:, :1]]), 20, 0)
     assert len(set(chosen)) == 20 and np.isfinite(s[chosen]).all()
+    # a fifth column, and a weight on it, steer the choice: parents high in it get pool rows high in it
+    rng = np.random.default_rng(0)
+    s5, sp5 = rng.normal(size=(400, 4)), rng.normal(size=(10, 4))
+    e, ep = rng.uniform(0, 1, (400, 1)), rng.uniform(0.8, 1.0, (10, 1))
+    plain = e[pc.choose(s5, sp5, 40, 0), 0]
+    weighted = e[pc.choose(np.hstack([s5, e]), np.hstack([sp5, ep]), 40, 0, w=[1, 1, 1, 1, 10]), 0]
+    assert plain.mean() < 0.65 and weighted.mean() > 0.75 and np.median(weighted) > 0.8

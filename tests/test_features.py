@@ -325,6 +325,13 @@ def test_mesh_measures_in_worker_processes_equal_one_process():
         assert str(raised.value).startswith("particle 23: ") and "particle 23: particle" not in str(raised.value)
     with pytest.raises(ValueError, match="workers must be >= 1"):
         mesh_measures(desc, workers=0)
+    # five tasks: this process takes them from the back while the worker starts up; after the error in
+    # the last task (particle 78) it goes on with the earlier ones, and the first in order (50) is named
+    many = np.concatenate([rng.uniform(0.05, 0.3, (80, 6, 1)), rng.normal(0, 0.4, (80, 6, 3))], axis=-1)
+    many[50] = many[78] = 0.0
+    with pytest.raises(ValueError) as raised:
+        mesh_measures(many, resolution=24, workers=2)
+    assert str(raised.value).startswith("particle 50: ")
 
 
 def test_alongside_runs_the_callers_work_while_workers_measure_and_measures_what_it_returns():

@@ -49,6 +49,9 @@ def capture(run_dir: str, overrides: list[str]) -> None:
     chooser = stage.select_matched
 
     def saving(desc, parent_desc, count, seed, **kw):
+        for cache in ("pool_measured.npz", "pool_hull.npz"):  # measured from an earlier pool
+            if os.path.exists(os.path.join(run_dir, cache)):
+                os.remove(os.path.join(run_dir, cache))
         np.savez(os.path.join(run_dir, "pool.npz"), desc=np.asarray(desc), parent_desc=np.asarray(parent_desc))
         return chooser(desc, parent_desc, count, seed, **kw)
 
@@ -60,7 +63,7 @@ def capture(run_dir: str, overrides: list[str]) -> None:
 def hull_measures(desc) -> np.ndarray:
     """(V / V_hull, A_hull / A) of each avatar's mesh (the evaluate stage's, resolution 48), shape (N, 2);
     NaN where it cannot be meshed. The convex hull by scipy's Qhull."""
-    from scipy.spatial import ConvexHull
+    from scipy.spatial import ConvexHull, QhullError
 
     from mbgen.features import _Avatar, _as_surface
 
@@ -68,9 +71,9 @@ def hull_measures(desc) -> np.ndarray:
     for i, d in enumerate(np.asarray(desc, np.float64)):
         try:
             surface = _as_surface(_Avatar(d[:, 0], d[:, 1:]), f"particle {i}")
-        except ValueError:
+            hull = ConvexHull(surface.vertices)
+        except (ValueError, QhullError):  # nothing to mesh, or a mesh too flat for a hull
             continue
-        hull = ConvexHull(surface.vertices)
         out[i] = surface.volume / hull.volume, hull.area / surface.area
     return out
 
