@@ -77,7 +77,7 @@ def test_pool_choice_measures_solidity_and_redoes_the_choice_with_every_cost(tmp
     pc.compare([str(tmp_path)], count=20)
     out = capsys.readouterr().out
     assert "the pool's C std" in out and all(f"| {name} |" in out for name in pc.COSTS)
-    s, sp, feats, _ = pc.measured(str(tmp_path))
+    s, sp, _, _ = pc.measured(str(tmp_path))
     h, hp = pc.hulls(str(tmp_path))
     assert h.shape == (60, 2) and hp.shape == (10, 2) and (tmp_path / "pool_hull.npz").exists()
     chosen = pc.choose(np.hstack([s, h[:, :1]]), np.hstack([sp, hp[:, :1]]), 20, 0)

@@ -271,15 +271,14 @@ def load_checkpoint(path: Path, trainer: Trainer) -> tuple[TrainState, dict[str,
     arrays, header = _load_npz(path, CHECKPOINT_FORMAT)
     if header.get("model") != trainer.vcfg.to_dict():
         raise ValueError(f"{path}: checkpoint is for model {header.get('model')}, not the configured {trainer.vcfg.to_dict()}")
+    ours, theirs = trainer.tcfg.to_dict(), dict(header.get("train", {}))
     if header.get("data") != trainer.data_hash:
         # stretched copies are part of the training set: where either side has them, say how many
-        copies = (int(trainer.tcfg.augment.stretches),
-                  int((dict(header.get("train", {})).get("augment") or {}).get("stretches", 0)))
+        copies = (int(ours["augment"]["stretches"]), int((theirs.get("augment") or {}).get("stretches", 0)))
         why = (f" (stretched copies are part of the training set: {copies[0]} of each grain here, {copies[1]} in the "
                "checkpoint; a set of at most small_set.stretch_max_parents scans is trained with small_set.stretches "
                "of them)") if any(copies) else ""
         raise ValueError(f"{path}: checkpoint was trained on a different training set; delete it to start afresh{why}")
-    ours, theirs = trainer.tcfg.to_dict(), dict(header.get("train", {}))
     # the step count may grow on resume; anything else that changes the result must match
     # a key the checkpoint predates (novelty_stop; inside a block too, as novelty_stop.prior) counts
     # as its default, which it was trained with
